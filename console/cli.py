@@ -1,0 +1,138 @@
+"""`pick-console`: start the operator console, or replay a recording.
+
+    pick-console [--seed N] [--objects K] [--model NAME] [--port P] ...   start the console
+    pick-console replay FILE.rrd [--summary]                             open / summarise a recording
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+DEFAULT_PORT = 8080
+
+
+def build_serve_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pick-console",
+        description=(
+            "Open-vocabulary pick console. Starts a simulated work cell (pybullet Franka Panda, table, "
+            "tray, seeded objects) and a browser console: type what to pick, press Detect, choose a "
+            "grasp, press Execute. Every step is recorded to a Rerun .rrd file."
+        ),
+        epilog="Replay a recording with: pick-console replay FILE.rrd [--summary]",
+    )
+    parser.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    parser.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"port to serve on (default {DEFAULT_PORT}; 0 picks a free one)")
+    parser.add_argument("--seed", type=int, default=0, help="scene seed: same seed, same scene (default 0)")
+    parser.add_argument("--objects", type=int, default=6, help="number of objects on the table (1-10, default 6)")
+    parser.add_argument(
+        "--model",
+        default="attributes",
+        help=(
+            "vision-language backend: 'attributes' (default, offline: measured colour/size/shape words "
+            "matched with MiniLM), a transformers CLIP checkpoint id or local directory, or "
+            "'random:vit-b32' (random weights, timing only)"
+        ),
+    )
+    parser.add_argument("--threshold", type=float, default=None, help="detection score threshold in [0, 1] (default: the backend's)")
+    parser.add_argument("--record", type=Path, default=None, help="recording file (default runs/session-<time>.rrd)")
+    parser.add_argument("--no-record", action="store_true", help="do not write a recording")
+    parser.add_argument("--graspable-only", action="store_true", help="only place objects the gripper can hold")
+    parser.add_argument("--quiet", action="store_true", help="less viser logging")
+    return parser
+
+
+def build_replay_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pick-console replay",
+        description="Open a recorded session in the Rerun viewer, or print its episodes.",
+    )
+    parser.add_argument("file", type=Path, help="a .rrd file written by pick-console")
+    parser.add_argument("--summary", action="store_true", help="print the episodes (query, grasp, outcome) instead of opening a viewer")
+    parser.add_argument("--web", action="store_true", help="serve the web viewer locally even when a display is available")
+    return parser
+
+
+def _serve(args: argparse.Namespace) -> int:
+    if not 1 <= args.objects <= 10:
+        print(f"error: --objects must be between 1 and 10, got {args.objects}", file=sys.stderr)
+        return 2
+    if args.threshold is not None and not 0.0 <= args.threshold <= 1.0:
+        print(f"error: --threshold must be in [0, 1], got {args.threshold}", file=sys.stderr)
+        return 2
+    if args.seed < 0:
+        print(f"error: --seed must be non-negative, got {args.seed}", file=sys.stderr)
+        return 2
+    # Imported here so that --help answers instantly, without loading torch and pybullet.
+    from console.gui import serve
+    from console.session import Session, SessionConfig
+    from perception import ModelLoadError
+
+    config = SessionConfig(
+        seed=args.seed,
+        num_objects=args.objects,
+        model=args.model,
+        threshold=args.threshold,
+        record_path=args.record,
+        record=not args.no_record,
+        graspable_only=args.graspable_only,
+    )
+    print(f"Building the work cell (seed {args.seed}, {args.objects} objects) and loading model '{args.model}'...", flush=True)
+    try:
+        session = Session(config)
+    except ModelLoadError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    server, gui = serve(session, host=args.host, port=args.port, verbose=not args.quiet)
+    print(f"Console ready: http://{args.host}:{server.get_port()}  (Ctrl+C to quit)", flush=True)
+    if session.recorder is not None:
+        print(f"Recording to {session.recorder.path}", flush=True)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        print("Shutting down.")
+    finally:
+        gui.close()
+        server.stop()
+        session.close()
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from recordings import RecordingError, read_recording, summarize_recording
+
+    try:
+        recording = read_recording(args.file)
+    except RecordingError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.summary:
+        print(summarize_recording(recording))
+        return 0
+    rerun = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+    if rerun is None:
+        print("error: the 'rerun' viewer is not installed (it comes with rerun-sdk)", file=sys.stderr)
+        return 2
+    command = [rerun, str(args.file)]
+    if args.web or not os.environ.get("DISPLAY"):
+        command.append("--serve-web")
+        print("No display: serving the Rerun web viewer locally (the URL follows).", flush=True)
+    return subprocess.call(command)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "replay":
+        return _replay(build_replay_parser().parse_args(argv[1:]))
+    return _serve(build_serve_parser().parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

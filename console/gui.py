@@ -1,0 +1,334 @@
+"""The viser GUI: a thin layer over :class:`console.session.Session`.
+
+Features:
+- Query box, Detect, detection threshold shown, parsed query shown.
+- The camera image with masks, boxes, labels and scores drawn.
+- 3D: the scene point cloud coloured by segment, each detection's 3D box, the grasp candidates drawn
+  as gripper glyphs coloured by score (green valid, red refused), the camera frustum.
+- Detection and grasp lists to select from, Execute / Stop with a progress bar per phase,
+  New scene, a status line and the last episodes' outcomes.
+
+Every button hands its work to a worker thread, so the GUI never freezes; the session publishes
+events and the GUI redraws from them. All browser tabs share one session, so they see one state.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+import viser
+
+from console.session import Session, SessionError, SessionEvent
+from manipulation import PICK_PHASES, GraspCandidate, PandaGripper
+from perception.geometry import matrix_to_quat_xyzw, xyzw_to_wxyz
+
+NO_ITEMS = "(none)"
+
+
+def segment_color(segment_id: int) -> tuple[int, int, int]:
+    """A stable, distinct colour per segment id; gray for the background (-1)."""
+    if segment_id < 0:
+        return (150, 150, 150)
+    hue = (segment_id * 47) % 180
+    hsv = np.array([[[hue, 200, 230]]], dtype=np.uint8)
+    r, g, b = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0, 0]
+    return int(r), int(g), int(b)
+
+
+def score_color(candidate: GraspCandidate) -> tuple[int, int, int]:
+    if not candidate.valid:
+        return (220, 40, 40)
+    s = float(np.clip(candidate.score, 0.0, 1.0))
+    return (int(255 * (1 - s)), int(120 + 135 * s), 60)
+
+
+def draw_detections(session: Session) -> npt.NDArray[np.uint8]:
+    """The camera image with every detection's mask tinted, its box drawn and its score written."""
+    if session.frame is None:
+        return np.zeros((480, 640, 3), np.uint8)
+    image = session.frame.rgb.copy()
+    result = session.result
+    if result is None:
+        return image
+    selected = session.selected_detection
+    for rank, detection in enumerate(result.detections):
+        color = segment_color(detection.proposal.proposal_id)
+        mask = detection.proposal.mask
+        image[mask] = (0.55 * image[mask] + 0.45 * np.array(color)).astype(np.uint8)
+        x0, y0, x1, y1 = detection.proposal.box_xyxy
+        thickness = 3 if detection is selected else 1
+        cv2.rectangle(image, (x0, y0), (x1 - 1, y1 - 1), color, thickness)
+        label = f"#{rank} {detection.score:.2f}"
+        cv2.putText(image, label, (x0, max(12, y0 - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3)
+        cv2.putText(image, label, (x0, max(12, y0 - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.45, color, 1)
+    return image
+
+
+class ConsoleGui:
+    """Binds one viser server to one session."""
+
+    def __init__(self, session: Session, server: viser.ViserServer) -> None:
+        self.session = session
+        self.server = server
+        self.gripper = PandaGripper()
+        self._worker = ThreadPoolExecutor(max_workers=2, thread_name_prefix="console-work")
+        self._draw_lock = threading.Lock()
+        self._grasp_handles: list[viser.SceneNodeHandle] = []
+        self._object_handles: list[viser.SceneNodeHandle] = []
+        self._suppress_dropdown = False
+        self._build_gui()
+        self._unsubscribe = session.subscribe(self._on_event)
+        self._redraw_all()
+
+    # ---------------------------------------------------------------- layout
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        gui.configure_theme(control_width="large")
+        gui.add_markdown("**Open-vocabulary pick console** — type what to pick, check the grasp, Execute.")
+        self.query = gui.add_text("Query", "", hint="e.g. the red cube, small yellow duck")
+        self.detect_button = gui.add_button("Detect", icon=viser.Icon.SEARCH)
+        self.parse_md = gui.add_markdown("")
+        self.status_md = gui.add_markdown("")
+        self.progress = gui.add_progress_bar(0.0, visible=False)
+        self.camera_image = gui.add_image(np.zeros((480, 640, 3), np.uint8), label="Camera", format="jpeg")
+        self.detection_dropdown = gui.add_dropdown("Detection", [NO_ITEMS])
+        self.grasp_dropdown = gui.add_dropdown("Grasp", [NO_ITEMS])
+        self.grasp_md = gui.add_markdown("")
+        self.execute_button = gui.add_button("Execute", color="green", icon=viser.Icon.PLAYER_PLAY)
+        self.stop_button = gui.add_button("Stop", color="red", icon=viser.Icon.PLAYER_STOP)
+        with gui.add_folder("Scene", expand_by_default=False):
+            self.seed_number = gui.add_number("Seed", self.session.seed, min=0, step=1)
+            self.new_scene_button = gui.add_button("New scene")
+            self.random_scene_button = gui.add_button("Random scene")
+        with gui.add_folder("Episodes", expand_by_default=False):
+            self.episodes_md = gui.add_markdown("No episodes yet.")
+
+        self.detect_button.on_click(lambda _: self._run(self._detect))
+        self.detection_dropdown.on_update(lambda _: self._on_detection_dropdown())
+        self.grasp_dropdown.on_update(lambda _: self._on_grasp_dropdown())
+        self.execute_button.on_click(lambda _: self._run(self.session.execute))
+        self.stop_button.on_click(lambda _: self.session.stop())
+        self.new_scene_button.on_click(lambda _: self._run(lambda: self.session.new_scene(int(self.seed_number.value))))
+        self.random_scene_button.on_click(lambda _: self._run(lambda: self.session.new_scene(None)))
+        self.server.scene.set_up_direction("+z")
+
+    # ---------------------------------------------------------------- actions
+    def _run(self, work: Callable[[], object]) -> None:
+        """Run a session command off the GUI thread; its errors are already shown as status."""
+
+        def guarded() -> None:
+            try:
+                work()
+            except SessionError:
+                pass  # the session published the message
+            except Exception as exc:  # noqa: BLE001 - any bug must reach the operator, not kill the worker
+                self._set_status(f"Internal error: {type(exc).__name__}: {exc}", error=True)
+                raise
+
+        self._worker.submit(guarded)
+
+    def _detect(self) -> None:
+        self.session.detect(self.query.value)
+
+    def _on_detection_dropdown(self) -> None:
+        if self._suppress_dropdown or self.detection_dropdown.value == NO_ITEMS:
+            return
+        index = int(self.detection_dropdown.value.split(":")[0].lstrip("#"))
+        if self.session.selected_detection is self._detection_at(index):
+            return
+        self._run(lambda: self.session.select_detection(index))
+
+    def _on_grasp_dropdown(self) -> None:
+        if self._suppress_dropdown or self.grasp_dropdown.value == NO_ITEMS:
+            return
+        index = int(self.grasp_dropdown.value.split(":")[0].lstrip("#"))
+        self._run(lambda: self.session.select_grasp(index))
+
+    def _detection_at(self, index: int) -> object:
+        result = self.session.result
+        if result is None or index >= len(result.detections):
+            return None
+        return result.detections[index]
+
+    # ---------------------------------------------------------------- events
+    def _on_event(self, event: SessionEvent) -> None:
+        if event.kind == "joints":
+            return  # robot drawing arrives with the console-complete issue; joints are recorded
+        if event.kind == "phase":
+            phase = str(event.payload.get("phase", ""))
+            if phase in PICK_PHASES:
+                self.progress.visible = True
+                self.progress.value = 100.0 * (PICK_PHASES.index(phase) + 0.5) / len(PICK_PHASES)
+            self._set_status(event.message)
+            return
+        if event.kind in ("busy", "idle"):
+            busy = self.session.busy
+            self.detect_button.disabled = busy is not None
+            self.execute_button.disabled = busy is not None
+            if busy == "execute":
+                self.progress.visible = True
+                self.progress.value = 0.0
+            elif busy is None:
+                self.progress.visible = False
+            if event.message:
+                self._set_status(event.message)
+            return
+        if event.kind == "error":
+            self._set_status(event.message, error=True)
+            return
+        self._redraw_all()
+        if event.message:
+            self._set_status(event.message)
+
+    def _set_status(self, message: str, error: bool = False) -> None:
+        prefix = "**Error:** " if error else "**Status:** "
+        self.status_md.content = prefix + message
+
+    # ---------------------------------------------------------------- drawing
+    def _redraw_all(self) -> None:
+        with self._draw_lock:
+            session = self.session
+            self.camera_image.image = draw_detections(session)
+            self._draw_cloud()
+            self._draw_lists()
+            self._draw_objects()
+            self._draw_grasps()
+            self._draw_episodes()
+            result = session.result
+            if result is not None:
+                self.parse_md.content = f"Parsed — {result.parse.describe()} | threshold {result.threshold:.2f}"
+            else:
+                self.parse_md.content = ""
+            if not self.status_md.content:
+                self._set_status(session.status)
+
+    def _draw_cloud(self) -> None:
+        session = self.session
+        result = session.result
+        if result is not None:
+            points, segments = result.scene_points, result.scene_segment
+        elif session.frame is not None:
+            from perception import propose_objects
+
+            proposal_set = propose_objects(session.frame)
+            points, segments = proposal_set.scene_points, proposal_set.scene_segment
+        else:
+            return
+        colors = np.array([segment_color(int(s)) for s in range(-1, int(segments.max(initial=-1)) + 1)], np.uint8)
+        point_colors = colors[segments + 1] if len(points) else np.zeros((0, 3), np.uint8)
+        self.server.scene.add_point_cloud(
+            "/world/scene/cloud", points.astype(np.float32), point_colors, point_size=0.004, point_shape="circle"
+        )
+        frame = session.frame
+        if frame is not None:
+            k = frame.intrinsics
+            fov = 2 * np.arctan2(k.height / 2, k.fy)
+            self.server.scene.add_camera_frustum(
+                "/world/camera",
+                fov=float(fov),
+                aspect=k.width / k.height,
+                scale=0.1,
+                wxyz=xyzw_to_wxyz(matrix_to_quat_xyzw(frame.cam_to_world[:3, :3])),
+                position=frame.cam_to_world[:3, 3],
+            )
+
+    def _draw_lists(self) -> None:
+        session = self.session
+        self._suppress_dropdown = True
+        try:
+            result = session.result
+            if result is not None and result.detections:
+                options = [f"#{i}: {d.query} score {d.score:.2f}" for i, d in enumerate(result.detections)]
+                self.detection_dropdown.options = options
+                sel = session.selected_detection
+                index = next((i for i, d in enumerate(result.detections) if d is sel), 0)
+                self.detection_dropdown.value = options[index]
+            else:
+                self.detection_dropdown.options = [NO_ITEMS]
+                self.detection_dropdown.value = NO_ITEMS
+            if session.grasps:
+                options = [NO_ITEMS] + [
+                    f"#{i}: {g.approach} {'ok' if g.valid else 'refused'} score {g.score:.2f}"
+                    for i, g in enumerate(session.grasps)
+                ]
+                self.grasp_dropdown.options = options
+                sel_grasp = session.selected_grasp
+                index = next((i for i, g in enumerate(session.grasps) if g is sel_grasp), None)
+                self.grasp_dropdown.value = options[index + 1] if index is not None else NO_ITEMS
+                self.grasp_md.content = self._grasp_details(sel_grasp)
+            else:
+                self.grasp_dropdown.options = [NO_ITEMS]
+                self.grasp_dropdown.value = NO_ITEMS
+                self.grasp_md.content = ""
+        finally:
+            self._suppress_dropdown = False
+
+    @staticmethod
+    def _grasp_details(grasp: GraspCandidate | None) -> str:
+        if grasp is None:
+            return "Select a grasp to see its score parts."
+        parts = " · ".join(f"{name} {value:.2f}" for name, value in grasp.score_parts.items())
+        state = "valid" if grasp.valid else f"refused: {grasp.refusal}"
+        return f"Score {grasp.score:.2f} ({state}) — {parts}"
+
+    def _draw_objects(self) -> None:
+        for handle in self._object_handles:
+            handle.remove()
+        self._object_handles = []
+        result = self.session.result
+        if result is None:
+            return
+        for detection in result.detections:
+            p = detection.proposal
+            handle = self.server.scene.add_box(
+                f"/world/objects/{p.proposal_id}/box",
+                color=segment_color(p.proposal_id),
+                dimensions=tuple(float(v) for v in p.extents),
+                wireframe=True,
+                wxyz=xyzw_to_wxyz(matrix_to_quat_xyzw(p.rotation)),
+                position=p.center,
+            )
+            self._object_handles.append(handle)
+
+    def _draw_grasps(self) -> None:
+        for handle in self._grasp_handles:
+            handle.remove()
+        self._grasp_handles = []
+        session = self.session
+        for index, grasp in enumerate(session.grasps):
+            segments = self.gripper.glyph_lines(grasp.pose, grasp.width)
+            selected = grasp is session.selected_grasp
+            handle = self.server.scene.add_line_segments(
+                f"/world/grasps/{index}",
+                points=np.asarray(segments, np.float32),
+                colors=score_color(grasp),
+                thickness=4.0 if selected else 1.5,
+                thickness_units="screen",
+            )
+            self._grasp_handles.append(handle)
+
+    def _draw_episodes(self) -> None:
+        episodes = self.session.episodes[-10:]
+        if not episodes:
+            self.episodes_md.content = "No episodes yet."
+            return
+        rows = ["| # | query | outcome |", "|---|---|---|"]
+        for ep in reversed(episodes):
+            outcome = "success" if ep.outcome.success else f"failed ({ep.outcome.failed_phase})"
+            rows.append(f"| {ep.episode} | {ep.query} | {outcome} |")
+        self.episodes_md.content = "\n".join(rows)
+
+    def close(self) -> None:
+        self._unsubscribe()
+        self._worker.shutdown(wait=True, cancel_futures=True)
+
+
+def serve(session: Session, host: str = "127.0.0.1", port: int = 8080, verbose: bool = True) -> tuple[viser.ViserServer, ConsoleGui]:
+    """Start a viser server bound to ``host:port`` and attach the GUI to the session."""
+    server = viser.ViserServer(host=host, port=port, verbose=verbose)
+    return server, ConsoleGui(session, server)

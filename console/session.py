@@ -1,0 +1,408 @@
+"""The headless console session: the state machine that the GUI binds to and the tests drive.
+
+scene -> query -> detections -> (select detection) -> grasp candidates -> (select grasp) -> execute
+-> outcome. Every step is recorded. Nothing here imports viser: the GUI is a thin layer that calls
+these methods from worker threads and redraws on the events the session publishes.
+
+Rules:
+- Commands that change state are refused while a long command (detect, execute) is running, with a
+  message, never raced.
+- A failed step leaves the session as it was before that step (a bad query keeps the last
+  detections; a refused grasp keeps the selection), and the session keeps working.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from manipulation import GraspCandidate, PickPlan, PlanError, make_pick_plan, plan_grasps
+from perception import Detection, DetectionResult, Detector, QueryError, make_encoder
+from perception.query import validate_query
+from perception.frames import RGBDFrame
+from recordings import SessionRecorder
+from sim import PickOutcome, SceneSpec, SimWorld
+from sim.executor import ExecutionStep
+
+
+class SessionError(RuntimeError):
+    """A command the operator gave cannot be carried out; the message says why, in plain words."""
+
+
+@dataclass
+class SessionConfig:
+    """What a session starts with. The defaults are the embedded ones the README promises."""
+
+    seed: int = 0
+    num_objects: int = 6
+    model: str = "attributes"
+    threshold: float | None = None
+    record_path: Path | None = None
+    record: bool = True
+    graspable_only: bool = False
+
+
+@dataclass(frozen=True)
+class SessionEvent:
+    """Published to subscribers (the GUI) after each change. kind names what changed."""
+
+    kind: str
+    message: str = ""
+    payload: dict[str, object] = field(default_factory=dict)
+
+
+@dataclass
+class EpisodeRecord:
+    """One executed pick, kept for the 'last episodes' view and the recording summary."""
+
+    episode: int
+    query: str
+    object_proposal_id: int
+    grasp_summary: str
+    outcome: PickOutcome
+    wall_seconds: float
+
+
+def outcome_to_dict(outcome: PickOutcome) -> dict[str, object]:
+    return {
+        "success": bool(outcome.success),
+        "grasped": bool(outcome.grasped),
+        "held_after_carry": bool(outcome.held_after_carry),
+        "in_tray": bool(outcome.in_tray),
+        "failed_phase": outcome.failed_phase,
+        "reason": outcome.reason,
+        "phases_completed": list(outcome.phases_completed),
+        "sim_seconds": float(outcome.sim_seconds),
+        "object_final_position": [float(v) for v in outcome.object_final_position],
+    }
+
+
+def describe_outcome(outcome: PickOutcome) -> str:
+    if outcome.success:
+        return f"Pick succeeded: object lifted, carried and placed in the tray ({outcome.sim_seconds:.1f} s sim)."
+    phase = outcome.failed_phase or "unknown phase"
+    return f"Pick failed during {phase}: {outcome.reason}"
+
+
+def default_record_path() -> Path:
+    return Path("runs") / f"session-{datetime.now().strftime('%Y%m%d-%H%M%S')}.rrd"
+
+
+class Session:
+    """One operator session over one simulated work cell.
+
+    Thread-safe: any method may be called from any thread. Long commands hold the 'busy' slot so
+    that a second long command (two Executes, Detect during Execute) is refused with a message.
+    """
+
+    def __init__(
+        self,
+        config: SessionConfig | None = None,
+        *,
+        world: SimWorld | None = None,
+        detector: Detector | None = None,
+        recorder: SessionRecorder | None = None,
+    ) -> None:
+        self.config = config or SessionConfig()
+        self._lock = threading.RLock()
+        self._busy: str | None = None
+        self._subscribers: list[Callable[[SessionEvent], None]] = []
+        self._stop = threading.Event()
+
+        self.world = world or SimWorld(self._scene_spec(self.config.seed))
+        if detector is None:
+            encoder = make_encoder(self.config.model)
+            detector = Detector(encoder) if self.config.threshold is None else Detector(
+                encoder, threshold=self.config.threshold
+            )
+        self.detector = detector
+        if recorder is None and self.config.record:
+            path = self.config.record_path or default_record_path()
+            path.parent.mkdir(parents=True, exist_ok=True)
+            recorder = SessionRecorder(path)
+        self.recorder = recorder
+        if self.recorder is not None:
+            self.recorder.send_blueprint()
+
+        self.seed = self.config.seed
+        self.frame: RGBDFrame | None = None
+        self.result: DetectionResult | None = None
+        self.selected_detection: Detection | None = None
+        self.grasps: list[GraspCandidate] = []
+        self.selected_grasp: GraspCandidate | None = None
+        self.last_outcome: PickOutcome | None = None
+        self.episodes: list[EpisodeRecord] = []
+        self.phase: str | None = None
+        self.status = "Ready. Type what to pick and press Detect."
+        self._capture()
+
+    # ------------------------------------------------------------------ events
+    def subscribe(self, callback: Callable[[SessionEvent], None]) -> Callable[[], None]:
+        """Register a listener; returns a function that unsubscribes it."""
+        with self._lock:
+            self._subscribers.append(callback)
+
+        def unsubscribe() -> None:
+            with self._lock:
+                if callback in self._subscribers:
+                    self._subscribers.remove(callback)
+
+        return unsubscribe
+
+    def _publish(self, kind: str, message: str = "", **payload: object) -> None:
+        if message:
+            self.status = message
+        event = SessionEvent(kind, message, dict(payload))
+        for callback in list(self._subscribers):
+            callback(event)
+
+    def _fail(self, message: str) -> SessionError:
+        self.status = message
+        self._log_event(f"refused: {message}")
+        self._publish("error", message)
+        return SessionError(message)
+
+    def _log_event(self, text: str) -> None:
+        if self.recorder is not None:
+            self.recorder.log_event(text)
+
+    @contextmanager
+    def _long_command(self, name: str) -> Iterator[None]:
+        with self._lock:
+            if self._busy is not None:
+                raise self._fail(f"Busy: {self._busy} is running. Wait for it to finish (or press Stop).")
+            self._busy = name
+        self._publish("busy", f"{name.capitalize()}...", busy=name)
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._busy = None
+            self._publish("idle", busy=None)
+
+    @property
+    def busy(self) -> str | None:
+        return self._busy
+
+    # ------------------------------------------------------------------ scene
+    def _scene_spec(self, seed: int) -> SceneSpec:
+        return SceneSpec(seed=seed, num_objects=self.config.num_objects, graspable_only=self.config.graspable_only)
+
+    def _capture(self) -> RGBDFrame:
+        frame = self.world.render()
+        self.frame = frame
+        if self.recorder is not None:
+            self.recorder.log_frame(frame)
+        return frame
+
+    def _clear_selection(self) -> None:
+        self.result = None
+        self.selected_detection = None
+        self.grasps = []
+        self.selected_grasp = None
+
+    def new_scene(self, seed: int | None = None) -> None:
+        """Replace the work cell with a freshly seeded one (a random seed when None)."""
+        if seed is None:
+            seed = int(np.random.default_rng().integers(0, 2**31 - 1))
+        if seed < 0:
+            raise self._fail(f"Seed must be a non-negative integer, got {seed}.")
+        with self._long_command("new scene"):
+            old = self.world
+            self.world = SimWorld(self._scene_spec(seed))
+            old.close()
+            self.seed = seed
+            with self._lock:
+                self._clear_selection()
+            self._log_event(f"new scene seed={seed}")
+            self._capture()
+        self._publish("scene", f"New scene (seed {seed}, {len(self.world.objects)} objects).", seed=seed)
+
+    def reset(self) -> None:
+        """Rebuild the current scene as it was at the start (same seed)."""
+        self.new_scene(self.seed)
+
+    # ------------------------------------------------------------------ detect
+    def detect(self, query: str) -> DetectionResult:
+        """Find the objects that match a plain-words query in a fresh camera frame."""
+        try:
+            validate_query(query)
+        except QueryError as exc:
+            raise self._fail(str(exc)) from None
+        with self._long_command("detect"):
+            frame = self._capture()
+            if self.recorder is not None:
+                self.recorder.log_query(query, None)
+            self._log_event(f"detect query={query!r}")
+            try:
+                result = self.detector.detect(frame, query)
+            except QueryError as exc:
+                raise self._fail(str(exc)) from None
+            with self._lock:
+                self._clear_selection()
+                self.result = result
+            if self.recorder is not None:
+                self.recorder.log_query(query, result.parse)
+                self.recorder.log_detections(result)
+        if not result.detections:
+            best = max((d.score for d in result.all_scores), default=0.0)
+            if not result.proposals:
+                message = "No objects found on the table."
+            else:
+                message = (
+                    f"Nothing matches '{result.parse.target_phrase}': best score {best:.2f} is below "
+                    f"the threshold {result.threshold:.2f} ({len(result.proposals)} objects seen)."
+                )
+            self._publish("detections", message)
+            return result
+        self._publish(
+            "detections",
+            f"{len(result.detections)} detection(s) for '{result.parse.target_phrase}' "
+            f"({result.timings_ms.get('total', 0.0):.0f} ms).",
+        )
+        self.select_detection(0)
+        return result
+
+    def select_detection(self, index: int) -> list[GraspCandidate]:
+        """Choose one of the current detections and plan grasp candidates for it."""
+        with self._lock:
+            if self._busy == "execute":
+                raise self._fail("Busy: execute is running; selection is locked until it ends.")
+            if self.result is None or not self.result.detections:
+                raise self._fail("No detections to select from: run Detect first.")
+            if not 0 <= index < len(self.result.detections):
+                raise self._fail(f"Detection {index} does not exist (there are {len(self.result.detections)}).")
+            detection = self.result.detections[index]
+            result = self.result
+        started = time.perf_counter()
+        target_id = detection.proposal.proposal_id
+        others = result.scene_points[result.scene_segment != target_id]
+        grasps = plan_grasps(
+            detection.proposal.points,
+            others,
+            self.world.table_height,
+            reachability=self.world.reachability_check,
+        )
+        plan_ms = (time.perf_counter() - started) * 1000.0
+        with self._lock:
+            self.selected_detection = detection
+            self.grasps = grasps
+            self.selected_grasp = None
+        if self.recorder is not None:
+            self.recorder.log_grasps(grasps)
+        self._log_event(f"select detection {index} (proposal {target_id}, score {detection.score:.2f})")
+        valid = sum(g.valid for g in grasps)
+        if valid:
+            message = f"Detection {index} selected: {valid} of {len(grasps)} grasps valid ({plan_ms:.0f} ms). Select a grasp."
+        else:
+            reason = grasps[0].refusal if grasps else "no candidates could be generated"
+            message = f"Detection {index} selected, but no grasp is valid: {reason}"
+        self._publish("grasps", message, detection=index)
+        return grasps
+
+    def select_grasp(self, index: int) -> GraspCandidate:
+        with self._lock:
+            if self._busy == "execute":
+                raise self._fail("Busy: execute is running; selection is locked until it ends.")
+            if not self.grasps:
+                raise self._fail("No grasp candidates: detect an object and select it first.")
+            if not 0 <= index < len(self.grasps):
+                raise self._fail(f"Grasp {index} does not exist (there are {len(self.grasps)}).")
+            grasp = self.grasps[index]
+            self.selected_grasp = grasp
+        if self.recorder is not None:
+            self.recorder.log_chosen_grasp(grasp)
+        self._log_event(f"select grasp {index}: {grasp.summary()}")
+        if grasp.valid:
+            message = f"Grasp {index} selected (score {grasp.score:.2f}). Press Execute."
+        else:
+            message = f"Grasp {index} selected but refused: {grasp.refusal}"
+        self._publish("selection", message, grasp=index)
+        return grasp
+
+    # ------------------------------------------------------------------ execute
+    def stop(self) -> None:
+        """Ask a running execution to stop at the next control step."""
+        if self._busy == "execute":
+            self._stop.set()
+            self._log_event("stop requested")
+            self._publish("status", "Stopping...")
+
+    def execute(self) -> PickOutcome:
+        """Run the pick/place plan for the selected grasp; the outcome comes from physics."""
+        with self._lock:
+            grasp = self.selected_grasp
+            detection = self.selected_detection
+            query = self.result.parse.text if self.result is not None else ""
+        if grasp is None or detection is None:
+            raise self._fail("Nothing selected: detect an object and select a grasp before Execute.")
+        if not grasp.valid:
+            raise self._fail(f"Grasp refused: {grasp.refusal}")
+        try:
+            plan: PickPlan = make_pick_plan(grasp, self.world.place_position())
+        except PlanError as exc:
+            raise self._fail(f"Cannot plan this pick: {exc}") from None
+        with self._long_command("execute"):
+            self._stop.clear()
+            target_id = self._ground_truth_object(detection)
+            self._log_event(f"execute grasp on proposal {detection.proposal.proposal_id}")
+            started = time.perf_counter()
+            outcome = self.world.execute(
+                plan,
+                target_id,
+                on_step=self._on_execution_step,
+                on_phase=self._on_phase,
+                stop=self._stop,
+            )
+            wall = time.perf_counter() - started
+            with self._lock:
+                self.last_outcome = outcome
+                self.phase = None
+                self.episodes.append(
+                    EpisodeRecord(len(self.episodes), query, detection.proposal.proposal_id, grasp.summary(), outcome, wall)
+                )
+                self._clear_selection()
+            if self.recorder is not None:
+                payload = outcome_to_dict(outcome) | {"query": query, "wall_seconds": wall}
+                self.recorder.log_outcome(payload)
+            self._log_event(f"outcome: {describe_outcome(outcome)}")
+            self._capture()
+        self._publish("outcome", describe_outcome(outcome), success=outcome.success)
+        return outcome
+
+    def _ground_truth_object(self, detection: Detection) -> int:
+        """The sim object under the detection's mask: the executor judges the outcome on it.
+
+        The judgement uses the sim's ground truth on purpose: success must come from physics, not
+        from perception's belief.
+        """
+        if self.frame is None or self.frame.segmentation is None:
+            raise self._fail("The camera gives no segmentation: cannot identify the object to judge.")
+        ids = self.frame.segmentation[detection.proposal.mask]
+        ids = ids[ids >= 0]
+        if ids.size == 0:
+            raise self._fail("The selected detection covers no known object (is it the table?).")
+        return int(np.bincount(ids).argmax())
+
+    def _on_phase(self, phase: str) -> None:
+        self.phase = phase
+        self._log_event(f"phase {phase}")
+        self._publish("phase", f"Executing: {phase}...", phase=phase)
+
+    def _on_execution_step(self, step: ExecutionStep) -> None:
+        if self.recorder is not None:
+            self.recorder.log_joint_state(step.joint_names, step.joint_positions, step.sim_time_s, step.gripper_width)
+        self._publish("joints", phase=step.phase, positions=step.joint_positions)
+
+    # ------------------------------------------------------------------ shutdown
+    def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+        self.world.close()

@@ -1,0 +1,374 @@
+"""Class-agnostic object proposals from one RGB-D frame (geometry only, no naming).
+
+Method: back-project the depth image to world points, find the table with RANSAC (the plane whose
+normal is near world +Z), keep the points above it by a margin, cluster a voxel-downsampled copy with
+DBSCAN, then give every valid full-resolution pixel above the table the label of its nearest clustered
+voxel (KD-tree) so each proposal's mask follows the object's true pixels. From each mask: the 2D box,
+the object cloud and colours, and an oriented 3D box (yaw from the minimum-area rectangle of the
+footprint in the horizontal plane, z from the table up to the top point).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+from .frames import RGBDFrame
+from .geometry import rotation_about_z
+from .pointcloud import depth_to_points
+from .types import ObjectProposal
+
+
+@dataclass(frozen=True)
+class ProposalConfig:
+    """Knobs of :func:`propose_objects` (metres unless stated)."""
+
+    voxel_size: float = 0.005
+    """Voxel edge for the downsampled cloud used by RANSAC and DBSCAN."""
+    plane_distance_threshold: float = 0.006
+    """RANSAC inlier distance for the table plane."""
+    plane_ransac_iterations: int = 300
+    plane_max_tilt_deg: float = 20.0
+    """A plane counts as the table only if its normal is within this angle of world +Z."""
+    max_plane_attempts: int = 3
+    """Planes extracted (largest first) when looking for the table."""
+    plane_sample_points: int = 10_000
+    """RANSAC runs on a random subsample of this many valid points."""
+    table_min_fraction: float = 0.1
+    """A horizontal plane must hold this fraction of the valid points to count as the table."""
+    above_plane_margin: float = 0.005
+    """Points must be at least this far above the table to belong to an object."""
+    max_object_height: float = 0.5
+    """Points higher than this above the table are ignored (robot arm, camera rig)."""
+    dbscan_eps: float = 0.012
+    dbscan_min_points: int = 8
+    min_object_points: int = 15
+    """Minimum voxel points in a cluster."""
+    min_object_pixels: int = 40
+    """Minimum full-resolution mask pixels."""
+    max_object_extent: float = 0.6
+    """Clusters wider than this (largest horizontal side) are not objects (walls, the table edge)."""
+    assign_max_distance: float = 0.012
+    """Full-resolution pixel -> nearest clustered voxel: farther than this stays unassigned."""
+    grow_xy_radius: float = 0.002
+    """Pixels in the margin band just above the table join an object when their horizontal position
+    lies under that object's higher points (within this radius): recovers the bottom of the object's
+    sides that the margin cut off, without taking the table around it. 0 disables."""
+    grow_max_dz: float = 0.01
+    """Only object points lower than margin + this vouch for band pixels under them."""
+    workspace_min: tuple[float, float, float] | None = None
+    workspace_max: tuple[float, float, float] | None = None
+    """Optional world-frame axis-aligned bounds; points outside are ignored."""
+    max_scene_points: int = 60_000
+    """Cap of the display scene cloud (uniform subsample)."""
+    seed: int = 0
+
+
+@dataclass
+class ProposalSet:
+    """What :func:`propose_objects` found.
+
+    scene_points / scene_colors / scene_segment: a subsample (at most ``max_scene_points``) of all
+    valid points for display, with the proposal id of each point or -1. table_plane: (a, b, c, d) with
+    a*x + b*y + c*z + d = 0, unit normal pointing up, or None if no table was found.
+    """
+
+    proposals: list[ObjectProposal]
+    scene_points: npt.NDArray[np.float64]
+    scene_colors: npt.NDArray[np.uint8]
+    scene_segment: npt.NDArray[np.int32]
+    table_plane: tuple[float, float, float, float] | None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.proposals)
+
+
+def _empty_set(plane: tuple[float, float, float, float] | None = None) -> ProposalSet:
+    return ProposalSet(
+        proposals=[],
+        scene_points=np.zeros((0, 3), np.float64),
+        scene_colors=np.zeros((0, 3), np.uint8),
+        scene_segment=np.zeros((0,), np.int32),
+        table_plane=plane,
+    )
+
+
+def _to_o3d(points: npt.NDArray[np.float64]) -> o3d.geometry.PointCloud:
+    pcd = o3d.geometry.PointCloud()
+    pcd.points = o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64))
+    return pcd
+
+
+def _refine_plane(points: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """Least-squares plane through points -> (a, b, c, d), unit normal with c >= 0."""
+    centroid = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)
+    n = vt[-1]
+    if n[2] < 0:
+        n = -n
+    return np.array([n[0], n[1], n[2], -float(n @ centroid)])
+
+
+def find_table_plane(
+    points: npt.NDArray[np.float64], config: ProposalConfig
+) -> tuple[float, float, float, float] | None:
+    """The table in an (N, 3) world cloud: the highest large near-horizontal RANSAC plane.
+
+    Planes are extracted largest first (up to ``max_plane_attempts``) from a random subsample of
+    ``plane_sample_points``; a horizontal one (normal within ``plane_max_tilt_deg`` of +Z) holding at
+    least ``table_min_fraction`` of the points is a candidate, and the highest candidate wins (a floor
+    seen beyond the table edge is lower). The winner is refit by least squares on all its inliers.
+    """
+    if len(points) < 3:
+        return None
+    rng = np.random.default_rng(config.seed)
+    sample = points
+    if len(points) > config.plane_sample_points:
+        sample = points[rng.choice(len(points), config.plane_sample_points, replace=False)]
+    o3d.utility.random.seed(config.seed)
+    remaining = sample
+    cos_tilt = np.cos(np.deg2rad(config.plane_max_tilt_deg))
+    min_inliers = max(3, int(config.table_min_fraction * len(sample)))
+    candidates: list[npt.NDArray[np.float64]] = []
+    for _ in range(config.max_plane_attempts):
+        if len(remaining) < min_inliers:
+            break
+        model, inliers = _to_o3d(remaining).segment_plane(
+            distance_threshold=config.plane_distance_threshold,
+            ransac_n=3,
+            num_iterations=config.plane_ransac_iterations,
+        )
+        inliers = np.asarray(inliers, dtype=np.int64)
+        if len(inliers) < min_inliers:
+            break
+        n = np.asarray(model[:3], dtype=np.float64)
+        norm = np.linalg.norm(n) + 1e-12
+        if abs(n[2]) / norm >= cos_tilt:
+            sign = 1.0 if n[2] > 0 else -1.0
+            candidates.append(np.append(sign * n / norm, sign * float(model[3]) / norm))
+        keep = np.ones(len(remaining), bool)
+        keep[inliers] = False
+        remaining = remaining[keep]
+    if not candidates:
+        return None
+    # Highest plane: height at the origin is -d / c.
+    best = max(candidates, key=lambda pl: -pl[3] / pl[2])
+    dist = np.abs(points @ best[:3] + best[3])
+    inl = points[dist < config.plane_distance_threshold]
+    if len(inl) > 20_000:
+        inl = inl[rng.choice(len(inl), 20_000, replace=False)]
+    if len(inl) >= 3:
+        refined = _refine_plane(inl)
+        if refined[2] >= cos_tilt:
+            best = refined
+    return tuple(float(x) for x in best)  # type: ignore[return-value]
+
+
+def _oriented_box(
+    points: npt.NDArray[np.float64], plane: npt.NDArray[np.float64] | None
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """(center, extents, rotation) of a yaw-only box: footprint rectangle in xy, z from table to top."""
+    xy = points[:, :2].astype(np.float32)
+    if len(points) >= 3:
+        (cx, cy), (w, h), angle = cv2.minAreaRect(xy)
+        yaw = np.deg2rad(angle)
+        if h > w:  # x axis along the longer side
+            w, h = h, w
+            yaw += np.pi / 2
+        yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2
+    else:
+        cx, cy = points[:, :2].mean(axis=0)
+        w = h = 0.0
+        yaw = 0.0
+    top = float(points[:, 2].max())
+    if plane is not None and abs(plane[2]) > 1e-6:
+        bottom = float(-(plane[0] * cx + plane[1] * cy + plane[3]) / plane[2])
+        bottom = min(bottom, float(points[:, 2].min()))
+    else:
+        bottom = float(points[:, 2].min())
+    center = np.array([cx, cy, 0.5 * (top + bottom)], dtype=np.float64)
+    extents = np.array([max(w, 1e-4), max(h, 1e-4), max(top - bottom, 1e-4)], dtype=np.float64)
+    return center, extents, rotation_about_z(float(yaw))
+
+
+def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig()) -> ProposalSet:
+    """Find the objects standing on the table in ``frame``. Never raises on empty/invalid depth."""
+    import time
+
+    t0 = time.perf_counter()
+    pts_img, valid = depth_to_points(frame)
+    h, w = valid.shape
+    if config.workspace_min is not None:
+        lo = np.asarray(config.workspace_min, dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            valid &= np.all(pts_img >= lo, axis=-1)
+    if config.workspace_max is not None:
+        hi = np.asarray(config.workspace_max, dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            valid &= np.all(pts_img <= hi, axis=-1)
+    flat_idx = np.flatnonzero(valid.ravel())
+    if len(flat_idx) < 3:
+        return _empty_set()
+    pts = pts_img.reshape(-1, 3)[flat_idx]
+    cols = np.asarray(frame.rgb, dtype=np.uint8).reshape(-1, 3)[flat_idx]
+
+    # Scene subsample for display (labels filled in at the end).
+    rng = np.random.default_rng(config.seed)
+    if len(pts) > config.max_scene_points:
+        scene_sel = np.sort(rng.choice(len(pts), config.max_scene_points, replace=False))
+    else:
+        scene_sel = np.arange(len(pts))
+
+    timings: dict[str, float] = {}
+    t1 = time.perf_counter()
+    plane_t = find_table_plane(pts, config)
+    timings["plane"] = (time.perf_counter() - t1) * 1e3
+
+    if plane_t is not None:
+        plane = np.asarray(plane_t, dtype=np.float64)
+        height = pts @ plane[:3] + plane[3]
+    else:
+        plane = None
+        # No table: measure height from the lowest points (robust low percentile).
+        height = pts[:, 2] - np.percentile(pts[:, 2], 1.0)
+    above = (height > config.above_plane_margin) & (height < config.max_object_height)
+    above_idx = np.flatnonzero(above)
+    labels_full = np.full(len(pts), -1, dtype=np.int64)
+    proposals: list[ObjectProposal] = []
+
+    if len(above_idx) >= config.min_object_points:
+        t2 = time.perf_counter()
+        above_pts = pts[above_idx]
+        down_obj = np.asarray(_to_o3d(above_pts).voxel_down_sample(config.voxel_size).points)
+        if len(down_obj) >= config.dbscan_min_points:
+            vlabels = np.asarray(
+                _to_o3d(down_obj).cluster_dbscan(
+                    eps=config.dbscan_eps, min_points=config.dbscan_min_points, print_progress=False
+                ),
+                dtype=np.int64,
+            )
+        else:
+            vlabels = np.full(len(down_obj), -1, np.int64)
+        if len(vlabels) and vlabels.max() >= 0:
+            counts = np.bincount(vlabels[vlabels >= 0])
+            good = counts >= config.min_object_points
+            vlabels = np.where((vlabels >= 0) & good[np.clip(vlabels, 0, None)], vlabels, -1)
+        timings["cluster"] = (time.perf_counter() - t2) * 1e3
+        keep = vlabels >= 0
+        if keep.any():
+            t3 = time.perf_counter()
+            tree = cKDTree(down_obj[keep])
+            dist, nn = tree.query(above_pts, k=1, distance_upper_bound=config.assign_max_distance)
+            ok = np.isfinite(dist)
+            kept_labels = vlabels[keep]
+            labels_full[above_idx[ok]] = kept_labels[nn[ok]]
+            if config.grow_xy_radius > 0:
+                _grow_into_band(pts, height, flat_idx, labels_full, (h, w), config)
+            timings["assign"] = (time.perf_counter() - t3) * 1e3
+            proposals, labels_full = _build_proposals(
+                frame, flat_idx, pts, cols, labels_full, plane, (h, w), config
+            )
+
+    seg = labels_full[scene_sel].astype(np.int32)
+    timings["total"] = (time.perf_counter() - t0) * 1e3
+    return ProposalSet(
+        proposals=proposals,
+        scene_points=pts[scene_sel],
+        scene_colors=cols[scene_sel],
+        scene_segment=seg,
+        table_plane=plane_t,
+        timings_ms=timings,
+    )
+
+
+def _grow_into_band(
+    pts: npt.NDArray[np.float64],
+    height: npt.NDArray[np.float64],
+    flat_idx: npt.NDArray[np.int64],
+    labels_full: npt.NDArray[np.int64],
+    shape: tuple[int, int],
+    config: ProposalConfig,
+) -> None:
+    """Label (in place) band pixels that sit vertically under an object's points."""
+    h, w = shape
+    lab_sel = np.flatnonzero(labels_full >= 0)
+    if len(lab_sel) == 0:
+        return
+    vv, uu = np.divmod(flat_idx[lab_sel], w)
+    near = np.zeros((h, w), dtype=bool)
+    pad = 6
+    labs = labels_full[lab_sel]
+    for lab in np.unique(labs):
+        m = labs == lab
+        near[max(0, vv[m].min() - pad): vv[m].max() + pad + 1, max(0, uu[m].min() - pad): uu[m].max() + pad + 1] = True
+    band = (
+        (labels_full < 0)
+        & (height > -config.plane_distance_threshold)
+        & (height <= config.above_plane_margin)
+        & near.ravel()[flat_idx]
+    )
+    band_sel = np.flatnonzero(band)
+    if len(band_sel) == 0:
+        return
+    # Only low object points (a wall rising from the table) vouch for the band under them: table seen
+    # beneath an overhang (a ball's belly) lies under high points only and stays table.
+    low = height[lab_sel] < config.above_plane_margin + config.grow_max_dz
+    if not low.any():
+        return
+    tree = cKDTree(pts[lab_sel[low], :2])
+    dist, nn = tree.query(pts[band_sel, :2], k=1, distance_upper_bound=config.grow_xy_radius)
+    ok = np.isfinite(dist)
+    labels_full[band_sel[ok]] = labs[low][nn[ok]]
+
+
+def _build_proposals(
+    frame: RGBDFrame,
+    flat_idx: npt.NDArray[np.int64],
+    pts: npt.NDArray[np.float64],
+    cols: npt.NDArray[np.uint8],
+    labels_full: npt.NDArray[np.int64],
+    plane: npt.NDArray[np.float64] | None,
+    shape: tuple[int, int],
+    config: ProposalConfig,
+) -> tuple[list[ObjectProposal], npt.NDArray[np.int64]]:
+    """Per-cluster masks, boxes and clouds; ids renumbered 0.. left to right in the image."""
+    h, w = shape
+    candidates = []
+    for lab in np.unique(labels_full[labels_full >= 0]):
+        sel = np.flatnonzero(labels_full == lab)
+        if len(sel) < config.min_object_pixels:
+            continue
+        opts = pts[sel]
+        center, extents, rot = _oriented_box(opts, plane)
+        if max(extents[0], extents[1]) > config.max_object_extent:
+            continue
+        pix = flat_idx[sel]
+        vv, uu = np.divmod(pix, w)
+        candidates.append((float(uu.mean()), lab, sel, vv, uu, center, extents, rot))
+    candidates.sort(key=lambda c: c[0])
+    new_labels = np.full_like(labels_full, -1)
+    proposals: list[ObjectProposal] = []
+    for pid, (_, _lab, sel, vv, uu, center, extents, rot) in enumerate(candidates):
+        mask = np.zeros((h, w), dtype=bool)
+        mask[vv, uu] = True
+        box = (int(uu.min()), int(vv.min()), int(uu.max()) + 1, int(vv.max()) + 1)
+        new_labels[sel] = pid
+        proposals.append(
+            ObjectProposal(
+                proposal_id=pid,
+                mask=mask,
+                box_xyxy=box,
+                points=pts[sel].copy(),
+                colors=cols[sel].copy(),
+                center=center,
+                extents=extents,
+                rotation=rot,
+            )
+        )
+    return proposals, new_labels

@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# Create .venv and install pick-console into it (idempotent). Usage: scripts/setup.sh [--dev]
+# System packages: open3d needs libusb-1.0-0; the browser tests need chromium. Installed with apt
+# when missing and we are root; otherwise we say what to install.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DEV=0
+[[ "${1:-}" == "--dev" ]] && DEV=1
+
+need_apt=()
+ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0' || need_apt+=(libusb-1.0-0)
+if [[ $DEV == 1 ]] && [[ ! -x /usr/bin/chromium ]]; then need_apt+=(chromium); fi
+if (( ${#need_apt[@]} )); then
+  if [[ $(id -u) == 0 ]] && command -v apt-get >/dev/null; then
+    echo "==> apt-get install ${need_apt[*]}"
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need_apt[@]}" >/dev/null
+  else
+    echo "warning: please install the system packages: ${need_apt[*]}" >&2
+  fi
+fi
+
+PY=${PYTHON:-python3.11}
+command -v "$PY" >/dev/null || PY=python3
+if [[ ! -x .venv/bin/python ]]; then
+  echo "==> creating .venv with $PY"
+  "$PY" -m venv .venv
+fi
+echo "==> installing pick-console into .venv (torch is pinned to the 2.13.0 CPU build)"
+.venv/bin/python -m pip install -q --disable-pip-version-check --upgrade pip
+if [[ $DEV == 1 ]]; then
+  .venv/bin/python -m pip install -q --disable-pip-version-check -e '.[dev]'
+else
+  .venv/bin/python -m pip install -q --disable-pip-version-check -e .
+fi

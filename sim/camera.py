@@ -1,0 +1,123 @@
+"""The sim's RGB-D camera: renders an :class:`perception.frames.RGBDFrame` from a pybullet client.
+
+Output contract (same with the EGL plugin or the CPU tiny renderer): rgb uint8 (H, W, 3), metric
+depth float32 along the camera z axis (NaN on background), segmentation int32 holding the
+project's object ids (``SceneObject.object_id``; -1 for table, tray, robot and background),
+intrinsics from the projection matrix, and ``cam_to_world`` in the OpenCV camera convention.
+``frame.meta['renderer']`` says which renderer produced the frame.
+"""
+
+from __future__ import annotations
+
+import pkgutil
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import pybullet as p
+
+from perception.frames import CameraIntrinsics, RGBDFrame
+from perception.geometry import opengl_view_to_cam_to_world
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """A fixed pinhole camera. fov_deg is the vertical field of view. Default: in front of the
+    table, above it, looking down at the workspace, so every object and the tray are in view."""
+
+    width: int = 640
+    height: int = 480
+    fov_deg: float = 55.0
+    eye: tuple[float, float, float] = (1.15, 0.05, 0.80)
+    target: tuple[float, float, float] = (0.42, 0.12, 0.0)
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    near: float = 0.05
+    far: float = 4.0
+    light_direction: tuple[float, float, float] = (0.6, -0.4, 1.0)
+
+    def view_matrix(self, client: int) -> list[float]:
+        return list(p.computeViewMatrix(self.eye, self.target, self.up, physicsClientId=client))
+
+    def projection_matrix(self, client: int) -> list[float]:
+        return list(
+            p.computeProjectionMatrixFOV(
+                self.fov_deg, self.width / self.height, self.near, self.far, physicsClientId=client
+            )
+        )
+
+
+def try_load_egl(client: int) -> bool:
+    """Load the EGL renderer plugin into ``client``; call before any body is loaded.
+
+    Returns True when the plugin loaded; False means frames come from ER_TINY_RENDERER.
+    """
+    try:
+        loader = pkgutil.get_loader("eglRenderer")
+    except Exception:  # noqa: BLE001 - a missing module simply means no EGL
+        loader = None
+    if loader is None:
+        return False
+    filename = loader.get_filename()  # type: ignore[attr-defined]
+    plugin = p.loadPlugin(filename, "_eglRendererPlugin", physicsClientId=client)
+    return plugin >= 0
+
+
+def intrinsics_from_projection(projection: list[float], width: int, height: int) -> CameraIntrinsics:
+    """Pinhole intrinsics equivalent to an OpenGL projection matrix (column-major 16 floats).
+
+    Pixel centres are at integer coordinates (OpenCV), so the principal point is (W-1)/2, (H-1)/2.
+    """
+    proj = np.asarray(projection, dtype=np.float64).reshape(4, 4, order="F")
+    fx = proj[0, 0] * width / 2.0
+    fy = proj[1, 1] * height / 2.0
+    cx = (1.0 - proj[0, 2]) * width / 2.0 - 0.5
+    cy = (1.0 + proj[1, 2]) * height / 2.0 - 0.5
+    return CameraIntrinsics(width, height, float(fx), float(fy), float(cx), float(cy))
+
+
+def render(
+    client: int,
+    config: CameraConfig,
+    body_to_object: Mapping[int, int] | None = None,
+    use_egl: bool = False,
+    timestamp_s: float = 0.0,
+) -> RGBDFrame:
+    """Render one RGB-D frame. ``body_to_object`` maps pybullet body ids to project object ids;
+    bodies not in it (table, tray, robot) and background get -1. ``use_egl`` says whether the
+    client has the EGL plugin loaded (then ER_BULLET_HARDWARE_OPENGL is used)."""
+    view = config.view_matrix(client)
+    proj = config.projection_matrix(client)
+    renderer = p.ER_BULLET_HARDWARE_OPENGL if use_egl else p.ER_TINY_RENDERER
+    _, _, rgba, depth_buf, seg = p.getCameraImage(
+        config.width,
+        config.height,
+        viewMatrix=view,
+        projectionMatrix=proj,
+        renderer=renderer,
+        lightDirection=list(config.light_direction),
+        shadow=0,
+        flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
+        physicsClientId=client,
+    )
+    h, w = config.height, config.width
+    rgb = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3].copy()
+    d = np.asarray(depth_buf, dtype=np.float64).reshape(h, w)
+    near, far = config.near, config.far
+    depth = (far * near / (far - (far - near) * d)).astype(np.float32)
+    seg_raw = np.asarray(seg, dtype=np.int64).reshape(h, w)
+    background = (seg_raw < 0) | (d >= 1.0 - 1e-7)
+    depth[background] = np.nan
+    bodies = np.where(seg_raw >= 0, seg_raw & 0xFFFFFF, -1)
+    seg_out = np.full((h, w), -1, dtype=np.int32)
+    for body, obj in (body_to_object or {}).items():
+        seg_out[bodies == body] = obj
+    return RGBDFrame(
+        rgb=rgb,
+        depth=depth,
+        intrinsics=intrinsics_from_projection(proj, w, h),
+        cam_to_world=opengl_view_to_cam_to_world(view),
+        segmentation=seg_out,
+        timestamp_s=timestamp_s,
+        meta={"renderer": "egl" if use_egl else "tiny", "source": "sim"},
+    )
