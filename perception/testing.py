@@ -251,8 +251,7 @@ def build_random_clip(directory: str | Path, preset: str = "vit-b32", seed: int 
     p = CLIP_PRESETS[preset]
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    tok_dir = directory / "_tokenizer_src"
-    vocab_path, merges_path = write_byte_clip_tokenizer_files(tok_dir)
+    vocab_path, merges_path = write_byte_clip_tokenizer_files(directory)
     tokenizer = CLIPTokenizer(vocab=str(vocab_path), merges=str(merges_path))
     vocab_size = len(tokenizer)
     eos_id = tokenizer.convert_tokens_to_ids("<|endoftext|>")
@@ -277,9 +276,8 @@ def build_random_clip(directory: str | Path, preset: str = "vit-b32", seed: int 
     size = p["image_size"]
     processor = CLIPImageProcessor(size={"shortest_edge": size}, crop_size={"height": size, "width": size})
     processor.save_pretrained(directory)
-    for f in tok_dir.iterdir():
-        f.unlink()
-    tok_dir.rmdir()
+    if not vocab_path.exists():  # tokenizer.json is what v5 saves; keep the slow-tokenizer files too
+        write_byte_clip_tokenizer_files(directory)
     return directory
 
 

@@ -10,11 +10,11 @@ intrinsics from the projection matrix, and ``cam_to_world`` in the OpenCV camera
 from __future__ import annotations
 
 import pkgutil
+import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 import pybullet as p
 
 from perception.frames import CameraIntrinsics, RGBDFrame
@@ -29,8 +29,8 @@ class CameraConfig:
     width: int = 640
     height: int = 480
     fov_deg: float = 55.0
-    eye: tuple[float, float, float] = (1.15, 0.05, 0.80)
-    target: tuple[float, float, float] = (0.42, 0.12, 0.0)
+    eye: tuple[float, float, float] = (0.95, 0.0, 0.90)
+    target: tuple[float, float, float] = (0.45, 0.03, 0.0)
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)
     near: float = 0.05
     far: float = 4.0
@@ -47,10 +47,40 @@ class CameraConfig:
         )
 
 
+class EglGuard:
+    """Which client holds the EGL plugin in this process.
+
+    Measured here: with two EGL-backed clients alive, disconnecting one can segfault the next
+    render of the other (the plugin's GL context is process-wide). So only one client at a time
+    gets EGL; others fall back to the tiny renderer. This is the one piece of process-wide state
+    in ``sim`` and it exists because the plugin's is.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._owner: object | None = None
+
+    def acquire(self, token: object) -> bool:
+        with self._lock:
+            if self._owner is None:
+                self._owner = token
+                return True
+            return self._owner is token
+
+    def release(self, token: object) -> None:
+        with self._lock:
+            if self._owner is token:
+                self._owner = None
+
+
+EGL_GUARD = EglGuard()
+
+
 def try_load_egl(client: int) -> bool:
     """Load the EGL renderer plugin into ``client``; call before any body is loaded.
 
-    Returns True when the plugin loaded; False means frames come from ER_TINY_RENDERER.
+    Returns True when the plugin loaded; False means frames come from ER_TINY_RENDERER. The caller
+    must hold :data:`EGL_GUARD` (see :class:`EglGuard`).
     """
     try:
         loader = pkgutil.get_loader("eglRenderer")

@@ -62,7 +62,6 @@ MESH_ASSETS: dict[str, tuple[str, tuple[float, float, float, float], tuple[float
     "lego brick": ("lego/lego.urdf", _QID, (0.0340, 0.0340, 0.0250)),
     "jenga block": ("jenga/jenga.urdf", _QID, (0.1500, 0.0500, 0.0300)),
     "cube": ("cube_small.urdf", _QID, (0.0500, 0.0500, 0.0500)),
-    "ball": ("sphere_small.urdf", _QID, (0.0600, 0.0600, 0.0600)),
 }
 
 
@@ -127,9 +126,26 @@ def is_graspable(dims_m: tuple[float, float, float]) -> bool:
     )
 
 
+# AABB sizes at the scales the catalog uses, measured with getAABB (the collision margin does not
+# scale, so these are not exactly MESH_ASSETS x scale).
+MEASURED_MESH_DIMS: dict[tuple[str, float], tuple[float, float, float]] = {
+    ("duck", 0.6): (0.0576, 0.0428, 0.0544),
+    ("duck", 0.8): (0.0742, 0.0544, 0.0699),
+    ("teddy bear", 0.7): (0.0613, 0.0519, 0.0732),
+    ("teddy bear", 0.9): (0.0765, 0.0645, 0.0919),
+    ("mug", 0.6): (0.0552, 0.0790, 0.0660),
+    ("mug", 1.0): (0.0880, 0.1276, 0.1060),
+    ("lego brick", 1.0): (0.0340, 0.0340, 0.0250),
+    ("lego brick", 1.6): (0.0532, 0.0532, 0.0388),
+    ("jenga block", 0.5): (0.0750, 0.0250, 0.0150),
+    ("cube", 0.7): (0.0350, 0.0350, 0.0350),
+    ("cube", 1.0): (0.0500, 0.0500, 0.0500),
+}
+
+
 def _mesh(category: str, color: str, size_class: str, scale: float, mass: float, **kw: float) -> CatalogEntry:
     urdf, quat, base = MESH_ASSETS[category]
-    dims = (base[0] * scale, base[1] * scale, base[2] * scale)
+    dims = MEASURED_MESH_DIMS.get((category, scale), (base[0] * scale, base[1] * scale, base[2] * scale))
     return CatalogEntry(
         name=f"{color}_{category.replace(' ', '_')}_{size_class}",
         category=category,
@@ -190,8 +206,8 @@ def _build_catalog() -> tuple[CatalogEntry, ...]:
         out.append(_mesh("cube", color, "small", 0.7, 0.05))
         out.append(_mesh("cube", color, "medium", 1.0, 0.10))
     for color in ("red", "blue", "green", "orange", "purple", "pink"):
-        out.append(_mesh("ball", color, "small", 0.7, 0.04, rolling_friction=0.002))
-        out.append(_mesh("ball", color, "medium", 1.0, 0.06, rolling_friction=0.002))
+        out.append(_prim("ball", "sphere", color, "small", (0.04, 0.04, 0.04), 0.04, rolling_friction=0.002))
+        out.append(_prim("ball", "sphere", color, "medium", (0.06, 0.06, 0.06), 0.06, rolling_friction=0.002))
     # --- procedural primitives -----------------------------------------------------------------
     for color in ("red", "green", "blue", "yellow", "purple", "gray"):
         out.append(_prim("cube", "box", color, "large", (0.09, 0.09, 0.09), 0.25))

@@ -153,20 +153,33 @@ class PandaArm:
         best: IKResult | None = None
         try:
             self._reset_arm(rest)
-            for _ in range(iterations):
-                sol = p.calculateInverseKinematics(
-                    self.body_id,
-                    EE_LINK,
-                    list(pos),
-                    list(quat),
-                    lowerLimits=list(self.lower),
-                    upperLimits=list(self.upper),
-                    jointRanges=ranges,
-                    restPoses=rest_full,
-                    maxNumIterations=100,
-                    residualThreshold=1e-6,
-                    physicsClientId=self.client,
-                )
+            for it in range(iterations):
+                if it == 0:
+                    # Null-space IK: joint limits and a rest pose pick a sensible branch...
+                    sol = p.calculateInverseKinematics(
+                        self.body_id,
+                        EE_LINK,
+                        list(pos),
+                        list(quat),
+                        lowerLimits=list(self.lower),
+                        upperLimits=list(self.upper),
+                        jointRanges=ranges,
+                        restPoses=rest_full,
+                        maxNumIterations=100,
+                        residualThreshold=1e-6,
+                        physicsClientId=self.client,
+                    )
+                else:
+                    # ...then plain damped-least-squares steps from it sharpen the residual.
+                    sol = p.calculateInverseKinematics(
+                        self.body_id,
+                        EE_LINK,
+                        list(pos),
+                        list(quat),
+                        maxNumIterations=100,
+                        residualThreshold=1e-7,
+                        physicsClientId=self.client,
+                    )
                 q = np.array(sol[:7])
                 within = bool(np.all(q >= self.lower[:7] - 1e-4) and np.all(q <= self.upper[:7] + 1e-4))
                 q_eval = np.clip(q, self.lower[:7], self.upper[:7])
@@ -227,7 +240,7 @@ class PandaArm:
         return True if tick is None else bool(tick())
 
     def follow(self, waypoints: Sequence[Sequence[float]], duration_s: float | None = None,
-               max_joint_speed: float = 1.0, tick: Tick | None = None, settle_s: float = 0.25) -> bool:
+               max_joint_speed: float = 1.5, tick: Tick | None = None, settle_s: float = 0.25) -> bool:
         """Move the arm through joint-space ``waypoints`` (from the current state) with a min-jerk
         profile along the piecewise-linear path, then settle. False if aborted by ``tick``."""
         q0 = self.arm_positions()

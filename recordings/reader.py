@@ -1,0 +1,237 @@
+"""Read a session recording back (``rerun.chunk.RrdReader``) and verify it with the rerun CLI.
+
+Bad input — a missing file, a file that is not an ``.rrd``, a truncated one — raises
+:class:`RecordingError` (a ``ValueError``) with a message an operator can act on.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import shutil
+import subprocess
+import sys
+import warnings
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+#: Components whose text values :func:`read_recording` collects, per entity, in logging order.
+TEXT_COMPONENTS: frozenset[str] = frozenset({"TextDocument:text", "TextLog:text"})
+_ROW_ID = "rerun.controls.RowId"
+
+
+class RecordingError(ValueError):
+    """A recording could not be read or did not verify."""
+
+
+@dataclass
+class Recording:
+    """What a session recording holds.
+
+    entity_paths: every entity with data, without the leading '/' (e.g. 'world/camera/image').
+    texts: every TextDocument / TextLog value per entity path, in the order they were logged.
+    rows_per_entity: logged rows per entity path. timelines: timeline names seen (besides log_time).
+    """
+
+    path: Path
+    application_id: str
+    recording_id: str
+    entity_paths: set[str]
+    texts: dict[str, list[str]]
+    rows_per_entity: dict[str, int]
+    num_rows: int
+    num_chunks: int
+    timelines: set[str]
+    num_blueprints: int = 0
+    complete: bool = True
+    properties: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def query_texts(self) -> list[str]:
+        return list(self.texts.get("session/query", []))
+
+    @property
+    def events(self) -> list[str]:
+        return list(self.texts.get("session/events", []))
+
+    @property
+    def outcomes(self) -> list[dict[str, Any]]:
+        """Every outcome payload (parsed JSON), in order."""
+        out = []
+        for text in self.texts.get("session/outcome", []):
+            try:
+                out.append(json.loads(text))
+            except json.JSONDecodeError:
+                out.append({"raw": text})
+        return out
+
+    @property
+    def outcome(self) -> dict[str, Any] | None:
+        """The last outcome, or None when the session never executed."""
+        outcomes = self.outcomes
+        return outcomes[-1] if outcomes else None
+
+
+def _check_path(path: str | Path) -> Path:
+    path = Path(path)
+    if not path.exists():
+        raise RecordingError(f"recording not found: {path}")
+    if not path.is_file():
+        raise RecordingError(f"recording path is not a file: {path}")
+    if path.stat().st_size == 0:
+        raise RecordingError(f"recording is empty (0 bytes): {path}")
+    return path
+
+
+def _explain(path: Path, exc: BaseException) -> RecordingError:
+    message = str(exc)
+    if "Not an RRD file" in message or "FourCC" in message:
+        return RecordingError(f"{path} is not a Rerun recording (.rrd): {message}")
+    if "exceeds file size" in message or "decode" in message.lower() or "unexpected end" in message.lower():
+        return RecordingError(f"{path} is truncated or corrupt: {message}")
+    return RecordingError(f"cannot read recording {path}: {message}")
+
+
+def read_recording(path: str | Path, *, allow_incomplete: bool = False) -> Recording:
+    """Load the first recording store of an ``.rrd`` file.
+
+    A file without the footer that ``SessionRecorder.close()`` writes (cut short, or still being
+    written) raises RecordingError unless ``allow_incomplete=True``, which reads what decodes.
+    """
+    path = _check_path(path)
+    try:
+        import rerun.chunk as rrc
+    except ImportError as exc:  # pragma: no cover - rerun-sdk is a dependency
+        raise RecordingError(f"rerun-sdk is not installed: {exc}") from exc
+
+    complete = True
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            reader = rrc.RrdReader(path)
+            stores = reader.recordings()
+        for warning in caught:
+            if "footer" in str(warning.message).lower():
+                complete = False
+        if not complete and not allow_incomplete:
+            raise RecordingError(
+                f"{path} is truncated or was not closed: it has no RRD footer "
+                "(pass allow_incomplete=True to read what is there)"
+            )
+        if not stores:
+            raise RecordingError(f"{path} holds no recording (only {len(reader.blueprints())} blueprint stores)")
+        store = stores[0]
+        chunks = list(reader.stream(store=store).to_chunks())
+        num_blueprints = len(reader.blueprints())
+    except RecordingError:
+        raise
+    except Exception as exc:  # the reader raises ValueError / RuntimeError / OSError
+        raise _explain(path, exc) from exc
+
+    rows: dict[str, int] = defaultdict(int)
+    text_rows: dict[str, list[tuple[bytes, int, list[str]]]] = defaultdict(list)
+    timelines: set[str] = set()
+    properties: dict[str, Any] = {}
+    total = 0
+    try:
+        for chunk in chunks:
+            entity = chunk.entity_path.lstrip("/")
+            if entity.startswith("__properties"):
+                batch = chunk.to_record_batch()
+                for name in batch.schema.names:
+                    if name != _ROW_ID:
+                        properties[name] = batch.column(name).to_pylist()
+                continue
+            n = chunk.num_rows
+            total += n
+            rows[entity] += n
+            timelines.update(t for t in chunk.timeline_names if t != "log_time")
+            batch = chunk.to_record_batch()
+            names = batch.schema.names
+            wanted = [name for name in names if name in TEXT_COMPONENTS]
+            if not wanted:
+                continue
+            row_ids = batch.column(_ROW_ID).to_pylist() if _ROW_ID in names else [b""] * n
+            for name in wanted:
+                for index, (row_id, values) in enumerate(zip(row_ids, batch.column(name).to_pylist())):
+                    if values is None:
+                        continue
+                    if isinstance(values, str):
+                        values = [values]
+                    text_rows[entity].append((row_id or b"", index, [str(v) for v in values]))
+    except Exception as exc:
+        raise _explain(path, exc) from exc
+
+    texts: dict[str, list[str]] = {}
+    for entity, entries in text_rows.items():
+        # RowIds are time-ordered TUIDs: sorting their bytes restores the logging order across chunks
+        entries.sort(key=lambda e: (e[0], e[1]))
+        texts[entity] = [value for _, _, values in entries for value in values]
+
+    return Recording(
+        path=path,
+        application_id=store.application_id,
+        recording_id=store.recording_id,
+        entity_paths=set(rows),
+        texts=texts,
+        rows_per_entity=dict(rows),
+        num_rows=total,
+        num_chunks=len(chunks),
+        timelines=timelines,
+        num_blueprints=num_blueprints,
+        complete=complete,
+        properties=properties,
+    )
+
+
+def rerun_cli_path() -> Path:
+    """The real ``rerun`` binary (not the Python wrapper in the venv's bin, which spawns it)."""
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin:
+        binary = Path(spec.origin).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
+        if binary.is_file():
+            return binary
+    for candidate in (Path(sys.executable).parent / "rerun", shutil.which("rerun")):
+        if candidate and Path(candidate).is_file():
+            return Path(candidate)
+    raise RecordingError("the 'rerun' command-line tool was not found (it ships with rerun-sdk)")
+
+
+def verify_recording(path: str | Path, *, timeout_s: float = 120.0) -> None:
+    """Run ``rerun rrd verify`` on the file; raise RecordingError with its complaint on failure."""
+    path = _check_path(path)
+    command = [str(rerun_cli_path()), "rrd", "verify", str(path)]
+    try:
+        proc = subprocess.run(command, capture_output=True, text=True, timeout=timeout_s, stdin=subprocess.DEVNULL)
+    except subprocess.TimeoutExpired as exc:
+        raise RecordingError(f"rerun rrd verify took longer than {timeout_s:.0f} s on {path}") from exc
+    except OSError as exc:
+        raise RecordingError(f"could not run {command[0]}: {exc}") from exc
+    if proc.returncode != 0:
+        lines = [line for line in (proc.stderr + "\n" + proc.stdout).splitlines() if line.strip()]
+        detail = " | ".join(line.strip() for line in lines if "Welcome" not in line)[-600:]
+        raise RecordingError(f"rerun rrd verify failed on {path} (exit {proc.returncode}): {detail}")
+
+
+def summarize_recording(recording: Recording) -> str:
+    """A few human-readable lines: what is in the file, the queries, the events, the last outcome."""
+    lines = [
+        f"recording {recording.path}",
+        f"  application: {recording.application_id}  id: {recording.recording_id}",
+        f"  {recording.num_rows} rows in {recording.num_chunks} chunks, {len(recording.entity_paths)} entities, "
+        f"timelines: {', '.join(sorted(recording.timelines)) or 'none'}"
+        + ("" if recording.complete else "  (incomplete: no footer)"),
+        "  entities:",
+    ]
+    lines += [f"    {p} ({recording.rows_per_entity.get(p, 0)} rows)" for p in sorted(recording.entity_paths)]
+    queries = recording.query_texts
+    lines.append(f"  queries ({len(queries)}):")
+    lines += [f"    {q}" for q in queries]
+    events = recording.events
+    lines.append(f"  events ({len(events)}):")
+    lines += [f"    {e}" for e in events]
+    outcome = recording.outcome
+    lines.append("  outcome: " + (json.dumps(outcome, sort_keys=True) if outcome is not None else "none"))
+    return "\n".join(lines)

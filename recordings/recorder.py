@@ -1,0 +1,357 @@
+"""Write every step of a pick session to one Rerun recording (``.rrd``).
+
+The recorder owns its own ``rr.RecordingStream`` (no global rerun state), so several recorders (or a
+test and a console) can live in one process.
+
+Timelines
+    ``step`` (sequence): advanced by one for every logged operator step — each ``log_frame``,
+    ``log_query``, ``log_detections``, ``log_grasps``, ``log_chosen_grasp``, ``log_event`` and
+    ``log_outcome`` call gets its own step, so the file holds a total order of what happened.
+    ``sim_time`` (duration, seconds): joint states during execution carry the simulator's clock on
+    this second timeline; they share the current ``step`` value (the Execute step) rather than
+    advancing it. Plot them against ``sim_time``.
+
+Entity paths (following Rerun's example hierarchy)::
+
+    world                                   ViewCoordinates RIGHT_HAND_Z_UP (static)
+    world/camera                            Transform3D (cam_to_world) + Pinhole (camera_xyz RDF)
+    world/camera/image                      Image (rgb)
+    world/camera/depth                      DepthImage (meter=1)
+    world/camera/image/detections           Boxes2D (labels, class ids = proposal ids)
+    world/scene/cloud                       Points3D coloured by segment
+    world/objects/<id>/cloud                Points3D (object colours)
+    world/objects/<id>/box                  Boxes3D (oriented, labelled)
+    world/grasps/candidates                 LineStrips3D gripper glyphs coloured by score
+    world/grasps/chosen                     LineStrips3D of the chosen glyph (labelled with its summary)
+    world/robot/joints/<name>               Scalars (radians or metres)
+    world/robot/gripper_width               Scalars (metres)
+    world/robot/ee                          Points3D (end-effector position, when given)
+    session/query                           TextDocument: the query text exactly
+    session/query/parse                     TextDocument: the parse (target, relations)
+    session/events                          TextLog of operator actions
+    session/outcome                         TextDocument: JSON of the outcome dict
+
+Nothing here imports pybullet or viser; outcomes arrive as plain dicts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import threading
+import warnings
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import numpy.typing as npt
+import rerun as rr
+import rerun.blueprint as rrb
+
+from manipulation.gripper import PandaGripper
+from manipulation.types import GraspCandidate
+from perception.frames import RGBDFrame
+from perception.geometry import matrix_to_quat_xyzw
+from perception.types import DetectionResult, QueryParse
+
+_PALETTE = np.array(
+    [
+        [230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180],
+        [70, 240, 240], [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128], [220, 190, 255],
+        [170, 110, 40], [255, 250, 200], [128, 0, 0], [170, 255, 195], [128, 128, 0], [255, 215, 180],
+    ],
+    dtype=np.uint8,
+)
+_BACKGROUND = np.array([128, 128, 128], dtype=np.uint8)
+
+
+def segment_colors(segment: npt.ArrayLike) -> npt.NDArray[np.uint8]:
+    """(N,) int segment ids -> (N, 3) uint8 colours; negative ids (background) are grey."""
+    seg = np.asarray(segment, dtype=np.int64).reshape(-1)
+    colors = _PALETTE[np.mod(seg, len(_PALETTE))]
+    colors[seg < 0] = _BACKGROUND
+    return colors
+
+
+def score_color(candidate: GraspCandidate) -> tuple[int, int, int]:
+    """Refused: red. Valid: from amber (score 0) to green (score 1)."""
+    if not candidate.valid:
+        return (220, 40, 40)
+    s = float(np.clip(candidate.score, 0.0, 1.0))
+    return (int(round(255 * (1.0 - s))), int(round(160 + 60 * s)), 40)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return dataclasses.asdict(value)
+    if isinstance(value, (set, tuple)):
+        return list(value)
+    return repr(value)
+
+
+def _quaternion(rotation: npt.ArrayLike) -> rr.Quaternion:
+    return rr.Quaternion(xyzw=matrix_to_quat_xyzw(rotation))
+
+
+class SessionRecorder:
+    """One Rerun recording per console session, written to ``path`` as it goes.
+
+    live=True also streams to a Rerun viewer listening on ``live_url`` (default: the viewer's default
+    gRPC address; start ``rerun`` separately); the file is written either way. If no viewer answers,
+    ``flush``/``close`` warn once (RuntimeWarning) after ``live_flush_timeout_s`` and carry on.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        application_id: str = "pick_console",
+        live: bool = False,
+        *,
+        live_url: str | None = None,
+        live_flush_timeout_s: float = 2.0,
+        recording_id: str | None = None,
+        gripper: PandaGripper | None = None,
+    ) -> None:
+        self.path = Path(path)
+        self.application_id = application_id
+        self.live = live
+        self.gripper = gripper or PandaGripper()
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.RLock()
+        self._step = -1
+        self._closed = False
+        self._object_ids: set[int] = set()
+        self._live_warned = False
+        self.live_flush_timeout_s = float(live_flush_timeout_s)
+        self.stream = rr.RecordingStream(application_id, recording_id=recording_id)
+        if live:
+            grpc = rr.GrpcSink(live_url) if live_url else rr.GrpcSink()
+            self.stream.set_sinks(grpc, rr.FileSink(str(self.path)))
+        else:
+            self.stream.save(self.path)
+        self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+
+    # -- bookkeeping ---------------------------------------------------------------------------
+
+    @property
+    def step(self) -> int:
+        """The current value of the ``step`` timeline (-1 before anything was logged)."""
+        return self._step
+
+    def _next_step(self) -> None:
+        if self._closed:
+            raise RuntimeError(f"recorder for {self.path} is closed")
+        self._step += 1
+        self.stream.set_time("step", sequence=self._step)
+        self.stream.disable_timeline("sim_time")
+
+    def __enter__(self) -> "SessionRecorder":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- blueprint -----------------------------------------------------------------------------
+
+    @staticmethod
+    def blueprint() -> rrb.Blueprint:
+        return rrb.Blueprint(
+            rrb.Horizontal(
+                rrb.Spatial3DView(origin="world", name="Scene"),
+                rrb.Vertical(
+                    rrb.Spatial2DView(origin="world/camera/image", name="Camera"),
+                    rrb.TimeSeriesView(origin="world/robot/joints", name="Joints"),
+                    rrb.TextLogView(origin="session/events", name="Events"),
+                ),
+                column_shares=[3, 2],
+            ),
+            collapse_panels=False,
+        )
+
+    def send_blueprint(self) -> None:
+        with self._lock:
+            self.stream.send_blueprint(self.blueprint())
+
+    # -- operator steps ------------------------------------------------------------------------
+
+    def log_frame(self, frame: RGBDFrame) -> None:
+        k = frame.intrinsics
+        with self._lock:
+            self._next_step()
+            pose = np.asarray(frame.cam_to_world, dtype=np.float64)
+            self.stream.log(
+                "world/camera",
+                rr.Transform3D(translation=pose[:3, 3], quaternion=_quaternion(pose[:3, :3])),
+                rr.Pinhole(
+                    image_from_camera=k.matrix,
+                    resolution=[k.width, k.height],
+                    camera_xyz=rr.ViewCoordinates.RDF,
+                    image_plane_distance=0.2,
+                ),
+            )
+            self.stream.log("world/camera/image", rr.Image(np.ascontiguousarray(frame.rgb)))
+            depth = np.nan_to_num(np.asarray(frame.depth, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+            self.stream.log("world/camera/depth", rr.DepthImage(depth, meter=1.0))
+
+    def log_query(self, text: str, parse: QueryParse | None = None) -> None:
+        with self._lock:
+            self._next_step()
+            self.stream.log("session/query", rr.TextDocument(str(text)))
+            if parse is not None:
+                self.stream.log("session/query/parse", rr.TextDocument(parse.describe()))
+
+    def log_detections(self, result: DetectionResult) -> None:
+        with self._lock:
+            self._next_step()
+            detected = {d.proposal.proposal_id: d for d in result.detections}
+            if result.detections:
+                boxes = np.array([d.proposal.box_xyxy for d in result.detections], dtype=np.float32)
+                ids = [d.proposal.proposal_id for d in result.detections]
+                self.stream.log(
+                    "world/camera/image/detections",
+                    rr.Boxes2D(
+                        array=boxes,
+                        array_format=rr.Box2DFormat.XYXY,
+                        labels=[d.label for d in result.detections],
+                        class_ids=ids,
+                        colors=_PALETTE[np.mod(ids, len(_PALETTE))],
+                    ),
+                )
+            else:
+                self.stream.log("world/camera/image/detections", rr.Clear(recursive=False))
+            points = np.asarray(result.scene_points, dtype=np.float32).reshape(-1, 3)
+            if len(points):
+                self.stream.log(
+                    "world/scene/cloud",
+                    rr.Points3D(points, colors=segment_colors(result.scene_segment), radii=0.002),
+                )
+            # objects from an earlier Detect disappear from here on
+            if self._object_ids:
+                self.stream.log("world/objects", rr.Clear(recursive=True))
+            self._object_ids = set()
+            for proposal in result.proposals:
+                pid = int(proposal.proposal_id)
+                self._object_ids.add(pid)
+                detection = detected.get(pid)
+                label = detection.label if detection else f"object {pid}"
+                color = _PALETTE[pid % len(_PALETTE)]
+                base = f"world/objects/{pid}"
+                if len(proposal.points):
+                    self.stream.log(
+                        f"{base}/cloud",
+                        rr.Points3D(np.asarray(proposal.points, np.float32), colors=proposal.colors, radii=0.002),
+                    )
+                self.stream.log(
+                    f"{base}/box",
+                    rr.Boxes3D(
+                        centers=[proposal.center],
+                        half_sizes=[np.asarray(proposal.extents) / 2.0],
+                        quaternions=[_quaternion(proposal.rotation)],
+                        labels=[label],
+                        colors=[color],
+                        class_ids=[pid],
+                    ),
+                )
+
+    def _glyph_strips(self, candidates: Sequence[GraspCandidate]) -> tuple[list[np.ndarray], list]:
+        strips: list[np.ndarray] = []
+        colors: list[tuple[int, int, int]] = []
+        for candidate in candidates:
+            color = score_color(candidate)
+            for segment in self.gripper.glyph_lines(candidate.pose, candidate.width):
+                strips.append(segment.astype(np.float32))
+                colors.append(color)
+        return strips, colors
+
+    def log_grasps(self, candidates: Sequence[GraspCandidate]) -> None:
+        with self._lock:
+            self._next_step()
+            self.stream.log("world/grasps/chosen", rr.Clear(recursive=False))
+            if not candidates:
+                self.stream.log("world/grasps/candidates", rr.Clear(recursive=False))
+                return
+            strips, colors = self._glyph_strips(candidates)
+            self.stream.log("world/grasps/candidates", rr.LineStrips3D(strips, colors=colors, radii=0.0015))
+
+    def log_chosen_grasp(self, candidate: GraspCandidate) -> None:
+        with self._lock:
+            self._next_step()
+            strips, _ = self._glyph_strips([candidate])
+            labels = [candidate.summary()] + [""] * (len(strips) - 1)
+            self.stream.log(
+                "world/grasps/chosen",
+                rr.LineStrips3D(strips, colors=[(255, 220, 0)] * len(strips), radii=0.003, labels=labels),
+            )
+
+    def log_joint_state(
+        self,
+        names: Sequence[str],
+        positions: Sequence[float],
+        sim_time_s: float,
+        gripper_width: float | None = None,
+        *,
+        ee_position: npt.ArrayLike | None = None,
+    ) -> None:
+        """Joint positions at ``sim_time_s`` (timeline ``sim_time``; the ``step`` stays put).
+
+        ee_position: end-effector position (3,) or pose (4, 4), world frame, when the caller has it.
+        """
+        if len(names) != len(positions):
+            raise ValueError(f"{len(names)} joint names but {len(positions)} positions")
+        with self._lock:
+            if self._closed:
+                raise RuntimeError(f"recorder for {self.path} is closed")
+            self.stream.set_time("step", sequence=max(self._step, 0))
+            self.stream.set_time("sim_time", duration=float(sim_time_s))
+            for name, value in zip(names, positions):
+                self.stream.log(f"world/robot/joints/{name}", rr.Scalars(float(value)))
+            if gripper_width is not None:
+                self.stream.log("world/robot/gripper_width", rr.Scalars(float(gripper_width)))
+            if ee_position is not None:
+                ee = np.asarray(ee_position, dtype=np.float64)
+                ee = ee[:3, 3] if ee.shape == (4, 4) else ee.reshape(3)
+                self.stream.log("world/robot/ee", rr.Points3D([ee], radii=0.01, colors=[(255, 220, 0)]))
+            self.stream.disable_timeline("sim_time")
+
+    def log_event(self, text: str, level: str = "INFO") -> None:
+        with self._lock:
+            self._next_step()
+            self.stream.log("session/events", rr.TextLog(str(text), level=level))
+
+    def log_outcome(self, outcome: dict[str, Any]) -> None:
+        """The outcome as JSON (numpy values and dataclasses converted) at ``session/outcome``."""
+        payload = json.dumps(outcome, default=_json_default, indent=2, sort_keys=True)
+        with self._lock:
+            self._next_step()
+            self.stream.log("session/outcome", rr.TextDocument(payload, media_type="text/plain"))
+
+    # -- lifetime ------------------------------------------------------------------------------
+
+    def _flush_stream(self) -> None:
+        try:
+            self.stream.flush(timeout_sec=self.live_flush_timeout_s if self.live else 1e38)
+        except RuntimeError as exc:  # live viewer unreachable: the file sink is still written
+            if not self._live_warned:
+                self._live_warned = True
+                warnings.warn(f"live Rerun viewer unreachable, recording to file only: {exc}", RuntimeWarning,
+                              stacklevel=3)
+
+    def flush(self) -> None:
+        with self._lock:
+            if not self._closed:
+                self._flush_stream()
+
+    def close(self) -> None:
+        """Flush and finish the file (writes its footer). Safe to call twice."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._flush_stream()
+            self.stream.disconnect()

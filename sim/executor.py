@@ -1,0 +1,379 @@
+"""Runs a :class:`manipulation.types.PickPlan` on the simulated Panda and judges it from physics.
+
+Phases (``PICK_PHASES``): approach (free motion to the pre-grasp pose, then a straight line along
+the approach direction to the grasp pose), grasp (close until contact), lift (straight up by
+``plan.lift_height``), carry (over to above ``plan.place_position``), place (lower, open),
+retreat (up by ``plan.post_place_retreat``, then home).
+
+Every phase pose is IK-checked before the arm moves, so a plan with an unreachable pose fails at
+that phase without touching anything. The outcome comes from the physics state only: finger
+contacts, the object's height and its final resting place against the tray's footprint.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+import pybullet as p
+
+from manipulation.types import PICK_PHASES, PickPlan
+from perception.geometry import matrix_to_quat_xyzw, quat_xyzw_to_matrix, rotation_about_z
+from sim.robot import FINGER_JOINTS, SIM_HZ, PandaArm
+from sim.scene import TrayRegion
+
+FloatArray = npt.NDArray[np.float64]
+
+STEP_REPORT_PERIOD_S = 0.05
+APPROACH_SPEED_MPS = 0.25  # peak speeds of straight-line moves near objects
+CARRY_SPEED_MPS = 0.50
+WAYPOINT_SPACING_M = 0.01
+PLACE_HOVER_M = 0.05
+HELD_DISTANCE_M = 0.08
+APPROACH, GRASP, LIFT, CARRY, PLACE, RETREAT = PICK_PHASES
+
+
+@dataclass
+class ExecutionStep:
+    """A snapshot sent to ``on_step`` about every 0.05 s of sim time."""
+
+    phase: str
+    sim_time_s: float
+    joint_names: list[str]
+    joint_positions: FloatArray
+    gripper_width: float
+
+
+@dataclass
+class PickOutcome:
+    """What happened, decided from physics.
+
+    grasped: lifted and held between both fingers after the lift. held_after_carry: still touching
+    a finger and near the gripper after the carry. in_tray: resting inside the tray's footprint,
+    below its rim. failed_phase: the first phase that failed (None on success).
+    """
+
+    success: bool
+    grasped: bool
+    held_after_carry: bool
+    in_tray: bool
+    failed_phase: str | None
+    reason: str
+    phases_completed: list[str] = field(default_factory=list)
+    sim_seconds: float = 0.0
+    object_final_position: FloatArray = field(default_factory=lambda: np.zeros(3))
+
+
+def _slerp(q0: FloatArray, q1: FloatArray, t: float) -> FloatArray:
+    """Spherical interpolation of unit quaternions (xyzw), shortest path."""
+    dot = float(np.dot(q0, q1))
+    if dot < 0.0:
+        q1, dot = -q1, -dot
+    if dot > 0.9995:
+        q = q0 + t * (q1 - q0)
+        return q / np.linalg.norm(q)
+    theta = np.arccos(dot)
+    return (np.sin((1 - t) * theta) * q0 + np.sin(t * theta) * q1) / np.sin(theta)
+
+
+class _Stopped(Exception):
+    pass
+
+
+class _PhaseFailure(Exception):
+    def __init__(self, phase: str, reason: str) -> None:
+        super().__init__(reason)
+        self.phase = phase
+        self.reason = reason
+
+
+def _with_rotation(position: npt.ArrayLike, rotation: FloatArray) -> FloatArray:
+    t = np.eye(4)
+    t[:3, :3] = rotation
+    t[:3, 3] = np.asarray(position, dtype=np.float64)
+    return t
+
+
+class _Run:
+    """State of one execution (one plan, one target)."""
+
+    def __init__(
+        self,
+        arm: PandaArm,
+        target_body: int,
+        tray: TrayRegion,
+        on_step: Callable[[ExecutionStep], None] | None,
+        on_phase: Callable[[str], None] | None,
+        stop: threading.Event | None,
+    ) -> None:
+        self.arm = arm
+        self.client = arm.client
+        self.target = target_body
+        self.tray = tray
+        self.on_step = on_step
+        self.on_phase = on_phase
+        self.stop = stop
+        self.phase = APPROACH
+        self._steps = 0
+        self._every = max(1, int(round(STEP_REPORT_PERIOD_S * SIM_HZ)))
+        self.completed: list[str] = []
+
+    # ------------------------------------------------------------------ helpers
+    def tick(self) -> bool:
+        self._steps += 1
+        if self.on_step is not None and self._steps % self._every == 0:
+            self.on_step(
+                ExecutionStep(
+                    phase=self.phase,
+                    sim_time_s=self.arm.sim_time_s,
+                    joint_names=self.arm.joint_names(),
+                    joint_positions=self.arm.joint_positions(),
+                    gripper_width=self.arm.finger_width(),
+                )
+            )
+        return not (self.stop is not None and self.stop.is_set())
+
+    def enter(self, phase: str) -> None:
+        self.phase = phase
+        if self.on_phase is not None:
+            self.on_phase(phase)
+
+    def done(self, phase: str) -> None:
+        self.completed.append(phase)
+
+    def check(self, ok: bool) -> None:
+        if not ok:
+            raise _Stopped()
+
+    def object_position(self) -> FloatArray:
+        pos, _ = p.getBasePositionAndOrientation(self.target, physicsClientId=self.client)
+        return np.array(pos)
+
+    def object_aabb(self) -> tuple[FloatArray, FloatArray]:
+        lo, hi = p.getAABB(self.target, -1, physicsClientId=self.client)
+        return np.array(lo), np.array(hi)
+
+    def finger_contacts(self) -> tuple[bool, bool]:
+        out = []
+        for link in FINGER_JOINTS:
+            pts = p.getContactPoints(
+                bodyA=self.arm.body_id, bodyB=self.target, linkIndexA=link, physicsClientId=self.client
+            )
+            out.append(len(pts) > 0)
+        return out[0], out[1]
+
+    def ik_path(self, phase: str, poses: list[FloatArray], seed: FloatArray) -> list[FloatArray]:
+        """IK for each pose (seeded by the previous answer); _PhaseFailure on the first miss."""
+        qs: list[FloatArray] = []
+        q = seed
+        for pose in poses:
+            res = self.arm.solve_ik(pose, seed=q)
+            if not res.ok:
+                xyz = np.round(pose[:3, 3], 3).tolist()
+                raise _PhaseFailure(phase, f"no IK solution for the {phase} pose at {xyz}: {res.reason}")
+            q = res.joint_positions
+            qs.append(q)
+        return qs
+
+    @staticmethod
+    def line(start: FloatArray, end: FloatArray) -> list[FloatArray]:
+        """Poses along a straight line, rotation slerped from ``start`` to ``end``, about every
+        WAYPOINT_SPACING_M (and every 10 degrees of rotation)."""
+        d = float(np.linalg.norm(end[:3, 3] - start[:3, 3]))
+        q0 = matrix_to_quat_xyzw(start[:3, :3])
+        q1 = matrix_to_quat_xyzw(end[:3, :3])
+        angle = 2.0 * float(np.arccos(np.clip(abs(float(np.dot(q0, q1))), 0.0, 1.0)))
+        n = max(1, int(np.ceil(d / WAYPOINT_SPACING_M)), int(np.ceil(angle / np.deg2rad(10.0))))
+        return [
+            _with_rotation(start[:3, 3] + (end[:3, 3] - start[:3, 3]) * (i / n), quat_xyzw_to_matrix(_slerp(q0, q1, i / n)))
+            for i in range(1, n + 1)
+        ]
+
+    def move_line(self, qs: list[FloatArray], length_m: float, speed_mps: float = APPROACH_SPEED_MPS) -> None:
+        duration = max(0.4, 1.875 * length_m / speed_mps)
+        self.check(self.arm.follow(qs, duration_s=duration, tick=self.tick))
+
+
+@dataclass
+class _Motion:
+    """A fully IK-planned pick: the poses and the joint paths of each segment."""
+
+    grasp_pose: FloatArray
+    lift_pose: FloatArray
+    over_pose: FloatArray
+    hover_pose: FloatArray
+    place_pose: FloatArray
+    retreat_pose: FloatArray
+    q_pre: list[FloatArray]
+    q_approach: list[FloatArray]
+    q_lift: list[FloatArray]
+    q_carry: list[FloatArray]
+    q_place: list[FloatArray]
+    q_retreat: list[FloatArray]
+
+
+def _plan_motion(run: _Run, plan: PickPlan, rot: FloatArray, place_rot: FloatArray) -> _Motion:
+    """IK every segment for one choice of grasp and place rotation (_PhaseFailure on a miss)."""
+    arm = run.arm
+    grasp_pose = _with_rotation(plan.grasp.pose[:3, 3], rot)
+    pre_pose = _with_rotation(grasp_pose[:3, 3] - rot[:, 2] * plan.pre_grasp_distance, rot)
+    lift_pose = _with_rotation(grasp_pose[:3, 3] + np.array([0.0, 0.0, plan.lift_height]), rot)
+    place_pos = np.asarray(plan.place_position, dtype=np.float64)
+    hover_pose = _with_rotation(place_pos + np.array([0.0, 0.0, PLACE_HOVER_M]), place_rot)
+    over_z = max(lift_pose[2, 3], hover_pose[2, 3])
+    over_pose = _with_rotation([place_pos[0], place_pos[1], over_z], place_rot)
+    place_pose = _with_rotation(place_pos, place_rot)
+    retreat_pose = _with_rotation(place_pos + np.array([0.0, 0.0, plan.post_place_retreat]), place_rot)
+    q_pre = run.ik_path(APPROACH, [pre_pose], arm.home)
+    q_approach = run.ik_path(APPROACH, run.line(pre_pose, grasp_pose), q_pre[-1])
+    q_lift = run.ik_path(LIFT, run.line(grasp_pose, lift_pose), q_approach[-1])
+    carry = run.line(lift_pose, over_pose)
+    if over_z > hover_pose[2, 3] + 1e-6:
+        carry += run.line(over_pose, hover_pose)
+    q_carry = run.ik_path(CARRY, carry, q_lift[-1])
+    q_place = run.ik_path(PLACE, run.line(hover_pose, place_pose), q_carry[-1])
+    q_retreat = run.ik_path(RETREAT, run.line(place_pose, retreat_pose), q_place[-1])
+    return _Motion(grasp_pose, lift_pose, over_pose, hover_pose, place_pose, retreat_pose,
+                   q_pre, q_approach, q_lift, q_carry, q_place, q_retreat)
+
+
+def _plan_best(run: _Run, plan: PickPlan) -> _Motion:
+    """Plan the pick, also trying the grasp and the release turned 180 degrees about the approach
+    axis (a parallel gripper is symmetric), so wrist joint limits do not sink a good grasp.
+    The first variant that plans wins (least wrist turn first); otherwise the failure that got
+    furthest through the phases is raised."""
+    rot = plan.grasp.pose[:3, :3]
+    flip = rotation_about_z(np.pi)
+    variants = []
+    for r_grasp in (rot, rot @ flip):
+        for r_place in (rotation_about_z(plan.place_yaw) @ r_grasp, rotation_about_z(plan.place_yaw) @ r_grasp @ flip):
+            turn = float(np.arccos(np.clip((np.trace(r_grasp.T @ r_place) - 1) / 2, -1, 1)))
+            variants.append((turn, len(variants), r_grasp, r_place))
+    variants.sort(key=lambda v: (v[0], v[1]))
+    worst: _PhaseFailure | None = None
+    for _, _, r_grasp, r_place in variants:
+        try:
+            return _plan_motion(run, plan, r_grasp, r_place)
+        except _PhaseFailure as f:
+            if worst is None or PICK_PHASES.index(f.phase) > PICK_PHASES.index(worst.phase):
+                worst = f
+    assert worst is not None
+    raise worst
+
+
+def execute_pick(
+    arm: PandaArm,
+    target_body: int,
+    tray: TrayRegion,
+    plan: PickPlan,
+    target_object_id: int,
+    on_step: Callable[[ExecutionStep], None] | None = None,
+    on_phase: Callable[[str], None] | None = None,
+    stop: threading.Event | None = None,
+) -> PickOutcome:
+    """Execute ``plan`` on pybullet body ``target_body`` (the world maps ``target_object_id`` to
+    it); see the module docstring for the phases. Never raises for a failed pick: the outcome
+    says which phase failed and why."""
+    run = _Run(arm, target_body, tray, on_step, on_phase, stop)
+    t0 = arm.sim_time_s
+    grasped = held = in_tray = False
+    start_z = float(run.object_position()[2])
+
+    def outcome(failed: str | None, reason: str) -> PickOutcome:
+        return PickOutcome(
+            success=bool(failed is None and grasped and held and in_tray),
+            grasped=grasped,
+            held_after_carry=held,
+            in_tray=in_tray,
+            failed_phase=failed,
+            reason=reason,
+            phases_completed=list(run.completed),
+            sim_seconds=arm.sim_time_s - t0,
+            object_final_position=run.object_position(),
+        )
+
+    try:
+        m = _plan_best(run, plan)
+    except _PhaseFailure as f:
+        run.enter(f.phase)
+        return outcome(f.phase, f.reason)
+
+    try:
+        # ---- approach
+        run.enter(APPROACH)
+        run.check(arm.open_gripper(min(plan.open_width, 0.08), tick=run.tick))
+        run.check(arm.follow(m.q_pre, tick=run.tick))
+        run.move_line(m.q_approach, plan.pre_grasp_distance)
+        run.done(APPROACH)
+
+        # ---- grasp
+        run.enter(GRASP)
+        run.check(arm.close_gripper(plan.close_force_n, tick=run.tick))
+        if arm.finger_width() < 0.002:
+            raise _PhaseFailure(GRASP, "gripper closed fully: nothing between the fingers")
+        run.done(GRASP)
+
+        # ---- lift
+        run.enter(LIFT)
+        run.move_line(m.q_lift, plan.lift_height)
+        run.check(arm.hold(0.2, tick=run.tick))
+        rise = float(run.object_position()[2]) - start_z
+        left, right = run.finger_contacts()
+        grasped = bool(rise > 0.5 * plan.lift_height and left and right)
+        if not grasped:
+            raise _PhaseFailure(
+                LIFT,
+                f"object slipped on lift (rose {rise * 100:.1f} cm of {plan.lift_height * 100:.0f}; "
+                f"finger contacts left={left} right={right})",
+            )
+        run.done(LIFT)
+
+        # ---- carry
+        run.enter(CARRY)
+        carry_len = float(
+            np.linalg.norm(m.over_pose[:3, 3] - m.lift_pose[:3, 3]) + (m.over_pose[2, 3] - m.hover_pose[2, 3])
+        )
+        run.move_line(m.q_carry, carry_len, CARRY_SPEED_MPS)
+        left, right = run.finger_contacts()
+        dist = float(np.linalg.norm(run.object_position() - arm.ee_pose()[:3, 3]))
+        held = bool((left or right) and dist < HELD_DISTANCE_M)
+        if not held:
+            raise _PhaseFailure(CARRY, f"object dropped during carry ({dist * 100:.1f} cm from the gripper)")
+        run.done(CARRY)
+
+        # ---- place
+        run.enter(PLACE)
+        run.move_line(m.q_place, PLACE_HOVER_M)
+        run.check(arm.open_gripper(min(plan.open_width, 0.08), tick=run.tick))
+        run.done(PLACE)
+
+        # ---- retreat
+        run.enter(RETREAT)
+        run.move_line(m.q_retreat, plan.post_place_retreat)
+        run.check(arm.follow([arm.home], tick=run.tick))
+        run.check(arm.hold(0.5, tick=run.tick))
+        lo, hi = run.object_aabb()
+        centre = (lo + hi) / 2.0
+        in_tray = bool(tray.contains_xy(centre, margin=0.01) and lo[2] < tray.top_z and hi[2] < tray.top_z + 0.15)
+        if not in_tray:
+            return outcome(PLACE, f"missed the tray: object rests at {np.round(centre, 3).tolist()}")
+        run.done(RETREAT)
+        return outcome(None, "placed in the tray")
+    except _Stopped:
+        return outcome(run.phase, "stopped by operator")
+    except _PhaseFailure as f:
+        # Let go and back off so the world stays usable; failures here are not reported.
+        try:
+            arm.open_gripper(tick=run.tick)
+            up = arm.ee_pose()
+            up[2, 3] += 0.10
+            res = arm.solve_ik(up, seed=arm.arm_positions())
+            if res.ok:
+                arm.follow([res.joint_positions], tick=run.tick)
+            arm.follow([arm.home], tick=run.tick)
+        except Exception:  # noqa: BLE001 - recovery is best effort
+            pass
+        return outcome(f.phase, f.reason)

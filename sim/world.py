@@ -1,0 +1,266 @@
+"""SimWorld: the one object the console uses to own a pybullet scene.
+
+It owns a private ``p.DIRECT`` client (EGL plugin loaded first when available), builds the seeded
+scene, renders RGB-D frames, answers ground-truth and reachability questions, and executes pick
+plans. All pybullet access goes through one ``threading.Lock``, so a world created on one thread
+may be driven from another (never concurrently).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+
+import numpy as np
+import numpy.typing as npt
+import pybullet as p
+
+from manipulation.types import PickPlan
+from perception.frames import RGBDFrame
+from sim.camera import EGL_GUARD, CameraConfig, render, try_load_egl
+from sim.executor import ExecutionStep, PickOutcome, execute_pick
+from sim.robot import DT, IKResult, PandaArm
+from sim.scene import (
+    TABLE_HEIGHT,
+    BuiltScene,
+    SceneObject,
+    SceneSpec,
+    TrayRegion,
+    body_pose,
+    build_scene,
+    panda_urdf_path,
+    snapshot_objects,
+)
+
+FloatArray = npt.NDArray[np.float64]
+
+__all__ = ["SimWorld", "panda_urdf_path"]
+
+PLACE_DROP_HEIGHT_M = 0.10
+PLACE_SLOT_SPACING_M = 0.065
+
+
+class SimWorld:
+    """A seeded tabletop world with a Panda, a tray and catalog objects.
+
+    use_egl: None tries the EGL plugin and falls back to the tiny renderer; False forces the tiny
+    renderer. Only one live world per process gets EGL (see ``sim.camera.EglGuard``); the
+    renderer used is in ``use_egl`` and in every frame's ``meta['renderer']``.
+    """
+
+    def __init__(self, spec: SceneSpec, camera: CameraConfig | None = None, use_egl: bool | None = None) -> None:
+        self.spec = spec
+        self.camera = camera or CameraConfig()
+        self._want_egl = use_egl
+        self._lock = threading.RLock()
+        self._client = -1
+        self._scene: BuiltScene | None = None
+        self._arm: PandaArm | None = None
+        self.objects: list[SceneObject] = []
+        self.use_egl = False
+        self._build()
+
+    # ------------------------------------------------------------------ lifecycle
+    def _build(self) -> None:
+        client = p.connect(p.DIRECT)
+        if client < 0:
+            raise RuntimeError("could not connect to pybullet")
+        self._client = client
+        self.use_egl = False
+        if self._want_egl is not False and EGL_GUARD.acquire(self):
+            self.use_egl = try_load_egl(client)
+            if not self.use_egl:
+                EGL_GUARD.release(self)
+        p.setGravity(0.0, 0.0, -9.81, physicsClientId=client)
+        p.setTimeStep(DT, physicsClientId=client)
+        scene = build_scene(client, self.spec)
+        self._scene = scene
+        self._arm = PandaArm(client, scene.robot_body)
+        for _ in range(self.spec.settle_steps):
+            self._arm.step()
+        self._arm.sim_time_s = 0.0
+        self.objects = snapshot_objects(scene)
+        if self.use_egl:
+            # Measured: the EGL plugin's first two frames differ from every later one in a few
+            # hundred pixels (the robot's materials land a frame late). Warm it up so that
+            # renders are bitwise repeatable from the first one the caller sees.
+            for _ in range(3):
+                render(client, self.camera, scene.body_to_object, True)
+
+    def reset(self) -> None:
+        """Tear down and rebuild the same spec (same seed -> same scene)."""
+        with self._lock:
+            self._disconnect()
+            self._build()
+
+    def _disconnect(self) -> None:
+        if self._client >= 0:
+            try:
+                p.disconnect(physicsClientId=self._client)
+            except p.error:
+                pass
+            if self.use_egl:
+                EGL_GUARD.release(self)
+        self._client = -1
+        self._scene = None
+        self._arm = None
+
+    def close(self) -> None:
+        with self._lock:
+            self._disconnect()
+
+    def __enter__(self) -> "SimWorld":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def client(self) -> int:
+        """The pybullet client id this world owns (for sim-internal tools only)."""
+        return self._client
+
+    def _require(self) -> tuple[BuiltScene, PandaArm]:
+        if self._scene is None or self._arm is None:
+            raise RuntimeError("SimWorld is closed")
+        return self._scene, self._arm
+
+    # ------------------------------------------------------------------ ground truth
+    @property
+    def sim_time_s(self) -> float:
+        return self._require()[1].sim_time_s
+
+    @property
+    def table_height(self) -> float:
+        return TABLE_HEIGHT
+
+    @property
+    def tray(self) -> TrayRegion:
+        return self._require()[0].tray
+
+    @property
+    def tray_center(self) -> FloatArray:
+        """Centre of the tray floor (world, z = floor top)."""
+        return self.tray.center.copy()
+
+    @property
+    def tray_inner_extents(self) -> tuple[float, float]:
+        """Full x, y size of the tray's usable floor (m)."""
+        hx, hy = self.tray.inner_half_extents
+        return (2 * hx, 2 * hy)
+
+    def body_id(self, object_id: int) -> int:
+        """pybullet body of a project object id (sim-internal)."""
+        return self._require()[0].object_bodies[object_id]
+
+    def object_pose(self, object_id: int) -> FloatArray:
+        """Current 4x4 world pose of an object's body frame (live physics state)."""
+        with self._lock:
+            return body_pose(self._client, self.body_id(object_id))
+
+    def object_aabb(self, object_id: int) -> tuple[FloatArray, FloatArray]:
+        """Current world AABB (lo, hi) of an object."""
+        with self._lock:
+            lo, hi = p.getAABB(self.body_id(object_id), -1, physicsClientId=self._client)
+            return np.array(lo), np.array(hi)
+
+    def object_center(self, object_id: int) -> FloatArray:
+        lo, hi = self.object_aabb(object_id)
+        return (lo + hi) / 2.0
+
+    def refresh_objects(self) -> list[SceneObject]:
+        """Update ``objects`` poses from the physics state and return them."""
+        with self._lock:
+            self.objects = snapshot_objects(self._require()[0])
+            return self.objects
+
+    # ------------------------------------------------------------------ camera
+    def render(self) -> RGBDFrame:
+        with self._lock:
+            scene, arm = self._require()
+            return render(self._client, self.camera, scene.body_to_object, self.use_egl, arm.sim_time_s)
+
+    # ------------------------------------------------------------------ tray
+    def place_position(self, slot: int | np.random.Generator | None = None) -> FloatArray:
+        """A free release point for the gripper centre over the tray: PLACE_DROP_HEIGHT_M above the
+        floor, on a 3x3 slot grid, skipping slots where an object already rests.
+
+        slot: an int picks that slot (mod 9) among the free ones, a Generator picks a random free
+        slot, None the first free one (the centre first).
+        """
+        with self._lock:
+            scene, _ = self._require()
+            tray = scene.tray
+            offsets = [(0, 0), (-1, -1), (1, 1), (-1, 1), (1, -1), (0, -1), (0, 1), (-1, 0), (1, 0)]
+            slots = [tray.center[:2] + PLACE_SLOT_SPACING_M * np.array(o, dtype=np.float64) for o in offsets]
+            occupied = []
+            for b in scene.object_bodies:
+                lo, hi = p.getAABB(b, -1, physicsClientId=self._client)
+                c = (np.array(lo) + np.array(hi)) / 2.0
+                if tray.contains_xy(c) and lo[2] < tray.top_z:
+                    occupied.append(c[:2])
+            free = [s for s in slots if all(np.linalg.norm(s - o) > 0.05 for o in occupied)] or slots
+            if isinstance(slot, np.random.Generator):
+                xy = free[int(slot.integers(len(free)))]
+            elif slot is None:
+                xy = free[0]
+            else:
+                xy = free[int(slot) % len(free)]
+            return np.array([xy[0], xy[1], tray.floor_z + PLACE_DROP_HEIGHT_M])
+
+    # ------------------------------------------------------------------ robot
+    def joint_names(self) -> list[str]:
+        with self._lock:
+            return self._require()[1].joint_names()
+
+    def joint_positions(self) -> FloatArray:
+        with self._lock:
+            return self._require()[1].joint_positions()
+
+    def ee_pose(self) -> FloatArray:
+        with self._lock:
+            return self._require()[1].ee_pose()
+
+    def solve_ik(self, pose: npt.ArrayLike) -> IKResult:
+        with self._lock:
+            return self._require()[1].solve_ik(pose)
+
+    def reachability_check(self, pose: npt.ArrayLike) -> tuple[bool, str]:
+        """Can the gripper (panda_grasptarget) reach this 4x4 pose? Does not disturb the sim."""
+        with self._lock:
+            return self._require()[1].reachability_check(pose)
+
+    def step(self, n: int = 1) -> None:
+        with self._lock:
+            arm = self._require()[1]
+            for _ in range(n):
+                arm.step()
+
+    def execute(
+        self,
+        plan: PickPlan,
+        target_object_id: int,
+        on_step: Callable[[ExecutionStep], None] | None = None,
+        on_phase: Callable[[str], None] | None = None,
+        stop: threading.Event | None = None,
+    ) -> PickOutcome:
+        """Run a pick/place plan on object ``target_object_id``; the outcome comes from physics.
+        Callbacks run on the calling thread while the world's lock is held: they must not call
+        back into this world from another thread and wait for it."""
+        with self._lock:
+            scene, arm = self._require()
+            if not 0 <= target_object_id < len(scene.object_bodies):
+                raise IndexError(f"no object {target_object_id}")
+            out = execute_pick(
+                arm,
+                scene.object_bodies[target_object_id],
+                scene.tray,
+                plan,
+                target_object_id,
+                on_step=on_step,
+                on_phase=on_phase,
+                stop=stop,
+            )
+            self.objects = snapshot_objects(scene)
+            return out
+
