@@ -15,6 +15,7 @@ events and the GUI redraws from them. All browser tabs share one session, so the
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
@@ -81,6 +82,8 @@ class ConsoleGui:
         self._grasp_handles: list[viser.SceneNodeHandle] = []
         self._object_handles: list[viser.SceneNodeHandle] = []
         self._suppress_dropdown = False
+        self._robot = self._load_robot()
+        self._last_robot_draw = 0.0
         self._build_gui()
         self._unsubscribe = session.subscribe(self._on_event)
         self._redraw_all()
@@ -116,6 +119,39 @@ class ConsoleGui:
         self.new_scene_button.on_click(lambda _: self._run(lambda: self.session.new_scene(int(self.seed_number.value))))
         self.random_scene_button.on_click(lambda _: self._run(lambda: self.session.new_scene(None)))
         self.server.scene.set_up_direction("+z")
+        # Look at the table from behind-left of the camera, so arm, objects and tray are all in view.
+        self.server.initial_camera.position = (1.3, -0.9, 1.0)
+        self.server.initial_camera.look_at = (0.45, 0.0, 0.05)
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+
+    def _load_robot(self) -> object | None:
+        """The Panda drawn from its URDF; None (and a note in the status) if it cannot be loaded."""
+        try:
+            import yourdfpy
+            from viser.extras import ViserUrdf
+
+            from sim import panda_urdf_path
+
+            path = panda_urdf_path()
+            urdf = yourdfpy.URDF.load(
+                str(path),
+                filename_handler=lambda fname: str(path.parent / fname.replace("package://", "")),
+                load_meshes=True,
+                build_scene_graph=True,
+            )
+            return ViserUrdf(self.server, urdf, root_node_name="/world/robot")
+        except Exception as exc:  # noqa: BLE001 - the console works without the robot drawing
+            self.session.status = f"(robot model not drawn: {exc})"
+            return None
+
+    def _draw_robot(self, positions: npt.NDArray[np.float64] | None = None) -> None:
+        if self._robot is None:
+            return
+        if positions is None:
+            positions = self.session.world.joint_positions()
+        positions = np.asarray(positions, dtype=np.float64)
+        # ViserUrdf actuates 7 arm joints + finger 1 (finger 2 mimics it); the sim reports 7 + 2.
+        self._robot.update_cfg(np.concatenate([positions[:7], positions[7:8]]))
 
     # ---------------------------------------------------------------- actions
     def _run(self, work: Callable[[], object]) -> None:
@@ -158,7 +194,11 @@ class ConsoleGui:
     # ---------------------------------------------------------------- events
     def _on_event(self, event: SessionEvent) -> None:
         if event.kind == "joints":
-            return  # robot drawing arrives with the console-complete issue; joints are recorded
+            now = time.monotonic()
+            if now - self._last_robot_draw > 0.1:  # ~10 Hz is smooth enough and keeps the socket light
+                self._last_robot_draw = now
+                self._draw_robot(event.payload.get("positions"))  # type: ignore[arg-type]
+            return
         if event.kind == "phase":
             phase = str(event.payload.get("phase", ""))
             if phase in PICK_PHASES:
@@ -199,6 +239,7 @@ class ConsoleGui:
             self._draw_objects()
             self._draw_grasps()
             self._draw_episodes()
+            self._draw_robot()
             result = session.result
             if result is not None:
                 self.parse_md.content = f"Parsed — {result.parse.describe()} | threshold {result.threshold:.2f}"
@@ -209,20 +250,17 @@ class ConsoleGui:
 
     def _draw_cloud(self) -> None:
         session = self.session
-        result = session.result
-        if result is not None:
-            points, segments = result.scene_points, result.scene_segment
-        elif session.frame is not None:
-            from perception import propose_objects
-
-            proposal_set = propose_objects(session.frame)
-            points, segments = proposal_set.scene_points, proposal_set.scene_segment
-        else:
-            return
+        points, segments = session.scene_cloud()
         colors = np.array([segment_color(int(s)) for s in range(-1, int(segments.max(initial=-1)) + 1)], np.uint8)
         point_colors = colors[segments + 1] if len(points) else np.zeros((0, 3), np.uint8)
         self.server.scene.add_point_cloud(
             "/world/scene/cloud", points.astype(np.float32), point_colors, point_size=0.004, point_shape="circle"
+        )
+        tray = session.world.tray_center
+        extents = session.world.tray_inner_extents
+        self.server.scene.add_box(
+            "/world/tray", color=(90, 90, 200), dimensions=(extents[0], extents[1], 0.06),
+            wireframe=True, position=(tray[0], tray[1], tray[2] + 0.03),
         )
         frame = session.frame
         if frame is not None:

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from manipulation import GraspCandidate, PickPlan, PlanError, make_pick_plan, plan_grasps
-from perception import Detection, DetectionResult, Detector, QueryError, make_encoder
+from perception import Detection, DetectionResult, Detector, QueryError, make_encoder, propose_objects
 from perception.query import validate_query
 from perception.frames import RGBDFrame
 from recordings import SessionRecorder
@@ -140,6 +140,7 @@ class Session:
         self.last_outcome: PickOutcome | None = None
         self.episodes: list[EpisodeRecord] = []
         self.phase: str | None = None
+        self._scene_cloud: tuple[np.ndarray, np.ndarray] | None = None
         self.status = "Ready. Type what to pick and press Detect."
         self._capture()
 
@@ -195,9 +196,22 @@ class Session:
     def _scene_spec(self, seed: int) -> SceneSpec:
         return SceneSpec(seed=seed, num_objects=self.config.num_objects, graspable_only=self.config.graspable_only)
 
+    def scene_cloud(self) -> tuple[np.ndarray, np.ndarray]:
+        """The scene point cloud and its per-point segment ids (-1: table/background) for display."""
+        with self._lock:
+            if self.result is not None:
+                return self.result.scene_points, self.result.scene_segment
+            if self._scene_cloud is None and self.frame is not None:
+                proposal_set = propose_objects(self.frame)
+                self._scene_cloud = (proposal_set.scene_points, proposal_set.scene_segment)
+            if self._scene_cloud is None:
+                return np.zeros((0, 3)), np.zeros(0, np.int32)
+            return self._scene_cloud
+
     def _capture(self) -> RGBDFrame:
         frame = self.world.render()
         self.frame = frame
+        self._scene_cloud = None
         if self.recorder is not None:
             self.recorder.log_frame(frame)
         return frame
@@ -215,9 +229,13 @@ class Session:
         if seed < 0:
             raise self._fail(f"Seed must be a non-negative integer, got {seed}.")
         with self._long_command("new scene"):
-            old = self.world
-            self.world = SimWorld(self._scene_spec(seed))
-            old.close()
+            # Close first: only one live world per process gets the (faster) EGL renderer.
+            self.world.close()
+            try:
+                self.world = SimWorld(self._scene_spec(seed))
+            except Exception as exc:
+                self.world = SimWorld(self._scene_spec(self.seed))
+                raise self._fail(f"Could not build scene {seed}: {exc}; kept seed {self.seed}.") from None
             self.seed = seed
             with self._lock:
                 self._clear_selection()

@@ -227,10 +227,9 @@ class SessionRecorder:
                 self.stream.log("world/camera/image/detections", rr.Clear(recursive=False))
             points = np.asarray(result.scene_points, dtype=np.float32).reshape(-1, 3)
             if len(points):
-                self.stream.log(
-                    "world/scene/cloud",
-                    rr.Points3D(points, colors=segment_colors(result.scene_segment), radii=0.002),
-                )
+                segment = np.asarray(result.scene_segment).reshape(-1)
+                colors = segment_colors(segment) if len(segment) == len(points) else _BACKGROUND
+                self.stream.log("world/scene/cloud", rr.Points3D(points, colors=colors, radii=0.002))
             # objects from an earlier Detect disappear from here on
             if self._object_ids:
                 self.stream.log("world/objects", rr.Clear(recursive=True))

@@ -2,14 +2,19 @@
 
 It owns a private ``p.DIRECT`` client (EGL plugin loaded first when available), builds the seeded
 scene, renders RGB-D frames, answers ground-truth and reachability questions, and executes pick
-plans. All pybullet access goes through one ``threading.Lock``, so a world created on one thread
-may be driven from another (never concurrently).
+plans. All pybullet access runs on one thread that the world owns: the EGL renderer's context is
+bound to the thread that created it, and a render from any other thread returns the stale image of
+an earlier frame (measured: segmentation and RGB both stale after a pick). Methods may be called from
+any thread; they are marshalled to the world's thread and so never run concurrently.
 """
 
 from __future__ import annotations
 
+import functools
 import threading
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -36,6 +41,23 @@ FloatArray = npt.NDArray[np.float64]
 
 __all__ = ["SimWorld", "panda_urdf_path"]
 
+_Method = TypeVar("_Method", bound=Callable[..., Any])
+
+
+def _on_sim_thread(method: _Method) -> _Method:
+    """Run the method on the world's own thread (directly when already there)."""
+
+    @functools.wraps(method)
+    def wrapper(self: "SimWorld", *args: Any, **kwargs: Any) -> Any:
+        if threading.get_ident() == self._thread_ident:
+            return method(self, *args, **kwargs)
+        if self._executor is None:
+            raise RuntimeError("SimWorld is closed")
+        return self._executor.submit(method, self, *args, **kwargs).result()
+
+    return wrapper  # type: ignore[return-value]
+
+
 PLACE_DROP_HEIGHT_M = 0.10
 PLACE_SLOT_SPACING_M = 0.065
 
@@ -58,7 +80,13 @@ class SimWorld:
         self._arm: PandaArm | None = None
         self.objects: list[SceneObject] = []
         self.use_egl = False
-        self._build()
+        self._executor: ThreadPoolExecutor | None = ThreadPoolExecutor(1, thread_name_prefix="sim-world")
+        self._thread_ident = self._executor.submit(threading.get_ident).result()
+        try:
+            self._executor.submit(self._build).result()
+        except BaseException:
+            self.close()
+            raise
 
     # ------------------------------------------------------------------ lifecycle
     def _build(self) -> None:
@@ -87,6 +115,7 @@ class SimWorld:
             for _ in range(3):
                 render(client, self.camera, scene.body_to_object, True)
 
+    @_on_sim_thread
     def reset(self) -> None:
         """Tear down and rebuild the same spec (same seed -> same scene)."""
         with self._lock:
@@ -106,8 +135,16 @@ class SimWorld:
         self._arm = None
 
     def close(self) -> None:
-        with self._lock:
+        """Disconnect and stop the world's thread (idempotent)."""
+        executor, self._executor = self._executor, None
+        if executor is None:
+            return
+        if threading.get_ident() == self._thread_ident:
             self._disconnect()
+            executor.shutdown(wait=False)
+            return
+        executor.submit(self._disconnect).result()
+        executor.shutdown(wait=True)
 
     def __enter__(self) -> "SimWorld":
         return self
@@ -153,11 +190,13 @@ class SimWorld:
         """pybullet body of a project object id (sim-internal)."""
         return self._require()[0].object_bodies[object_id]
 
+    @_on_sim_thread
     def object_pose(self, object_id: int) -> FloatArray:
         """Current 4x4 world pose of an object's body frame (live physics state)."""
         with self._lock:
             return body_pose(self._client, self.body_id(object_id))
 
+    @_on_sim_thread
     def object_aabb(self, object_id: int) -> tuple[FloatArray, FloatArray]:
         """Current world AABB (lo, hi) of an object."""
         with self._lock:
@@ -168,6 +207,7 @@ class SimWorld:
         lo, hi = self.object_aabb(object_id)
         return (lo + hi) / 2.0
 
+    @_on_sim_thread
     def refresh_objects(self) -> list[SceneObject]:
         """Update ``objects`` poses from the physics state and return them."""
         with self._lock:
@@ -175,12 +215,14 @@ class SimWorld:
             return self.objects
 
     # ------------------------------------------------------------------ camera
+    @_on_sim_thread
     def render(self) -> RGBDFrame:
         with self._lock:
             scene, arm = self._require()
             return render(self._client, self.camera, scene.body_to_object, self.use_egl, arm.sim_time_s)
 
     # ------------------------------------------------------------------ tray
+    @_on_sim_thread
     def place_position(self, slot: int | np.random.Generator | None = None) -> FloatArray:
         """A free release point for the gripper centre over the tray: PLACE_DROP_HEIGHT_M above the
         floor, on a 3x3 slot grid, skipping slots where an object already rests.
@@ -209,33 +251,40 @@ class SimWorld:
             return np.array([xy[0], xy[1], tray.floor_z + PLACE_DROP_HEIGHT_M])
 
     # ------------------------------------------------------------------ robot
+    @_on_sim_thread
     def joint_names(self) -> list[str]:
         with self._lock:
             return self._require()[1].joint_names()
 
+    @_on_sim_thread
     def joint_positions(self) -> FloatArray:
         with self._lock:
             return self._require()[1].joint_positions()
 
+    @_on_sim_thread
     def ee_pose(self) -> FloatArray:
         with self._lock:
             return self._require()[1].ee_pose()
 
+    @_on_sim_thread
     def solve_ik(self, pose: npt.ArrayLike) -> IKResult:
         with self._lock:
             return self._require()[1].solve_ik(pose)
 
+    @_on_sim_thread
     def reachability_check(self, pose: npt.ArrayLike) -> tuple[bool, str]:
         """Can the gripper (panda_grasptarget) reach this 4x4 pose? Does not disturb the sim."""
         with self._lock:
             return self._require()[1].reachability_check(pose)
 
+    @_on_sim_thread
     def step(self, n: int = 1) -> None:
         with self._lock:
             arm = self._require()[1]
             for _ in range(n):
                 arm.step()
 
+    @_on_sim_thread
     def execute(
         self,
         plan: PickPlan,
@@ -245,8 +294,8 @@ class SimWorld:
         stop: threading.Event | None = None,
     ) -> PickOutcome:
         """Run a pick/place plan on object ``target_object_id``; the outcome comes from physics.
-        Callbacks run on the calling thread while the world's lock is held: they must not call
-        back into this world from another thread and wait for it."""
+        Callbacks run on the world's thread: they may call this world's methods, but must not wait
+        on another thread that does."""
         with self._lock:
             scene, arm = self._require()
             if not 0 <= target_object_id < len(scene.object_bodies):

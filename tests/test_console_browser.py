@@ -7,6 +7,7 @@ Saves docs/console.png, the screenshot the README shows. Needs Debian's chromium
 from __future__ import annotations
 
 import json
+import re
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -80,14 +81,20 @@ def wait_status(page, needle: str, timeout_s: float = 60.0) -> str:
     raise AssertionError(f"status never showed {needle!r}; last: {text!r}")
 
 
+def field(page, label: str):
+    """The input next to a viser GUI label (viser's labels are not linked to their inputs by id)."""
+    label_node = page.locator("label").filter(has_text=re.compile(f"^{re.escape(label)}$")).first
+    return label_node.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]//input").first
+
+
 def type_query(page, text: str) -> None:
-    box = page.get_by_label("Query")
+    box = field(page, "Query")
     box.fill(text)
     box.press("Enter")
 
 
 def choose(page, label: str, option_prefix: str) -> None:
-    page.get_by_label(label).click()
+    field(page, label).click()
     page.get_by_role("option").filter(has_text=option_prefix).first.click()
 
 
@@ -106,10 +113,10 @@ def test_full_loop_in_browser(console, page) -> None:
     type_query(page, "the red cube")
     started = time.perf_counter()
     page.get_by_role("button", name="Detect").click()
-    wait_status(page, "Select a grasp")
+    wait_status(page, "grasps valid")
     detect_to_drawn_s = time.perf_counter() - started
     assert session.result is not None and session.result.detections
-    assert page.get_by_label("Detection").input_value().startswith("#0")
+    assert field(page, "Detection").input_value().startswith("#0")
 
     choose(page, "Grasp", "#0:")
     wait_status(page, "Press Execute")
@@ -129,7 +136,7 @@ def test_unreachable_grasp_refused_in_browser(console, page) -> None:
     session, _ = console
     type_query(page, "blue ball")
     page.get_by_role("button", name="Detect").click()
-    wait_status(page, "Select a grasp")
+    wait_status(page, "grasps valid")
     detection = session.selected_detection
     assert detection is not None
     far = pose_matrix([2.5, 0.0, 0.3], np.diag([1.0, -1.0, -1.0]))

@@ -170,11 +170,16 @@ def test_second_long_command_is_refused_not_raced(session: Session) -> None:
 def test_new_scene_is_seeded(session: Session) -> None:
     session.new_scene(11)
     first = [(o.entry.name, tuple(np.round(o.pose[:3, 3], 4))) for o in session.world.objects]
-    frame_a = session.frame.rgb.copy()
+    frame_a = session.frame
     session.new_scene(12)
     session.new_scene(11)
     again = [(o.entry.name, tuple(np.round(o.pose[:3, 3], 4))) for o in session.world.objects]
     assert first == again
-    assert np.array_equal(frame_a, session.frame.rgb)
+    frame_b = session.frame
+    assert np.array_equal(frame_a.segmentation, frame_b.segmentation)
+    assert np.array_equal(frame_a.depth, frame_b.depth, equal_nan=True)
+    # llvmpipe's EGL rasteriser can leave a handful of pixels off by one (see test_sim_scene).
+    diff = np.abs(frame_a.rgb.astype(np.int16) - frame_b.rgb.astype(np.int16)).max(axis=-1)
+    assert (diff > 0).mean() < 1e-3
     with pytest.raises(SessionError, match="non-negative"):
         session.new_scene(-1)

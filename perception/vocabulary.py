@@ -1,0 +1,422 @@
+"""Words for the embedded model: descriptions of ground truth, synonyms, and the held-out splits.
+
+A :class:`Description` is a phrase plus the predicate it asserts over an object's ground truth
+(colour set, category set, size, or "background"). Training pulls each crop towards every description
+that is true of it (multi-positive contrastive loss), so the predicate, not the string, is the label.
+
+Three disjoint phrasings per category:
+
+- ``TRAIN_SYNONYMS``: used in training texts.
+- ``VALIDATION_SYNONYMS``: never trained on; used only to choose the calibration and the default
+  threshold (a stand-in for "a wording the model has not seen").
+- ``HELDOUT_SYNONYMS``: never trained on and never used for any choice; evaluation only.
+
+``HELDOUT_COMBOS``: colour x category pairs (each in the sim catalog) whose crops are dropped from
+training and whose colour+category phrasings never appear in a training text.
+
+This module only holds words and small predicates: no torch, no sim, no pybullet. The colour and
+category lists mirror ``sim.catalog`` (``tests/test_embedded_vocabulary.py`` checks they agree).
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+COLORS: tuple[str, ...] = (
+    "red",
+    "green",
+    "blue",
+    "yellow",
+    "orange",
+    "purple",
+    "white",
+    "black",
+    "brown",
+    "gray",
+    "pink",
+)
+"""The sim palette's colour names, in ``sim.catalog.COLORS`` order."""
+
+CATEGORIES: tuple[str, ...] = (
+    "mug",
+    "duck",
+    "teddy bear",
+    "cube",
+    "lego brick",
+    "jenga block",
+    "domino",
+    "ball",
+    "cylinder",
+    "box",
+)
+"""The sim catalog's categories, in ``sim.catalog.CATEGORIES`` order."""
+
+SIZES: tuple[str, ...] = ("small", "medium", "large")
+
+COLOR_SYNONYMS: dict[str, tuple[str, ...]] = {"gray": ("grey",), "purple": ("violet",)}
+"""Extra colour words (trained)."""
+
+TRAIN_SYNONYMS: dict[str, tuple[str, ...]] = {
+    "mug": ("cup", "coffee mug", "teacup", "drinking mug"),
+    "duck": ("rubber duck", "duckie", "rubber ducky", "bath duck"),
+    "teddy bear": ("teddy", "plush bear", "toy bear", "teddy toy", "stuffed animal"),
+    "cube": ("block", "cube block", "square block", "toy cube"),
+    "lego brick": ("lego", "lego block", "toy brick", "brick", "lego piece"),
+    "jenga block": ("jenga piece", "wooden block", "jenga", "jenga brick", "block"),
+    "domino": ("domino block", "domino game piece", "dominoes"),
+    "ball": ("round ball", "bouncy ball", "orb", "rubber ball"),
+    "cylinder": ("can", "tube", "tin can", "cylindrical block"),
+    "box": ("package", "crate", "cardboard box", "container", "parcel"),
+}
+"""Category synonyms used in training. A phrase listed under several categories ("block") is true of
+all of them."""
+
+VALIDATION_SYNONYMS: dict[str, tuple[str, ...]] = {
+    "mug": ("tea mug",),
+    "duck": ("duckling",),
+    "teddy bear": ("plush toy",),
+    "cube": ("cubic block",),
+    "lego brick": ("plastic brick",),
+    "jenga block": ("wooden bar",),
+    "domino": ("domino piece",),
+    "ball": ("toy ball",),
+    "cylinder": ("soda can",),
+    "box": ("shipping box",),
+}
+"""Never trained on; used to fit the calibration and default threshold."""
+
+HELDOUT_SYNONYMS: dict[str, tuple[str, ...]] = {
+    "mug": ("coffee cup",),
+    "duck": ("toy duck",),
+    "teddy bear": ("stuffed bear",),
+    "cube": ("dice",),
+    "lego brick": ("building brick",),
+    "jenga block": ("wooden plank",),
+    "domino": ("domino tile",),
+    "ball": ("sphere",),
+    "cylinder": ("canister",),
+    "box": ("carton",),
+}
+"""Evaluation only: never in a training text, never used to choose anything."""
+
+HELDOUT_COMBOS: tuple[tuple[str, str], ...] = (
+    ("red", "mug"),
+    ("yellow", "duck"),
+    ("pink", "teddy bear"),
+    ("green", "cube"),
+    ("blue", "lego brick"),
+    ("yellow", "jenga block"),
+    ("purple", "ball"),
+    ("orange", "cylinder"),
+    ("white", "box"),
+)
+"""(colour, category) pairs, each in the sim catalog: their crops are never trained on and no training
+text names the pair."""
+
+BACKGROUND_PROMPTS: tuple[str, ...] = (
+    "table",
+    "background",
+    "an empty table surface",
+    "robot arm",
+    "a tray",
+)
+"""The detector's default background prompts (``perception.detector.DEFAULT_BACKGROUND_PROMPTS``)."""
+
+TRAIN_BACKGROUND_PHRASES: tuple[str, ...] = BACKGROUND_PROMPTS + (
+    "the table",
+    "wooden table",
+    "table surface",
+    "robot",
+    "the robot",
+    "robot gripper",
+    "tray",
+    "blue tray",
+    "metal tray",
+    "nothing",
+)
+"""Phrases true of proposals that are no catalog object (robot links, the tray, table edges)."""
+
+DISTRACTOR_NOUNS: tuple[str, ...] = (
+    "banana",
+    "apple",
+    "phone",
+    "scissors",
+    "laptop",
+    "book",
+    "pen",
+    "pencil",
+    "spoon",
+    "fork",
+    "knife",
+    "shoe",
+    "hat",
+    "keyboard",
+    "computer mouse",
+    "glasses",
+    "sock",
+    "key",
+    "wallet",
+    "toothbrush",
+    "hammer",
+    "screwdriver",
+    "toy car",
+    "potted plant",
+    "flower",
+    "carrot",
+    "strawberry",
+    "dog",
+    "cat",
+    "bird",
+    "remote control",
+    "headphones",
+    "watch",
+    "lamp",
+    "chair",
+)
+"""Everyday objects that are not in the catalog: pure negatives in training, and extra classes in the
+calibration bank so a query for something absent from the catalog maps to "not here"."""
+
+@dataclass(frozen=True)
+class Description:
+    """A phrase and what it asserts. None = unconstrained.
+
+    colors / categories: sets of allowed values; size: one size class; background: the phrase is true
+    of non-object proposals only (and of no object). A phrase with colors=categories=size=None and
+    background=False asserts nothing (not produced). ``distractor``: true of nothing here.
+    """
+
+    text: str
+    colors: frozenset[str] | None = None
+    categories: frozenset[str] | None = None
+    size: str | None = None
+    background: bool = False
+    distractor: bool = False
+
+    def is_true_of(self, color: str | None, category: str | None, size: str | None) -> bool:
+        """Truth for one ground-truth object; color=category=None means a background proposal."""
+        if self.distractor:
+            return False
+        if category is None:
+            return self.background
+        if self.background:
+            return False
+        if self.colors is not None and color not in self.colors:
+            return False
+        if self.categories is not None and category not in self.categories:
+            return False
+        return self.size is None or self.size == size
+
+    def names_pairs(self) -> set[tuple[str, str]]:
+        """(colour, category) pairs the phrase names specifically (both constrained)."""
+        if self.colors is None or self.categories is None:
+            return set()
+        return {(k, c) for k in self.colors for c in self.categories}
+
+
+def _category_names(synonyms: dict[str, tuple[str, ...]], include_canonical: bool = True) -> dict[str, set[str]]:
+    """phrase -> categories it names."""
+    out: dict[str, set[str]] = {}
+    for c in CATEGORIES:
+        names = ((c,) if include_canonical else ()) + synonyms.get(c, ())
+        for n in names:
+            out.setdefault(n, set()).add(c)
+    return out
+
+
+def with_article(phrase: str) -> str:
+    """"a red cube", "an orange cube"."""
+    return ("an " if phrase[:1] in "aeiou" else "a ") + phrase
+
+
+def color_words(color: str) -> tuple[str, ...]:
+    return (color,) + COLOR_SYNONYMS.get(color, ())
+
+
+def _object_descriptions(
+    names: dict[str, set[str]],
+    with_sizes: bool = True,
+    with_articles: bool = True,
+    colors: Sequence[str] = COLORS,
+) -> list[Description]:
+    out: list[Description] = []
+    for n, cats in names.items():
+        cs = frozenset(cats)
+        out.append(Description(n, categories=cs))
+        if with_articles:
+            out.append(Description(with_article(n), categories=cs))
+        if with_sizes:
+            for s in SIZES:
+                out.append(Description(f"{s} {n}", categories=cs, size=s))
+        for k in colors:
+            ks = frozenset([k])
+            for w in color_words(k):
+                out.append(Description(f"{w} {n}", colors=ks, categories=cs))
+                if with_articles:
+                    out.append(Description(with_article(f"{w} {n}"), colors=ks, categories=cs))
+                if with_sizes:
+                    for s in SIZES:
+                        out.append(Description(f"{s} {w} {n}", colors=ks, categories=cs, size=s))
+    return out
+
+
+def _color_only_descriptions() -> list[Description]:
+    out: list[Description] = []
+    for k in COLORS:
+        ks = frozenset([k])
+        for w in color_words(k):
+            for tpl in ("{w} object", "{w} thing", "something {w}", "{w} toy"):
+                out.append(Description(tpl.format(w=w), colors=ks))
+            out.append(Description(with_article(f"{w} object"), colors=ks))
+            for s in ("small", "large"):
+                out.append(Description(f"{s} {w} object", colors=ks, size=s))
+    return out
+
+
+def _dedupe(descs: Iterable[Description]) -> list[Description]:
+    """One Description per text; a text produced twice with different predicates keeps the union of
+    categories (e.g. "block" under cube and jenga block)."""
+    by_text: dict[str, Description] = {}
+    for d in descs:
+        old = by_text.get(d.text)
+        if old is None:
+            by_text[d.text] = d
+            continue
+        if old.categories is not None and d.categories is not None and old.colors == d.colors and old.size == d.size:
+            by_text[d.text] = Description(
+                d.text, old.colors, old.categories | d.categories, old.size, old.background, old.distractor
+            )
+    return list(by_text.values())
+
+
+def training_descriptions() -> list[Description]:
+    """Every phrase used as a training text, with its predicate.
+
+    Canonical category names and ``TRAIN_SYNONYMS`` x colour words x optional size / article;
+    colour-only phrases; background phrases; distractor nouns (plain and coloured). Phrases naming a
+    held-out colour x category pair are left out; no held-out or validation synonym appears.
+    """
+    names = _category_names(TRAIN_SYNONYMS)
+    descs = _object_descriptions(names)
+    descs += _color_only_descriptions()
+    descs += [Description(t, background=True) for t in TRAIN_BACKGROUND_PHRASES]
+    for n in DISTRACTOR_NOUNS:
+        descs.append(Description(n, distractor=True))
+        for k in COLORS:
+            descs.append(Description(f"{k} {n}", distractor=True))
+    held = set(HELDOUT_COMBOS)
+    descs = [d for d in _dedupe(descs) if not (d.names_pairs() & held)]
+    check_training_texts([d.text for d in descs])
+    return descs
+
+
+def class_prompts(include_heldout: bool = True) -> list[tuple[str, str, str]]:
+    """(text, colour, category) of the canonical "{colour} {category}" prompt of every grid pair."""
+    held = set(HELDOUT_COMBOS)
+    return [
+        (f"{k} {c}", k, c)
+        for c in CATEGORIES
+        for k in COLORS
+        if include_heldout or (k, c) not in held
+    ]
+
+
+def class_alias_texts(color: str, category: str, include_train_synonyms: bool = True) -> list[str]:
+    """Phrasings of one (colour, category) class the calibration compares a query against:
+    the canonical prompt plus the class under every trained colour word and category synonym."""
+    names = [category] + (list(TRAIN_SYNONYMS.get(category, ())) if include_train_synonyms else [])
+    return list(dict.fromkeys(f"{w} {n}" for w in color_words(color) for n in names))
+
+
+def phrasings_for(color: str | None, category: str, synonyms: dict[str, tuple[str, ...]]) -> list[str]:
+    """Query texts for an object from one synonym table: "{syn}" or "{colour} {syn}"."""
+    out = []
+    for syn in synonyms.get(category, ()):
+        out.append(syn if color is None else f"{color} {syn}")
+    return out
+
+
+def _word_in(phrase: str, text: str) -> bool:
+    return re.search(rf"(?<![\w-]){re.escape(phrase)}(?![\w-])", text) is not None
+
+
+def check_training_texts(texts: Iterable[str]) -> None:
+    """Raise ValueError if a text uses a held-out / validation synonym or names a held-out combo.
+
+    Combos are checked by phrase: "{colour word} {category name or any synonym}" of a held-out pair.
+    """
+    forbidden_syn = [s for table in (HELDOUT_SYNONYMS, VALIDATION_SYNONYMS) for v in table.values() for s in v]
+    all_names = _category_names({c: TRAIN_SYNONYMS.get(c, ()) + HELDOUT_SYNONYMS.get(c, ()) + VALIDATION_SYNONYMS.get(c, ()) for c in CATEGORIES})
+    forbidden_combo = [
+        f"{w} {n}"
+        for k, c in HELDOUT_COMBOS
+        for w in color_words(k)
+        for n, cats in all_names.items()
+        if cats == {c}
+    ]
+    for t in texts:
+        for s in forbidden_syn:
+            if _word_in(s, t):
+                raise ValueError(f"training text {t!r} uses held-out/validation synonym {s!r}")
+        for s in forbidden_combo:
+            if _word_in(s, t):
+                raise ValueError(f"training text {t!r} names held-out combo {s!r}")
+
+
+def is_heldout_combo(color: str, category: str) -> bool:
+    return (color, category) in set(HELDOUT_COMBOS)
+
+
+def truth_matrix(
+    descriptions: Sequence[Description],
+    colors: Sequence[str | None],
+    categories: Sequence[str | None],
+    sizes: Sequence[str | None],
+) -> npt.NDArray[np.bool_]:
+    """(N objects, M descriptions) bool: description j is true of object i (category None = background)."""
+    col_idx = {k: i for i, k in enumerate(COLORS)}
+    cat_idx = {c: i for i, c in enumerate(CATEGORIES)}
+    size_idx = {s: i for i, s in enumerate(SIZES)}
+    m = len(descriptions)
+    cmask = np.ones((m, len(COLORS)), bool)
+    kmask = np.ones((m, len(CATEGORIES)), bool)
+    smask = np.ones((m, len(SIZES)), bool)
+    bg = np.zeros(m, bool)
+    obj_ok = np.ones(m, bool)
+    for j, d in enumerate(descriptions):
+        if d.colors is not None:
+            cmask[j] = [k in d.colors for k in COLORS]
+        if d.categories is not None:
+            kmask[j] = [c in d.categories for c in CATEGORIES]
+        if d.size is not None:
+            smask[j] = [s == d.size for s in SIZES]
+        bg[j] = d.background and not d.distractor
+        obj_ok[j] = not d.background and not d.distractor
+    out = np.zeros((len(colors), m), bool)
+    for i, (k, c, s) in enumerate(zip(colors, categories, sizes)):
+        if c is None:
+            out[i] = bg
+        else:
+            out[i] = obj_ok & cmask[:, col_idx[k]] & kmask[:, cat_idx[c]] & smask[:, size_idx[s]]
+    return out
+
+
+def label_arrays(
+    color_idx: npt.ArrayLike, category_idx: npt.ArrayLike, size_idx: npt.ArrayLike
+) -> tuple[list[str | None], list[str | None], list[str | None]]:
+    """Index arrays (category -1 = background) -> name lists for :func:`truth_matrix`."""
+    cols, cats, sizes = [], [], []
+    for k, c, s in zip(np.asarray(color_idx), np.asarray(category_idx), np.asarray(size_idx)):
+        if int(c) < 0:
+            cols.append(None)
+            cats.append(None)
+            sizes.append(None)
+        else:
+            cols.append(COLORS[int(k)])
+            cats.append(CATEGORIES[int(c)])
+            sizes.append(SIZES[int(s)])
+    return cols, cats, sizes
