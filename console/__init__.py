@@ -1,5 +1,22 @@
-"""The operator console: a headless Session (state machine) and a thin viser GUI bound to it."""
+"""The operator console: a headless Session (state machine) and a thin viser GUI bound to it.
 
-from console.session import EpisodeRecord, Session, SessionConfig, SessionError, SessionEvent
+The names are loaded on first use, so that `pick-console --help` and `pick-console replay` answer
+without importing pybullet and torch.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from console.session import EpisodeRecord, Session, SessionConfig, SessionError, SessionEvent
 
 __all__ = ["EpisodeRecord", "Session", "SessionConfig", "SessionError", "SessionEvent"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in __all__:
+        from console import session
+
+        return getattr(session, name)
+    raise AttributeError(f"module 'console' has no attribute {name!r}")

@@ -17,14 +17,23 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 
 from manipulation import GraspCandidate, PickPlan, PlanError, make_pick_plan, plan_grasps
-from perception import Detection, DetectionResult, Detector, QueryError, make_encoder, propose_objects
+from perception import (
+    Detection,
+    DetectionResult,
+    Detector,
+    ProposalConfig,
+    QueryError,
+    make_encoder,
+    parse_query,
+    propose_objects,
+)
 from perception.query import validate_query
 from perception.frames import RGBDFrame
 from recordings import SessionRecorder
@@ -123,6 +132,7 @@ class Session:
                 encoder, threshold=self.config.threshold
             )
         self.detector = detector
+        self._base_proposal_config: ProposalConfig = detector.proposal_config
         if recorder is None and self.config.record:
             path = self.config.record_path or default_record_path()
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -202,11 +212,15 @@ class Session:
             if self.result is not None:
                 return self.result.scene_points, self.result.scene_segment
             if self._scene_cloud is None and self.frame is not None:
-                proposal_set = propose_objects(self.frame)
+                proposal_set = propose_objects(self.frame, self._proposal_config())
                 self._scene_cloud = (proposal_set.scene_points, proposal_set.scene_segment)
             if self._scene_cloud is None:
                 return np.zeros((0, 3)), np.zeros(0, np.int32)
             return self._scene_cloud
+
+    def _proposal_config(self) -> ProposalConfig:
+        """The detector's proposal settings with this world's fixtures (robot, tray) masked out."""
+        return replace(self._base_proposal_config, exclude_boxes=self.world.fixture_boxes())
 
     def _capture(self) -> RGBDFrame:
         frame = self.world.render()
@@ -257,8 +271,9 @@ class Session:
         with self._long_command("detect"):
             frame = self._capture()
             if self.recorder is not None:
-                self.recorder.log_query(query, None)
+                self.recorder.log_query(query, parse_query(query))
             self._log_event(f"detect query={query!r}")
+            self.detector.proposal_config = self._proposal_config()
             try:
                 result = self.detector.detect(frame, query)
             except QueryError as exc:
@@ -267,7 +282,6 @@ class Session:
                 self._clear_selection()
                 self.result = result
             if self.recorder is not None:
-                self.recorder.log_query(query, result.parse)
                 self.recorder.log_detections(result)
         if not result.detections:
             best = max((d.score for d in result.all_scores), default=0.0)

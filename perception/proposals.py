@@ -64,6 +64,10 @@ class ProposalConfig:
     workspace_min: tuple[float, float, float] | None = None
     workspace_max: tuple[float, float, float] | None = None
     """Optional world-frame axis-aligned bounds; points outside are ignored."""
+    exclude_boxes: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...] = ()
+    """Known fixtures as world-frame axis-aligned boxes (lo, hi): the robot's links at its current
+    joint state, the tray's floor and walls. Points inside are masked out before clustering, the way
+    a real cell filters its own robot from the camera cloud using the URDF and joint states."""
     max_scene_points: int = 60_000
     """Cap of the display scene cloud (uniform subsample)."""
     seed: int = 0
@@ -212,6 +216,11 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig())
         hi = np.asarray(config.workspace_max, dtype=np.float64)
         with np.errstate(invalid="ignore"):
             valid &= np.all(pts_img <= hi, axis=-1)
+    for lo_box, hi_box in config.exclude_boxes:
+        lo_b = np.asarray(lo_box, dtype=np.float64)
+        hi_b = np.asarray(hi_box, dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            valid &= ~(np.all(pts_img >= lo_b, axis=-1) & np.all(pts_img <= hi_b, axis=-1))
     flat_idx = np.flatnonzero(valid.ravel())
     if len(flat_idx) < 3:
         return _empty_set()

@@ -9,9 +9,12 @@ intrinsics from the projection matrix, and ``cam_to_world`` in the OpenCV camera
 
 from __future__ import annotations
 
+import contextlib
+import os
 import pkgutil
+import sys
 import threading
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,6 +79,26 @@ class EglGuard:
 EGL_GUARD = EglGuard()
 
 
+@contextlib.contextmanager
+def quiet_native_stdout() -> Iterator[None]:
+    """Silence C-level prints on fd 1 (the EGL plugin writes its GL banner there), so that
+    stdout stays machine-readable for the CLI and benchmarks."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
 def try_load_egl(client: int) -> bool:
     """Load the EGL renderer plugin into ``client``; call before any body is loaded.
 
@@ -89,7 +112,8 @@ def try_load_egl(client: int) -> bool:
     if loader is None:
         return False
     filename = loader.get_filename()  # type: ignore[attr-defined]
-    plugin = p.loadPlugin(filename, "_eglRendererPlugin", physicsClientId=client)
+    with quiet_native_stdout():
+        plugin = p.loadPlugin(filename, "_eglRendererPlugin", physicsClientId=client)
     return plugin >= 0
 
 

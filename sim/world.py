@@ -22,7 +22,7 @@ import pybullet as p
 
 from manipulation.types import PickPlan
 from perception.frames import RGBDFrame
-from sim.camera import EGL_GUARD, CameraConfig, render, try_load_egl
+from sim.camera import EGL_GUARD, CameraConfig, quiet_native_stdout, render, try_load_egl
 from sim.executor import ExecutionStep, PickOutcome, execute_pick
 from sim.robot import DT, IKResult, PandaArm
 from sim.scene import (
@@ -112,8 +112,9 @@ class SimWorld:
             # Measured: the EGL plugin's first two frames differ from every later one in a few
             # hundred pixels (the robot's materials land a frame late). Warm it up so that
             # renders are bitwise repeatable from the first one the caller sees.
-            for _ in range(3):
-                render(client, self.camera, scene.body_to_object, True)
+            with quiet_native_stdout():
+                for _ in range(3):
+                    render(client, self.camera, scene.body_to_object, True)
 
     @_on_sim_thread
     def reset(self) -> None:
@@ -125,7 +126,8 @@ class SimWorld:
     def _disconnect(self) -> None:
         if self._client >= 0:
             try:
-                p.disconnect(physicsClientId=self._client)
+                with quiet_native_stdout():
+                    p.disconnect(physicsClientId=self._client)
             except p.error:
                 pass
             if self.use_egl:
@@ -213,6 +215,36 @@ class SimWorld:
         with self._lock:
             self.objects = snapshot_objects(self._require()[0])
             return self.objects
+
+    @_on_sim_thread
+    def fixture_boxes(self, margin: float = 0.01) -> tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...]:
+        """World-frame AABBs (lo, hi) of the fixtures a camera sees besides the objects: every robot
+        link at its current joint state and the tray's floor and four walls, each grown by
+        ``margin``. Perception masks these out (robot self-filtering); objects inside the tray
+        stay visible because only the tray's floor slab and wall ring are listed."""
+        scene, _ = self._require()
+        boxes: list[tuple[tuple[float, float, float], tuple[float, float, float]]] = []
+        robot = scene.robot_body
+        for link in range(-1, p.getNumJoints(robot, physicsClientId=self._client)):
+            lo, hi = p.getAABB(robot, link, physicsClientId=self._client)
+            boxes.append(
+                (tuple(float(v) - margin for v in lo), tuple(float(v) + margin for v in hi))  # type: ignore[arg-type]
+            )
+        tray = scene.tray
+        cx, cy = float(tray.center[0]), float(tray.center[1])
+        ix, iy = tray.inner_half_extents
+        ox, oy = (float(v) + margin for v in tray.outer_half_extents)
+        floor_top = float(tray.floor_z) + 0.004
+        top = float(tray.top_z) + margin
+        boxes.append(((cx - ox, cy - oy, TABLE_HEIGHT - margin), (cx + ox, cy + oy, floor_top)))
+        for lo_xy, hi_xy in (
+            ((cx - ox, cy - oy), (cx - ix, cy + oy)),
+            ((cx + ix, cy - oy), (cx + ox, cy + oy)),
+            ((cx - ox, cy - oy), (cx + ox, cy - iy)),
+            ((cx - ox, cy + iy), (cx + ox, cy + oy)),
+        ):
+            boxes.append(((lo_xy[0], lo_xy[1], TABLE_HEIGHT - margin), (hi_xy[0], hi_xy[1], top)))
+        return tuple(boxes)
 
     # ------------------------------------------------------------------ camera
     @_on_sim_thread

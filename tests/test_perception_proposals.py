@@ -129,3 +129,17 @@ def test_config_knobs(kwargs):
     pset = propose_objects(frame, ProposalConfig(**kwargs))
     assert len(pset.proposals) == len(SCENE)
     assert len(pset.scene_points) <= kwargs.get("max_scene_points", 60_000)
+
+
+def test_fixture_boxes_are_masked_out():
+    # A "fixture" (say the robot's base) stands on the table like an object; listed in
+    # exclude_boxes, it must vanish from the proposals while the real objects stay.
+    frame, gt = render_scene(SCENE)
+    fixture = SCENE[2]  # the cylinder at (0.15, 0), 5 x 5 x 10 cm
+    box = ((0.12, -0.03, -0.001), (0.18, 0.03, 0.11))
+    pset = propose_objects(frame, ProposalConfig(exclude_boxes=(box,)))
+    assert len(pset.proposals) == len(SCENE) - 1
+    kept = _match(pset.proposals, [g for i, g in enumerate(gt) if i != 2])
+    assert min(kept) > 0.85, kept
+    assert all(np.linalg.norm(p.center[:2] - np.array([0.15, 0.0])) > 0.05 for p in pset.proposals)
+    assert fixture.kind == "cylinder"

@@ -43,3 +43,26 @@ def test_close_is_idempotent_and_calls_after_close_fail_clearly() -> None:
         assert "closed" in str(exc)
     else:
         raise AssertionError("render after close must fail")
+
+
+def test_fixture_boxes_cover_robot_and_tray_but_not_objects() -> None:
+    from perception import ProposalConfig, propose_objects
+
+    world = SimWorld(SceneSpec(seed=3, num_objects=4))
+    try:
+        frame = world.render()
+        boxes = world.fixture_boxes()
+        plain = propose_objects(frame)
+        masked = propose_objects(frame, ProposalConfig(exclude_boxes=boxes))
+        # Without the mask the robot and the tray show up as extra "objects"; with it, each
+        # proposal is one of the scene's objects (by the sim's segmentation) and every object is
+        # proposed. (Over-segmentation of thin parts, e.g. a teddy's arm, is the perception issue's.)
+        assert len(plain.proposals) > len(world.objects)
+        owners = []
+        for proposal in masked.proposals:
+            ids = frame.segmentation[proposal.mask]
+            assert (ids >= 0).mean() > 0.9, "a fixture survived the mask"
+            owners.append(int(np.bincount(ids[ids >= 0]).argmax()))
+        assert set(owners) == {o.object_id for o in world.objects}
+    finally:
+        world.close()
