@@ -95,6 +95,10 @@ class ConsoleGui:
         gui.add_markdown("**Open-vocabulary pick console** — type what to pick, check the grasp, Execute.")
         self.query = gui.add_text("Query", "", hint="e.g. the red cube, small yellow duck")
         self.detect_button = gui.add_button("Detect", icon=viser.Icon.SEARCH)
+        self.threshold_slider = gui.add_slider(
+            "Threshold", 0.0, 1.0, 0.01, round(self.session.threshold, 2),
+            hint="calibrated score a detection must reach (applies at the next Detect)",
+        )
         self.parse_md = gui.add_markdown("")
         self.status_md = gui.add_markdown("")
         self.progress = gui.add_progress_bar(0.0, visible=False)
@@ -112,6 +116,7 @@ class ConsoleGui:
             self.episodes_md = gui.add_markdown("No episodes yet.")
 
         self.detect_button.on_click(lambda _: self._run(self._detect))
+        self.threshold_slider.on_update(lambda _: self._run(lambda: self.session.set_threshold(float(self.threshold_slider.value))))
         self.detection_dropdown.on_update(lambda _: self._on_detection_dropdown())
         self.grasp_dropdown.on_update(lambda _: self._on_grasp_dropdown())
         self.execute_button.on_click(lambda _: self._run(self.session.execute))

@@ -262,6 +262,18 @@ class Session:
         self.new_scene(self.seed)
 
     # ------------------------------------------------------------------ detect
+    @property
+    def threshold(self) -> float:
+        return self.detector.threshold
+
+    def set_threshold(self, value: float) -> None:
+        """Set the detection score threshold (calibrated score in [0, 1]); applies from the next Detect."""
+        if not np.isfinite(value) or not 0.0 <= value <= 1.0:
+            raise self._fail(f"Threshold must be between 0 and 1, got {value}.")
+        self.detector.threshold = float(value)
+        self._log_event(f"threshold {value:.2f}")
+        self._publish("status", f"Threshold set to {value:.2f}; press Detect to apply.")
+
     def detect(self, query: str) -> DetectionResult:
         """Find the objects that match a plain-words query in a fresh camera frame."""
         try:

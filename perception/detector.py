@@ -14,6 +14,12 @@ exp(s * (similarity - best similarity)), is at least ``relation_pool``, the rela
 first; the rest keep score order. The background softmax says "is this the query rather than the
 table?"; it does not separate a blue cube from a red one for "red cube" (both beat "table"): rank order
 and the relative likelihood do that.
+
+Encoder hooks (both optional): an encoder with ``calibrated_scores(crop_emb, query) -> (N,)`` in [0, 1]
+supplies its own calibrated score (e.g. against a bank of concrete alternatives, see
+``perception.embedded``); it replaces the background softmax, while ``similarity`` stays the raw cosine.
+An encoder with ``default_threshold`` supplies the threshold used when none is passed; an explicit
+``threshold`` argument always wins (without either, 0.5).
 """
 
 from __future__ import annotations
@@ -88,14 +94,16 @@ class Detector:
     def __init__(
         self,
         encoder: VisionLanguageEncoder,
-        threshold: float = 0.5,
+        threshold: float | None = None,
         proposal_config: ProposalConfig = ProposalConfig(),
         background_prompts: tuple[str, ...] = DEFAULT_BACKGROUND_PROMPTS,
         crop_context: float = 0.15,
         relation_pool: float = 0.3,
     ) -> None:
         self.encoder = encoder
-        self.threshold = float(threshold)
+        if threshold is None:
+            threshold = getattr(encoder, "default_threshold", None)
+        self.threshold = float(threshold) if threshold is not None else 0.5
         self.proposal_config = proposal_config
         self.background_prompts = tuple(background_prompts)
         self.crop_context = crop_context
@@ -126,6 +134,10 @@ class Detector:
         if len(crop_emb) == 0:
             return np.zeros(0), np.zeros(0)
         cos = crop_emb @ text_emb.T  # (N, 1 + B)
+        calibrated = getattr(self.encoder, "calibrated_scores", None)
+        if callable(calibrated):
+            scores = np.asarray(calibrated(crop_emb, parse.target_phrase), dtype=np.float64).reshape(-1)
+            return scores, cos[:, 0].astype(np.float64)
         logits = float(getattr(self.encoder, "logit_scale", 10.0)) * cos
         logits -= logits.max(axis=1, keepdims=True)
         prob = np.exp(logits)

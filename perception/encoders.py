@@ -488,13 +488,22 @@ class AttributeEncoder:
 def make_encoder(spec: str, device: str = "cpu", autocast_dtype: Any = None) -> VisionLanguageEncoder:
     """Build an encoder from a spec string.
 
-    "attributes" -> :class:`AttributeEncoder`; "random:vit-b32" / "random:tiny" -> a random-init
+    "attributes" -> :class:`AttributeEncoder`; "embedded" -> the trained embedded model
+    (:class:`perception.embedded.EmbeddedEncoder`, shipped weights; "embedded:PATH" loads PATH, a
+    safetensors file or a directory holding embedded.safetensors); "random:vit-b32" / "random:tiny" -> a random-init
     :class:`ClipEncoder` written to a temporary directory (benchmarks only: it does not see);
     anything else -> ``ClipEncoder(spec)`` (hub id or local dir). Raises :class:`ModelLoadError`.
     """
     spec = spec.strip()
     if spec in ("attributes", "attribute", "default"):
         return AttributeEncoder()
+    if spec == "embedded" or spec.startswith("embedded:"):
+        from .embedded import EmbeddedEncoder  # lazy: torch loads only when this backend is built
+
+        path = spec.split(":", 1)[1] if ":" in spec else None
+        if path is not None and Path(path).expanduser().is_dir():
+            path = str(Path(path).expanduser() / "embedded.safetensors")
+        return EmbeddedEncoder(path, device=device)
     if spec.startswith("random:"):
         from .testing import CLIP_PRESETS, build_random_clip
 

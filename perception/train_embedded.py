@@ -35,6 +35,8 @@ from . import vocabulary as vocab
 from .embedded import (
     EMBED_DIM,
     IMAGE_SIZE,
+    RGB_MEAN,
+    RGB_STD,
     EmbeddedEncoder,
     EmbeddedModel,
     default_bank,
@@ -45,6 +47,7 @@ from .embedded import (
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CACHE_DIR = REPO_ROOT / "runs" / "embedded_data"
+RGB_PAD = RGB_MEAN / RGB_STD  # a black (padding) pixel normalises to -RGB_PAD
 
 
 # --------------------------------------------------------------------------------------------------
@@ -138,16 +141,11 @@ def augment(rgb: torch.Tensor, mask: torch.Tensor, ext: torch.Tensor, gen: torch
     m_part = torch.where(xs[:, 3:] > 0, 1.0, -1.0)
     bright = 1.0 + (torch.rand(b, 1, 1, 1, generator=gen) * 2 - 1) * 0.15
     gain = 1.0 + (torch.rand(b, 3, 1, 1, generator=gen) * 2 - 1) * 0.04
-    from .embedded import RGB_MEAN, RGB_STD
-
     img = (rgb_part * RGB_STD + RGB_MEAN) * bright * gain
     img = img + torch.randn(img.shape, generator=gen) * 0.015
     img = ((img.clamp(0, 1) - RGB_MEAN) / RGB_STD)
     e = ext * (1.0 + (torch.rand(b, 3, generator=gen) * 2 - 1) * 0.05)
     return torch.cat([img, m_part], dim=1).contiguous(memory_format=torch.channels_last), e
-
-
-RGB_PAD = 0.45 / 0.25  # normalised value of a black pixel is -RGB_PAD
 
 
 def multi_positive_loss(logits: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
@@ -347,9 +345,17 @@ def _mask_iou(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.logical_and(a, b).sum() / union) if union else 0.0
 
 
-def build_cases(objects: list[Any], rng: np.random.Generator, mode: str, catalog_pairs: list[tuple[str, str]], absent_per_scene: int) -> list[Case]:
+def build_cases(
+    objects: list[Any],
+    rng: np.random.Generator,
+    extra_rng: np.random.Generator,
+    mode: str,
+    catalog_pairs: list[tuple[str, str]],
+    absent_per_scene: int,
+) -> list[Case]:
     """Queries per scene, following benchmarks/detect.py: the category when unique, colour + category
-    when unique, and absent colour + category pairs of a category not in the scene.
+    when unique, and absent colour + category pairs of a category not in the scene (the first drawn
+    with ``rng`` exactly as the benchmark draws its one, the extra ones with ``extra_rng``).
 
     mode "eval": adds held-out synonym queries and tags held-out combos; mode "val": uses validation
     synonyms, leaves out every held-out combo query.
@@ -384,13 +390,13 @@ def build_cases(objects: list[Any], rng: np.random.Generator, mode: str, catalog
     if mode == "val":
         absent = [pr for pr in absent if not vocab.is_heldout_combo(*pr)]
     if absent:
-        picks = rng.choice(len(absent), min(absent_per_scene, len(absent)), replace=False)
-        for i, j in enumerate(picks):
+        first = int(rng.integers(len(absent)))  # the benchmark's one absent query (same draw)
+        others = [j for j in extra_rng.permutation(len(absent)) if j != first][: max(0, absent_per_scene - 1)]
+        for i, j in enumerate([first, *others]):
             color, category = absent[int(j)]
             cases.append(Case(f"{color} {category}", "absent" if i == 0 else "absent-extra", None))
-            if mode == "val":
-                for s in vocab.phrasings_for(color, category, syn_table):
-                    cases.append(Case(s, "absent-synonym", None))
+            for s in vocab.phrasings_for(color, category, syn_table):
+                cases.append(Case(s, "absent-synonym", None))
     return cases
 
 
@@ -405,13 +411,15 @@ def collect_scenes(
     detector = Detector(encoder)
     pairs = sorted({(e.color, e.category) for e in CATALOG})
     records = []
+    # Same draws as benchmarks/detect.py with --seed seeds[0]: objects per scene, then the absent pick.
     rng = np.random.default_rng(seeds[0] if seeds else 0)
+    extra_rng = np.random.default_rng([seeds[0] if seeds else 0, 1])
     for i, seed in enumerate(seeds):
         n = int(rng.integers(5, 9))
         world = SimWorld(SceneSpec(seed=seed, num_objects=n))
         try:
             frame = world.render()
-            cases = build_cases(world.objects, rng, mode, pairs, absent_per_scene)
+            cases = build_cases(world.objects, rng, extra_rng, mode, pairs, absent_per_scene)
             t = time.perf_counter()
             detector.detect(frame, cases[0].text if cases else "red cube")
             latency = (time.perf_counter() - t) * 1e3

@@ -93,6 +93,15 @@ def type_query(page, text: str) -> None:
     box.press("Enter")
 
 
+def set_slider(page, label: str, value: float) -> None:
+    """viser sliders come with a number box beside them: type the value there."""
+    label_node = page.locator("label").filter(has_text=re.compile(f"^{re.escape(label)}$")).first
+    row = label_node.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]")
+    box = row.locator("input:not([type=hidden])").last
+    box.fill(f"{value:.2f}")
+    box.press("Enter")
+
+
 def choose(page, label: str, option_prefix: str) -> None:
     field(page, label).click()
     page.get_by_role("option").filter(has_text=option_prefix).first.click()
@@ -109,6 +118,16 @@ def test_full_loop_in_browser(console, page) -> None:
     wait_status(page, "too long")
     page.get_by_role("button", name="Execute").click()
     wait_status(page, "Nothing selected")
+
+    # A query that matches nothing (threshold raised to the top, so no score can pass).
+    default_threshold = session.threshold
+    set_slider(page, "Threshold", 1.0)
+    wait_status(page, "Threshold set to 1.00")
+    type_query(page, "the red cube")
+    page.get_by_role("button", name="Detect").click()
+    wait_status(page, "Nothing matches")
+    set_slider(page, "Threshold", default_threshold)
+    wait_status(page, f"Threshold set to {default_threshold:.2f}")
 
     type_query(page, "the red cube")
     started = time.perf_counter()

@@ -1,0 +1,94 @@
+"""The `pick-console` command: help, argument errors, start-up, and replay of a recording."""
+
+from __future__ import annotations
+
+import re
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from console.cli import main
+
+PICK_CONSOLE = [sys.executable, "-m", "console"]
+
+
+def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*PICK_CONSOLE, *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_help_explains_flags_without_loading_the_stack() -> None:
+    done = run_cli("--help", timeout=30)
+    assert done.returncode == 0
+    for flag in ("--seed", "--objects", "--model", "--port", "--record", "--threshold"):
+        assert flag in done.stdout
+    assert "replay" in done.stdout
+    probe = subprocess.run(
+        [sys.executable, "-c", "import sys, console.cli; print('pybullet' in sys.modules, 'torch' in sys.modules)"],
+        capture_output=True, text=True, timeout=30,
+    )
+    assert probe.stdout.strip() == "False False"
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--objects", "0"], "--objects must be between 1 and 10"),
+        (["--threshold", "1.5"], "--threshold must be in [0, 1]"),
+        (["--seed", "-3"], "--seed must be non-negative"),
+    ],
+)
+def test_bad_arguments_are_refused_clearly(args: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(args) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_missing_model_directory_is_a_clear_error(tmp_path: Path) -> None:
+    missing = tmp_path / "no-such-model"
+    done = run_cli("--model", str(missing), "--no-record", "--port", "0")
+    assert done.returncode == 2
+    assert "error:" in done.stderr and str(missing) in done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_replay_bad_files_are_clear_errors(tmp_path: Path) -> None:
+    missing = run_cli("replay", str(tmp_path / "nope.rrd"), "--summary", timeout=30)
+    assert missing.returncode == 2 and "not found" in missing.stderr and "Traceback" not in missing.stderr
+    junk = tmp_path / "junk.rrd"
+    junk.write_text("not a recording\n")
+    bad = run_cli("replay", str(junk), "--summary", timeout=30)
+    assert bad.returncode == 2 and "error:" in bad.stderr and "Traceback" not in bad.stderr
+
+
+@pytest.mark.slow
+def test_console_starts_serves_records_and_replays(tmp_path: Path) -> None:
+    record = tmp_path / "cli.rrd"
+    proc = subprocess.Popen(
+        [*PICK_CONSOLE, "--port", "0", "--seed", "2", "--objects", "3", "--record", str(record), "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        url = None
+        deadline = time.monotonic() + 120
+        assert proc.stdout is not None
+        while time.monotonic() < deadline and url is None:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            match = re.search(r"Console ready: (http://\S+)", line)
+            url = match.group(1) if match else None
+        assert url, "the console never said it was ready"
+        assert url.startswith("http://127.0.0.1:"), "binds to localhost by default"
+        page = urllib.request.urlopen(url, timeout=10).read().decode()
+        assert "<html" in page.lower()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
+    assert proc.returncode == 0
+    summary = run_cli("replay", str(record), "--summary", timeout=60)
+    assert summary.returncode == 0, summary.stderr
+    assert "world/camera/image" in summary.stdout  # the start-up frame was recorded
