@@ -23,7 +23,7 @@ import pybullet as p
 from manipulation.types import PICK_PHASES, PickPlan
 from perception.geometry import matrix_to_quat_xyzw, quat_xyzw_to_matrix, rotation_about_z
 from sim.robot import FINGER_JOINTS, SIM_HZ, PandaArm
-from sim.scene import TrayRegion
+from sim.scene import TrayRegion, body_pose
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -33,6 +33,14 @@ CARRY_SPEED_MPS = 0.50
 WAYPOINT_SPACING_M = 0.01
 PLACE_HOVER_M = 0.05
 HELD_DISTANCE_M = 0.08
+# Approach collision watch: contacts of links from this index on (forearm, wrist, hand, fingers;
+# the base and shoulder rest on the table) with any body but the target, above this normal force.
+COLLISION_WATCH_FIRST_LINK = 4
+COLLISION_FORCE_N = 0.5
+COLLISION_CHECK_EVERY = 2
+# The target may move this much (or tilt this much) during the approach before it counts as knocked.
+KNOCKED_DISTANCE_M = 0.02
+KNOCKED_TILT_RAD = np.deg2rad(20.0)
 APPROACH, GRASP, LIFT, CARRY, PLACE, RETREAT = PICK_PHASES
 
 
@@ -65,6 +73,23 @@ class PickOutcome:
     phases_completed: list[str] = field(default_factory=list)
     sim_seconds: float = 0.0
     object_final_position: FloatArray = field(default_factory=lambda: np.zeros(3))
+    failure: str | None = None
+    """What went wrong, as one of ``FAILURE_KINDS`` (None on success)."""
+
+
+#: Failure kinds, in pick order: no IK for some phase pose, the hand touched another object / the
+#: table / the tray (or knocked the target) before closing, the fingers closed on nothing, the
+#: object slipped out on the lift, dropped during the carry, did not end up in the tray, or the
+#: operator stopped the run.
+FAILURE_KINDS: tuple[str, ...] = (
+    "no_ik",
+    "collision_on_approach",
+    "nothing_grasped",
+    "slipped_on_lift",
+    "dropped_in_carry",
+    "missed_tray",
+    "stopped",
+)
 
 
 def _slerp(q0: FloatArray, q1: FloatArray, t: float) -> FloatArray:
@@ -84,10 +109,11 @@ class _Stopped(Exception):
 
 
 class _PhaseFailure(Exception):
-    def __init__(self, phase: str, reason: str) -> None:
+    def __init__(self, phase: str, reason: str, kind: str) -> None:
         super().__init__(reason)
         self.phase = phase
         self.reason = reason
+        self.kind = kind
 
 
 def _with_rotation(position: npt.ArrayLike, rotation: FloatArray) -> FloatArray:
@@ -120,10 +146,36 @@ class _Run:
         self._steps = 0
         self._every = max(1, int(round(STEP_REPORT_PERIOD_S * SIM_HZ)))
         self.completed: list[str] = []
+        n_bodies = p.getNumBodies(physicsClientId=self.client)
+        ids = [p.getBodyUniqueId(i, physicsClientId=self.client) for i in range(n_bodies)]
+        self.obstacles = [b for b in ids if b not in (arm.body_id, target_body)]
+        self.watch_collisions = False
+        self.collision: str | None = None
 
     # ------------------------------------------------------------------ helpers
+    def body_name(self, body: int) -> str:
+        try:
+            name = p.getBodyInfo(body, physicsClientId=self.client)[1].decode()
+        except p.error:
+            name = ""
+        return name or f"body {body}"
+
+    def first_obstacle_contact(self) -> str | None:
+        """The first contact between the hand / wrist links and a body other than the target."""
+        for body in self.obstacles:
+            for c in p.getContactPoints(bodyA=self.arm.body_id, bodyB=body, physicsClientId=self.client):
+                link, force = c[3], c[9]
+                if link >= COLLISION_WATCH_FIRST_LINK and force > COLLISION_FORCE_N:
+                    where = np.round(np.array(c[5]), 3).tolist()
+                    return f"link {link} touched {self.body_name(body)} at {where} ({force:.1f} N)"
+        return None
+
     def tick(self) -> bool:
         self._steps += 1
+        if self.watch_collisions and self.collision is None and self._steps % COLLISION_CHECK_EVERY == 0:
+            self.collision = self.first_obstacle_contact()
+            if self.collision is not None:
+                return False
         if self.on_step is not None and self._steps % self._every == 0:
             self.on_step(
                 ExecutionStep(
@@ -145,6 +197,9 @@ class _Run:
         self.completed.append(phase)
 
     def check(self, ok: bool) -> None:
+        if self.collision is not None and self.watch_collisions:
+            self.watch_collisions = False
+            raise _PhaseFailure(self.phase, f"collision on approach: {self.collision}", "collision_on_approach")
         if not ok:
             raise _Stopped()
 
@@ -173,7 +228,7 @@ class _Run:
             res = self.arm.solve_ik(pose, seed=q)
             if not res.ok:
                 xyz = np.round(pose[:3, 3], 3).tolist()
-                raise _PhaseFailure(phase, f"no IK solution for the {phase} pose at {xyz}: {res.reason}")
+                raise _PhaseFailure(phase, f"no IK solution for the {phase} pose at {xyz}: {res.reason}", "no_ik")
             q = res.joint_positions
             qs.append(q)
         return qs
@@ -282,7 +337,7 @@ def execute_pick(
     grasped = held = in_tray = False
     start_z = float(run.object_position()[2])
 
-    def outcome(failed: str | None, reason: str) -> PickOutcome:
+    def outcome(failed: str | None, reason: str, kind: str | None = None) -> PickOutcome:
         return PickOutcome(
             success=bool(failed is None and grasped and held and in_tray),
             grasped=grasped,
@@ -293,27 +348,42 @@ def execute_pick(
             phases_completed=list(run.completed),
             sim_seconds=arm.sim_time_s - t0,
             object_final_position=run.object_position(),
+            failure=kind,
         )
 
     try:
         m = _plan_best(run, plan)
     except _PhaseFailure as f:
         run.enter(f.phase)
-        return outcome(f.phase, f.reason)
+        return outcome(f.phase, f.reason, f.kind)
 
     try:
         # ---- approach
         run.enter(APPROACH)
+        start_pose = body_pose(run.client, target_body)
         run.check(arm.open_gripper(min(plan.open_width, 0.08), tick=run.tick))
+        run.watch_collisions = True
         run.check(arm.follow(m.q_pre, tick=run.tick))
         run.move_line(m.q_approach, plan.pre_grasp_distance)
+        run.check(True)
+        run.watch_collisions = False
+        now = body_pose(run.client, target_body)
+        moved = float(np.linalg.norm(now[:3, 3] - start_pose[:3, 3]))
+        tilt = float(np.arccos(np.clip(now[:3, 2] @ start_pose[:3, 2], -1.0, 1.0)))
+        if moved > KNOCKED_DISTANCE_M or tilt > KNOCKED_TILT_RAD:
+            raise _PhaseFailure(
+                APPROACH,
+                f"collision on approach: the hand pushed the target {moved * 100:.1f} cm / tilted it "
+                f"{np.rad2deg(tilt):.0f} deg before closing",
+                "collision_on_approach",
+            )
         run.done(APPROACH)
 
         # ---- grasp
         run.enter(GRASP)
         run.check(arm.close_gripper(plan.close_force_n, tick=run.tick))
         if arm.finger_width() < 0.002:
-            raise _PhaseFailure(GRASP, "gripper closed fully: nothing between the fingers")
+            raise _PhaseFailure(GRASP, "gripper closed fully: nothing between the fingers", "nothing_grasped")
         run.done(GRASP)
 
         # ---- lift
@@ -328,6 +398,7 @@ def execute_pick(
                 LIFT,
                 f"object slipped on lift (rose {rise * 100:.1f} cm of {plan.lift_height * 100:.0f}; "
                 f"finger contacts left={left} right={right})",
+                "slipped_on_lift",
             )
         run.done(LIFT)
 
@@ -341,7 +412,9 @@ def execute_pick(
         dist = float(np.linalg.norm(run.object_position() - arm.ee_pose()[:3, 3]))
         held = bool((left or right) and dist < HELD_DISTANCE_M)
         if not held:
-            raise _PhaseFailure(CARRY, f"object dropped during carry ({dist * 100:.1f} cm from the gripper)")
+            raise _PhaseFailure(
+                CARRY, f"object dropped during carry ({dist * 100:.1f} cm from the gripper)", "dropped_in_carry"
+            )
         run.done(CARRY)
 
         # ---- place
@@ -359,11 +432,11 @@ def execute_pick(
         centre = (lo + hi) / 2.0
         in_tray = bool(tray.contains_xy(centre, margin=0.01) and lo[2] < tray.top_z and hi[2] < tray.top_z + 0.15)
         if not in_tray:
-            return outcome(PLACE, f"missed the tray: object rests at {np.round(centre, 3).tolist()}")
+            return outcome(PLACE, f"missed the tray: object rests at {np.round(centre, 3).tolist()}", "missed_tray")
         run.done(RETREAT)
         return outcome(None, "placed in the tray")
     except _Stopped:
-        return outcome(run.phase, "stopped by operator")
+        return outcome(run.phase, "stopped by operator", "stopped")
     except _PhaseFailure as f:
         # Let go and back off so the world stays usable; failures here are not reported.
         try:
@@ -376,4 +449,4 @@ def execute_pick(
             arm.follow([arm.home], tick=run.tick)
         except Exception:  # noqa: BLE001 - recovery is best effort
             pass
-        return outcome(f.phase, f.reason)
+        return outcome(f.phase, f.reason, f.kind)
