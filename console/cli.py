@@ -1,7 +1,7 @@
 """`pick-console`: start the operator console, or replay a recording.
 
     pick-console [--seed N] [--objects K] [--model NAME] [--port P] ...   start the console
-    pick-console replay FILE.rrd [--summary]                             open / summarise a recording
+    pick-console replay FILE.rrd [--summary [--verbose]]                 open / summarise a recording
 """
 
 from __future__ import annotations
@@ -55,6 +55,7 @@ def build_replay_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("file", type=Path, help="a .rrd file written by pick-console")
     parser.add_argument("--summary", action="store_true", help="print the episodes (query, grasp, outcome) instead of opening a viewer")
+    parser.add_argument("--verbose", action="store_true", help="with --summary: also list the entity paths, every query and every operator event")
     parser.add_argument("--web", action="store_true", help="serve the web viewer locally even when a display is available")
     return parser
 
@@ -114,7 +115,7 @@ def _replay(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if args.summary:
-        print(summarize_recording(recording))
+        print(summarize_recording(recording, verbose=args.verbose))
         return 0
     rerun = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
     if rerun is None:

@@ -1,12 +1,18 @@
 """The viser GUI: a thin layer over :class:`console.session.Session`.
 
 Features:
-- Query box, Detect, detection threshold shown, parsed query shown.
-- The camera image with masks, boxes, labels and scores drawn.
-- 3D: the scene point cloud coloured by segment, each detection's 3D box, the grasp candidates drawn
-  as gripper glyphs coloured by score (green valid, red refused), the camera frustum.
-- Detection and grasp lists to select from, Execute / Stop with a progress bar per phase,
-  New scene, a status line and the last episodes' outcomes.
+- Query box with history, several queries at once (separated by ';'), Detect, a threshold slider,
+  the parsed query shown (target phrase, relations).
+- The camera image with masks, boxes, labels and scores drawn, in the panel and on the camera
+  frustum in 3D; clicking a detection on the 3D camera image, its 3D box, or the list selects it.
+- 3D: the scene point cloud coloured by segment, each detection's 3D box (the selected one
+  highlighted), the Panda drawn from its URDF and moving with the simulated joints, the tray, the
+  camera frustum.
+- Grasp candidates as gripper glyphs coloured by score (red when refused); the selected grasp's
+  score parts; a transform gizmo on it, re-scored live while dragging (green valid, red refused with
+  the reason), like MoveIt's IK-validity colouring.
+- Execute / Stop with a progress bar per phase, New scene (seeded or random), Reset, a status line
+  and the last episodes' outcomes.
 
 Every button hands its work to a worker thread, so the GUI never freezes; the session publishes
 events and the GUI redraws from them. All browser tabs share one session, so they see one state.
@@ -26,9 +32,48 @@ import viser
 
 from console.session import Session, SessionError, SessionEvent
 from manipulation import PICK_PHASES, GraspCandidate, PandaGripper
-from perception.geometry import matrix_to_quat_xyzw, xyzw_to_wxyz
+from perception.geometry import (
+    matrix_to_quat_xyzw,
+    pose_matrix,
+    quat_xyzw_to_matrix,
+    transform_points,
+    wxyz_to_xyzw,
+    xyzw_to_wxyz,
+)
 
 NO_ITEMS = "(none)"
+IMAGE_PLANE_DEPTH_M = 0.15
+"""How far in front of the camera the annotated image is drawn in 3D (clickable)."""
+
+
+def pose_from_viser(position: npt.ArrayLike, wxyz: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    return pose_matrix(position, quat_xyzw_to_matrix(wxyz_to_xyzw(wxyz)))
+
+
+def pixel_from_click(
+    cam_to_world: npt.NDArray[np.float64],
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    ray_origin: npt.ArrayLike,
+    ray_direction: npt.ArrayLike,
+    plane_depth: float = IMAGE_PLANE_DEPTH_M,
+) -> tuple[float, float] | None:
+    """Where a click ray meets the image drawn at ``plane_depth`` in front of the camera, as a pixel.
+
+    Pure projection geometry, so it does not depend on how the viewer draws the image.
+    """
+    world_to_cam = np.linalg.inv(cam_to_world)
+    origin = transform_points(world_to_cam, ray_origin)[0]
+    direction = world_to_cam[:3, :3] @ np.asarray(ray_direction, dtype=np.float64)
+    if abs(direction[2]) < 1e-9:
+        return None
+    t = (plane_depth - origin[2]) / direction[2]
+    if t <= 0:
+        return None
+    hit = origin + t * direction
+    return float(fx * hit[0] / hit[2] + cx), float(fy * hit[1] / hit[2] + cy)
 
 
 def segment_color(segment_id: int) -> tuple[int, int, int]:
@@ -82,6 +127,11 @@ class ConsoleGui:
         self._grasp_handles: list[viser.SceneNodeHandle] = []
         self._object_handles: list[viser.SceneNodeHandle] = []
         self._suppress_dropdown = False
+        self._gizmo: viser.TransformControlsHandle | None = None
+        self._gizmo_pending: npt.NDArray[np.float64] | None = None
+        self._gizmo_running = False
+        self._gizmo_lock = threading.Lock()
+        self._drag_from: npt.NDArray[np.float64] | None = None
         self._robot = self._load_robot()
         self._last_robot_draw = 0.0
         self._build_gui()
@@ -93,7 +143,8 @@ class ConsoleGui:
         gui = self.server.gui
         gui.configure_theme(control_width="large")
         gui.add_markdown("**Open-vocabulary pick console** — type what to pick, check the grasp, Execute.")
-        self.query = gui.add_text("Query", "", hint="e.g. the red cube, small yellow duck")
+        self.query = gui.add_text("Query", "", hint="e.g. the red cube; several at once: red cube; blue ball")
+        self.history_dropdown = gui.add_dropdown("History", [NO_ITEMS])
         self.detect_button = gui.add_button("Detect", icon=viser.Icon.SEARCH)
         self.threshold_slider = gui.add_slider(
             "Threshold", 0.0, 1.0, 0.01, round(self.session.threshold, 2),
@@ -112,6 +163,7 @@ class ConsoleGui:
             self.seed_number = gui.add_number("Seed", self.session.seed, min=0, step=1)
             self.new_scene_button = gui.add_button("New scene")
             self.random_scene_button = gui.add_button("Random scene")
+            self.reset_button = gui.add_button("Reset scene")
         with gui.add_folder("Episodes", expand_by_default=False):
             self.episodes_md = gui.add_markdown("No episodes yet.")
 
@@ -123,6 +175,8 @@ class ConsoleGui:
         self.stop_button.on_click(lambda _: self.session.stop())
         self.new_scene_button.on_click(lambda _: self._run(lambda: self.session.new_scene(int(self.seed_number.value))))
         self.random_scene_button.on_click(lambda _: self._run(lambda: self.session.new_scene(None)))
+        self.reset_button.on_click(lambda _: self._run(self.session.reset))
+        self.history_dropdown.on_update(lambda _: self._on_history())
         self.server.scene.set_up_direction("+z")
         # Look at the table from behind-left of the camera, so arm, objects and tray are all in view.
         self.server.initial_camera.position = (1.3, -0.9, 1.0)
@@ -184,6 +238,83 @@ class ConsoleGui:
             return
         self._run(lambda: self.session.select_detection(index))
 
+    def _on_history(self) -> None:
+        if self._suppress_dropdown or self.history_dropdown.value == NO_ITEMS:
+            return
+        self.query.value = self.history_dropdown.value
+
+    def _on_image_click(self, event: viser.SceneNodePointerEvent) -> None:
+        frame = self.session.frame
+        if frame is None:
+            return
+        k = frame.intrinsics
+        pixel = pixel_from_click(frame.cam_to_world, k.fx, k.fy, k.cx, k.cy, event.ray_origin, event.ray_direction)
+        if pixel is None:
+            return
+        u, v = pixel
+        self._run(lambda: self.session.select_detection_at_pixel(u, v))
+
+    def _on_box_click(self, index: int) -> None:
+        self._run(lambda: self.session.select_detection(index))
+
+    # ---------------------------------------------------------------- gizmo
+    def _on_gizmo_drag_start(self) -> None:
+        grasp = self.session.selected_grasp
+        self._drag_from = None if grasp is None else grasp.pose.copy()
+
+    def _on_gizmo_update(self) -> None:
+        gizmo = self._gizmo
+        if gizmo is None:
+            return
+        pose = pose_from_viser(gizmo.position, gizmo.wxyz)
+        with self._gizmo_lock:
+            self._gizmo_pending = pose
+            if self._gizmo_running:
+                return  # the running job picks the newest pose up: latest wins, nothing queues
+            self._gizmo_running = True
+        self._worker.submit(self._rescore_loop)
+
+    def _rescore_loop(self) -> None:
+        while True:
+            with self._gizmo_lock:
+                pose, self._gizmo_pending = self._gizmo_pending, None
+                if pose is None:
+                    self._gizmo_running = False
+                    return
+            try:
+                self.session.adjust_grasp(pose, log=False)
+            except SessionError:
+                pass
+
+    def _on_gizmo_drag_end(self) -> None:
+        def finish() -> None:
+            grasp = self.session.selected_grasp
+            if grasp is not None and self._drag_from is not None:
+                self.session.log_adjustment(self._drag_from, grasp)
+            self._drag_from = None
+
+        self._worker.submit(finish)
+
+    def _draw_gizmo(self) -> None:
+        grasp = self.session.selected_grasp
+        if grasp is None:
+            if self._gizmo is not None:
+                self._gizmo.remove()
+                self._gizmo = None
+            return
+        wxyz = xyzw_to_wxyz(matrix_to_quat_xyzw(grasp.pose[:3, :3]))
+        if self._gizmo is None:
+            self._gizmo = self.server.scene.add_transform_controls(
+                "/world/grasps/gizmo", scale=0.12, line_width=2.0, depth_test=False,
+                position=grasp.position, wxyz=wxyz,
+            )
+            self._gizmo.on_drag_start(lambda _: self._on_gizmo_drag_start())
+            self._gizmo.on_update(lambda _: self._on_gizmo_update())
+            self._gizmo.on_drag_end(lambda _: self._on_gizmo_drag_end())
+        elif self._drag_from is None:  # don't fight the operator's hand while dragging
+            self._gizmo.position = grasp.position
+            self._gizmo.wxyz = wxyz
+
     def _on_grasp_dropdown(self) -> None:
         if self._suppress_dropdown or self.grasp_dropdown.value == NO_ITEMS:
             return
@@ -226,6 +357,13 @@ class ConsoleGui:
         if event.kind == "error":
             self._set_status(event.message, error=True)
             return
+        if event.kind == "adjusted":
+            index = int(event.payload.get("grasp", -1))  # type: ignore[call-overload]
+            with self._draw_lock:
+                self._draw_grasp(index)
+                self.grasp_md.content = self._grasp_details(self.session.selected_grasp)
+            self._set_status(event.message, error=not bool(event.payload.get("valid", True)))
+            return
         self._redraw_all()
         if event.message:
             self._set_status(event.message)
@@ -238,13 +376,15 @@ class ConsoleGui:
     def _redraw_all(self) -> None:
         with self._draw_lock:
             session = self.session
-            self.camera_image.image = draw_detections(session)
-            self._draw_cloud()
+            annotated = draw_detections(session)
+            self.camera_image.image = annotated
+            self._draw_cloud(annotated)
             self._draw_lists()
             self._draw_objects()
             self._draw_grasps()
             self._draw_episodes()
             self._draw_robot()
+            self._draw_gizmo()
             result = session.result
             if result is not None:
                 self.parse_md.content = f"Parsed — {result.parse.describe()} | threshold {result.threshold:.2f}"
@@ -253,7 +393,7 @@ class ConsoleGui:
             if not self.status_md.content:
                 self._set_status(session.status)
 
-    def _draw_cloud(self) -> None:
+    def _draw_cloud(self, annotated: npt.NDArray[np.uint8]) -> None:
         session = self.session
         points, segments = session.scene_cloud()
         colors = np.array([segment_color(int(s)) for s in range(-1, int(segments.max(initial=-1)) + 1)], np.uint8)
@@ -275,15 +415,29 @@ class ConsoleGui:
                 "/world/camera",
                 fov=float(fov),
                 aspect=k.width / k.height,
-                scale=0.1,
+                scale=IMAGE_PLANE_DEPTH_M,
                 wxyz=xyzw_to_wxyz(matrix_to_quat_xyzw(frame.cam_to_world[:3, :3])),
                 position=frame.cam_to_world[:3, 3],
             )
+            # The annotated image, drawn where the camera sees it: a click on it selects the
+            # detection under the click (pixel_from_click).
+            image = self.server.scene.add_image(
+                "/world/camera/image",
+                annotated[::2, ::2].copy(),
+                render_width=IMAGE_PLANE_DEPTH_M * k.width / k.fx,
+                render_height=IMAGE_PLANE_DEPTH_M * k.height / k.fy,
+                format="jpeg",
+                position=(0.0, 0.0, IMAGE_PLANE_DEPTH_M),
+            )
+            image.on_click(self._on_image_click)
 
     def _draw_lists(self) -> None:
         session = self.session
         self._suppress_dropdown = True
         try:
+            history = list(session.query_history)
+            self.history_dropdown.options = [NO_ITEMS, *history] if history else [NO_ITEMS]
+            self.history_dropdown.value = NO_ITEMS
             result = session.result
             if result is not None and result.detections:
                 options = [f"#{i}: {d.query} score {d.score:.2f}" for i, d in enumerate(result.detections)]
@@ -326,34 +480,46 @@ class ConsoleGui:
         result = self.session.result
         if result is None:
             return
-        for detection in result.detections:
+        selected = self.session.selected_detection
+        for index, detection in enumerate(result.detections):
             p = detection.proposal
+            is_selected = detection is selected
             handle = self.server.scene.add_box(
                 f"/world/objects/{p.proposal_id}/box",
-                color=segment_color(p.proposal_id),
-                dimensions=tuple(float(v) for v in p.extents),
-                wireframe=True,
+                color=(255, 255, 255) if is_selected else segment_color(p.proposal_id),
+                dimensions=tuple(float(v) + (0.01 if is_selected else 0.0) for v in p.extents),
+                wireframe=not is_selected,
+                opacity=0.35 if is_selected else None,
                 wxyz=xyzw_to_wxyz(matrix_to_quat_xyzw(p.rotation)),
                 position=p.center,
             )
+            handle.on_click(lambda _, i=index: self._on_box_click(i))
             self._object_handles.append(handle)
 
     def _draw_grasps(self) -> None:
         for handle in self._grasp_handles:
             handle.remove()
         self._grasp_handles = []
+        for index in range(len(self.session.grasps)):
+            self._grasp_handles.append(self._grasp_glyph(index))
+
+    def _grasp_glyph(self, index: int) -> viser.SceneNodeHandle:
         session = self.session
-        for index, grasp in enumerate(session.grasps):
-            segments = self.gripper.glyph_lines(grasp.pose, grasp.width)
-            selected = grasp is session.selected_grasp
-            handle = self.server.scene.add_line_segments(
-                f"/world/grasps/{index}",
-                points=np.asarray(segments, np.float32),
-                colors=score_color(grasp),
-                thickness=4.0 if selected else 1.5,
-                thickness_units="screen",
-            )
-            self._grasp_handles.append(handle)
+        grasp = session.grasps[index]
+        segments = self.gripper.glyph_lines(grasp.pose, grasp.width)
+        selected = grasp is session.selected_grasp
+        return self.server.scene.add_line_segments(
+            f"/world/grasps/{index}",
+            points=np.asarray(segments, np.float32),
+            colors=score_color(grasp),
+            thickness=4.0 if selected else 1.5,
+            thickness_units="screen",
+        )
+
+    def _draw_grasp(self, index: int) -> None:
+        """Redraw one glyph (the one being dragged); viser replaces a node added under the same name."""
+        if 0 <= index < len(self.session.grasps) and index < len(self._grasp_handles):
+            self._grasp_handles[index] = self._grasp_glyph(index)
 
     def _draw_episodes(self) -> None:
         episodes = self.session.episodes[-10:]

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from manipulation import GraspCandidate, PickPlan, PlanError, make_pick_plan, plan_grasps
+from manipulation import GraspCandidate, PickPlan, PlanError, make_pick_plan, plan_grasps, rescore
 from perception import (
     Detection,
     DetectionResult,
@@ -36,9 +36,45 @@ from perception import (
 )
 from perception.query import validate_query
 from perception.frames import RGBDFrame
+from perception.types import QueryParse
 from recordings import SessionRecorder
 from sim import PickOutcome, SceneSpec, SimWorld
 from sim.executor import ExecutionStep
+
+
+QUERY_SEPARATOR = ";"
+MAX_QUERIES_AT_ONCE = 8
+HISTORY_LENGTH = 20
+
+
+def split_queries(text: str) -> list[str]:
+    """'red cube; blue ball' -> ['red cube', 'blue ball'] (empty parts dropped)."""
+    return [part.strip() for part in text.split(QUERY_SEPARATOR) if part.strip()]
+
+
+def merge_results(text: str, results: list[DetectionResult]) -> DetectionResult:
+    """Several queries' results as one: detections from all queries, best score first."""
+    first = results[0]
+    detections = sorted((d for r in results for d in r.detections), key=lambda d: -d.score)
+    parse = QueryParse(
+        text=text,
+        target_phrase=" ; ".join(r.parse.target_phrase for r in results),
+        relations=[rel for r in results for rel in r.parse.relations],
+    )
+    timings = dict(first.timings_ms)
+    timings["total"] = max(r.timings_ms.get("total", 0.0) for r in results)
+    return DetectionResult(
+        parse=parse,
+        detections=detections,
+        proposals=first.proposals,
+        scene_points=first.scene_points,
+        scene_colors=first.scene_colors,
+        scene_segment=first.scene_segment,
+        threshold=first.threshold,
+        backend=first.backend,
+        timings_ms=timings,
+        all_scores=[d for r in results for d in r.all_scores],
+    )
 
 
 class SessionError(RuntimeError):
@@ -77,6 +113,11 @@ class EpisodeRecord:
     grasp_summary: str
     outcome: PickOutcome
     wall_seconds: float
+    object_label: str = ""
+    grasp_score: float = 0.0
+    adjusted: bool = False
+    detect_ms: float = 0.0
+    plan_ms: float = 0.0
 
 
 def outcome_to_dict(outcome: PickOutcome) -> dict[str, object]:
@@ -147,6 +188,11 @@ class Session:
         self.selected_detection: Detection | None = None
         self.grasps: list[GraspCandidate] = []
         self.selected_grasp: GraspCandidate | None = None
+        self.selected_grasp_index: int | None = None
+        self.grasp_adjusted = False
+        self.query_history: list[str] = []
+        self._plan_inputs: tuple[np.ndarray, np.ndarray] | None = None
+        self._plan_ms = 0.0
         self.last_outcome: PickOutcome | None = None
         self.episodes: list[EpisodeRecord] = []
         self.phase: str | None = None
@@ -235,6 +281,9 @@ class Session:
         self.selected_detection = None
         self.grasps = []
         self.selected_grasp = None
+        self.selected_grasp_index = None
+        self.grasp_adjusted = False
+        self._plan_inputs = None
 
     def new_scene(self, seed: int | None = None) -> None:
         """Replace the work cell with a freshly seeded one (a random seed when None)."""
@@ -275,26 +324,43 @@ class Session:
         self._publish("status", f"Threshold set to {value:.2f}; press Detect to apply.")
 
     def detect(self, query: str) -> DetectionResult:
-        """Find the objects that match a plain-words query in a fresh camera frame."""
+        """Find the objects that match a plain-words query in a fresh camera frame.
+
+        Several queries at once are separated by ';' ("red cube; blue ball"): the frame's proposals
+        and crop embeddings are computed once and the detections of all queries are merged.
+        """
+        queries = split_queries(query) if QUERY_SEPARATOR in query else [query]
+        if not queries:
+            raise self._fail("The query is empty: type what to pick, e.g. 'the red cube'.")
+        if len(queries) > MAX_QUERIES_AT_ONCE:
+            raise self._fail(f"Too many queries at once ({len(queries)}); at most {MAX_QUERIES_AT_ONCE}, separated by ';'.")
         try:
-            validate_query(query)
+            for part in queries:
+                validate_query(part)
         except QueryError as exc:
             raise self._fail(str(exc)) from None
         with self._long_command("detect"):
             frame = self._capture()
             if self.recorder is not None:
-                self.recorder.log_query(query, parse_query(query))
+                self.recorder.log_query(query, parse_query(queries[0]) if len(queries) == 1 else None)
             self._log_event(f"detect query={query!r}")
             self.detector.proposal_config = self._proposal_config()
             try:
-                result = self.detector.detect(frame, query)
+                if len(queries) == 1:
+                    result = self.detector.detect(frame, queries[0])
+                else:
+                    result = merge_results(query, self.detector.detect_many(frame, queries))
             except QueryError as exc:
                 raise self._fail(str(exc)) from None
             with self._lock:
                 self._clear_selection()
                 self.result = result
+                self._remember(query)
             if self.recorder is not None:
                 self.recorder.log_detections(result)
+                self.recorder.log_scores(
+                    {"top_detection": result.detections[0].score if result.detections else 0.0}
+                )
         if not result.detections:
             best = max((d.score for d in result.all_scores), default=0.0)
             if not result.proposals:
@@ -313,6 +379,31 @@ class Session:
         )
         self.select_detection(0)
         return result
+
+    def _remember(self, query: str) -> None:
+        if query in self.query_history:
+            self.query_history.remove(query)
+        self.query_history.insert(0, query)
+        del self.query_history[HISTORY_LENGTH:]
+
+    def detection_at_pixel(self, u: float, v: float) -> int | None:
+        """Index of the detection whose mask covers image pixel (u, v) (column, row), else None."""
+        result = self.result
+        if result is None:
+            return None
+        col, row = int(round(u)), int(round(v))
+        for index, detection in enumerate(result.detections):
+            mask = detection.proposal.mask
+            if 0 <= row < mask.shape[0] and 0 <= col < mask.shape[1] and mask[row, col]:
+                return index
+        return None
+
+    def select_detection_at_pixel(self, u: float, v: float) -> list[GraspCandidate]:
+        """Select the detection under an image click (the operator clicked on the camera image)."""
+        index = self.detection_at_pixel(u, v)
+        if index is None:
+            raise self._fail(f"No detection at pixel ({u:.0f}, {v:.0f}): click inside a highlighted object.")
+        return self.select_detection(index)
 
     def select_detection(self, index: int) -> list[GraspCandidate]:
         """Choose one of the current detections and plan grasp candidates for it."""
@@ -339,6 +430,10 @@ class Session:
             self.selected_detection = detection
             self.grasps = grasps
             self.selected_grasp = None
+            self.selected_grasp_index = None
+            self.grasp_adjusted = False
+            self._plan_inputs = (detection.proposal.points, others)
+            self._plan_ms = plan_ms
         if self.recorder is not None:
             self.recorder.log_grasps(grasps)
         self._log_event(f"select detection {index} (proposal {target_id}, score {detection.score:.2f})")
@@ -361,8 +456,11 @@ class Session:
                 raise self._fail(f"Grasp {index} does not exist (there are {len(self.grasps)}).")
             grasp = self.grasps[index]
             self.selected_grasp = grasp
+            self.selected_grasp_index = index
+            self.grasp_adjusted = False
         if self.recorder is not None:
             self.recorder.log_chosen_grasp(grasp)
+            self.recorder.log_scores({"selected_grasp": grasp.score})
         self._log_event(f"select grasp {index}: {grasp.summary()}")
         if grasp.valid:
             message = f"Grasp {index} selected (score {grasp.score:.2f}). Press Execute."
@@ -370,6 +468,55 @@ class Session:
             message = f"Grasp {index} selected but refused: {grasp.refusal}"
         self._publish("selection", message, grasp=index)
         return grasp
+
+    def adjust_grasp(self, pose: np.ndarray, *, log: bool = True) -> GraspCandidate:
+        """Re-check and re-score an operator-adjusted pose of the selected grasp (the gizmo).
+
+        The adjusted grasp replaces the selection; it may be refused (with the reason), in which case
+        Execute refuses it until it is moved back to a valid pose. ``log=False`` skips the recording
+        while dragging; the GUI logs the final pose when the drag ends.
+        """
+        pose = np.asarray(pose, dtype=np.float64)
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            raise self._fail("The adjusted grasp pose is not a finite 4x4 transform.")
+        with self._lock:
+            if self._busy == "execute":
+                raise self._fail("Busy: execute is running; the grasp cannot be adjusted now.")
+            if self.selected_grasp is None or self._plan_inputs is None or self.selected_grasp_index is None:
+                raise self._fail("Select a grasp before adjusting it.")
+            object_points, scene_points = self._plan_inputs
+            before = self.selected_grasp
+            index = self.selected_grasp_index
+        adjusted = rescore(
+            pose,
+            object_points,
+            scene_points,
+            self.world.table_height,
+            reachability=self.world.reachability_check,
+            object_id=before.object_id,
+        )
+        with self._lock:
+            if self.selected_grasp_index != index:
+                raise self._fail("The selection changed while the grasp was being re-scored.")
+            self.grasps[index] = adjusted
+            self.selected_grasp = adjusted
+            self.grasp_adjusted = True
+        if log:
+            self.log_adjustment(before.pose, adjusted)
+        state = f"valid, score {adjusted.score:.2f}" if adjusted.valid else f"refused: {adjusted.refusal}"
+        self._publish("adjusted", f"Adjusted grasp {index}: {state}.", grasp=index, valid=adjusted.valid)
+        return adjusted
+
+    def log_adjustment(self, from_pose: np.ndarray, to: GraspCandidate) -> None:
+        """Record an operator adjustment (from pose -> to pose, with the new verdict)."""
+        def where(pose: np.ndarray) -> str:
+            return "[" + ", ".join(f"{v:.3f}" for v in pose[:3, 3]) + "]"
+
+        verdict = f"score {to.score:.2f}" if to.valid else f"refused: {to.refusal}"
+        self._log_event(f"adjust grasp {self.selected_grasp_index} from {where(from_pose)} to {where(to.pose)} ({verdict})")
+        if self.recorder is not None:
+            self.recorder.log_chosen_grasp(to)
+            self.recorder.log_scores({"selected_grasp": to.score})
 
     # ------------------------------------------------------------------ execute
     def stop(self) -> None:
@@ -406,16 +553,43 @@ class Session:
                 stop=self._stop,
             )
             wall = time.perf_counter() - started
+            label = f"proposal {detection.proposal.proposal_id} (sim: {self.world.objects[target_id].entry.name})"
             with self._lock:
+                detect_ms = self.result.timings_ms.get("total", 0.0) if self.result is not None else 0.0
+                record = EpisodeRecord(
+                    episode=len(self.episodes),
+                    query=query,
+                    object_proposal_id=detection.proposal.proposal_id,
+                    grasp_summary=grasp.summary(),
+                    outcome=outcome,
+                    wall_seconds=wall,
+                    object_label=label,
+                    grasp_score=grasp.score,
+                    adjusted=self.grasp_adjusted,
+                    detect_ms=detect_ms,
+                    plan_ms=self._plan_ms,
+                )
                 self.last_outcome = outcome
                 self.phase = None
-                self.episodes.append(
-                    EpisodeRecord(len(self.episodes), query, detection.proposal.proposal_id, grasp.summary(), outcome, wall)
-                )
+                self.episodes.append(record)
                 self._clear_selection()
             if self.recorder is not None:
                 payload = outcome_to_dict(outcome) | {"query": query, "wall_seconds": wall}
                 self.recorder.log_outcome(payload)
+                self.recorder.log_episode(
+                    {
+                        "episode": record.episode,
+                        "query": query,
+                        "object": label,
+                        "grasp": f"{grasp.approach} at [" + ", ".join(f"{v:.3f}" for v in grasp.position) + "]",
+                        "grasp_score": grasp.score,
+                        "adjusted": record.adjusted,
+                        "detect_ms": detect_ms,
+                        "plan_ms": record.plan_ms,
+                        "execute_wall_s": wall,
+                    }
+                    | outcome_to_dict(outcome)
+                )
             self._log_event(f"outcome: {describe_outcome(outcome)}")
             self._capture()
         self._publish("outcome", describe_outcome(outcome), success=outcome.success)

@@ -5,6 +5,8 @@ Never imports pybullet or viser.
 
 from recordings.reader import (
     TEXT_COMPONENTS,
+    Episode,
+    read_episodes,
     Recording,
     RecordingError,
     read_recording,
@@ -16,6 +18,8 @@ from recordings.recorder import SessionRecorder, score_color, segment_colors
 
 __all__ = [
     "TEXT_COMPONENTS",
+    "Episode",
+    "read_episodes",
     "Recording",
     "RecordingError",
     "SessionRecorder",

@@ -215,10 +215,76 @@ def verify_recording(path: str | Path, *, timeout_s: float = 120.0) -> None:
         raise RecordingError(f"rerun rrd verify failed on {path} (exit {proc.returncode}): {detail}")
 
 
-def summarize_recording(recording: Recording) -> str:
-    """A few human-readable lines: what is in the file, the queries, the events, the last outcome."""
-    lines = [
-        f"recording {recording.path}",
+@dataclass(frozen=True)
+class Episode:
+    """One executed pick as the console recorded it (``session/episode``)."""
+
+    index: int
+    query: str
+    object_label: str
+    grasp: str
+    grasp_score: float
+    success: bool
+    failed_phase: str | None
+    reason: str
+    detect_ms: float
+    plan_ms: float
+    execute_wall_s: float
+    sim_seconds: float
+    adjusted: bool = False
+
+    @staticmethod
+    def from_json(payload: dict[str, Any]) -> "Episode":
+        return Episode(
+            index=int(payload.get("episode", -1)),
+            query=str(payload.get("query", "")),
+            object_label=str(payload.get("object", "")),
+            grasp=str(payload.get("grasp", "")),
+            grasp_score=float(payload.get("grasp_score", float("nan"))),
+            success=bool(payload.get("success", False)),
+            failed_phase=payload.get("failed_phase"),
+            reason=str(payload.get("reason", "")),
+            detect_ms=float(payload.get("detect_ms", float("nan"))),
+            plan_ms=float(payload.get("plan_ms", float("nan"))),
+            execute_wall_s=float(payload.get("execute_wall_s", float("nan"))),
+            sim_seconds=float(payload.get("sim_seconds", float("nan"))),
+            adjusted=bool(payload.get("adjusted", False)),
+        )
+
+    def line(self) -> str:
+        outcome = "success" if self.success else f"FAILED at {self.failed_phase}: {self.reason}"
+        adjusted = " (adjusted by operator)" if self.adjusted else ""
+        return (
+            f"#{self.index} '{self.query}' -> {self.object_label}; grasp {self.grasp}{adjusted} "
+            f"score {self.grasp_score:.2f}; {outcome}; detect {self.detect_ms:.0f} ms, "
+            f"plan {self.plan_ms:.0f} ms, execute {self.execute_wall_s:.1f} s wall / {self.sim_seconds:.1f} s sim"
+        )
+
+
+def read_episodes(source: str | Path | Recording, *, allow_incomplete: bool = False) -> list[Episode]:
+    """The executed picks of a recording, in order (a path or an already-read Recording)."""
+    recording = source if isinstance(source, Recording) else read_recording(source, allow_incomplete=allow_incomplete)
+    episodes = []
+    for text in recording.texts.get("session/episode", []):
+        try:
+            episodes.append(Episode.from_json(json.loads(text)))
+        except (json.JSONDecodeError, TypeError, ValueError) as exc:
+            raise RecordingError(f"{recording.path}: an episode record is not valid JSON ({exc})") from exc
+    return episodes
+
+
+def summarize_recording(recording: Recording, *, verbose: bool = False) -> str:
+    """Human-readable summary: the episodes (query, object, grasp, outcome, timings); with verbose,
+    also the entities, every query and every operator event."""
+    episodes = read_episodes(recording)
+    header = [
+        f"recording {recording.path}" + ("" if recording.complete else "  (incomplete: no footer)"),
+        f"  {len(episodes)} episode(s), {len(recording.query_texts)} quer(ies), {len(recording.events)} event(s)",
+    ]
+    header += [f"  {episode.line()}" for episode in episodes]
+    if not verbose:
+        return "\n".join(header)
+    lines = header + [
         f"  application: {recording.application_id}  id: {recording.recording_id}",
         f"  {recording.num_rows} rows in {recording.num_chunks} chunks, {len(recording.entity_paths)} entities, "
         f"timelines: {', '.join(sorted(recording.timelines)) or 'none'}"
@@ -233,5 +299,5 @@ def summarize_recording(recording: Recording) -> str:
     lines.append(f"  events ({len(events)}):")
     lines += [f"    {e}" for e in events]
     outcome = recording.outcome
-    lines.append("  outcome: " + (json.dumps(outcome, sort_keys=True) if outcome is not None else "none"))
+    lines.append("  last outcome: " + (json.dumps(outcome, sort_keys=True) if outcome is not None else "none"))
     return "\n".join(lines)

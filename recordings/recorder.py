@@ -147,6 +147,10 @@ class SessionRecorder:
     def _next_step(self) -> None:
         if self._closed:
             raise RuntimeError(f"recorder for {self.path} is closed")
+        if self._step >= 0 and not self.live:
+            # Everything up to the previous step reaches the disk now: a crash loses at most the
+            # step in flight (a file without its footer reads back with allow_incomplete=True).
+            self._flush_stream()
         self._step += 1
         self.stream.set_time("step", sequence=self._step)
         self.stream.disable_timeline("sim_time")
@@ -167,6 +171,7 @@ class SessionRecorder:
                 rrb.Vertical(
                     rrb.Spatial2DView(origin="world/camera/image", name="Camera"),
                     rrb.TimeSeriesView(origin="world/robot/joints", name="Joints"),
+                    rrb.TimeSeriesView(origin="session/scores", name="Scores"),
                     rrb.TextLogView(origin="session/events", name="Events"),
                 ),
                 column_shares=[3, 2],
@@ -322,6 +327,22 @@ class SessionRecorder:
         with self._lock:
             self._next_step()
             self.stream.log("session/events", rr.TextLog(str(text), level=level))
+
+    def log_scores(self, scores: dict[str, float]) -> None:
+        """Scalars under ``session/scores/<name>`` on the current step (detection and grasp scores)."""
+        with self._lock:
+            if self._closed:
+                raise RuntimeError(f"recorder for {self.path} is closed")
+            for name, value in scores.items():
+                self.stream.log(f"session/scores/{name}", rr.Scalars(float(value)))
+
+    def log_episode(self, episode: dict[str, Any]) -> None:
+        """One executed pick, as JSON at ``session/episode``: what ``pick-console replay --summary``
+        and :func:`recordings.read_episodes` read back."""
+        payload = json.dumps(episode, default=_json_default, sort_keys=True)
+        with self._lock:
+            self._next_step()
+            self.stream.log("session/episode", rr.TextDocument(payload, media_type="text/plain"))
 
     def log_outcome(self, outcome: dict[str, Any]) -> None:
         """The outcome as JSON (numpy values and dataclasses converted) at ``session/outcome``."""

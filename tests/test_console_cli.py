@@ -89,6 +89,6 @@ def test_console_starts_serves_records_and_replays(tmp_path: Path) -> None:
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=60)
     assert proc.returncode == 0
-    summary = run_cli("replay", str(record), "--summary", timeout=60)
+    summary = run_cli("replay", str(record), "--summary", "--verbose", timeout=60)
     assert summary.returncode == 0, summary.stderr
     assert "world/camera/image" in summary.stdout  # the start-up frame was recorded

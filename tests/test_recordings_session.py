@@ -142,8 +142,8 @@ def test_read_back_texts_and_entities(recording_file):
     assert {"step", "sim_time"} <= rec.timelines
     assert rec.rows_per_entity["world/robot/joints/panda_joint1"] == 5
     assert rec.num_rows > 0
-    text = summarize_recording(rec)
-    assert QUERY in text and "outcome: success" in text
+    text = summarize_recording(rec, verbose=True)
+    assert QUERY in text and '"success": true' in text and "world/robot/joints/panda_joint1" in text
 
 
 def test_two_recorders_do_not_share_state(tmp_path):
