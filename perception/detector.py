@@ -7,11 +7,15 @@ Scoring. For each proposal i with crop embedding v_i and the target phrase embed
 
 i.e. P(query | crop) against the background alternatives ("table", "background", ...), with the
 encoder's ``logit_scale`` s as inverse temperature. The score lies in [0, 1] and means the same for every
-query; ``threshold`` applies to it. Relations from the parse (leftmost/rightmost by image x of the mask
-centroid, nearest/farthest by distance from the camera, largest/smallest by 3D box volume) re-rank the
-detections above threshold: among those whose likelihood relative to the best match,
-exp(s * (similarity - best similarity)), is at least ``relation_pool``, the relation's winner comes
-first; the rest keep score order. The background softmax says "is this the query rather than the
+query; ``threshold`` applies to it. Relations from the parse are resolved in 3D by
+:func:`perception.spatial.resolve` (left/right along the camera's right axis, near/far by distance
+from the camera, size by 3D box volume, "next to / left of X" against the reference X found by
+running X as a query of its own on the same crop embeddings, "in the tray" against ``regions``). They
+choose among the candidates that plausibly are the target: the detections above threshold whose
+likelihood relative to the best match, exp(s * (similarity - best similarity)), is at least
+``relation_pool`` (for an encoder with ``calibrated_scores`` every detection above threshold, since its
+score already separates a blue cube from a red one). The relation's winner comes first; a relation no
+candidate satisfies leaves no detection, and ``DetectionResult.relation_notes`` says why. The background softmax says "is this the query rather than the
 table?"; it does not separate a blue cube from a red one for "red cube" (both beat "table"): rank order
 and the relative likelihood do that.
 
@@ -20,20 +24,29 @@ supplies its own calibrated score (e.g. against a bank of concrete alternatives,
 ``perception.embedded``); it replaces the background softmax, while ``similarity`` stays the raw cosine.
 An encoder with ``default_threshold`` supplies the threshold used when none is passed; an explicit
 ``threshold`` argument always wins (without either, 0.5).
+
+Contrast normalisation (``clahe=True``): the RGB image is equalised (CLAHE on the L channel of Lab)
+before crops are cut, for the low-light limits the seed lists; geometry and masks are unaffected.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
+
+from dataclasses import replace
+
+import cv2
 
 from .encoders import ProposalCrop, VisionLanguageEncoder, make_crops
 from .frames import RGBDFrame
 from .proposals import ProposalConfig, ProposalSet, propose_objects
 from .query import parse_query
-from .types import Detection, DetectionResult, ObjectProposal, QueryParse
+from .spatial import Region, resolve
+from .types import Detection, DetectionResult, ObjectProposal, QueryParse, Relation
 
 DEFAULT_BACKGROUND_PROMPTS: tuple[str, ...] = (
     "table",
@@ -44,52 +57,83 @@ DEFAULT_BACKGROUND_PROMPTS: tuple[str, ...] = (
 )
 
 
-def _relation_key(relation: str, p: ObjectProposal, camera: npt.NDArray[np.float64]) -> float | None:
-    """Sort key (smaller = better) for one relation, None if the relation is unknown."""
-    if relation in ("leftmost", "rightmost"):
-        x = float(np.nonzero(p.mask)[1].mean()) if p.mask.any() else 0.5 * (p.box_xyxy[0] + p.box_xyxy[2])
-        return x if relation == "leftmost" else -x
-    if relation in ("nearest", "farthest"):
-        d = float(np.linalg.norm(p.center - camera))
-        return d if relation == "nearest" else -d
-    if relation in ("largest", "smallest"):
-        v = float(np.prod(p.extents))
-        return -v if relation == "largest" else v
-    return None
+def clahe_rgb(rgb: npt.NDArray[np.uint8], clip_limit: float = 2.0, tile: int = 8) -> npt.NDArray[np.uint8]:
+    """Contrast-limited adaptive histogram equalisation of the lightness (Lab L) of an RGB image."""
+    lab = cv2.cvtColor(np.ascontiguousarray(rgb, dtype=np.uint8), cv2.COLOR_RGB2LAB)
+    eq = cv2.createCLAHE(clipLimit=clip_limit, tileGridSize=(tile, tile))
+    lab[..., 0] = eq.apply(lab[..., 0])
+    return cv2.cvtColor(lab, cv2.COLOR_LAB2RGB)
+
+
+def relation_pool(detections: list[Detection], pool: float, logit_scale: float, calibrated: bool) -> list[int]:
+    """Indices of the detections that plausibly are the target (see the module doc)."""
+    if not detections:
+        return []
+    if calibrated:
+        return list(range(len(detections)))
+    best = max(d.similarity for d in detections)
+    return [i for i, d in enumerate(detections) if np.exp(logit_scale * (d.similarity - best)) >= pool]
 
 
 def apply_relations(
     detections: list[Detection],
-    relations: list[str],
-    camera_position: npt.NDArray[np.float64],
+    relations: list[str] | list[Relation],
+    camera_position: npt.NDArray[np.float64] | None = None,
     pool: float = 0.3,
     logit_scale: float = 10.0,
+    cam_to_world: npt.NDArray[np.float64] | None = None,
 ) -> list[Detection]:
-    """Re-rank score-sorted detections by the parse's relations.
+    """Re-rank score-sorted detections by superlative relations (compatibility helper).
 
-    The relation picks among the detections that plausibly are the target: those whose likelihood
-    relative to the best match, exp(logit_scale * (similarity - best similarity)), is at least ``pool``
-    (so "the rightmost red cube" chooses between the red cubes, not a blue cube that merely passed the
-    background threshold). Its winner moves first (later relations break ties); the rest keep order.
+    ``relations``: names ("leftmost", ...) or :class:`Relation` values; binary relations need the
+    detector (they name a reference object) and are skipped here. With ``cam_to_world`` left/right
+    are resolved in 3D; without it (the old signature) from the image column of the mask centroid,
+    and near/far from ``camera_position``.
     """
-    if not detections or not relations:
+    rels = [r if isinstance(r, Relation) else Relation(str(r)) for r in relations]
+    rels = [r for r in rels if r.kind in ("leftmost", "rightmost", "nearest", "farthest", "largest", "smallest")]
+    if not detections or not rels:
         return detections
-    best = max(d.similarity for d in detections)
-    candidates = [
-        i for i, d in enumerate(detections) if np.exp(logit_scale * (d.similarity - best)) >= pool
-    ]
-    keys = {}
-    for i in candidates:
-        k = [_relation_key(r, detections[i].proposal, camera_position) for r in relations]
-        keys[i] = tuple(x for x in k if x is not None)
-    if not any(keys.values()):
-        return detections
-    winner = min(candidates, key=lambda i: keys[i])
+    cand = relation_pool(detections, pool, logit_scale, calibrated=False)
+    if cam_to_world is not None:
+        res = resolve([detections[i].proposal for i in cand], rels, cam_to_world)
+        if res.failed or not res.order:
+            return detections
+        winner = cand[res.order[0]]
+    else:
+        cam = np.zeros(3) if camera_position is None else np.asarray(camera_position, dtype=np.float64)
+
+        def key(p: ObjectProposal) -> tuple[float, ...]:
+            out = []
+            for r in rels:
+                if r.kind in ("leftmost", "rightmost"):
+                    x = float(np.nonzero(p.mask)[1].mean()) if p.mask.any() else 0.5 * (p.box_xyxy[0] + p.box_xyxy[2])
+                    out.append(x if r.kind == "leftmost" else -x)
+                elif r.kind in ("nearest", "farthest"):
+                    d = float(np.linalg.norm(p.center - cam))
+                    out.append(d if r.kind == "nearest" else -d)
+                else:
+                    v = float(np.prod(p.extents))
+                    out.append(-v if r.kind == "largest" else v)
+            return tuple(out)
+
+        ordered = sorted(cand, key=lambda i: key(detections[i].proposal))
+        winner = ordered[min(rels[0].rank, len(ordered)) - 1]
     return [detections[winner]] + [d for i, d in enumerate(detections) if i != winner]
 
 
+def count_passes(encoder: object) -> int | None:
+    """The encoder's image forward-pass counter, if it keeps one."""
+    n = getattr(encoder, "image_forward_calls", None)
+    return int(n) if isinstance(n, int) else None
+
+
 class Detector:
-    """Proposals + encoder + calibrated scores for text queries over one RGB-D frame."""
+    """Proposals + encoder + calibrated scores for text queries over one RGB-D frame.
+
+    clahe: equalise the image's contrast before encoding. regions: named world-frame regions
+    ((lo, hi) corners) that "in the <name>" resolves against, e.g. ``{"tray": ((x0, y0, z0), (x1, y1, z1))}``.
+    """
 
     def __init__(
         self,
@@ -99,6 +143,8 @@ class Detector:
         background_prompts: tuple[str, ...] = DEFAULT_BACKGROUND_PROMPTS,
         crop_context: float = 0.15,
         relation_pool: float = 0.3,
+        clahe: bool = False,
+        regions: dict[str, Region] | None = None,
     ) -> None:
         self.encoder = encoder
         if threshold is None:
@@ -108,41 +154,102 @@ class Detector:
         self.background_prompts = tuple(background_prompts)
         self.crop_context = crop_context
         self.relation_pool = relation_pool
+        self.clahe = bool(clahe)
+        self.regions: dict[str, Region] = dict(regions or {})
 
     @property
     def backend(self) -> str:
         return str(getattr(self.encoder, "name", type(self.encoder).__name__))
 
+    @property
+    def calibrated(self) -> bool:
+        return callable(getattr(self.encoder, "calibrated_scores", None))
+
     def _crop_size(self) -> int | None:
         size = getattr(self.encoder, "image_size", None)
         return int(size) if size else None
+
+    def _encoder_frame(self, frame: RGBDFrame) -> RGBDFrame:
+        """The frame the encoder sees (contrast-normalised when ``clahe``)."""
+        return replace(frame, rgb=clahe_rgb(frame.rgb)) if self.clahe else frame
 
     def prepare(self, frame: RGBDFrame) -> tuple[ProposalSet, list[ProposalCrop], np.ndarray, dict[str, float]]:
         """Proposals, crops and crop embeddings of a frame (shared by every query on it)."""
         t0 = time.perf_counter()
         pset = propose_objects(frame, self.proposal_config)
         t1 = time.perf_counter()
-        crops = make_crops(frame, pset.proposals, context=self.crop_context, size=self._crop_size())
+        crops = make_crops(self._encoder_frame(frame), pset.proposals, context=self.crop_context, size=self._crop_size())
+        before = count_passes(self.encoder)
         emb = self.encoder.embed_crops(crops) if crops else np.zeros((0, 1), np.float32)
+        after = count_passes(self.encoder)
+        self._last_passes = (after - before) if (before is not None and after is not None) else int(bool(crops))
         t2 = time.perf_counter()
         return pset, crops, emb, {"proposals": (t1 - t0) * 1e3, "encode": (t2 - t1) * 1e3}
 
     def score(self, crop_emb: np.ndarray, parse: QueryParse) -> tuple[np.ndarray, np.ndarray]:
         """(calibrated scores, raw cosines) of every crop for the parsed query."""
-        texts = [parse.target_phrase, *self.background_prompts]
+        return self.score_phrase(crop_emb, parse.target_phrase)
+
+    def score_phrase(self, crop_emb: np.ndarray, phrase: str) -> tuple[np.ndarray, np.ndarray]:
+        """(calibrated scores, raw cosines) of every crop for one target phrase."""
+        texts = [phrase, *self.background_prompts]
         text_emb = self.encoder.embed_texts(texts)
         if len(crop_emb) == 0:
             return np.zeros(0), np.zeros(0)
         cos = crop_emb @ text_emb.T  # (N, 1 + B)
         calibrated = getattr(self.encoder, "calibrated_scores", None)
         if callable(calibrated):
-            scores = np.asarray(calibrated(crop_emb, parse.target_phrase), dtype=np.float64).reshape(-1)
+            scores = np.asarray(calibrated(crop_emb, phrase), dtype=np.float64).reshape(-1)
             return scores, cos[:, 0].astype(np.float64)
         logits = float(getattr(self.encoder, "logit_scale", 10.0)) * cos
         logits -= logits.max(axis=1, keepdims=True)
         prob = np.exp(logits)
         prob /= prob.sum(axis=1, keepdims=True)
         return prob[:, 0].astype(np.float64), cos[:, 0].astype(np.float64)
+
+    # ------------------------------------------------------------------ ranking + relations
+    def rank(
+        self,
+        parse: QueryParse,
+        proposals: list[ObjectProposal],
+        scores: np.ndarray,
+        sims: np.ndarray,
+        cam_to_world: np.ndarray,
+        reference: "Callable[[str], ObjectProposal | None] | None" = None,
+    ) -> tuple[list[Detection], list[Detection], list[str]]:
+        """(detections above threshold with relations applied, all scored proposals, relation notes)."""
+        all_scores = [
+            Detection(proposal=p, query=parse.text, score=float(s), similarity=float(c))
+            for p, s, c in zip(proposals, scores, sims)
+        ]
+        all_scores.sort(key=lambda d: (d.score, d.similarity), reverse=True)
+        kept = [d for d in all_scores if d.score >= self.threshold]
+        relations = parse.structured()
+        if not relations or not kept:
+            notes = [f"{r.describe()}: no candidate above threshold" for r in relations] if relations else []
+            return kept, all_scores, notes
+        pool = relation_pool(kept, self.relation_pool, float(getattr(self.encoder, "logit_scale", 10.0)), self.calibrated)
+        res = resolve([kept[i].proposal for i in pool], relations, cam_to_world, reference, self.regions)
+        if res.failed:
+            return [], all_scores, res.notes
+        ordered = [pool[i] for i in res.order]
+        rest = [i for i in range(len(kept)) if i not in ordered]
+        return [kept[i] for i in ordered + rest], all_scores, res.notes
+
+    def _reference_lookup(self, frame: RGBDFrame, proposals: list[ObjectProposal], crop_emb: np.ndarray, depth: int = 1):
+        """phrase -> the best proposal for it (its own relations applied), or None below threshold."""
+
+        def lookup(phrase: str) -> ObjectProposal | None:
+            try:
+                parse = parse_query(phrase)
+            except Exception:  # noqa: BLE001 - an unparsable reference just is not found
+                return None
+            scores, sims = self.score_phrase(crop_emb, parse.target_phrase)
+            ref = self._reference_lookup(frame, proposals, crop_emb, depth - 1) if depth > 0 else None
+            kept, _, _ = self.rank(parse, proposals, scores, sims, frame.cam_to_world, ref)
+            return kept[0].proposal if kept else None
+
+        return lookup
 
     def _result(
         self,
@@ -157,18 +264,9 @@ class Detector:
         t0 = time.perf_counter()
         scores, sims = self.score(crop_emb, parse)
         text_ms = (time.perf_counter() - t0) * 1e3
-        all_scores = [
-            Detection(proposal=p, query=parse.text, score=float(s), similarity=float(c))
-            for p, s, c in zip(pset.proposals, scores, sims)
-        ]
-        all_scores.sort(key=lambda d: (d.score, d.similarity), reverse=True)
-        kept = [d for d in all_scores if d.score >= self.threshold]
-        kept = apply_relations(
-            kept,
-            parse.relations,
-            frame.camera_position,
-            self.relation_pool,
-            float(getattr(self.encoder, "logit_scale", 10.0)),
+        kept, all_scores, notes = self.rank(
+            parse, pset.proposals, scores, sims, frame.cam_to_world,
+            self._reference_lookup(frame, pset.proposals, crop_emb),
         )
         t = dict(timings)
         t["encode"] = t.get("encode", 0.0) + text_ms
@@ -185,6 +283,8 @@ class Detector:
             backend=self.backend,
             timings_ms=t,
             all_scores=all_scores,
+            relation_notes=notes,
+            encoder_passes=getattr(self, "_last_passes", 0),
         )
 
     def detect(self, frame: RGBDFrame, query: str) -> DetectionResult:

@@ -1,28 +1,36 @@
-"""Operator query checks and foundation-level parsing.
+"""Operator query checks and parsing into a target phrase plus spatial relations.
 
 ``validate_query`` rejects what no detector can answer (empty, whitespace-only, over
 ``MAX_QUERY_CHARS``). ``parse_query`` splits a query into the phrase the vision-language model must
-recognise and the spatial words geometry resolves: articles and a leading command verb are dropped,
-and the superlatives below are recognised as modifiers and moved to ``QueryParse.relations`` under a
-canonical name.
+recognise and the spatial words geometry resolves in 3D (:mod:`perception.spatial`): articles and a
+leading command verb are dropped, and the words below become :class:`~perception.types.Relation`
+values (``QueryParse.spatial``; their display names in ``QueryParse.relations``).
 
-    canonical     words
-    leftmost      leftmost, left, "on/to/at the left (side)"
-    rightmost     rightmost, right, "on/to/at the right (side)"
-    nearest       nearest, closest, "near(est) to me"
-    farthest      farthest, furthest
+    kind          words
+    leftmost      leftmost, left, "on/to/at the left (side)", "from the left"
+    rightmost     rightmost, right, "on/to/at the right (side)", "from the right"
+    nearest       nearest, closest, "near(est) to me / the camera", "from the front"
+    farthest      farthest, furthest, "from the back"
     largest       largest, biggest
     smallest      smallest, tiniest
+    left_of X     "(to/on the) left of X"
+    right_of X    "(to/on the) right of X"
+    next_to X     "next to X", "beside X", "near X", "by X", "closest/nearest to X"
+    behind X      "behind X" (farther from the camera than X)
+    in_front_of X "in front of X"
+    in tray       "in/inside the tray|bin|basket"
 
-"left of the X" / "right of the X" (a relation between two objects) is left in the phrase for a later
-parser to handle.
+Ordinals (first .. fifth, 1st .. 5th) set the rank of the superlative they go with: "the second mug
+from the left" -> leftmost rank 2, "the 2nd largest cube" -> largest rank 2; an ordinal with no
+direction reads left to right ("the third cube" -> leftmost rank 3). The reference X of a binary
+relation is the rest of the query; the detector parses and resolves it as a query of its own.
 """
 
 from __future__ import annotations
 
 import re
 
-from .types import QueryParse
+from .types import QueryParse, Relation
 
 MAX_QUERY_CHARS = 200
 
@@ -68,42 +76,102 @@ def validate_query(text: str) -> str:
     return cleaned
 
 
+_REGION = re.compile(r"\b(?:in|inside|within|into)\s+(?:the\s+|a\s+)?(tray|bin|basket)\b", re.IGNORECASE)
+_REGION_NAMES = {"tray": "tray", "bin": "tray", "basket": "tray"}
+_BINARY = re.compile(
+    r"\b(?:(?:(?:on|to|at)\s+the\s+)?(?P<side>left|right)\s+of"
+    r"|(?P<next>next\s+to|beside|near|by|(?:nearest|closest)\s+to)"
+    r"|(?P<behind>behind)"
+    r"|(?P<front>in\s+front\s+of))\s+(?P<ref>\S.*)$",
+    re.IGNORECASE,
+)
+_ORDINAL = re.compile(r"\b(first|second|third|fourth|fifth|1st|2nd|3rd|4th|5th)\b", re.IGNORECASE)
+_ORDINAL_RANK = {"first": 1, "second": 2, "third": 3, "fourth": 4, "fifth": 5,
+                 "1st": 1, "2nd": 2, "3rd": 3, "4th": 4, "5th": 5}
+_FROM_SIDE = re.compile(r"\bfrom\s+the\s+(left|right|front|back|camera|near\s+side|far\s+side)\b", re.IGNORECASE)
+_FROM_KIND = {"left": "leftmost", "right": "rightmost", "front": "nearest", "camera": "nearest",
+              "near side": "nearest", "back": "farthest", "far side": "farthest"}
+
+
 def parse_query(text: str) -> QueryParse:
-    """Validate and split a query into target phrase + foundation spatial relations."""
+    """Validate and split a query into target phrase + spatial relations (see the module doc)."""
     cleaned = validate_query(text)
     work = cleaned.lower()
     work = re.sub(r"[^\w\s'-]", " ", work)  # punctuation -> space (keeps "teddy-bear", "o'clock")
-    work = _COMMAND.sub("", work.strip())
-    relations: list[str] = []
+    work = " ".join(_COMMAND.sub("", work.strip()).split())
+    superlatives: list[tuple[int, str]] = []  # (position in the text, kind)
+    others: list[Relation] = []
 
-    def _add(rel: str) -> None:
-        if rel not in relations:
-            relations.append(rel)
+    def _add(pos: int, kind: str) -> None:
+        if kind not in [k for _, k in superlatives]:
+            superlatives.append((pos, kind))
 
-    def _side(m: re.Match[str]) -> str:
-        _add(RELATION_WORDS[m.group(2).lower()])
+    def _region(m: re.Match[str]) -> str:
+        region = _REGION_NAMES[m.group(1).lower()]
+        if not any(r.kind == "in" for r in others):
+            others.append(Relation("in", region=region))
         return " "
 
-    def _me(m: re.Match[str]) -> str:
-        _add("nearest")
+    def _me(mm: re.Match[str]) -> str:
+        _add(mm.start(), "nearest")
         return " "
 
+    work = _REGION.sub(_region, work)
     work = _TO_ME.sub(_me, work)
+    m = _BINARY.search(work)
+    if m is not None:
+        ref = " ".join(m.group("ref").split())
+        ref = re.sub(r"^(the|a|an)\s+", "", ref) or "object"
+        if m.group("side"):
+            kind = "left_of" if m.group("side").lower() == "left" else "right_of"
+        elif m.group("next"):
+            kind = "next_to"
+        elif m.group("behind"):
+            kind = "behind"
+        else:
+            kind = "in_front_of"
+        others.append(Relation(kind, reference=ref))
+        work = work[: m.start()]
+
+    rank = 1
+    om = _ORDINAL.search(work)
+    if om is not None:
+        rank = _ORDINAL_RANK[om.group(1).lower()]
+        work = work[: om.start()] + " " + work[om.end():]
+
+    def _from(mm: re.Match[str]) -> str:
+        _add(mm.start(), _FROM_KIND[" ".join(mm.group(1).lower().split())])
+        return " "
+
+    def _side(mm: re.Match[str]) -> str:
+        _add(mm.start(), RELATION_WORDS[mm.group(2).lower()])
+        return " "
+
+    work = _FROM_SIDE.sub(_from, work)
     work = _SIDE_PHRASE.sub(_side, work)
     words = work.split()
     kept: list[str] = []
     for i, word in enumerate(words):
         nxt = words[i + 1] if i + 1 < len(words) else ""
         if word in RELATION_WORDS and nxt not in ("of", "to", "from"):
-            _add(RELATION_WORDS[word])
+            _add(10_000 + i, RELATION_WORDS[word])  # after the phrase-level ones found above
             continue
         kept.append(word)
     kept = [w for w in kept if w not in _ARTICLES]
     # Drop a trailing preposition left behind by a removed phrase ("the cube on" -> "the cube").
-    while kept and kept[-1] in ("on", "to", "at", "in", "side"):
+    while kept and kept[-1] in ("on", "to", "at", "in", "side", "from"):
         kept.pop()
     if kept == ["one"] or not kept:
         kept = ["object"]
     elif kept[-1] == "one":
         kept[-1] = "object"
-    return QueryParse(text=cleaned, target_phrase=" ".join(kept), relations=relations)
+    kinds = [k for _, k in superlatives]
+    if om is not None and not kinds:
+        kinds = ["leftmost"]  # "the second mug": read left to right
+    spatial = [Relation(k, rank=rank if i == 0 else 1) for i, k in enumerate(kinds)] + others
+    return QueryParse(
+        text=cleaned,
+        target_phrase=" ".join(kept),
+        relations=[r.describe() for r in spatial],
+        spatial=spatial,
+    )

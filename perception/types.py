@@ -36,17 +36,66 @@ class ObjectProposal:
         return float(self.points[:, 2].max()) if len(self.points) else float(self.center[2])
 
 
+RELATION_KINDS: tuple[str, ...] = (
+    # superlatives (rank among the candidates; ``rank`` 2 = "second ...")
+    "leftmost", "rightmost", "nearest", "farthest", "largest", "smallest",
+    # binary (need a reference object, named by ``reference``)
+    "left_of", "right_of", "next_to", "behind", "in_front_of",
+    # region (``region`` names a known place, e.g. "tray")
+    "in",
+)
+
+_ORDINAL_NAMES = {1: "", 2: "2nd ", 3: "3rd "}
+
+
+@dataclass(frozen=True)
+class Relation:
+    """One spatial constraint geometry resolves (the model never sees it).
+
+    kind: one of :data:`RELATION_KINDS`. rank: 1-based position in the kind's ordering ("the second
+    mug from the left" -> leftmost, rank 2). reference: the phrase naming the other object of a binary
+    relation ("left of the red mug" -> "the red mug"), parsed again by the detector. region: the named
+    place of ``in`` ("tray").
+    """
+
+    kind: str
+    rank: int = 1
+    reference: str | None = None
+    region: str | None = None
+
+    def describe(self) -> str:
+        if self.kind == "in":
+            return f"in: {self.region}"
+        if self.reference is not None:
+            return f"{self.kind.replace('_', ' ')}: {self.reference}"
+        prefix = _ORDINAL_NAMES.get(self.rank, f"{self.rank}th ")
+        return f"{prefix}{self.kind}"
+
+
 @dataclass
 class QueryParse:
-    """A query split into what the model must recognise and what geometry must resolve."""
+    """A query split into what the model must recognise and what geometry must resolve.
+
+    relations: display names of the relations (e.g. "leftmost", "2nd leftmost", "left of: mug",
+    "in: tray"), in query order. spatial: the same relations as structured :class:`Relation` values
+    (what the detector resolves); empty when the parse was built by hand from names only, in which case
+    the plain superlative names in ``relations`` still apply.
+    """
 
     text: str
     target_phrase: str
     relations: list[str] = field(default_factory=list)
+    spatial: list[Relation] = field(default_factory=list)
 
     def describe(self) -> str:
         rel = ", ".join(self.relations) if self.relations else "none"
         return f"target: '{self.target_phrase}' | relations: {rel}"
+
+    def structured(self) -> list[Relation]:
+        """The structured relations (falls back to the superlative names in ``relations``)."""
+        if self.spatial:
+            return list(self.spatial)
+        return [Relation(r) for r in self.relations if r in RELATION_KINDS[:6]]
 
 
 @dataclass
@@ -80,6 +129,10 @@ class DetectionResult:
     backend: str
     timings_ms: dict[str, float] = field(default_factory=dict)
     all_scores: list[Detection] = field(default_factory=list)
+    relation_notes: list[str] = field(default_factory=list)
+    """How each relation was resolved (or why it could not be): for the GUI and the recording."""
+    encoder_passes: int = 0
+    """Image-encoder forward passes this result cost (shared by the results of one detect_many call)."""
 
     @property
     def best(self) -> Detection | None:

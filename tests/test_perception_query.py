@@ -41,11 +41,41 @@ def test_articles_and_whitespace_stripped():
         ("the biggest green one", "green object", ["largest"]),
         ("smallest", "object", ["smallest"]),
         ("the largest leftmost box", "box", ["largest", "leftmost"]),
-        ("the cube left of the mug", "cube left of mug", []),
+        ("the cube left of the mug", "cube", ["left of: mug"]),
+        ("the second mug from the left", "mug", ["2nd leftmost"]),
+        ("the 3rd ball from the right", "ball", ["3rd rightmost"]),
+        ("the second largest cube", "cube", ["2nd largest"]),
+        ("the second cube", "cube", ["2nd leftmost"]),
+        ("the first duck from the front", "duck", ["nearest"]),
+        ("grab the red ball to the right of the blue mug", "red ball", ["right of: blue mug"]),
+        ("the duck next to the largest mug", "duck", ["next to: largest mug"]),
+        ("the mug beside the duck", "mug", ["next to: duck"]),
+        ("the cube closest to the ball", "cube", ["next to: ball"]),
+        ("the mug nearest to me", "mug", ["nearest"]),
+        ("the ball behind the box", "ball", ["behind: box"]),
+        ("the cube in front of the mug", "cube", ["in front of: mug"]),
+        ("the cube in the tray", "cube", ["in: tray"]),
+        ("the leftmost cube in the tray", "cube", ["leftmost", "in: tray"]),
     ],
 )
 def test_relations_are_moved_out_of_the_phrase(text, phrase, relations):
     q = parse_query(text)
     assert q.target_phrase == phrase
     assert q.relations == relations
+    assert q.relations == [r.describe() for r in q.spatial]
     assert phrase in q.describe()
+
+
+def test_parse_keeps_structured_relations_and_display_names():
+    q = parse_query("the second mug from the left of the red duck")
+    # "left of X" binds first: the ordinal without a direction then reads left to right
+    assert q.target_phrase == "mug"
+    kinds = [(r.kind, r.rank, r.reference) for r in q.spatial]
+    assert ("left_of", 1, "red duck") in kinds
+    q = parse_query("the second mug from the left")
+    assert q.spatial[0].kind == "leftmost" and q.spatial[0].rank == 2
+    assert q.describe() == "target: 'mug' | relations: 2nd leftmost"
+    # a hand-built parse (the console merges results this way) still resolves its superlatives
+    from perception.types import QueryParse
+
+    assert [r.kind for r in QueryParse("x", "cube", ["leftmost"]).structured()] == ["leftmost"]

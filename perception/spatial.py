@@ -1,0 +1,149 @@
+"""Spatial relations resolved in 3D from the proposals' geometry (the model never sees these words).
+
+Conventions (world frame, metres; the camera pose comes with the frame):
+
+- lateral position: the object's 3D box centre projected on the camera's right axis (x of the OpenCV
+  camera frame), so "left" and "right" mean what the operator sees in the camera image, measured in
+  3D rather than from pixel columns;
+- distance: Euclidean distance from the camera centre to the box centre ("nearest", "farthest",
+  "behind", "in front of");
+- size: the volume of the oriented 3D box;
+- "next to X": the smallest horizontal (xy) distance between box centres, X itself excluded;
+- "in the tray": the box centre's xy inside a named world-frame region (``regions["tray"]`` as
+  (lo, hi) corners); without a known region the relation is reported unresolved and not applied.
+
+Resolution order: region and binary filters first (left of / right of / behind / in front of X keep
+the candidates on that side of X), then the superlatives rank what is left (the first superlative is
+the primary key, later ones break ties) and the relation's ``rank`` picks the n-th ("the second mug
+from the left"). With a binary relation and no superlative the candidates are ordered by closeness to
+the reference. A relation no candidate satisfies fails: the result says why and names no object.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from .types import ObjectProposal, Relation
+
+SUPERLATIVES = ("leftmost", "rightmost", "nearest", "farthest", "largest", "smallest")
+BINARY = ("left_of", "right_of", "next_to", "behind", "in_front_of")
+
+Region = tuple[tuple[float, float, float], tuple[float, float, float]]
+
+
+def lateral(p: ObjectProposal, cam_to_world: npt.NDArray[np.float64]) -> float:
+    """Position along the camera's right axis (larger = further right in the image)."""
+    return float((np.asarray(p.center) - cam_to_world[:3, 3]) @ cam_to_world[:3, 0])
+
+
+def distance(p: ObjectProposal, cam_to_world: npt.NDArray[np.float64]) -> float:
+    return float(np.linalg.norm(np.asarray(p.center) - cam_to_world[:3, 3]))
+
+
+def volume(p: ObjectProposal) -> float:
+    return float(np.prod(np.asarray(p.extents, dtype=np.float64)))
+
+
+def superlative_key(kind: str, p: ObjectProposal, cam_to_world: npt.NDArray[np.float64]) -> float:
+    """Sort key of a superlative (smaller = better)."""
+    if kind == "leftmost":
+        return lateral(p, cam_to_world)
+    if kind == "rightmost":
+        return -lateral(p, cam_to_world)
+    if kind == "nearest":
+        return distance(p, cam_to_world)
+    if kind == "farthest":
+        return -distance(p, cam_to_world)
+    if kind == "largest":
+        return -volume(p)
+    if kind == "smallest":
+        return volume(p)
+    raise ValueError(f"not a superlative: {kind!r}")
+
+
+def _same(a: ObjectProposal, b: ObjectProposal) -> bool:
+    if a is b:
+        return True
+    if a.mask.shape == b.mask.shape:
+        inter = np.logical_and(a.mask, b.mask).sum()
+        union = np.logical_or(a.mask, b.mask).sum()
+        return bool(union and inter / union > 0.5)
+    return bool(np.allclose(a.center, b.center))
+
+
+def _xy_gap(a: ObjectProposal, b: ObjectProposal) -> float:
+    return float(np.linalg.norm(np.asarray(a.center)[:2] - np.asarray(b.center)[:2]))
+
+
+@dataclass
+class Resolution:
+    """order: indices into the candidates, best first, of those satisfying every applied relation
+    (empty when ``failed``). notes: one line per relation saying how it was resolved."""
+
+    order: list[int]
+    notes: list[str] = field(default_factory=list)
+    failed: bool = False
+
+
+def resolve(
+    candidates: list[ObjectProposal],
+    relations: list[Relation],
+    cam_to_world: npt.NDArray[np.float64],
+    reference: Callable[[str], ObjectProposal | None] | None = None,
+    regions: dict[str, Region] | None = None,
+) -> Resolution:
+    """Apply ``relations`` to ``candidates`` (already in the order to keep on ties, e.g. by score)."""
+    idx = list(range(len(candidates)))
+    notes: list[str] = []
+    if not relations:
+        return Resolution(idx)
+    cam = np.asarray(cam_to_world, dtype=np.float64)
+    refs: list[ObjectProposal] = []
+    for rel in relations:
+        if rel.kind == "in":
+            region = (regions or {}).get(rel.region or "")
+            if region is None:
+                notes.append(f"in: {rel.region} unresolved (no '{rel.region}' region known to the detector)")
+                continue
+            lo, hi = np.asarray(region[0], float), np.asarray(region[1], float)
+            idx = [i for i in idx if np.all(candidates[i].center[:2] >= lo[:2]) and np.all(candidates[i].center[:2] <= hi[:2])]
+            notes.append(f"in: {rel.region} -> {len(idx)} candidate(s) inside")
+            if not idx:
+                return Resolution([], notes, failed=True)
+        elif rel.kind in BINARY:
+            ref = reference(rel.reference or "object") if reference is not None else None
+            if ref is None:
+                notes.append(f"{rel.describe()}: reference '{rel.reference}' not found")
+                return Resolution([], notes, failed=True)
+            refs.append(ref)
+            idx = [i for i in idx if not _same(candidates[i], ref)]
+            if rel.kind == "left_of":
+                idx = [i for i in idx if lateral(candidates[i], cam) < lateral(ref, cam)]
+            elif rel.kind == "right_of":
+                idx = [i for i in idx if lateral(candidates[i], cam) > lateral(ref, cam)]
+            elif rel.kind == "behind":
+                idx = [i for i in idx if distance(candidates[i], cam) > distance(ref, cam)]
+            elif rel.kind == "in_front_of":
+                idx = [i for i in idx if distance(candidates[i], cam) < distance(ref, cam)]
+            notes.append(f"{rel.describe()}: reference at {np.round(ref.center, 3).tolist()}, {len(idx)} candidate(s) satisfy")
+            if not idx:
+                return Resolution([], notes, failed=True)
+        elif rel.kind not in SUPERLATIVES:
+            notes.append(f"unknown relation {rel.kind!r} ignored")
+    sups = [r for r in relations if r.kind in SUPERLATIVES]
+    if sups:
+        idx.sort(key=lambda i: tuple(superlative_key(r.kind, candidates[i], cam) for r in sups))
+        rank = sups[0].rank
+        if rank > len(idx):
+            notes.append(f"{sups[0].describe()}: only {len(idx)} candidate(s)")
+            return Resolution([], notes, failed=True)
+        winner = idx[rank - 1]
+        idx = [winner] + [i for i in idx if i != winner]
+        notes.append(f"{', '.join(r.describe() for r in sups)}: chose {rank} of {len(idx)} by 3D geometry")
+    elif refs:
+        idx.sort(key=lambda i: min(_xy_gap(candidates[i], r) for r in refs))
+    return Resolution(idx, notes)
