@@ -61,6 +61,15 @@ class ProposalConfig:
     sides that the margin cut off, without taking the table around it. 0 disables."""
     grow_max_dz: float = 0.01
     """Only object points lower than margin + this vouch for band pixels under them."""
+    split_touching: bool = True
+    """Split clusters of touching objects along depth discontinuities and chromaticity edges."""
+    split_depth_jump: float = 0.008
+    """Neighbouring pixels whose camera depth differs by more than this (+1% of the depth) are an edge."""
+    split_chroma_jump: float = 0.07
+    """Neighbouring pixels whose chromaticity (r, g of r+g+b normalised) differs more are an edge;
+    brightness (shading) is ignored, so the faces of one flat-coloured object do not split it."""
+    split_min_fraction: float = 0.08
+    """A part must hold this fraction of its cluster's pixels (and ``min_object_pixels``) to stand alone."""
     workspace_min: tuple[float, float, float] | None = None
     workspace_max: tuple[float, float, float] | None = None
     """Optional world-frame axis-aligned bounds; points outside are ignored."""
@@ -208,23 +217,28 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig())
     t0 = time.perf_counter()
     pts_img, valid = depth_to_points(frame)
     h, w = valid.shape
-    if config.workspace_min is not None:
-        lo = np.asarray(config.workspace_min, dtype=np.float64)
-        with np.errstate(invalid="ignore"):
-            valid &= np.all(pts_img >= lo, axis=-1)
-    if config.workspace_max is not None:
-        hi = np.asarray(config.workspace_max, dtype=np.float64)
-        with np.errstate(invalid="ignore"):
-            valid &= np.all(pts_img <= hi, axis=-1)
-    for lo_box, hi_box in config.exclude_boxes:
-        lo_b = np.asarray(lo_box, dtype=np.float64)
-        hi_b = np.asarray(hi_box, dtype=np.float64)
-        with np.errstate(invalid="ignore"):
-            valid &= ~(np.all(pts_img >= lo_b, axis=-1) & np.all(pts_img <= hi_b, axis=-1))
     flat_idx = np.flatnonzero(valid.ravel())
+    pts = pts_img.reshape(-1, 3)[flat_idx]
+    # Workspace bounds and fixture boxes, on the valid points only, one coordinate column at a time
+    # (a per-box np.all over the whole (H, W, 3) image cost ~0.2 s per frame with the robot's links).
+    keep = np.ones(len(pts), dtype=bool)
+    x, y, z = (np.ascontiguousarray(pts[:, k]) for k in range(3))
+    if config.workspace_min is not None:
+        lo = config.workspace_min
+        keep &= (x >= lo[0]) & (y >= lo[1]) & (z >= lo[2])
+    if config.workspace_max is not None:
+        hi = config.workspace_max
+        keep &= (x <= hi[0]) & (y <= hi[1]) & (z <= hi[2])
+    for lo_b, hi_b in config.exclude_boxes:
+        inside = (x >= lo_b[0]) & (x <= hi_b[0])
+        if not inside.any():
+            continue
+        inside &= (y >= lo_b[1]) & (y <= hi_b[1]) & (z >= lo_b[2]) & (z <= hi_b[2])
+        keep &= ~inside
+    if not keep.all():
+        flat_idx, pts = flat_idx[keep], pts[keep]
     if len(flat_idx) < 3:
         return _empty_set()
-    pts = pts_img.reshape(-1, 3)[flat_idx]
     cols = np.asarray(frame.rgb, dtype=np.uint8).reshape(-1, 3)[flat_idx]
 
     # Scene subsample for display (labels filled in at the end).
@@ -279,6 +293,8 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig())
             labels_full[above_idx[ok]] = kept_labels[nn[ok]]
             if config.grow_xy_radius > 0:
                 _grow_into_band(pts, height, flat_idx, labels_full, (h, w), config)
+            if config.split_touching:
+                _split_touching(frame, flat_idx, pts, labels_full, (h, w), config)
             timings["assign"] = (time.perf_counter() - t3) * 1e3
             proposals, labels_full = _build_proposals(
                 frame, flat_idx, pts, cols, labels_full, plane, (h, w), config
@@ -334,6 +350,86 @@ def _grow_into_band(
     dist, nn = tree.query(pts[band_sel, :2], k=1, distance_upper_bound=config.grow_xy_radius)
     ok = np.isfinite(dist)
     labels_full[band_sel[ok]] = labs[low][nn[ok]]
+
+
+def _split_touching(
+    frame: RGBDFrame,
+    flat_idx: npt.NDArray[np.int64],
+    pts: npt.NDArray[np.float64],
+    labels_full: npt.NDArray[np.int64],
+    shape: tuple[int, int],
+    config: ProposalConfig,
+) -> None:
+    """Split (in place) clusters that hold several touching objects.
+
+    DBSCAN joins objects that touch. Inside each cluster's image mask, pixels next to a depth
+    discontinuity or a chromaticity edge are marked; the connected parts of what is left that hold at
+    least ``split_min_fraction`` of the cluster become separate objects, and every pixel of the
+    cluster joins the part whose 3D points are nearest. Chromaticity (colour with brightness divided
+    out) changes between two differently coloured objects but not across the shaded faces of one;
+    depth jumps where one object stands in front of another. Two same-coloured objects of the same
+    height pressed side by side show neither and stay one proposal.
+    """
+    h, w = shape
+    next_label = int(labels_full.max()) + 1
+    depth_full = np.asarray(frame.depth, dtype=np.float64)
+    rgb_full = np.asarray(frame.rgb, dtype=np.float64)
+    for lab in np.unique(labels_full[labels_full >= 0]):
+        sel = np.flatnonzero(labels_full == lab)
+        min_part = max(config.min_object_pixels, int(config.split_min_fraction * len(sel)))
+        if len(sel) < 2 * min_part:
+            continue
+        vv, uu = np.divmod(flat_idx[sel], w)
+        v0, u0 = int(vv.min()), int(uu.min())
+        hh, ww = int(vv.max()) - v0 + 1, int(uu.max()) - u0 + 1
+        m = np.zeros((hh, ww), dtype=bool)
+        m[vv - v0, uu - u0] = True
+        z = np.where(m, depth_full[v0 : v0 + hh, u0 : u0 + ww], np.nan)
+        rgb = rgb_full[v0 : v0 + hh, u0 : u0 + ww]
+        total = rgb.sum(axis=-1)
+        chroma = rgb[..., :2] / np.maximum(total, 1e-6)[..., None]
+        chroma_ok = m & (total > 90.0)
+        edge = np.zeros((hh, ww), dtype=bool)
+        with np.errstate(invalid="ignore"):
+            for axis in (0, 1):
+                za, zb = (z[1:, :], z[:-1, :]) if axis == 0 else (z[:, 1:], z[:, :-1])
+                ca, cb = (chroma[1:, :], chroma[:-1, :]) if axis == 0 else (chroma[:, 1:], chroma[:, :-1])
+                oka, okb = (chroma_ok[1:, :], chroma_ok[:-1, :]) if axis == 0 else (chroma_ok[:, 1:], chroma_ok[:, :-1])
+                jump = np.abs(za - zb) > config.split_depth_jump + 0.01 * np.fmin(za, zb)
+                cjump = oka & okb & (np.linalg.norm(ca - cb, axis=-1) > config.split_chroma_jump)
+                e = np.nan_to_num(jump, nan=False).astype(bool) | cjump
+                if axis == 0:
+                    edge[1:, :] |= e
+                    edge[:-1, :] |= e
+                else:
+                    edge[:, 1:] |= e
+                    edge[:, :-1] |= e
+        if not edge.any():
+            continue
+        edge = cv2.dilate(edge.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        interior = (m & ~edge).astype(np.uint8)
+        n, comp = cv2.connectedComponents(interior, connectivity=4)
+        if n <= 2:
+            continue
+        sizes = np.bincount(comp[interior > 0], minlength=n)
+        seeds = [c for c in range(1, n) if sizes[c] >= min_part]
+        if len(seeds) < 2:
+            continue
+        # Each cluster pixel joins the seed part with the nearest 3D point.
+        comp_of_sel = comp[vv - v0, uu - u0]
+        seed_pts, seed_lab = [], []
+        for k, c in enumerate(seeds):
+            idx = np.flatnonzero(comp_of_sel == c)
+            if len(idx) > 3000:
+                idx = idx[np.linspace(0, len(idx) - 1, 3000).astype(np.int64)]
+            seed_pts.append(pts[sel[idx]])
+            seed_lab.append(np.full(len(idx), k))
+        tree = cKDTree(np.concatenate(seed_pts))
+        _, nn = tree.query(pts[sel], k=1)
+        part = np.concatenate(seed_lab)[nn]
+        for k in range(1, len(seeds)):
+            labels_full[sel[part == k]] = next_label
+            next_label += 1
 
 
 def _build_proposals(

@@ -143,3 +143,82 @@ def test_fixture_boxes_are_masked_out():
     assert min(kept) > 0.85, kept
     assert all(np.linalg.norm(p.center[:2] - np.array([0.15, 0.0])) > 0.05 for p in pset.proposals)
     assert fixture.kind == "cylinder"
+
+
+TOUCHING = {
+    "two boxes side by side": [
+        Obj.on_table("box", (0.0, 0.0), (0.05, 0.05, 0.05), (200, 30, 30)),
+        Obj.on_table("box", (0.05, 0.0), (0.05, 0.05, 0.05), (30, 30, 200)),
+    ],
+    "cylinder behind a box": [
+        Obj.on_table("box", (0.0, 0.0), (0.06, 0.06, 0.04), (200, 30, 30)),
+        Obj.on_table("cylinder", (0.0, 0.055), (0.05, 0.05, 0.08), (30, 200, 30)),
+    ],
+    "three in a row": [
+        Obj.on_table("box", (-0.05, 0.0), (0.05, 0.05, 0.05), (200, 30, 30)),
+        Obj.on_table("sphere", (0.0, 0.0), (0.05, 0.05, 0.05), (30, 200, 30)),
+        Obj.on_table("cylinder", (0.05, 0.0), (0.05, 0.05, 0.07), (30, 30, 200)),
+    ],
+    "ball against a flat box": [
+        Obj.on_table("box", (0.0, 0.0), (0.08, 0.08, 0.03), (220, 200, 30)),
+        Obj.on_table("sphere", (0.065, 0.0), (0.05, 0.05, 0.05), (30, 30, 200)),
+    ],
+    "white can against a green can": [
+        Obj.on_table("cylinder", (0.12, -0.05), (0.06, 0.06, 0.05), (30, 180, 40)),
+        Obj.on_table("cylinder", (0.12, 0.008), (0.05, 0.05, 0.09), (240, 240, 240)),
+    ],
+}
+
+
+@pytest.mark.parametrize("name", sorted(TOUCHING))
+def test_touching_objects_are_split(name):
+    objs = TOUCHING[name]
+    frame, gt = render_scene(objs)
+    # they really touch: DBSCAN alone (no split) merges them into one cluster
+    merged = propose_objects(frame, ProposalConfig(split_touching=False))
+    assert len(merged.proposals) < len(objs)
+    pset = propose_objects(frame)
+    assert len(pset.proposals) == len(objs)
+    ious = _match(pset.proposals, gt)
+    assert min(ious) > 0.85, ious
+
+
+def test_split_leaves_single_shaded_objects_whole():
+    # Faces of one flat-coloured object differ in brightness only: no split inside an object.
+    frame, gt = render_scene(SCENE, light_dir=(0.9, -0.1, 0.4))
+    pset = propose_objects(frame)
+    assert len(pset.proposals) == len(SCENE)
+    assert min(_match(pset.proposals, gt)) > 0.85
+
+
+def test_zero_and_inf_depth_are_invalid_not_objects():
+    frame, gt = render_scene(SCENE, width=320, height=240)
+    zero = RGBDFrame(frame.rgb, np.zeros_like(frame.depth), frame.intrinsics, frame.cam_to_world)
+    assert propose_objects(zero).proposals == []
+    depth = frame.depth.copy()
+    depth[:, :40] = 0.0  # a dead sensor stripe
+    depth[:20, :] = np.inf
+    depth[200:, 100:140] = -1.0  # garbage
+    pset = propose_objects(RGBDFrame(frame.rgb, depth, frame.intrinsics, frame.cam_to_world))
+    assert all(np.isfinite(p.points).all() for p in pset.proposals)
+    assert len(pset.proposals) == len(SCENE)
+    assert np.isfinite(pset.scene_points).all()
+
+
+def test_tiny_and_degenerate_frames_do_not_crash():
+    frame, _ = render_scene(SCENE, width=8, height=6)
+    propose_objects(frame)  # too few points for anything: no crash
+    flat, _ = render_scene([], width=64, height=48, eye=(0.0, 0.0, 0.6))  # looking straight down
+    assert propose_objects(flat).proposals == []
+
+
+def test_objects_cut_by_top_and_left_borders():
+    objs = [
+        Obj.on_table("box", (-0.33, 0.0), (0.06, 0.06, 0.05), (30, 40, 210)),
+        Obj.on_table("cylinder", (0.0, 0.3), (0.05, 0.05, 0.2), (200, 30, 30)),  # its top leaves the image
+    ]
+    frame, gt = render_scene(objs, eye=(0.0, -0.5, 0.5), target=(0.0, 0.0, 0.0), vertical_fov_deg=45)
+    assert gt[0][:, 0].any() and gt[1][0, :].any(), "the scene must cut both objects at a border"
+    pset = propose_objects(frame)
+    assert len(pset.proposals) == 2
+    assert min(_match(pset.proposals, gt)) > 0.85
