@@ -1,44 +1,79 @@
-"""Grounding benchmark: how often the top detection for a ground-truth query is the right object.
+"""Grounding benchmark: proposals detector vs the seed's sliding-window baseline, same frames, same queries.
 
-    python -m benchmarks.detect --scenes 20 --seed 1000 --model attributes --json runs/detect.json
+    python -m benchmarks.detect --scenes 20 --seed 1000 --detector proposals,sliding-window \\
+        --model embedded --json benchmarks/results/detect-embedded.json
 
-Renders seeded scenes, asks one query per object built from its ground truth (category, or colour +
-category), and scores the top detection against the sim's segmentation (IoU >= 0.5). Queries naming
-an absent category/colour pair measure false positives. Rendering is excluded from latency.
-Output is JSON (also printed), one record per detector.
+Renders seeded scenes (5-8 objects unless ``--objects``), asks for each object a query built from its
+ground truth (its category when unique in the scene, its colour + category when that pair is unique;
+``--phrasings FILE`` words them from a JSON object mapping category -> phrasings with ``{color}``),
+spatial queries whose answer is unambiguous in the scene (superlatives, ordinals, left of / right of /
+next to a uniquely named object), and one query per scene naming an absent object. Every detector
+answers the same queries on the same frames, all queries of a frame in one ``detect_many`` call
+(rendering excluded from latency, one untimed warm-up call first).
+
+Rules. A hit: the top detection clears the detector's default threshold and its mask has IoU >= 0.5
+with the sim's segmentation of the target. A false positive: an absent object's query whose top
+detection clears the threshold. ``mask_iou_median``: per target, the best IoU of any proposal (or
+window) with its mask: how well the detector can delineate objects at all. ``center_hit_top1``
+(extra, lenient): the top detection's box centre lies on the target's mask. Latency is per frame
+(query to detections for all the frame's queries); ``encoder_passes_per_frame`` counts image-encoder
+forwards. ``spatial_relation_accuracy``: the relation alone, with ground-truth naming: the candidates
+are the proposals that match (IoU >= 0.5) the ground-truth objects the target phrase names, the
+reference is the proposal matching the named reference object, and :func:`perception.spatial.resolve`
+must pick the target; cases where a named object has no matching proposal are counted as unresolved.
+``touching_mask_iou_median``: proposal masks on crafted ray-cast scenes of touching objects (the sim's
+scenes keep objects 2 cm apart). With two detectors in one call, ``speedup`` = the sliding window's
+median latency / the proposals detector's, measured in the same run (scenes interleaved).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import platform
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from perception import Detector, make_encoder
+from perception.query import parse_query
+from perception.sliding_window import SlidingWindowDetector
+from perception.spatial import resolve
 from sim import CATALOG, SceneSpec, SimWorld
+
+DETECTORS = ("proposals", "sliding-window")
+POS_MARGIN_M = 0.02
+SIZE_RATIO = 1.6
+SPATIAL_PER_SCENE = 4
 
 
 @dataclass
 class QueryCase:
     text: str
-    kind: str  # "category", "color+category", or "absent"
+    kind: str  # "category", "color+category", "spatial", or "absent"
     target_id: int | None
+    relation: str | None = None
+    group: list[int] = field(default_factory=list)  # ground-truth objects the target phrase names
+    reference_id: int | None = None
 
 
 @dataclass
 class Tally:
     hits: dict[str, list[bool]] = field(default_factory=dict)
+    center_hits: dict[str, list[bool]] = field(default_factory=dict)
     ious: list[float] = field(default_factory=list)
     false_positives: list[bool] = field(default_factory=list)
     latencies_ms: list[float] = field(default_factory=list)
+    passes: list[int] = field(default_factory=list)
+    queries_per_frame: list[int] = field(default_factory=list)
+    relation_hits: dict[str, list[bool]] = field(default_factory=dict)
 
-    def add_hit(self, kind: str, hit: bool) -> None:
+    def add(self, kind: str, hit: bool, center_hit: bool) -> None:
         self.hits.setdefault(kind, []).append(hit)
+        self.center_hits.setdefault(kind, []).append(center_hit)
 
 
 def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -46,70 +81,331 @@ def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.logical_and(a, b).sum() / union) if union else 0.0
 
 
-def build_cases(world: SimWorld, rng: np.random.Generator) -> list[QueryCase]:
+# ------------------------------------------------------------------------------------------------
+# Queries from ground truth
+# ------------------------------------------------------------------------------------------------
+
+
+def load_phrasings(path: Path | None) -> dict[str, list[str]] | None:
+    if path is None:
+        return None
+    data = json.loads(Path(path).read_text())
+    if not isinstance(data, dict) or not all(isinstance(v, list) and all(isinstance(s, str) for s in v) for v in data.values()):
+        raise SystemExit(f"error: {path} must be a JSON object mapping a category to a list of phrasings")
+    return data
+
+
+def _phrase(category: str, color: str, with_color: bool, phrasings: dict[str, list[str]] | None,
+            rng: np.random.Generator) -> str:
+    if phrasings and phrasings.get(category):
+        options = [p for p in phrasings[category] if ("{color}" in p) == with_color]
+        if options:
+            return options[int(rng.integers(len(options)))].replace("{color}", color)
+    return f"{color} {category}" if with_color else category
+
+
+@dataclass
+class GT:
+    """Ground-truth geometry of one scene object, measured on the frame (visible part)."""
+
+    object_id: int
+    category: str
+    color: str
+    center: np.ndarray
+    volume: float
+
+
+def ground_truth(world: SimWorld, frame) -> dict[int, GT]:  # noqa: ANN001
+    from perception.pointcloud import depth_to_points
+
+    pts, valid = depth_to_points(frame)
+    out = {}
+    for o in world.objects:
+        m = (frame.segmentation == o.object_id) & valid
+        if m.sum() < 20:
+            continue
+        out[o.object_id] = GT(o.object_id, o.entry.category, o.entry.color, np.median(pts[m], axis=0),
+                              float(np.prod(o.entry.dims_m)))
+    return out
+
+
+def _spatial_cases(gts: dict[int, GT], cam: np.ndarray, rng: np.random.Generator) -> list[QueryCase]:
+    """Spatial queries with one clear answer (margins: 2 cm in position, 1.6x in volume)."""
+    eye, right = cam[:3, 3], cam[:3, 0]
+    lat = {i: float((g.center - eye) @ right) for i, g in gts.items()}
+    dist = {i: float(np.linalg.norm(g.center - eye)) for i, g in gts.items()}
+    vol = {i: g.volume for i, g in gts.items()}
+    cats = [g.category for g in gts.values()]
+    groups: list[tuple[str, list[int]]] = [("object", sorted(gts))]
+    for color in sorted({g.color for g in gts.values()}):
+        members = sorted(i for i, g in gts.items() if g.color == color)
+        if len(members) >= 2:
+            groups.append((f"{color} object", members))
+    refs = [i for i, g in gts.items() if cats.count(g.category) == 1]
+    cases: list[QueryCase] = []
+
+    def clear(order: list[int], key: dict[int, float], k: int, margin: float, ratio: bool = False) -> bool:
+        vals = [key[i] for i in order]
+        for j in (k - 1, k + 1):
+            if 0 <= j < len(vals):
+                a, b = vals[k], vals[j]
+                if ratio and max(a, b) / max(min(a, b), 1e-9) < margin:
+                    return False
+                if not ratio and abs(a - b) < margin:
+                    return False
+        return True
+
+    for phrase, members in groups:
+        if len(members) < 2:
+            continue
+        for rel, key, sign, ratio, templates in (
+            ("leftmost", lat, 1, False, ["the leftmost {p}", "the {p} on the left"]),
+            ("rightmost", lat, -1, False, ["the rightmost {p}", "the {p} on the right"]),
+            ("nearest", dist, 1, False, ["the nearest {p}", "the {p} closest to the camera"]),
+            ("farthest", dist, -1, False, ["the farthest {p}", "the furthest {p}"]),
+            ("largest", vol, -1, True, ["the largest {p}", "the biggest {p}"]),
+            ("smallest", vol, 1, True, ["the smallest {p}", "the tiniest {p}"]),
+        ):
+            order = sorted(members, key=lambda i: sign * key[i])
+            if clear(order, key, 0, SIZE_RATIO if ratio else POS_MARGIN_M, ratio):
+                t = templates[int(rng.integers(len(templates)))].format(p=phrase)
+                cases.append(QueryCase(t, "spatial", order[0], rel, members))
+            if len(members) >= 3 and rel in ("leftmost", "rightmost") and clear(order, key, 1, POS_MARGIN_M):
+                side = "left" if rel == "leftmost" else "right"
+                cases.append(QueryCase(f"the second {phrase} from the {side}", "spatial", order[1], f"2nd {rel}", members))
+        for r in refs:
+            others = [i for i in members if i != r]
+            ref_name = gts[r].category
+            ctr = gts[r].center[:2]
+            gap = {i: float(np.linalg.norm(gts[i].center[:2] - ctr)) for i in others}
+            for rel, side in (("left_of", -1), ("right_of", 1), ("next_to", 0)):
+                if side and any(abs(lat[i] - lat[r]) < POS_MARGIN_M for i in others):
+                    continue
+                pool = [i for i in others if side == 0 or side * (lat[i] - lat[r]) > 0]
+                if not pool:
+                    continue
+                order = sorted(pool, key=lambda i: gap[i])
+                if not clear(order, gap, 0, POS_MARGIN_M):
+                    continue
+                words = {"left_of": "left of", "right_of": "to the right of", "next_to": "next to"}[rel]
+                cases.append(QueryCase(f"the {phrase} {words} the {ref_name}", "spatial", order[0], rel, members, r))
+    if len(cases) > SPATIAL_PER_SCENE:
+        pick = rng.choice(len(cases), SPATIAL_PER_SCENE, replace=False)
+        cases = [cases[int(i)] for i in sorted(pick)]
+    return cases
+
+
+def build_cases(world: SimWorld, frame, rng: np.random.Generator,  # noqa: ANN001
+                phrasings: dict[str, list[str]] | None = None) -> list[QueryCase]:
     objects = world.objects
     cases: list[QueryCase] = []
     present = {(o.entry.color, o.entry.category) for o in objects}
     for obj in objects:
         same_category = [o for o in objects if o.entry.category == obj.entry.category]
         if len(same_category) == 1:
-            cases.append(QueryCase(obj.entry.category, "category", obj.object_id))
+            cases.append(QueryCase(_phrase(obj.entry.category, obj.entry.color, False, phrasings, rng), "category", obj.object_id))
         same_pair = [o for o in same_category if o.entry.color == obj.entry.color]
         if len(same_pair) == 1:
-            cases.append(QueryCase(f"{obj.entry.color} {obj.entry.category}", "color+category", obj.object_id))
+            cases.append(QueryCase(_phrase(obj.entry.category, obj.entry.color, True, phrasings, rng), "color+category", obj.object_id))
+    gts = ground_truth(world, frame)
+    cases += _spatial_cases(gts, frame.cam_to_world, rng)
     absent = sorted({(e.color, e.category) for e in CATALOG} - present)
     present_categories = {o.entry.category for o in objects}
     absent = [pair for pair in absent if pair[1] not in present_categories]
     if absent:
         color, category = absent[int(rng.integers(len(absent)))]
-        cases.append(QueryCase(f"{color} {category}", "absent", None))
+        cases.append(QueryCase(_phrase(category, color, True, phrasings, rng), "absent", None))
     return cases
 
 
-def run(detector_name: str, model: str, scenes: int, seed: int, objects: int | None) -> dict[str, object]:
-    if detector_name != "proposals":
-        raise SystemExit(f"error: detector '{detector_name}' is not implemented yet (available: proposals)")
-    detector = Detector(make_encoder(model))
-    rng = np.random.default_rng(seed)
-    tally = Tally()
-    for index in range(scenes):
-        n = objects if objects is not None else int(rng.integers(5, 9))
-        world = SimWorld(SceneSpec(seed=seed + index, num_objects=n))
-        try:
-            frame = world.render()
-            assert frame.segmentation is not None
-            for case in build_cases(world, rng):
-                started = time.perf_counter()
-                result = detector.detect(frame, case.text)
-                tally.latencies_ms.append((time.perf_counter() - started) * 1000.0)
-                top = result.best
-                if case.target_id is None:
-                    tally.false_positives.append(top is not None)
-                    continue
-                truth = frame.segmentation == case.target_id
-                iou = mask_iou(top.proposal.mask, truth) if top is not None else 0.0
-                tally.add_hit(case.kind, iou >= 0.5)
-                best_iou = max((mask_iou(p.mask, truth) for p in result.proposals), default=0.0)
-                tally.ious.append(best_iou)
-        finally:
-            world.close()
-        print(f"[{detector_name}/{model}] scene {index + 1}/{scenes}", file=sys.stderr, flush=True)
+# ------------------------------------------------------------------------------------------------
+# Scoring
+# ------------------------------------------------------------------------------------------------
+
+
+def relation_case_correct(case: QueryCase, result, frame) -> bool | None:  # noqa: ANN001
+    """The relation alone, with ground-truth naming (None: a named object has no matching proposal)."""
+    def match(object_id: int):  # noqa: ANN202
+        truth = frame.segmentation == object_id
+        best = max(result.proposals, key=lambda p: mask_iou(p.mask, truth), default=None)
+        return best if best is not None and mask_iou(best.mask, truth) >= 0.5 else None
+
+    cands = [match(i) for i in case.group]
+    ref = match(case.reference_id) if case.reference_id is not None else None
+    if any(c is None for c in cands) or (case.reference_id is not None and ref is None):
+        return None
+    parse = parse_query(case.text)
+    res = resolve(cands, parse.structured(), frame.cam_to_world, (lambda _phrase: ref) if ref is not None else None)
+    if res.failed or not res.order:
+        return False
+    return case.group[res.order[0]] == case.target_id
+
+
+def score_frame(tally: Tally, cases: list[QueryCase], results, frame) -> None:  # noqa: ANN001
+    for case, result in zip(cases, results):
+        top = result.best
+        if case.target_id is None:
+            tally.false_positives.append(top is not None)
+            continue
+        truth = frame.segmentation == case.target_id
+        iou = mask_iou(top.proposal.mask, truth) if top is not None else 0.0
+        center_hit = False
+        if top is not None:
+            x0, y0, x1, y1 = top.proposal.box_xyxy
+            cy, cx = min((y0 + y1) // 2, truth.shape[0] - 1), min((x0 + x1) // 2, truth.shape[1] - 1)
+            center_hit = bool(truth[cy, cx])
+        tally.add(case.kind, iou >= 0.5, center_hit)
+        if case.kind != "spatial":
+            tally.ious.append(max((mask_iou(p.mask, truth) for p in result.proposals), default=0.0))
+        else:
+            ok = relation_case_correct(case, result, frame)
+            tally.relation_hits.setdefault("resolved" if ok is not None else "unresolved", []).append(bool(ok))
+
+
+def summarise(name: str, detector, tally: Tally, model: str, scenes: int, seed: int) -> dict[str, object]:  # noqa: ANN001
     all_hits = [h for hits in tally.hits.values() for h in hits]
-    return {
-        "detector": detector_name,
+    all_center = [h for hits in tally.center_hits.values() for h in hits]
+    resolved = tally.relation_hits.get("resolved", [])
+    out: dict[str, object] = {
+        "detector": name,
+        "backend": detector.backend,
+        "mode": getattr(detector, "mode", None),
         "model": model,
         "scenes": scenes,
         "seed": seed,
         "queries": len(all_hits),
         "grounding_top1": float(np.mean(all_hits)) if all_hits else None,
-        "by_kind": {kind: {"grounding_top1": float(np.mean(h)), "queries": len(h)} for kind, h in tally.hits.items()},
+        "center_hit_top1": float(np.mean(all_center)) if all_center else None,
+        "by_kind": {
+            kind: {
+                "grounding_top1": float(np.mean(h)),
+                "center_hit_top1": float(np.mean(tally.center_hits[kind])),
+                "queries": len(h),
+            }
+            for kind, h in sorted(tally.hits.items())
+        },
         "mask_iou_median": float(np.median(tally.ious)) if tally.ious else None,
         "false_positive_rate": float(np.mean(tally.false_positives)) if tally.false_positives else None,
         "absent_queries": len(tally.false_positives),
         "latency_ms_median": float(np.median(tally.latencies_ms)),
         "latency_ms_p90": float(np.percentile(tally.latencies_ms, 90)),
+        "queries_per_frame_mean": float(np.mean(tally.queries_per_frame)),
+        "encoder_passes_per_frame": float(np.median(tally.passes)),
+        "spatial_relation_accuracy": float(np.mean(resolved)) if resolved else None,
+        "spatial_relation_cases": len(resolved),
+        "spatial_relation_unresolved": len(tally.relation_hits.get("unresolved", [])),
         "threshold": detector.threshold,
     }
+    return out
+
+
+def touching_iou_median() -> dict[str, object]:
+    """Proposal mask IoU on crafted ray-cast scenes of touching objects (not rendered by the sim)."""
+    from perception.proposals import propose_objects
+    from perception.testing import SyntheticObject as S
+    from perception.testing import render_scene
+
+    scenes = [
+        [S.on_table("box", (0.0, 0.0), (0.05, 0.05, 0.05), (200, 30, 30)), S.on_table("box", (0.05, 0.0), (0.05, 0.05, 0.05), (30, 30, 200))],
+        [S.on_table("box", (0.0, 0.0), (0.06, 0.06, 0.04), (200, 30, 30)), S.on_table("cylinder", (0.0, 0.055), (0.05, 0.05, 0.08), (30, 200, 30))],
+        [S.on_table("box", (-0.05, 0.0), (0.05, 0.05, 0.05), (200, 30, 30)), S.on_table("sphere", (0.0, 0.0), (0.05, 0.05, 0.05), (30, 200, 30)),
+         S.on_table("cylinder", (0.05, 0.0), (0.05, 0.05, 0.07), (30, 30, 200))],
+        [S.on_table("box", (0.0, 0.0), (0.08, 0.08, 0.03), (220, 200, 30)), S.on_table("sphere", (0.065, 0.0), (0.05, 0.05, 0.05), (30, 30, 200))],
+        [S.on_table("box", (-0.1, 0.05), (0.05, 0.03, 0.06), (230, 120, 20), yaw=0.4), S.on_table("box", (-0.1, 0.09), (0.05, 0.05, 0.03), (120, 40, 160)),
+         S.on_table("cylinder", (0.12, -0.05), (0.06, 0.06, 0.05), (30, 180, 40)), S.on_table("cylinder", (0.12, 0.008), (0.05, 0.05, 0.09), (240, 240, 240))],
+    ]
+    ious = []
+    for objs in scenes:
+        frame, masks = render_scene(objs)
+        props = propose_objects(frame).proposals
+        ious += [max((mask_iou(p.mask, m) for p in props), default=0.0) for m in masks]
+    return {"touching_mask_iou_median": float(np.median(ious)), "touching_mask_iou_min": float(np.min(ious)), "touching_objects": len(ious)}
+
+
+# ------------------------------------------------------------------------------------------------
+# Run
+# ------------------------------------------------------------------------------------------------
+
+
+def _autocast(precision: str, model: str):  # noqa: ANN202
+    import torch
+
+    if precision == "fp32":
+        return None
+    if precision == "bf16":
+        return torch.bfloat16
+    flags = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
+    return torch.bfloat16 if ("amx_bf16" in flags or "avx512_bf16" in flags or torch.cuda.is_available()) else None
+
+
+def build_detector(name: str, encoder, args: argparse.Namespace, regions):  # noqa: ANN001, ANN201
+    if name == "proposals":
+        return Detector(encoder, threshold=args.threshold, clahe=args.clahe, regions=regions)
+    if name == "sliding-window":
+        return SlidingWindowDetector(encoder, threshold=args.threshold, mode=args.sw_mode, clahe=args.clahe, regions=regions)
+    raise SystemExit(f"error: unknown detector {name!r} (available: {', '.join(DETECTORS)})")
+
+
+def run(args: argparse.Namespace) -> dict[str, object]:
+    names = [n.strip() for n in args.detector.split(",") if n.strip()]
+    for n in names:
+        if n not in DETECTORS:
+            raise SystemExit(f"error: unknown detector {n!r} (available: {', '.join(DETECTORS)})")
+    phrasings = load_phrasings(args.phrasings)
+    encoder = make_encoder(args.model, autocast_dtype=_autocast(args.precision, args.model))
+    rng = np.random.default_rng(args.seed)
+    detectors: dict[str, object] = {}
+    tallies = {n: Tally() for n in names}
+    for index in range(args.scenes):
+        n_obj = args.objects if args.objects is not None else int(rng.integers(5, 9))
+        world = SimWorld(SceneSpec(seed=args.seed + index, num_objects=n_obj))
+        try:
+            frame = world.render()
+            assert frame.segmentation is not None
+            tray = world.tray
+            regions = {"tray": (tuple(tray.center[:2] - np.asarray(tray.outer_half_extents)) + (0.0,),
+                                tuple(tray.center[:2] + np.asarray(tray.outer_half_extents)) + (float(tray.top_z),))}
+            fixtures = world.fixture_boxes()
+            cases = build_cases(world, frame, rng, phrasings)
+        finally:
+            world.close()
+        queries = [c.text for c in cases]
+        for name in names:
+            fresh = name not in detectors
+            if fresh:
+                detectors[name] = build_detector(name, encoder, args, regions)
+            det = detectors[name]
+            det.regions.update(regions)
+            if isinstance(det, Detector):
+                det.proposal_config = replace(det.proposal_config, exclude_boxes=fixtures)
+            if fresh:
+                det.detect_many(frame, queries)  # warm-up (lazy init, text cache of the prompts)
+            started = time.perf_counter()
+            results = det.detect_many(frame, queries)
+            tallies[name].latencies_ms.append((time.perf_counter() - started) * 1000.0)
+            tallies[name].passes.append(results[0].encoder_passes if results else 0)
+            tallies[name].queries_per_frame.append(len(queries))
+            score_frame(tallies[name], cases, results, frame)
+        print(f"[{','.join(names)}/{args.model}] scene {index + 1}/{args.scenes}: {len(queries)} queries, "
+              + ", ".join(f"{n} {tallies[n].latencies_ms[-1]:.0f} ms" for n in names), file=sys.stderr, flush=True)
+    results_out = [summarise(n, detectors[n], tallies[n], args.model, args.scenes, args.seed) for n in names]
+    payload: dict[str, object] = {
+        "command": "python -m benchmarks.detect " + " ".join(sys.argv[1:] if args.argv is None else args.argv),
+        "machine": {"cpu_count": __import__("os").cpu_count(), "platform": platform.platform(), "torch_threads": __import__("torch").get_num_threads()},
+        "precision_ours": str(getattr(encoder, "autocast_dtype", None)),
+        "clahe": bool(args.clahe),
+        "results": results_out,
+    }
+    if "proposals" in names and "sliding-window" in names:
+        ours = next(r for r in results_out if r["detector"] == "proposals")
+        base = next(r for r in results_out if r["detector"] == "sliding-window")
+        payload["speedup"] = float(base["latency_ms_median"]) / max(float(ours["latency_ms_median"]), 1e-9)
+        payload["speedup_p90"] = float(base["latency_ms_p90"]) / max(float(ours["latency_ms_p90"]), 1e-9)
+        if ours["grounding_top1"] is not None and base["grounding_top1"] is not None:
+            payload["grounding_top1_gain"] = float(ours["grounding_top1"]) - float(base["grounding_top1"])
+    if "proposals" in names and not args.no_touching:
+        payload["proposals_touching"] = touching_iou_median()
+    return payload
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -117,12 +413,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=1000, help="first scene seed (scenes use seed, seed+1, ...)")
     parser.add_argument("--objects", type=int, default=None, help="objects per scene (default: 5-8 at random)")
-    parser.add_argument("--detector", default="proposals", help="comma-separated: proposals")
-    parser.add_argument("--model", default="attributes")
+    parser.add_argument("--detector", default="proposals", help="comma-separated: proposals, sliding-window")
+    parser.add_argument("--model", default="attributes", help="embedded, attributes, random:vit-b32, random:tiny, a CLIP id or dir")
+    parser.add_argument("--phrasings", type=Path, default=None, help="JSON: category -> phrasings with {color}")
+    parser.add_argument("--clahe", action="store_true", help="CLAHE contrast normalisation before encoding (both detectors)")
+    parser.add_argument("--threshold", type=float, default=None, help="override the detectors' default threshold")
+    parser.add_argument("--sw-mode", choices=("seed", "batched"), default="seed",
+                        help="sliding window: one fp32 window per pass as the seed (default) or batched")
+    parser.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto",
+                        help="the encoder's autocast for our detector (auto: bf16 where the CPU has AMX/AVX512-bf16); "
+                             "the seed-mode sliding window always runs fp32")
+    parser.add_argument("--no-touching", action="store_true", help="skip the crafted touching-objects proposal check")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     args = parser.parse_args(argv)
-    results = [run(name.strip(), args.model, args.scenes, args.seed, args.objects) for name in args.detector.split(",")]
-    payload = {"results": results}
+    args.argv = argv
+    payload = run(args)
     text = json.dumps(payload, indent=2)
     print(text)
     if args.json is not None:
