@@ -4,8 +4,12 @@ Gripper frame (see ``perception.geometry``): origin between the finger tips, +Z 
 direction (from the palm into the object), +Y is the closing axis, +X = Y x Z runs across the
 finger pads. In that frame every box of the model is axis-aligned:
 
-- two fingers, at y = -/+(width/2 + finger_thickness/2), spanning z in [-finger_depth, 0];
-- the palm (hand body), spanning z in [-finger_depth - palm_depth, -finger_depth].
+- two fingers, at y = -/+(width/2 + finger_thickness/2), spanning z in
+  [tip_offset - finger_depth, tip_offset]: the finger tips stick out ``tip_offset`` beyond the grasp
+  frame's origin (pybullet's ``panda_grasptarget``; measured: the finger links' AABBs end 1.1 cm
+  past it, and fingertips commanded 5 mm above the table pressed into it, 10 mm did not);
+- the palm (hand body), spanning z in [tip_offset - finger_depth - palm_depth, tip_offset - finger_depth]
+  (measured: the hand link's AABB starts 3.5 cm behind the grasp frame origin).
 
 The arm beyond the hand (flange, wrist) is not modelled; ``sweep`` extends every box backwards
 along -Z to cover the straight approach from the pre-grasp pose.
@@ -32,7 +36,7 @@ class PandaGripper:
 
     max_width: largest finger opening. finger_width: pad size across the pads (gripper X).
     finger_thickness: finger size along the closing axis (Y). finger_depth: pad length from the
-    tip toward the palm (Z). palm_width / palm_thickness / palm_depth: hand body extent along
+    tip toward the palm (Z). tip_offset: how far the fingertips reach past the frame origin (+Z). palm_width / palm_thickness / palm_depth: hand body extent along
     Y / X / Z.
     """
 
@@ -43,6 +47,11 @@ class PandaGripper:
     palm_width: float = 0.20
     palm_thickness: float = 0.06
     palm_depth: float = 0.06
+    tip_offset: float = 0.009
+
+    def pad_z_range(self) -> tuple[float, float]:
+        """(low, high) z of the finger pads in the gripper frame (high = the fingertips)."""
+        return self.tip_offset - self.finger_depth, self.tip_offset
 
     def clamp_width(self, width: float) -> float:
         return float(np.clip(width, 0.0, self.max_width))
@@ -54,13 +63,13 @@ class PandaGripper:
         moving in along the approach axis from ``sweep`` metres back.
         """
         w = self.clamp_width(width)
-        fd, ft, fw = self.finger_depth, self.finger_thickness, self.finger_width
+        fd, ft, fw, tip = self.finger_depth, self.finger_thickness, self.finger_width, self.tip_offset
         y_finger = w / 2.0 + ft / 2.0
         boxes = [
-            (np.array([0.0, -y_finger, -fd / 2.0]), np.array([fw, ft, fd])),
-            (np.array([0.0, y_finger, -fd / 2.0]), np.array([fw, ft, fd])),
+            (np.array([0.0, -y_finger, tip - fd / 2.0]), np.array([fw, ft, fd])),
+            (np.array([0.0, y_finger, tip - fd / 2.0]), np.array([fw, ft, fd])),
             (
-                np.array([0.0, 0.0, -fd - self.palm_depth / 2.0]),
+                np.array([0.0, 0.0, tip - fd - self.palm_depth / 2.0]),
                 np.array([self.palm_thickness, self.palm_width, self.palm_depth]),
             ),
         ]
@@ -84,13 +93,13 @@ class PandaGripper:
     def glyph_lines(self, pose: npt.ArrayLike, width: float) -> FloatArray:
         """(4, 2, 3) world-frame line segments: two fingers, the palm bar, the approach stem."""
         w = self.clamp_width(width) / 2.0
-        fd = self.finger_depth
+        lo, hi = self.pad_z_range()
         local = np.array(
             [
-                [[0.0, -w, 0.0], [0.0, -w, -fd]],
-                [[0.0, w, 0.0], [0.0, w, -fd]],
-                [[0.0, -w, -fd], [0.0, w, -fd]],
-                [[0.0, 0.0, -fd], [0.0, 0.0, -fd - self.palm_depth]],
+                [[0.0, -w, hi], [0.0, -w, lo]],
+                [[0.0, w, hi], [0.0, w, lo]],
+                [[0.0, -w, lo], [0.0, w, lo]],
+                [[0.0, 0.0, lo], [0.0, 0.0, lo - self.palm_depth]],
             ]
         )
         return transform_points(pose, local.reshape(-1, 3)).reshape(-1, 2, 3)

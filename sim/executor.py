@@ -297,16 +297,20 @@ def _plan_motion(run: _Run, plan: PickPlan, rot: FloatArray, place_rot: FloatArr
 
 def _plan_best(run: _Run, plan: PickPlan) -> _Motion:
     """Plan the pick, also trying the grasp and the release turned 180 degrees about the approach
-    axis (a parallel gripper is symmetric), so wrist joint limits do not sink a good grasp.
+    axis (a parallel gripper is symmetric), and the release turned 90 degrees either way about the
+    vertical (where it lands in the tray does not depend on its yaw), so wrist joint limits do not
+    sink a good grasp.
     The first variant that plans wins (least wrist turn first); otherwise the failure that got
     furthest through the phases is raised."""
     rot = plan.grasp.pose[:3, :3]
     flip = rotation_about_z(np.pi)
     variants = []
     for r_grasp in (rot, rot @ flip):
-        for r_place in (rotation_about_z(plan.place_yaw) @ r_grasp, rotation_about_z(plan.place_yaw) @ r_grasp @ flip):
-            turn = float(np.arccos(np.clip((np.trace(r_grasp.T @ r_place) - 1) / 2, -1, 1)))
-            variants.append((turn, len(variants), r_grasp, r_place))
+        for extra in (0.0, np.pi / 2, -np.pi / 2):
+            r_yaw = rotation_about_z(plan.place_yaw + extra)
+            for r_place in (r_yaw @ r_grasp, r_yaw @ r_grasp @ flip):
+                turn = float(np.arccos(np.clip((np.trace(r_grasp.T @ r_place) - 1) / 2, -1, 1)))
+                variants.append((turn + (0.0 if extra == 0.0 else 1e-3), len(variants), r_grasp, r_place))
     variants.sort(key=lambda v: (v[0], v[1]))
     worst: _PhaseFailure | None = None
     for _, _, r_grasp, r_place in variants:

@@ -32,6 +32,10 @@ DT = 1.0 / SIM_HZ
 # Reachability tolerances.
 POSITION_TOLERANCE_M = 0.005
 ORIENTATION_TOLERANCE_RAD = 0.035
+# Arm links checked against the table and tray by the reachability check (upper arm to hand; the
+# fingers are the grasp planner's business), and the clearance they must keep.
+CLEARANCE_LINKS: tuple[int, ...] = (2, 3, 4, 5, 6, 7, 8)
+ARM_CLEARANCE_M = 0.01
 
 # A callback run after every physics step; returning False aborts the motion in progress.
 Tick = Callable[[], bool]
@@ -90,6 +94,7 @@ class PandaArm:
         self.home = np.array(HOME_CONFIGURATION)
         self.sim_time_s = 0.0
         self._finger_force = 20.0
+        self._fixed: list[int] | None = None
         for j in FINGER_JOINTS:
             p.changeDynamics(body_id, j, lateralFriction=1.5, spinningFriction=0.01, physicsClientId=client)
         self.reset_home()
@@ -203,10 +208,63 @@ class PandaArm:
         assert best is not None
         return best
 
-    def reachability_check(self, pose: npt.ArrayLike) -> tuple[bool, str]:
-        """Is this gripper pose reachable? (IK + FK check; does not disturb the sim state)."""
-        res = self.solve_ik(pose)
-        return res.ok, res.reason
+    def _fixed_bodies(self) -> list[int]:
+        """Bodies with a fixed base other than the arm (table, tray): found once, lazily."""
+        if self._fixed is None:
+            ids = [p.getBodyUniqueId(i, physicsClientId=self.client) for i in range(p.getNumBodies(physicsClientId=self.client))]
+            self._fixed = [
+                b for b in ids
+                if b != self.body_id and p.getDynamicsInfo(b, -1, physicsClientId=self.client)[0] == 0.0
+            ]
+        return self._fixed
+
+    def arm_clearance(self, q: Sequence[float], margin: float = ARM_CLEARANCE_M) -> str | None:
+        """At arm configuration ``q``, the first link (from the upper arm on) closer than ``margin``
+        to a fixed body (table, tray), as a sentence; None when clear. The sim state is untouched."""
+        saved = self._save()
+        try:
+            self._reset_arm(q)
+            for body in self._fixed_bodies():
+                for link in CLEARANCE_LINKS:
+                    pts = p.getClosestPoints(self.body_id, body, margin, linkIndexA=link, physicsClientId=self.client)
+                    if pts:
+                        gap = min(c[8] for c in pts)
+                        name = p.getBodyInfo(body, physicsClientId=self.client)[1].decode() or f"body {body}"
+                        what = "table" if name in ("tabletop", "link0") else name
+                        return f"arm link {link} would come within {max(gap, 0.0) * 100:.1f} cm of the {what}"
+        finally:
+            self._restore(saved)
+        return None
+
+    def reachability_check(self, pose: npt.ArrayLike, pre_grasp_distance: float = 0.10) -> tuple[bool, str]:
+        """Is this gripper pose reachable? IK converges to it (FK-verified, within joint limits), as
+        the grasp turned 180 degrees about its approach axis when the first fails (the executor tries
+        both), and the arm there keeps ``ARM_CLEARANCE_M`` from the table and the tray, as it does at
+        the pre-grasp pose ``pre_grasp_distance`` back along the approach. Does not disturb the sim."""
+        pose = np.asarray(pose, dtype=np.float64)
+        flip = np.diag([-1.0, -1.0, 1.0])
+        first: str | None = None
+        for rot in (pose[:3, :3], pose[:3, :3] @ flip):
+            target = pose.copy()
+            target[:3, :3] = rot
+            res = self.solve_ik(target)
+            if not res.ok:
+                first = first or res.reason
+                continue
+            why = self.arm_clearance(res.joint_positions)
+            if why is None and pre_grasp_distance > 0:
+                pre = target.copy()
+                pre[:3, 3] -= rot[:, 2] * pre_grasp_distance
+                res_pre = self.solve_ik(pre, seed=res.joint_positions)
+                if not res_pre.ok:
+                    why = f"pre-grasp pose: {res_pre.reason}"
+                else:
+                    why = self.arm_clearance(res_pre.joint_positions)
+                    why = None if why is None else f"{why} at the pre-grasp pose"
+            if why is None:
+                return True, "reachable"
+            first = first or why
+        return False, first or "unreachable"
 
     # ----------------------------------------------------------------------------- motion
     def _command_arm(self, q: Sequence[float]) -> None:

@@ -15,13 +15,14 @@ def test_boxes_in_gripper_frame():
     boxes = g.finger_boxes(np.eye(4), 0.06)
     assert len(boxes) == 3
     (cl, rl, el), (cr, rr_, er), (cp, rp, ep) = boxes
-    # fingers either side of the closing axis, pads ending at the tip plane z=0
+    # fingers either side of the closing axis, pads ending at the fingertips, tip_offset past z=0
     assert cl[1] == pytest.approx(-(0.03 + g.finger_thickness / 2))
     assert cr[1] == pytest.approx(0.03 + g.finger_thickness / 2)
-    assert cl[2] + el[2] / 2 == pytest.approx(0.0)
+    assert cl[2] + el[2] / 2 == pytest.approx(g.tip_offset)
+    assert g.pad_z_range() == pytest.approx((g.tip_offset - g.finger_depth, g.tip_offset))
     np.testing.assert_allclose(el, [g.finger_width, g.finger_thickness, g.finger_depth])
     # palm behind the fingers (toward -Z)
-    assert cp[2] + ep[2] / 2 == pytest.approx(-g.finger_depth)
+    assert cp[2] + ep[2] / 2 == pytest.approx(g.tip_offset - g.finger_depth)
     np.testing.assert_allclose(rl, np.eye(3))
 
 
@@ -52,10 +53,10 @@ def test_glyph_lines():
     pose = pose_matrix([1.0, 2.0, 3.0])
     lines = g.glyph_lines(pose, 0.04)
     assert lines.shape == (4, 2, 3)
-    # finger segments start at the tips, 2 cm either side of the centre along +Y
-    np.testing.assert_allclose(lines[0, 0], [1.0, 1.98, 3.0])
-    np.testing.assert_allclose(lines[1, 0], [1.0, 2.02, 3.0])
-    assert lines[:, :, 2].max() == pytest.approx(3.0)
+    # finger segments start at the tips (tip_offset along +Z), 2 cm either side of the centre along +Y
+    np.testing.assert_allclose(lines[0, 0], [1.0, 1.98, 3.0 + g.tip_offset])
+    np.testing.assert_allclose(lines[1, 0], [1.0, 2.02, 3.0 + g.tip_offset])
+    assert lines[:, :, 2].max() == pytest.approx(3.0 + g.tip_offset)
 
 
 def test_package_exports_and_no_sim_imports():

@@ -15,7 +15,7 @@ from manipulation import (
     rescore,
 )
 
-SCORE_KEYS = {"width_fit", "contact_depth", "clearance", "approach", "reach", "antipodal"}
+SCORE_KEYS = {"width_fit", "contact_depth", "clearance", "approach", "reach", "antipodal", "balance"}
 
 
 def box_surface(center, size, spacing=0.0025) -> np.ndarray:
@@ -80,9 +80,15 @@ def test_ranking_valid_first_then_by_score(cube):
     assert valid == sorted(valid, reverse=True)
     approaches = {g.approach for g in grasps}
     assert approaches == {"top", "side"}
-    # 8 yaws over 180 degrees and side grasps from 4 directions, closing horizontal or vertical
-    assert sum(g.approach == "top" for g in grasps) == 8
-    assert sum(g.approach == "side" for g in grasps) == 8
+    # antipodal pairs from the normals (top-down and side) on top of 8 centred yaws and the
+    # side grasps from 4 directions; near-duplicates dropped
+    assert sum(g.approach == "top" for g in grasps) > 8
+    assert sum(g.approach == "side" for g in grasps) > 8
+    poses = [g.pose for g in grasps]
+    for i, a in enumerate(poses):
+        for b in poses[i + 1:]:
+            assert not (np.linalg.norm(a[:3, 3] - b[:3, 3]) < 0.004 and abs(a[:3, 1] @ b[:3, 1]) > 0.985
+                        and a[:3, 2] @ b[:3, 2] > 0.985)
 
 
 def test_diagonal_closing_scores_lower(cube):
@@ -97,11 +103,17 @@ def test_wide_box_every_candidate_refused_for_width():
     box = box_surface([0.5, 0.0, 0.06], 0.12)
     grasps = plan_grasps(box, None, 0.0)
     assert grasps
-    for g in grasps:
+    across_a_face = [g for g in grasps if np.abs(g.pose[:3, 1]).max() > 0.99]
+    assert len(across_a_face) >= 8
+    for g in across_a_face:
         assert not g.valid
         assert "across the closing axis; the gripper opens 8.0 cm" in g.refusal, g.refusal
         assert g.score_parts["width_fit"] == 0.0
-    assert "object is 12.0 cm across" in grasps[0].refusal
+    assert any("object is 12.0 cm across" in g.refusal for g in across_a_face)
+    # what may pass is a pinch across a corner: never a good grasp
+    for g in grasps:
+        if g.valid:
+            assert np.abs(g.pose[:3, 1]).max() < 0.9 and g.score < 0.8, g.summary()
 
 
 def test_neighbour_blocks_grasps_on_that_side(cube):
@@ -145,11 +157,17 @@ def test_unreachable_callback_refuses_with_its_reason(cube):
         calls.append(pose)
         return (False, "IK failed: 12 cm beyond the arm's reach")
 
-    grasps = plan_grasps(cube, None, 0.0, reachability=reach)
+    config = GraspPlannerConfig()
+    grasps = plan_grasps(cube, None, 0.0, reachability=reach, config=config)
     assert calls and all(np.asarray(p).shape == (4, 4) for p in calls)
-    assert all(not g.valid for g in grasps)
-    assert all("IK failed: 12 cm beyond the arm's reach" in g.refusal for g in grasps)
-    assert all(g.score_parts["reach"] == 0.0 for g in grasps)
+    # asked for the best geometric candidates only, a bounded number of times per approach label
+    assert len(calls) <= 2 * config.max_reach_checks
+    assert grasps and all(not g.valid for g in grasps)
+    asked = [g for g in grasps if g.score_parts["reach"] == 0.0]
+    assert len(asked) == len(calls)
+    assert all(g.refusal == "IK failed: 12 cm beyond the arm's reach" for g in asked)
+    # the rest were refused by a geometric check before the callback was asked
+    assert all(g.refusal and "IK failed" not in g.refusal for g in grasps if g.score_parts["reach"] == 1.0)
 
 
 def test_reachability_only_side(cube):
@@ -265,7 +283,7 @@ def test_make_pick_plan(cube):
 
 
 def test_make_pick_plan_refusals(cube):
-    wide = plan_grasps(box_surface([0.5, 0, 0.06], 0.12), None, 0.0)[0]
+    wide = next(g for g in plan_grasps(box_surface([0.5, 0, 0.06], 0.12), None, 0.0) if not g.valid)
     with pytest.raises(PlanError, match="gripper opens 8.0 cm"):
         make_pick_plan(wide, np.zeros(3))
     with pytest.raises(PlanError, match="never to a refusal"):
