@@ -25,6 +25,10 @@ supplies its own calibrated score (e.g. against a bank of concrete alternatives,
 An encoder with ``default_threshold`` supplies the threshold used when none is passed; an explicit
 ``threshold`` argument always wins (without either, 0.5).
 
+Detector-style backends: an encoder with ``frame_features(rgb, proposals)`` and
+``proposal_scores(frame_state, phrase) -> (scores, iou)`` (OWLv2, :mod:`perception.owl`) replaces the
+crops: one image pass per frame, its own boxes matched to the proposals, its own sigmoid score.
+
 Contrast normalisation (``clahe=True``): the RGB image is equalised (CLAHE on the L channel of Lab)
 before crops are cut, for the low-light limits the seed lists; geometry and masks are unaffected.
 """
@@ -163,7 +167,9 @@ class Detector:
 
     @property
     def calibrated(self) -> bool:
-        return callable(getattr(self.encoder, "calibrated_scores", None))
+        return callable(getattr(self.encoder, "calibrated_scores", None)) or callable(
+            getattr(self.encoder, "proposal_scores", None)
+        )
 
     def _crop_size(self) -> int | None:
         size = getattr(self.encoder, "image_size", None)
@@ -178,9 +184,14 @@ class Detector:
         t0 = time.perf_counter()
         pset = propose_objects(frame, self.proposal_config)
         t1 = time.perf_counter()
-        crops = make_crops(self._encoder_frame(frame), pset.proposals, context=self.crop_context, size=self._crop_size())
         before = count_passes(self.encoder)
-        emb = self.encoder.embed_crops(crops) if crops else np.zeros((0, 1), np.float32)
+        frame_hook = getattr(self.encoder, "frame_features", None)
+        if callable(frame_hook):  # a detector-style backend (OWLv2): one image pass, boxes matched to proposals
+            crops = []
+            emb = frame_hook(self._encoder_frame(frame).rgb, pset.proposals)
+        else:
+            crops = make_crops(self._encoder_frame(frame), pset.proposals, context=self.crop_context, size=self._crop_size())
+            emb = self.encoder.embed_crops(crops) if crops else np.zeros((0, 1), np.float32)
         after = count_passes(self.encoder)
         self._last_passes = (after - before) if (before is not None and after is not None) else int(bool(crops))
         t2 = time.perf_counter()
@@ -192,6 +203,10 @@ class Detector:
 
     def score_phrase(self, crop_emb: np.ndarray, phrase: str) -> tuple[np.ndarray, np.ndarray]:
         """(calibrated scores, raw cosines) of every crop for one target phrase."""
+        frame_scores = getattr(self.encoder, "proposal_scores", None)
+        if callable(frame_scores) and not isinstance(crop_emb, np.ndarray):
+            scores, _iou = frame_scores(crop_emb, phrase)  # OWL: box scores matched to proposals
+            return np.asarray(scores, np.float64), np.asarray(scores, np.float64)
         texts = [phrase, *self.background_prompts]
         text_emb = self.encoder.embed_texts(texts)
         if len(crop_emb) == 0:

@@ -492,9 +492,31 @@ def make_encoder(spec: str, device: str = "cpu", autocast_dtype: Any = None) -> 
     (:class:`perception.embedded.EmbeddedEncoder`, shipped weights; "embedded:PATH" loads PATH, a
     safetensors file or a directory holding embedded.safetensors); "random:vit-b32" / "random:tiny" -> a random-init
     :class:`ClipEncoder` written to a temporary directory (benchmarks only: it does not see);
+    "owl:ID_OR_DIR" (or a local directory whose config says ``owlv2``) -> the OWLv2 backend
+    (:class:`perception.owl.OwlEncoder`); "random:owl-tiny" -> a tiny random OWLv2 (plumbing only);
     anything else -> ``ClipEncoder(spec)`` (hub id or local dir). Raises :class:`ModelLoadError`.
     """
     spec = spec.strip()
+    offline_env = os.environ.get("HF_HUB_OFFLINE", "0") not in ("0", "", "false", "False")
+    if spec == "random:owl-tiny":
+        from .owl import OwlEncoder
+        from .testing import build_tiny_owl
+
+        directory = build_tiny_owl(Path(tempfile.mkdtemp(prefix="owl-tiny-")))
+        return OwlEncoder(str(directory), device=device, autocast_dtype=autocast_dtype, local_files_only=True)
+    owl_dir = Path(spec).expanduser() / "config.json"
+    is_owl_dir = False
+    if owl_dir.is_file():
+        try:
+            is_owl_dir = json.loads(owl_dir.read_text()).get("model_type") == "owlv2"
+        except Exception:  # noqa: BLE001 - not JSON: let the CLIP loader report it
+            is_owl_dir = False
+    if spec.startswith("owl:") or is_owl_dir:
+        from .owl import OwlEncoder
+
+        source = spec[4:] if spec.startswith("owl:") else spec
+        local = Path(source).expanduser().exists()
+        return OwlEncoder(source, device=device, autocast_dtype=autocast_dtype, local_files_only=local or offline_env)
     if spec in ("attributes", "attribute", "default"):
         return AttributeEncoder()
     if spec == "embedded" or spec.startswith("embedded:"):

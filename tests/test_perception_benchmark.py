@@ -1,0 +1,68 @@
+"""The detection benchmark's plumbing: both detectors, one run, the fields the issue asks for."""
+
+from __future__ import annotations
+
+import json
+import os
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+import numpy as np
+import pytest
+
+from benchmarks import detect as bench
+
+FIELDS = ("grounding_top1", "mask_iou_median", "false_positive_rate", "latency_ms_median", "latency_ms_p90",
+          "encoder_passes_per_frame", "by_kind", "spatial_relation_accuracy", "threshold", "queries")
+
+
+@pytest.fixture(scope="module")
+def run_both(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "detect.json"
+    phr = out.parent / "phrasings.json"
+    phr.write_text(json.dumps({"mug": ["coffee mug", "{color} cup"], "duck": ["rubber duck", "{color} duckie"]}))
+    bench.main(["--scenes", "2", "--seed", "1000", "--objects", "6", "--model", "random:tiny",
+                "--detector", "proposals,sliding-window", "--phrasings", str(phr), "--json", str(out)])
+    return json.loads(out.read_text())
+
+
+def test_both_detectors_report_every_field_and_speedup(run_both):
+    res = {r["detector"]: r for r in run_both["results"]}
+    assert set(res) == {"proposals", "sliding-window"}
+    for r in res.values():
+        for f in FIELDS:
+            assert f in r, f
+        assert r["queries"] == res["proposals"]["queries"]  # same queries for both
+    assert res["sliding-window"]["encoder_passes_per_frame"] == 18  # the seed: one window per pass
+    assert res["proposals"]["encoder_passes_per_frame"] == 1  # ours: one batch per frame
+    assert run_both["speedup"] == pytest.approx(
+        res["sliding-window"]["latency_ms_median"] / res["proposals"]["latency_ms_median"])
+    assert 0.85 <= run_both["proposals_touching"]["touching_mask_iou_median"] <= 1.0
+    assert res["proposals"]["mask_iou_median"] > 0.85  # geometry, model-independent
+    assert res["sliding-window"]["mask_iou_median"] < 0.3  # window-sized boxes
+
+
+def test_queries_from_ground_truth_and_phrasings():
+    from sim import SceneSpec, SimWorld
+
+    rng = np.random.default_rng(0)
+    phrasings = {"mug": ["coffee mug", "{color} cup"]}
+    with SimWorld(SceneSpec(seed=1003, num_objects=7)) as world:
+        frame = world.render()
+        cases = bench.build_cases(world, frame, rng, phrasings)
+        cats = {o.object_id: o.entry for o in world.objects}
+    kinds = {c.kind for c in cases}
+    assert {"category", "color+category", "absent"} <= kinds
+    for c in cases:
+        if c.kind == "color+category" and cats[c.target_id].category == "mug":
+            assert c.text == f"{cats[c.target_id].color} cup"
+        if c.kind == "category" and cats[c.target_id].category == "mug":
+            assert c.text == "coffee mug"
+        if c.kind == "spatial":
+            assert c.target_id in c.group and c.relation
+            assert bench.parse_query(c.text).structured(), c.text
+
+
+def test_unknown_detector_is_refused():
+    with pytest.raises(SystemExit, match="unknown detector"):
+        bench.main(["--scenes", "1", "--detector", "yolo", "--model", "random:tiny"])
