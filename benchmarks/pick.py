@@ -277,18 +277,34 @@ def main(argv: list[str] | None = None) -> int:
     for p in planners:
         if p not in PLANNER_FNS:
             raise SystemExit(f"error: unknown planner {p!r} (available: {', '.join(PLANNERS)})")
+    unavailable: dict[str, str] = {}
+    notes: dict[str, str] = {}
+    if any(p.startswith("cgn") for p in planners):
+        from manipulation.cgn import CGN_VERSION, cgn_available
+
+        ok, why = cgn_available()
+        if ok:
+            for p in planners:
+                if p.startswith("cgn"):
+                    notes[p] = f"cgn-pytorch {CGN_VERSION}, pure-torch stand-ins: {why}"
+        else:
+            print(f"[pick] cgn unavailable: {why}", file=sys.stderr, flush=True)
+            for p in planners:
+                if p.startswith("cgn"):
+                    unavailable[p] = why
+    runnable = [p for p in planners if p not in unavailable]
     specs = scene_specs(args.scenes, args.seed, args.objects)
     trials: list[dict] = []
     started = time.perf_counter()
     if args.workers > 1:
         with ProcessPoolExecutor(args.workers) as pool:
-            futures = [pool.submit(run_scene, s, planners, args.min_score) for s in specs]
+            futures = [pool.submit(run_scene, s, runnable, args.min_score) for s in specs]
             for i, f in enumerate(futures):
                 trials.extend(f.result())
                 print(f"[pick] scene {i + 1}/{len(specs)}", file=sys.stderr, flush=True)
     else:
         for i, s in enumerate(specs):
-            trials.extend(run_scene(s, planners, args.min_score))
+            trials.extend(run_scene(s, runnable, args.min_score))
             print(f"[pick] scene {i + 1}/{len(specs)}", file=sys.stderr, flush=True)
     payload: dict[str, object] = {
         "command": "python -m benchmarks.pick " + " ".join(argv if argv is not None else sys.argv[1:]),
@@ -298,13 +314,18 @@ def main(argv: list[str] | None = None) -> int:
         "min_score": args.min_score,
         "wall_seconds": round(time.perf_counter() - started, 1),
         "cpu_count": os.cpu_count(),
-        "results": [summarize(trials, p) for p in planners],
+        "results": [
+            {"planner": p, "available": False, "reason": unavailable[p]} if p in unavailable
+            else {**summarize(trials, p), "available": True, **({"notes": notes[p]} if p in notes else {})}
+            for p in planners
+        ],
     }
     if args.trials:
         payload["trials"] = trials
     text = json.dumps(payload, indent=2)
-    print(json.dumps({"results": [{k: r[k] for k in ("planner", "picks", "pick_success_rate", "grasp_success_rate",
-                                                      "plan_ms_median", "failures_by_kind")}
+    keys = ("planner", "available", "reason", "picks", "pick_success_rate", "grasp_success_rate", "plan_ms_median",
+            "failures_by_kind")
+    print(json.dumps({"results": [{k: r[k] for k in keys if k in r}
                                   for r in payload["results"]]}, indent=2))  # type: ignore[index]
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -23,7 +23,8 @@ Every candidate, generated or operator-adjusted (:func:`rescore`), is checked by
 
 width
     The object points between the finger pads (gripper |x| <= finger_width/2, z within
-    ``PandaGripper.pad_z_range()``)
+    ``PandaGripper.pad_z_range()``, in a stretch of material that reaches into the open gripper:
+    a mug's far wall beyond the hollow is not between the pads of a rim grasp)
     need an opening of ``2 * max|y|``. ``width`` = that + ``width_margin`` (capped at the gripper's
     maximum). Refused when the needed opening exceeds ``max_width - min_finger_gap``.
 collision
@@ -112,7 +113,7 @@ SCORE_PARTS: tuple[str, ...] = (
 class GraspPlannerConfig:
     """Knobs of :func:`plan_grasps` / :func:`rescore` (metres, radians)."""
 
-    n_antipodal: int = 24
+    n_antipodal: int = 16
     antipodal_side: bool = True
     n_top_yaws: int = 8
     n_side_directions: int = 4
@@ -143,7 +144,7 @@ class GraspPlannerConfig:
     #: candidates first; None: no limit.
     max_reach_checks: int | None = 8
     #: Stop asking once this many candidates were found reachable (None: ask within the budget).
-    enough_reachable: int | None = 4
+    enough_reachable: int | None = 3
     #: Axis-aligned box the grasp position must lie in (world); None disables the check.
     workspace_min: tuple[float, float, float] | None = (-1.0, -1.0, -0.5)
     workspace_max: tuple[float, float, float] | None = (1.0, 1.0, 1.5)
@@ -325,12 +326,51 @@ def _pad_mask(local: FloatArray, gripper: PandaGripper) -> npt.NDArray[np.bool_]
     return (np.abs(local[:, 0]) <= gripper.finger_width / 2.0) & (local[:, 2] >= lo) & (local[:, 2] <= hi)
 
 
+def _between_pads(local: FloatArray, gripper: PandaGripper, wall_gap: float) -> npt.NDArray[np.bool_]:
+    """Mask of the points the closing fingers squeeze: in the pad slab (``_pad_mask``), in a
+    stretch of material (points along the closing axis with gaps <= ``wall_gap``) that reaches
+    into the fully open gripper (|y| < max_width / 2). Material beyond a gap outside the opening
+    (the far wall of a mug grasped by its rim) is not between the pads; if it is in a finger's way
+    the collision check says so."""
+    slab = _pad_mask(local, gripper)
+    idx = np.flatnonzero(slab)
+    if len(idx) == 0:
+        return slab
+    y = local[idx, 1]
+    order = np.argsort(y)
+    ys = y[order]
+    breaks = np.flatnonzero(np.diff(ys) > wall_gap)
+    starts = np.concatenate([[0], breaks + 1])
+    ends = np.concatenate([breaks, [len(ys) - 1]])
+    half = gripper.max_width / 2.0
+    keep = np.zeros(len(ys), dtype=bool)
+    for a, b in zip(starts, ends):
+        if ys[a] < half and ys[b] > -half:
+            keep[a:b + 1] = True
+    out = np.zeros(len(local), dtype=bool)
+    out[idx[order[keep]]] = True
+    return out
+
+
 def _inside_box(local: FloatArray, center: FloatArray, extents: FloatArray) -> npt.NDArray[np.bool_]:
     return (np.abs(local - center) <= extents / 2.0).all(axis=1)
 
 
 def _box_distance(local: FloatArray, center: FloatArray, extents: FloatArray) -> FloatArray:
     return np.linalg.norm(np.maximum(np.abs(local - center) - extents / 2.0, 0.0), axis=1)
+
+
+_RADII: dict[tuple[PandaGripper, float, float], float] = {}
+
+
+def _radius(g: PandaGripper, opening: float, sweep: float) -> float:
+    key = (g, round(opening, 6), sweep)
+    r = _RADII.get(key)
+    if r is None:
+        r = _RADII[key] = g.bounding_radius(opening, sweep)
+        if len(_RADII) > 256:
+            _RADII.clear()
+    return r
 
 
 def _crop(points: FloatArray, center: FloatArray, radius: float) -> FloatArray:
@@ -374,7 +414,7 @@ def _evaluate(pose: npt.ArrayLike, ctx: _Context, ask_reach: bool = True) -> Gra
 
     # --- width: what lies between the finger pads -------------------------------------------
     obj_local = _to_local(ctx.obj, pose)
-    in_pads = _pad_mask(obj_local, g)
+    in_pads = _between_pads(obj_local, g, cfg.wall_gap)
     pads = obj_local[in_pads]
     if len(pads) == 0:
         extent = needed = 0.0
@@ -404,7 +444,7 @@ def _evaluate(pose: npt.ArrayLike, ctx: _Context, ask_reach: bool = True) -> Gra
 
     # --- collision: target, scene, table (fingers at the opening they approach with) -------
     opening = g.clamp_width(max(width, g.max_width if cfg.approach_opening is None else cfg.approach_opening))
-    radius = g.bounding_radius(opening, cfg.approach_sweep) + cfg.clearance_distance
+    radius = _radius(g, opening, cfg.approach_sweep) + cfg.clearance_distance
     scene_local = _to_local(_crop(ctx.scene, origin, radius), pose)
     target_local = obj_local
     if len(ctx.near_target):
@@ -530,7 +570,7 @@ def _place(rotation: FloatArray, center: FloatArray, ctx: _Context, min_tip_z: f
     if min_tip_z is not None and tip_z < min_tip_z:
         pose[:3, 3] += rotation[:, 2] * ((min_tip_z - tip_z) / rotation[2, 2])
     local = _to_local(ctx.obj, pose)
-    pads = local[_pad_mask(local, g)]
+    pads = local[_between_pads(local, g, cfg.wall_gap)]
     if len(pads):
         pose[:3, 3] += rotation[:, 1] * (pads[:, 1].min() + pads[:, 1].max()) / 2.0
     return pose
@@ -549,12 +589,15 @@ def _farthest_points(points: FloatArray, k: int) -> npt.NDArray[np.int64]:
     """Indices of ``k`` points spread by greedy farthest-point sampling (deterministic start)."""
     if len(points) <= k:
         return np.arange(len(points))
-    chosen = [int(np.argmax(np.linalg.norm(points - points.mean(axis=0), axis=1)))]
-    dist = np.linalg.norm(points - points[chosen[0]], axis=1)
+    def sq(d: FloatArray) -> FloatArray:
+        return np.einsum("ij,ij->i", d, d)
+
+    chosen = [int(np.argmax(sq(points - points.mean(axis=0))))]
+    dist = sq(points - points[chosen[0]])
     for _ in range(k - 1):
         i = int(np.argmax(dist))
         chosen.append(i)
-        dist = np.minimum(dist, np.linalg.norm(points - points[i], axis=1))
+        dist = np.minimum(dist, sq(points - points[i]))
     return np.asarray(chosen)
 
 
@@ -590,12 +633,26 @@ def _antipodal_centres(ctx: _Context) -> list[tuple[FloatArray, FloatArray]]:
     return out
 
 
-def _same_grasp(a: FloatArray, b: FloatArray) -> bool:
-    return bool(
-        np.linalg.norm(a[:3, 3] - b[:3, 3]) < 0.004
-        and abs(float(a[:3, 1] @ b[:3, 1])) > 0.985
-        and float(a[:3, 2] @ b[:3, 2]) > 0.985
-    )
+def _dedupe(poses: list[FloatArray]) -> list[FloatArray]:
+    """Drop near-duplicates: within 4 mm, closing axes (either sign) and approaches within 10 deg."""
+    if not poses:
+        return []
+    stack = np.stack(poses)
+    pos, y, z = stack[:, :3, 3], stack[:, :3, 1], stack[:, :3, 2]
+    kept: list[int] = []
+    for i in range(len(poses)):
+        if kept:
+            k = np.asarray(kept)
+            d = pos[k] - pos[i]
+            same = (
+                (np.einsum("ij,ij->i", d, d) < 0.004**2)
+                & (np.abs(y[k] @ y[i]) > 0.985)
+                & (z[k] @ z[i] > 0.985)
+            )
+            if same.any():
+                continue
+        kept.append(i)
+    return [poses[i] for i in kept]
 
 
 def _generate(ctx: _Context) -> list[FloatArray]:
@@ -623,11 +680,7 @@ def _generate(ctx: _Context) -> list[FloatArray]:
             centre = np.array([ctx.centroid[0], ctx.centroid[1], _side_height(ctx, top, bottom, closing)])
             poses.append(_place(_side_rotation(direction, closing), centre, ctx, None))
 
-    unique: list[FloatArray] = []
-    for pose in poses:
-        if not any(_same_grasp(pose, u) for u in unique):
-            unique.append(pose)
-    return unique
+    return _dedupe(poses)
 
 
 def _rank(candidates: list[GraspCandidate]) -> list[GraspCandidate]:
