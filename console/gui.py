@@ -44,6 +44,8 @@ from perception.geometry import (
 NO_ITEMS = "(none)"
 IMAGE_PLANE_DEPTH_M = 0.15
 """How far in front of the camera the annotated image is drawn in 3D (clickable)."""
+GIZMO_SCALE_M = 0.12
+"""Length of the grasp gizmo's arrows (metres): about a gripper's size."""
 
 
 def pose_from_viser(position: npt.ArrayLike, wxyz: npt.ArrayLike) -> npt.NDArray[np.float64]:
@@ -258,6 +260,13 @@ class ConsoleGui:
         self._run(lambda: self.session.select_detection(index))
 
     # ---------------------------------------------------------------- gizmo
+    def _on_gizmo_event(self, event: viser.TransformControlsEvent) -> None:
+        if event.phase == "start":
+            self._on_gizmo_drag_start()
+        self._on_gizmo_update()
+        if event.phase == "end":
+            self._on_gizmo_drag_end()
+
     def _on_gizmo_drag_start(self) -> None:
         grasp = self.session.selected_grasp
         self._drag_from = None if grasp is None else grasp.pose.copy()
@@ -305,12 +314,10 @@ class ConsoleGui:
         wxyz = xyzw_to_wxyz(matrix_to_quat_xyzw(grasp.pose[:3, :3]))
         if self._gizmo is None:
             self._gizmo = self.server.scene.add_transform_controls(
-                "/world/grasps/gizmo", scale=0.12, line_width=2.0, depth_test=False,
+                "/world/grasps/gizmo", scale=GIZMO_SCALE_M, line_width=2.0, depth_test=False,
                 position=grasp.position, wxyz=wxyz,
             )
-            self._gizmo.on_drag_start(lambda _: self._on_gizmo_drag_start())
-            self._gizmo.on_update(lambda _: self._on_gizmo_update())
-            self._gizmo.on_drag_end(lambda _: self._on_gizmo_drag_end())
+            self._gizmo.on_update(self._on_gizmo_event)
         elif self._drag_from is None:  # don't fight the operator's hand while dragging
             self._gizmo.position = grasp.position
             self._gizmo.wxyz = wxyz

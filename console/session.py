@@ -45,6 +45,11 @@ from sim.executor import ExecutionStep
 QUERY_SEPARATOR = ";"
 MAX_QUERIES_AT_ONCE = 8
 HISTORY_LENGTH = 20
+BUSY_MESSAGES = {
+    "detect": "Detecting...",
+    "execute": "Executing: planning the pick...",
+    "new scene": "Building the scene...",
+}
 
 
 def split_queries(text: str) -> list[str]:
@@ -236,7 +241,7 @@ class Session:
             if self._busy is not None:
                 raise self._fail(f"Busy: {self._busy} is running. Wait for it to finish (or press Stop).")
             self._busy = name
-        self._publish("busy", f"{name.capitalize()}...", busy=name)
+        self._publish("busy", BUSY_MESSAGES.get(name, f"{name.capitalize()}..."), busy=name)
         try:
             yield
         finally:

@@ -125,3 +125,31 @@ def test_stop_ends_execution_with_a_reason_and_episodes_are_recorded(session: Se
     assert episodes[1].query == "red cube" and episodes[1].success
     assert "red_cube" in episodes[1].object_label
     assert episodes[1].detect_ms > 0 and episodes[1].execute_wall_s > 0
+
+
+def test_a_second_execute_while_one_runs_is_refused(session: Session) -> None:
+    session.detect("red cube")
+    session.select_grasp(next(i for i, g in enumerate(session.grasps) if g.valid))
+    entered, release = threading.Event(), threading.Event()
+    original = session.world.execute
+
+    def held_execute(*args, **kwargs):
+        entered.set()
+        release.wait(30)
+        return original(*args, **kwargs)
+
+    session.world.execute = held_execute  # type: ignore[method-assign]
+    outcomes = []
+    worker = threading.Thread(target=lambda: outcomes.append(session.execute()))
+    worker.start()
+    try:
+        assert entered.wait(30)
+        with pytest.raises(SessionError, match="Busy"):
+            session.execute()
+        with pytest.raises(SessionError, match="Busy"):
+            session.adjust_grasp(session.selected_grasp.pose)
+    finally:
+        release.set()
+        worker.join(60)
+    assert len(outcomes) == 1 and outcomes[0].success
+    assert len(session.episodes) == 1

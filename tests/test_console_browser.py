@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import re
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -15,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from console.gui import serve
+from console.gui import GIZMO_SCALE_M as GIZMO_SCALE, serve
 from console.session import Session, SessionConfig
 from manipulation import rescore
 from perception.geometry import pose_matrix
@@ -45,7 +46,7 @@ def console(tmp_path: Path) -> Iterator[tuple[Session, str]]:
     session = Session(SessionConfig(record_path=tmp_path / "browser.rrd"), world=crafted_world())
     server, gui = serve(session, host="127.0.0.1", port=0, verbose=False)
     try:
-        yield session, f"http://127.0.0.1:{server.get_port()}"
+        yield session, f"http://127.0.0.1:{server.get_port()}", server
     finally:
         gui.close()
         server.stop()
@@ -108,7 +109,7 @@ def choose(page, label: str, option_prefix: str) -> None:
 
 
 def test_full_loop_in_browser(console, page) -> None:
-    session, _ = console
+    session, *_ = console
     # Bad input first: each gives a clear message and the console keeps working.
     type_query(page, "")
     page.get_by_role("button", name="Detect").click()
@@ -129,11 +130,18 @@ def test_full_loop_in_browser(console, page) -> None:
     set_slider(page, "Threshold", default_threshold)
     wait_status(page, f"Threshold set to {default_threshold:.2f}")
 
-    type_query(page, "the red cube")
-    started = time.perf_counter()
-    page.get_by_role("button", name="Detect").click()
-    wait_status(page, "grasps valid")
-    detect_to_drawn_s = time.perf_counter() - started
+    # Detect click -> detections drawn and grasps planned, five times (an empty query in between
+    # resets the status instantly, so each wait sees only its own Detect).
+    detect_to_drawn_s = []
+    for query in ("the red cube", "red cube", "the red block", "a red cube", "red cube"):
+        type_query(page, "")
+        page.get_by_role("button", name="Detect").click()
+        wait_status(page, "empty")
+        type_query(page, query)
+        started = time.perf_counter()
+        page.get_by_role("button", name="Detect").click()
+        wait_status(page, "grasps valid")
+        detect_to_drawn_s.append(time.perf_counter() - started)
     assert session.result is not None and session.result.detections
     assert field(page, "Detection").input_value().startswith("#0")
 
@@ -148,11 +156,15 @@ def test_full_loop_in_browser(console, page) -> None:
     SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(SCREENSHOT), full_page=False)
     # Reported, not asserted: the console-complete issue tracks this number.
-    print(json.dumps({"detect_click_to_drawn_s": round(detect_to_drawn_s, 3)}))
+    print(json.dumps({
+        "detect_click_to_drawn_s_median": round(float(np.median(detect_to_drawn_s)), 3),
+        "detect_click_to_drawn_s": [round(v, 3) for v in detect_to_drawn_s],
+        "model": session.detector.backend,
+    }))
 
 
 def test_unreachable_grasp_refused_in_browser(console, page) -> None:
-    session, _ = console
+    session, *_ = console
     type_query(page, "blue ball")
     page.get_by_role("button", name="Detect").click()
     wait_status(page, "grasps valid")
@@ -170,3 +182,117 @@ def test_unreachable_grasp_refused_in_browser(console, page) -> None:
     # Still working: a valid grasp can be chosen afterwards.
     choose(page, "Grasp", "#0:")
     wait_status(page, "Press Execute")
+
+
+def project_to_page(page, server, points: np.ndarray) -> np.ndarray:
+    """World points -> page pixels of the 3D canvas, through the browser client's own camera
+    (viser reports it in OpenCV convention: +Z forward, +Y down)."""
+    from viser import transforms as tf
+
+    client = next(iter(server.get_clients().values()))
+    camera = client.camera
+    rotation = tf.SO3(np.asarray(camera.wxyz)).as_matrix()
+    in_camera = (np.asarray(points, np.float64) - camera.position) @ rotation
+    width, height = camera.image_width, camera.image_height
+    focal = (height / 2.0) / np.tan(camera.fov / 2.0)
+    u = width / 2.0 + focal * in_camera[:, 0] / in_camera[:, 2]
+    v = height / 2.0 + focal * in_camera[:, 1] / in_camera[:, 2]
+    canvases = page.locator("canvas")
+    boxes = [canvases.nth(i).bounding_box() for i in range(canvases.count())]
+    box = max((b for b in boxes if b), key=lambda b: b["width"] * b["height"])
+    return np.stack([box["x"] + u * box["width"] / width, box["y"] + v * box["height"] / height], axis=1)
+
+
+def test_gizmo_drag_turns_grasp_invalid_and_back(console, page, tmp_path: Path) -> None:
+    session, _, server = console
+    type_query(page, "red cube")
+    page.get_by_role("button", name="Detect").click()
+    wait_status(page, "grasps valid")
+    choose(page, "Grasp", "#0:")
+    wait_status(page, "Press Execute")
+    grasp = session.selected_grasp
+    assert grasp is not None and grasp.valid
+    start_position = grasp.position.copy()
+    approach = grasp.pose[:3, 2]
+    # Bring the view close to the grasp, seen from the side, so that centimetres are many pixels.
+    client = next(iter(server.get_clients().values()))
+    client.camera.position = start_position + np.array([0.0, -0.45, 0.12])
+    page.wait_for_timeout(500)
+    client.camera.look_at = start_position  # after the position: setting the position shifts look_at
+    page.wait_for_timeout(1500)
+    # Grab the gizmo's approach (local +Z, blue) arrow near its tip (nearer its middle the object's
+    # clickable 3D box is in front of it) and pull it 6 cm further along the approach: the fingers
+    # go into the table, the grasp is refused. Then back to where it was.
+    grab_at = start_position + 0.9 * GIZMO_SCALE * approach
+    pushed = grab_at + 0.06 * approach
+    (x0, y0), (x1, y1) = project_to_page(page, server, np.stack([grab_at, pushed]))
+    page.mouse.move(x0, y0)
+    page.wait_for_timeout(300)
+    page.mouse.down()
+    try:
+        for t in np.linspace(0.0, 1.0, 12)[1:]:
+            page.mouse.move(x0 + t * (x1 - x0), y0 + t * (y1 - y0))
+            page.wait_for_timeout(60)
+        refused = wait_status(page, "refused", timeout_s=20)
+        assert session.selected_grasp is not None and not session.selected_grasp.valid
+        moved = session.selected_grasp.position - start_position
+        assert float(moved @ approach) > 0.03, f"gizmo moved the grasp by {moved} ({refused})"
+        page.screenshot(path=str(SCREENSHOT.with_name("console-gizmo-refused.png")), full_page=False)
+        for t in np.linspace(1.0, 0.0, 12)[1:]:
+            page.mouse.move(x0 + t * (x1 - x0), y0 + t * (y1 - y0))
+            page.wait_for_timeout(60)
+        wait_status(page, "valid, score", timeout_s=20)
+    finally:
+        page.mouse.up()
+    page.wait_for_timeout(500)
+    back = session.selected_grasp
+    assert back is not None and back.valid, back.refusal if back is not None else None
+    assert np.linalg.norm(back.position - start_position) < 0.01
+    assert session.grasp_adjusted
+    # Execute still accepts the dragged-back grasp.
+    page.get_by_role("button", name="Execute").click()
+    assert "succeeded" in wait_status(page, "Pick ", timeout_s=120)
+
+
+def test_two_tabs_share_state_and_a_second_execute_is_refused(console, page) -> None:
+    session, url, _ = console
+    other = page.context.browser.new_page(viewport={"width": 1500, "height": 950})
+    other.goto(url)
+    other.get_by_role("button", name="Detect").wait_for(timeout=30_000)
+    type_query(page, "blue ball")
+    page.get_by_role("button", name="Detect").click()
+    wait_status(page, "grasps valid")
+    # The other tab sees the same detections and status without doing anything.
+    wait_status(other, "grasps valid")
+    assert field(other, "Detection").input_value() == field(page, "Detection").input_value()
+    choose(other, "Grasp", "#0:")
+    wait_status(page, "Press Execute")  # a choice made in one tab shows in the other
+    # Hold the pick at its start until the second Execute has been answered: a sim pick takes well
+    # under a second of wall time, too short to click into reliably.
+    entered, release = threading.Event(), threading.Event()
+    original = session.world.execute
+
+    def held_execute(*args, **kwargs):
+        entered.set()
+        release.wait(30)
+        return original(*args, **kwargs)
+
+    session.world.execute = held_execute  # type: ignore[method-assign]
+    page.get_by_role("button", name="Execute").click()
+    assert entered.wait(30)
+    try:
+        # The other tab sees the run too: its Execute is disabled and its status says so. (If two
+        # clicks still cross on the wire, the session refuses the second with "Busy": see
+        # tests/test_console_actions.py.)
+        wait_status(other, "Executing")
+        other_execute = other.get_by_role("button", name="Execute")
+        deadline = time.monotonic() + 10
+        while not other_execute.is_disabled() and time.monotonic() < deadline:
+            other.wait_for_timeout(100)
+        assert other_execute.is_disabled()
+    finally:
+        release.set()
+    assert "succeeded" in wait_status(page, "Pick ", timeout_s=120)
+    assert len(session.episodes) == 1, "the refused Execute did not run a second pick"
+    wait_status(other, "Pick ")
+    other.close()

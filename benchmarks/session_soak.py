@@ -1,0 +1,132 @@
+"""Soak benchmark: a scripted operator session of many episodes keeps memory flat and records all of them.
+
+    python -m benchmarks.session_soak --episodes 20 --seed 0 --json benchmarks/results/session-soak.json
+
+The script is what an operator does, through the same headless ``Session`` the GUI drives: a fresh
+seeded scene every other episode (``new_scene``), a query built from the ground truth of one graspable
+object still on the table ("red cube"), Detect, the best valid grasp, Execute. The session records to
+one ``.rrd`` as usual; at the end the file is read back with ``recordings.read_episodes``.
+
+Reported: resident memory (RSS, from /proc) after every episode, ``rss_growth_mb`` = last minus
+the RSS after the first episode (which includes one-off warm-up: model weights, kernels, the EGL
+context), the least-squares slope per episode, episodes executed / succeeded / found in the
+recording, and per-episode wall time. Nothing is asserted here; the numbers are printed as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def rss_mb() -> float:
+    """Resident set size of this process in MiB (Linux /proc)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def target_query(session: object, rng: np.random.Generator) -> str | None:
+    """'colour category' of a graspable object still on the table (not in the tray), or None."""
+    world = session.world  # type: ignore[attr-defined]
+    tray = world.tray
+    on_table = [
+        o for o in world.refresh_objects()
+        if o.entry.graspable and not tray.contains_xy(o.pose[:3, 3])
+    ]
+    if not on_table:
+        return None
+    obj = on_table[int(rng.integers(len(on_table)))]
+    return f"{obj.entry.color} {obj.entry.category}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.session_soak", description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=20, help="picks to execute (default 20)")
+    parser.add_argument("--seed", type=int, default=0, help="first scene seed; scene k uses seed + k")
+    parser.add_argument("--objects", type=int, default=6, help="objects per scene")
+    parser.add_argument("--model", default=None, help="encoder (default: the console's default)")
+    parser.add_argument("--record", type=Path, default=Path("runs/session-soak.rrd"), help="recording to write")
+    parser.add_argument("--json", type=Path, default=None, help="also write the JSON here")
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error("--episodes must be at least 1")
+
+    from console.session import Session, SessionConfig, SessionError
+    from recordings import read_episodes
+
+    config = SessionConfig(seed=args.seed, num_objects=args.objects, record_path=args.record)
+    if args.model is not None:
+        config.model = args.model
+    rng = np.random.default_rng(args.seed)
+    session = Session(config)
+    scene = 0
+    rss: list[float] = []
+    walls: list[float] = []
+    outcomes: list[dict[str, object]] = []
+    try:
+        for episode in range(args.episodes):
+            started = time.perf_counter()
+            query = target_query(session, rng)
+            if (episode % 2 == 0 and episode > 0) or query is None:
+                scene += 1
+                session.new_scene(args.seed + scene)
+                query = target_query(session, rng)
+            record: dict[str, object] = {"episode": episode, "scene_seed": args.seed + scene, "query": query}
+            try:
+                session.detect(str(query))
+                valid = [i for i, g in enumerate(session.grasps) if g.valid]
+                if not valid:
+                    raise SessionError("no valid grasp")
+                session.select_grasp(valid[0])
+                outcome = session.execute()
+                record |= {"executed": True, "success": bool(outcome.success), "reason": outcome.reason}
+            except SessionError as exc:
+                record |= {"executed": False, "success": False, "reason": str(exc)}
+            gc.collect()
+            rss.append(rss_mb())
+            walls.append(time.perf_counter() - started)
+            record |= {"rss_mb": round(rss[-1], 1), "wall_s": round(walls[-1], 2)}
+            outcomes.append(record)
+            print(json.dumps(record), file=sys.stderr, flush=True)
+    finally:
+        session.close()
+
+    recorded = read_episodes(args.record)
+    executed = sum(bool(o["executed"]) for o in outcomes)
+    slope = float(np.polyfit(np.arange(len(rss)), rss, 1)[0]) if len(rss) > 1 else 0.0
+    report = {
+        "benchmark": "session_soak",
+        "episodes_requested": args.episodes,
+        "episodes_executed": executed,
+        "episodes_succeeded": sum(bool(o["success"]) for o in outcomes),
+        "episodes_in_recording": len(recorded),
+        "recording_matches": [e.query for e in recorded] == [o["query"] for o in outcomes if o["executed"]],
+        "rss_mb_after_first": round(rss[0], 1),
+        "rss_mb_last": round(rss[-1], 1),
+        "rss_mb_max": round(max(rss), 1),
+        "rss_growth_mb": round(rss[-1] - rss[0], 1),
+        "rss_slope_mb_per_episode": round(slope, 2),
+        "wall_s_median": round(float(np.median(walls)), 2),
+        "recording": str(args.record),
+        "recording_mb": round(args.record.stat().st_size / 2**20, 1),
+        "model": session.detector.backend,
+        "per_episode": outcomes,
+    }
+    text = json.dumps(report, indent=2)
+    print(text)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
