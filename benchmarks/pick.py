@@ -176,6 +176,35 @@ class Trial:
     extra: dict[str, float] = field(default_factory=dict)
 
 
+def time_scene(spec: SceneSpec, planners: list[str], repeats: int = 3) -> list[dict]:
+    """``--plan-only``: planner wall time per target (best of nothing: every repeat is kept, the
+    planner's caches cleared before each), no execution."""
+    from manipulation import grasps as _grasps
+
+    rows: list[dict] = []
+    world = SimWorld(spec, use_egl=False)
+    try:
+        frame = world.render()
+        points, seg = frame_clouds(frame, world.fixture_boxes(), seed=spec.seed)
+        for obj in list(world.objects):
+            if not obj.entry.graspable:
+                continue
+            inp = plan_input(world, frame, points, seg, obj.object_id, spec.seed)
+            if len(inp.object_points) == 0:
+                continue
+            for name in planners:
+                for _ in range(repeats):
+                    _grasps._CACHE.clear()
+                    started = time.perf_counter()
+                    grasps = PLANNER_FNS[name](inp)
+                    rows.append({"planner": name, "entry": obj.entry.name, "category": obj.entry.category,
+                                 "plan_ms": (time.perf_counter() - started) * 1000.0,
+                                 "n_valid": sum(g.valid for g in grasps)})
+    finally:
+        world.close()
+    return rows
+
+
 def run_scene(spec: SceneSpec, planners: list[str], min_score: float) -> list[dict]:
     """Every target x planner of one scene; returns Trial dicts."""
     trials: list[dict] = []
@@ -272,11 +301,35 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=1, help="scenes run in this many processes")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     parser.add_argument("--trials", action="store_true", help="include every trial in the JSON")
+    parser.add_argument("--plan-only", action="store_true",
+                        help="only time the planners (3 runs per target, caches cleared), no physics")
     args = parser.parse_args(argv)
     planners = [p.strip() for p in args.planner.split(",") if p.strip()]
     for p in planners:
         if p not in PLANNER_FNS:
             raise SystemExit(f"error: unknown planner {p!r} (available: {', '.join(PLANNERS)})")
+    if args.plan_only:
+        rows: list[dict] = []
+        started = time.perf_counter()
+        for s in scene_specs(args.scenes, args.seed, args.objects):
+            rows.extend(time_scene(s, planners))
+        out = {
+            "command": "python -m benchmarks.pick " + " ".join(argv if argv is not None else sys.argv[1:]),
+            "wall_seconds": round(time.perf_counter() - started, 1),
+            "cpu_count": os.cpu_count(),
+            "load_average_1min": os.getloadavg()[0],
+            "results": [
+                {"planner": p, "plans": len(ms), "plan_ms_median": float(np.median(ms)),
+                 "plan_ms_p90": float(np.percentile(ms, 90)), "plan_ms_min": float(np.min(ms))}
+                for p in planners
+                for ms in [[r["plan_ms"] for r in rows if r["planner"] == p]] if ms
+            ],
+        }
+        print(json.dumps(out, indent=2))
+        if args.json is not None:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(out, indent=2) + "\n")
+        return 0
     unavailable: dict[str, str] = {}
     notes: dict[str, str] = {}
     if any(p.startswith("cgn") for p in planners):
