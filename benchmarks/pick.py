@@ -21,7 +21,13 @@ Reported per planner: ``pick_success_rate`` (lifted, held through the carry, res
 ``grasp_success_rate`` (lifted and held after the lift), per-category rates, failures counted by
 kind (``no_grasp``: the planner offered no valid grasp; ``plan_refused``: make_pick_plan refused it;
 then the executor's ``FAILURE_KINDS``) and by phase, ``plan_ms_median`` / p90 (planner wall time per
-object, reachability callbacks included), sim-seconds per pick.
+object, reachability callbacks included), sim-seconds per pick. A planner that cannot run here (cgn
+without ``cgn-pytorch`` installed) is reported as ``{"available": false, "reason": ...}``, never
+with numbers.
+
+``--plan-only`` times the planners alone (every target, 3 runs each, caches cleared, no physics)
+and records the machine's load average with the medians: on a shared machine the load inflates
+every wall time.
 """
 
 from __future__ import annotations

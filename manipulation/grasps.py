@@ -36,23 +36,25 @@ collision
     ``table_points_margin`` of it are the table itself and are left to that check).
 workspace / reach
     The grasp position must lie in the configured box; then the reachability callback
-    (pose -> (ok, reason); in the sim: IK converges to the pose within joint limits and the arm
-    clears the table) must accept it. The callback is asked only for candidates that passed every
+    (pose -> (ok, reason); in the sim, ``PandaArm.reachability_check``: IK converges to the pose
+    within joint limits, directly or turned 180 degrees about the approach, and the arm keeps 1 cm
+    from the table and the tray there and at the pre-grasp pose) must accept it. The callback is asked only for candidates that passed every
     geometric check, best first, until ``enough_reachable`` were accepted, at most
     ``max_reach_checks`` times per approach label (so a row of unreachable top-down grasps still
     leaves the side grasps a chance); the geometrically valid candidates not asked are not
-    returned. This keeps planning under 100 ms.
+    returned. This bounds the IK cost of a plan (a few calls, typically three).
 
 Score parts (each in [0, 1], stored in ``candidate.score_parts``; ``SCORE_PARTS`` lists them):
 
 - ``antipodal``: for each jaw, the object points in its contact zone (within ``contact_zone`` of
   the outermost point on that side, between the pads) and their normals: the mean of each normal's
-  alignment |cos| with the closing axis, mapped 1 (parallel) .. 0 (60 degrees off). It is a score,
-  not a refusal: a friction-cone refusal (best contact normals within ``atan(friction_coefficient)``)
-  was tried and refused thin objects (dominoes, whose 1 cm side faces carry edge-blended normals)
-  and small balls that physics picks without trouble. A jaw whose zone holds no normal that faces along the closing axis at all
-  (|cos| < 0.3: that side of the object was not seen by the camera, only the rim of the face next
-  to it) is left out; with no jaw seen the part is 0.5.
+  alignment |cos| with the closing axis, mapped 1 (parallel) .. 0 (60 degrees off), averaged over
+  the jaws. A jaw whose zone holds no normal that faces along the closing axis at all (|cos| < 0.3:
+  that side of the object was not seen by the camera, only the rim of the face next to it) is left
+  out; with no jaw seen the part is 0.5. It is a score, not a refusal: a friction-cone refusal (best
+  contact normals within atan(0.5) of the closing axis) was tried and refused thin objects
+  (dominoes, whose 1 cm side faces carry edge-blended normals) and small balls that physics picks
+  without trouble.
 - ``width_fit``: 1 when the needed opening leaves ``comfortable_gap`` to spare, falling linearly to 0
   at ``min_finger_gap``.
 - ``contact_depth``: the fraction of the finger pad length covered by the object, relative to
