@@ -352,6 +352,10 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         if n not in DETECTORS:
             raise SystemExit(f"error: unknown detector {n!r} (available: {', '.join(DETECTORS)})")
     phrasings = load_phrasings(args.phrasings)
+    if args.threads > 0:
+        import torch
+
+        torch.set_num_threads(args.threads)
     encoder = make_encoder(args.model, autocast_dtype=_autocast(args.precision, args.model))
     rng = np.random.default_rng(args.seed)
     detectors: dict[str, object] = {}
@@ -423,6 +427,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto",
                         help="the encoder's autocast for our detector (auto: bf16 where the CPU has AMX/AVX512-bf16); "
                              "the seed-mode sliding window always runs fp32")
+    parser.add_argument("--threads", type=int, default=0,
+                        help="torch intra-op threads for both detectors (0: torch's default, one per core)")
     parser.add_argument("--no-touching", action="store_true", help="skip the crafted touching-objects proposal check")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     args = parser.parse_args(argv)

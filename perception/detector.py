@@ -302,6 +302,19 @@ class Detector:
             encoder_passes=getattr(self, "_last_passes", 0),
         )
 
+    def prefetch_texts(self, parses: list[QueryParse]) -> None:
+        """Embed every phrase the queries will need (targets, references, background) in one batch."""
+        texts = list(self.background_prompts)
+        for parse in parses:
+            texts.append(parse.target_phrase)
+            for rel in parse.structured():
+                if rel.reference:
+                    try:
+                        texts.append(parse_query(rel.reference).target_phrase)
+                    except Exception:  # noqa: BLE001 - an unparsable reference is reported later
+                        pass
+        self.encoder.embed_texts(list(dict.fromkeys(texts)))
+
     def detect(self, frame: RGBDFrame, query: str) -> DetectionResult:
         """Validate + parse the query, propose, embed, score; raises QueryError on a bad query."""
         t_start = time.perf_counter()
@@ -312,9 +325,9 @@ class Detector:
     def detect_many(self, frame: RGBDFrame, queries: list[str]) -> list[DetectionResult]:
         """Several queries on one frame: proposals and crop embeddings computed once."""
         t_start = time.perf_counter()
-        for q in queries:
-            parse_query(q)
+        parses = [parse_query(q) for q in queries]
         pset, _crops, emb, timings = self.prepare(frame)
+        self.prefetch_texts(parses)
         out = []
         for q in queries:
             out.append(self._result(frame, q, pset, emb, timings, t_start))

@@ -248,7 +248,7 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig())
     else:
         scene_sel = np.arange(len(pts))
 
-    timings: dict[str, float] = {}
+    timings: dict[str, float] = {"points": (time.perf_counter() - t0) * 1e3}
     t1 = time.perf_counter()
     plane_t = find_table_plane(pts, config)
     timings["plane"] = (time.perf_counter() - t1) * 1e3
@@ -293,12 +293,16 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig())
             labels_full[above_idx[ok]] = kept_labels[nn[ok]]
             if config.grow_xy_radius > 0:
                 _grow_into_band(pts, height, flat_idx, labels_full, (h, w), config)
-            if config.split_touching:
-                _split_touching(frame, flat_idx, pts, labels_full, (h, w), config)
             timings["assign"] = (time.perf_counter() - t3) * 1e3
+            if config.split_touching:
+                t4 = time.perf_counter()
+                _split_touching(frame, flat_idx, pts, labels_full, (h, w), config)
+                timings["split"] = (time.perf_counter() - t4) * 1e3
+            t5 = time.perf_counter()
             proposals, labels_full = _build_proposals(
                 frame, flat_idx, pts, cols, labels_full, plane, (h, w), config
             )
+            timings["build"] = (time.perf_counter() - t5) * 1e3
 
     seg = labels_full[scene_sel].astype(np.int32)
     timings["total"] = (time.perf_counter() - t0) * 1e3

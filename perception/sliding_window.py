@@ -9,7 +9,8 @@ detections with the window as their box; greedy non-maximum suppression (IoU 0.5
 window-sized, not object-sized.
 
 Modes. ``mode="seed"``: one window per encoder forward pass, in fp32 (any autocast the encoder was
-built with is switched off for the call), as the seed runs it. ``mode="batched"``: all windows of the
+built with is switched off for the call), and the text queries encoded afresh on every call in one
+batch (the encoder's text cache is set aside for the call), as the seed runs it. ``mode="batched"``: all windows of the
 frame in batches of ``batch_size`` (the encoder's autocast, if any, stays on). Both give the same
 windows and, up to floating point, the same scores.
 
@@ -105,6 +106,21 @@ def fp32(encoder: object) -> Iterator[None]:
             yield
         finally:
             encoder.autocast_dtype = saved  # type: ignore[attr-defined]
+    else:
+        yield
+
+
+@contextlib.contextmanager
+def fresh_text_cache(encoder: object) -> Iterator[None]:
+    """Run with an empty text-embedding cache (the seed encodes its queries on every call), then put
+    the encoder's own cache back untouched."""
+    if isinstance(getattr(encoder, "_text_cache", None), dict):
+        saved = encoder._text_cache  # type: ignore[attr-defined]
+        encoder._text_cache = {}  # type: ignore[attr-defined]
+        try:
+            yield
+        finally:
+            encoder._text_cache = saved  # type: ignore[attr-defined]
     else:
         yield
 
@@ -303,11 +319,16 @@ class SlidingWindowDetector:
 
     def detect_many(self, frame: RGBDFrame, queries: list[str]) -> list[DetectionResult]:
         """All queries on one frame: the windows are embedded once, texts per query (cached)."""
+        parses = [parse_query(q) for q in queries]  # fail fast, before any compute
+        with fresh_text_cache(self.encoder) if self.mode == "seed" else contextlib.nullcontext():
+            return self._detect_many(frame, queries, parses)
+
+    def _detect_many(self, frame: RGBDFrame, queries: list[str], parses) -> list[DetectionResult]:  # noqa: ANN001
         t_start = time.perf_counter()
-        for q in queries:
-            parse_query(q)  # fail fast, before any compute
         props, emb, timings, passes, scene = self.prepare(frame)
         self.encoder_passes += passes
+        with fp32(self.encoder) if self.mode == "seed" else contextlib.nullcontext():
+            self._scorer.prefetch_texts(parses)  # the seed encodes all its text queries in one batch
         out = []
         for q in queries:
             t0 = time.perf_counter()
