@@ -371,8 +371,10 @@ def _split_touching(
     least ``split_min_fraction`` of the cluster become separate objects, and every pixel of the
     cluster joins the part whose 3D points are nearest. Chromaticity (colour with brightness divided
     out) changes between two differently coloured objects but not across the shaded faces of one;
-    depth jumps where one object stands in front of another. Two same-coloured objects of the same
-    height pressed side by side show neither and stay one proposal.
+    depth jumps where one object stands in front of another, but also inside one object (a mug's
+    inside seen past its rim), so parts whose median chromaticities agree are merged again and parts
+    too dark to have a colour join the largest part. Limitation: touching objects of the same colour
+    (or black ones) stay one proposal.
     """
     h, w = shape
     next_label = int(labels_full.max()) + 1
@@ -419,19 +421,42 @@ def _split_touching(
         seeds = [c for c in range(1, n) if sizes[c] >= min_part]
         if len(seeds) < 2:
             continue
+        # Parts of one colour are one object (a mug's inside seen past its rim, a duck's head over its
+        # body: depth jumps inside one object); parts too dark to have a colour join the biggest part.
+        med: list[np.ndarray | None] = []
+        for c in seeds:
+            ok = (comp == c) & chroma_ok
+            med.append(np.median(chroma[ok], axis=0) if ok.sum() >= min_part // 2 else None)
+        groups: list[list[int]] = []
+        for k in sorted(range(len(seeds)), key=lambda k: -sizes[seeds[k]]):
+            if med[k] is None:  # no colour to tell it apart: part of the biggest group
+                if not groups:
+                    groups.append([])
+                groups[0].append(k)
+                continue
+            for g in groups:
+                ref = next((med[j] for j in g if med[j] is not None), None)
+                if ref is None or np.linalg.norm(med[k] - ref) < config.split_chroma_jump:
+                    g.append(k)
+                    break
+            else:
+                groups.append([k])
+        if len(groups) < 2:
+            continue
+        group_of = {seeds[k]: gi for gi, g in enumerate(groups) for k in g}
         # Each cluster pixel joins the seed part with the nearest 3D point.
         comp_of_sel = comp[vv - v0, uu - u0]
         seed_pts, seed_lab = [], []
-        for k, c in enumerate(seeds):
+        for c in seeds:
             idx = np.flatnonzero(comp_of_sel == c)
             if len(idx) > 3000:
                 idx = idx[np.linspace(0, len(idx) - 1, 3000).astype(np.int64)]
             seed_pts.append(pts[sel[idx]])
-            seed_lab.append(np.full(len(idx), k))
+            seed_lab.append(np.full(len(idx), group_of[c]))
         tree = cKDTree(np.concatenate(seed_pts))
         _, nn = tree.query(pts[sel], k=1)
         part = np.concatenate(seed_lab)[nn]
-        for k in range(1, len(seeds)):
+        for k in range(1, len(groups)):
             labels_full[sel[part == k]] = next_label
             next_label += 1
 

@@ -106,3 +106,21 @@ def test_make_encoder_random_tiny():
     assert isinstance(enc, ClipEncoder) and enc.embed_texts(["x"]).shape == (1, 32)
     with pytest.raises(ModelLoadError):
         make_encoder("random:nope")
+
+
+def test_low_precision_tower_matches_fp32(tiny_dir, frame):
+    import torch
+
+    from perception import Detector, make_crops, propose_objects
+
+    props = propose_objects(frame).proposals
+    crops = make_crops(frame, props, size=32)
+    ref = ClipEncoder(str(tiny_dir), local_files_only=True).embed_crops(crops)
+    enc = ClipEncoder(str(tiny_dir), local_files_only=True, autocast_dtype=torch.bfloat16)
+    low = enc.embed_crops(crops)
+    assert enc._lowp is not None and enc._lowp[1].embeddings.patch_embedding.weight.dtype == torch.bfloat16
+    assert enc.model.vision_model.embeddings.patch_embedding.weight.dtype == torch.float32  # fp32 model untouched
+    assert (np.sum(ref * low, axis=1) > 0.98).all()
+    enc.autocast_dtype = None  # fp32 callers (the seed baseline) get the fp32 tower
+    np.testing.assert_allclose(enc.embed_crops(crops), ref, atol=1e-5)
+    assert Detector(enc).detect(frame, "cube").proposals
