@@ -20,7 +20,6 @@ from scipy.spatial import cKDTree
 
 from .frames import RGBDFrame
 from .geometry import rotation_about_z
-from .pointcloud import depth_to_points
 from .types import ObjectProposal
 
 
@@ -118,6 +117,36 @@ def _to_o3d(points: npt.NDArray[np.float64]) -> o3d.geometry.PointCloud:
     return pcd
 
 
+def valid_points(frame: RGBDFrame) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+    """(flat pixel indices, (N, 3) world points) of the pixels with valid depth (finite, > 0).
+
+    Same result as :func:`perception.pointcloud.depth_to_points` restricted to valid pixels, computed
+    on those pixels only and without BLAS: a (N, 3) x (3, 3) product goes through multithreaded
+    OpenBLAS, which on a loaded 2-core machine took ~0.25 s per frame instead of ~0.02 s.
+    """
+    depth = np.asarray(frame.depth)
+    h, w = depth.shape[:2]
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(depth) & (depth > 0)
+    flat_idx = np.flatnonzero(valid.ravel())
+    z = depth.ravel()[flat_idx].astype(np.float64)
+    v, u = np.divmod(flat_idx, w)
+    intr = frame.intrinsics
+    x = (u - intr.cx) * (z / intr.fx)
+    y = (v - intr.cy) * (z / intr.fy)
+    t = np.asarray(frame.cam_to_world, dtype=np.float64)
+    pts = np.empty((len(flat_idx), 3), dtype=np.float64)
+    for k in range(3):
+        pts[:, k] = t[k, 0] * x + t[k, 1] * y + t[k, 2] * z + t[k, 3]
+    return flat_idx, pts
+
+
+def _plane_height(points: npt.NDArray[np.float64], plane: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """Signed distance a*x + b*y + c*z + d of each point (elementwise: no BLAS, see valid_points)."""
+    a, b, c, d = (float(v) for v in plane)
+    return points[:, 0] * a + points[:, 1] * b + points[:, 2] * c + d
+
+
 def _refine_plane(points: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     """Least-squares plane through points -> (a, b, c, d), unit normal with c >= 0."""
     centroid = points.mean(axis=0)
@@ -172,7 +201,7 @@ def find_table_plane(
         return None
     # Highest plane: height at the origin is -d / c.
     best = max(candidates, key=lambda pl: -pl[3] / pl[2])
-    dist = np.abs(points @ best[:3] + best[3])
+    dist = np.abs(_plane_height(points, best))
     inl = points[dist < config.plane_distance_threshold]
     if len(inl) > 20_000:
         inl = inl[rng.choice(len(inl), 20_000, replace=False)]
@@ -215,10 +244,8 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig())
     import time
 
     t0 = time.perf_counter()
-    pts_img, valid = depth_to_points(frame)
-    h, w = valid.shape
-    flat_idx = np.flatnonzero(valid.ravel())
-    pts = pts_img.reshape(-1, 3)[flat_idx]
+    h, w = np.asarray(frame.depth).shape[:2]
+    flat_idx, pts = valid_points(frame)
     # Workspace bounds and fixture boxes, on the valid points only, one coordinate column at a time
     # (a per-box np.all over the whole (H, W, 3) image cost ~0.2 s per frame with the robot's links).
     keep = np.ones(len(pts), dtype=bool)
@@ -229,12 +256,18 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig())
     if config.workspace_max is not None:
         hi = config.workspace_max
         keep &= (x <= hi[0]) & (y <= hi[1]) & (z <= hi[2])
-    for lo_b, hi_b in config.exclude_boxes:
-        inside = (x >= lo_b[0]) & (x <= hi_b[0])
-        if not inside.any():
-            continue
-        inside &= (y >= lo_b[1]) & (y <= hi_b[1]) & (z >= lo_b[2]) & (z <= hi_b[2])
-        keep &= ~inside
+    if config.exclude_boxes:
+        # Test each box only on the points inside the union of all boxes' bounds.
+        lo_all = np.min([b[0] for b in config.exclude_boxes], axis=0)
+        hi_all = np.max([b[1] for b in config.exclude_boxes], axis=0)
+        near = np.flatnonzero(
+            (x >= lo_all[0]) & (x <= hi_all[0]) & (y >= lo_all[1]) & (y <= hi_all[1]) & (z >= lo_all[2]) & (z <= hi_all[2])
+        )
+        xn, yn, zn = x[near], y[near], z[near]
+        drop = np.zeros(len(near), dtype=bool)
+        for lo_b, hi_b in config.exclude_boxes:
+            drop |= (xn >= lo_b[0]) & (xn <= hi_b[0]) & (yn >= lo_b[1]) & (yn <= hi_b[1]) & (zn >= lo_b[2]) & (zn <= hi_b[2])
+        keep[near[drop]] = False
     if not keep.all():
         flat_idx, pts = flat_idx[keep], pts[keep]
     if len(flat_idx) < 3:
@@ -255,7 +288,7 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig())
 
     if plane_t is not None:
         plane = np.asarray(plane_t, dtype=np.float64)
-        height = pts @ plane[:3] + plane[3]
+        height = _plane_height(pts, plane)
     else:
         plane = None
         # No table: measure height from the lowest points (robust low percentile).
