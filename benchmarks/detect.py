@@ -14,8 +14,9 @@ answers the same queries on the same frames, all queries of a frame in one ``det
 Rules. A hit: the top detection clears the detector's default threshold and its mask has IoU >= 0.5
 with the sim's segmentation of the target. A false positive: an absent object's query whose top
 detection clears the threshold. ``mask_iou_median``: per target, the best IoU of any proposal (or
-window) with its mask: how well the detector can delineate objects at all. ``center_hit_top1``
-(extra, lenient): the top detection's box centre lies on the target's mask. Latency is per frame
+window) with its mask: how well the detector can delineate objects at all. ``box_hit_top1``
+(extra, lenient): the top detection clears the threshold and its box contains the centroid
+of the target's mask (localisation at the detector's own box granularity, windows included). Latency is per frame
 (query to detections for all the frame's queries); ``encoder_passes_per_frame`` counts image-encoder
 forwards. ``spatial_relation_accuracy``: the relation alone, with ground-truth naming: the candidates
 are the proposals that match (IoU >= 0.5) the ground-truth objects the target phrase names, the
@@ -63,17 +64,18 @@ class QueryCase:
 @dataclass
 class Tally:
     hits: dict[str, list[bool]] = field(default_factory=dict)
-    center_hits: dict[str, list[bool]] = field(default_factory=dict)
+    box_hits: dict[str, list[bool]] = field(default_factory=dict)
     ious: list[float] = field(default_factory=list)
     false_positives: list[bool] = field(default_factory=list)
     latencies_ms: list[float] = field(default_factory=list)
     passes: list[int] = field(default_factory=list)
     queries_per_frame: list[int] = field(default_factory=list)
     relation_hits: dict[str, list[bool]] = field(default_factory=dict)
+    stages_ms: dict[str, list[float]] = field(default_factory=dict)
 
     def add(self, kind: str, hit: bool, center_hit: bool) -> None:
         self.hits.setdefault(kind, []).append(hit)
-        self.center_hits.setdefault(kind, []).append(center_hit)
+        self.box_hits.setdefault(kind, []).append(center_hit)
 
 
 def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -249,12 +251,12 @@ def score_frame(tally: Tally, cases: list[QueryCase], results, frame) -> None:  
             continue
         truth = frame.segmentation == case.target_id
         iou = mask_iou(top.proposal.mask, truth) if top is not None else 0.0
-        center_hit = False
-        if top is not None:
+        box_hit = False
+        if top is not None and truth.any():
             x0, y0, x1, y1 = top.proposal.box_xyxy
-            cy, cx = min((y0 + y1) // 2, truth.shape[0] - 1), min((x0 + x1) // 2, truth.shape[1] - 1)
-            center_hit = bool(truth[cy, cx])
-        tally.add(case.kind, iou >= 0.5, center_hit)
+            ty, tx = (float(c.mean()) for c in np.nonzero(truth))
+            box_hit = bool(x0 <= tx < x1 and y0 <= ty < y1)
+        tally.add(case.kind, iou >= 0.5, box_hit)
         if case.kind != "spatial":
             tally.ious.append(max((mask_iou(p.mask, truth) for p in result.proposals), default=0.0))
         else:
@@ -264,7 +266,7 @@ def score_frame(tally: Tally, cases: list[QueryCase], results, frame) -> None:  
 
 def summarise(name: str, detector, tally: Tally, model: str, scenes: int, seed: int) -> dict[str, object]:  # noqa: ANN001
     all_hits = [h for hits in tally.hits.values() for h in hits]
-    all_center = [h for hits in tally.center_hits.values() for h in hits]
+    all_box = [h for hits in tally.box_hits.values() for h in hits]
     resolved = tally.relation_hits.get("resolved", [])
     out: dict[str, object] = {
         "detector": name,
@@ -275,11 +277,11 @@ def summarise(name: str, detector, tally: Tally, model: str, scenes: int, seed: 
         "seed": seed,
         "queries": len(all_hits),
         "grounding_top1": float(np.mean(all_hits)) if all_hits else None,
-        "center_hit_top1": float(np.mean(all_center)) if all_center else None,
+        "box_hit_top1": float(np.mean(all_box)) if all_box else None,
         "by_kind": {
             kind: {
                 "grounding_top1": float(np.mean(h)),
-                "center_hit_top1": float(np.mean(tally.center_hits[kind])),
+                "box_hit_top1": float(np.mean(tally.box_hits[kind])),
                 "queries": len(h),
             }
             for kind, h in sorted(tally.hits.items())
@@ -291,6 +293,7 @@ def summarise(name: str, detector, tally: Tally, model: str, scenes: int, seed: 
         "latency_ms_p90": float(np.percentile(tally.latencies_ms, 90)),
         "queries_per_frame_mean": float(np.mean(tally.queries_per_frame)),
         "encoder_passes_per_frame": float(np.median(tally.passes)),
+        "stage_ms_median": {k: float(np.median(v)) for k, v in sorted(tally.stages_ms.items())},
         "spatial_relation_accuracy": float(np.mean(resolved)) if resolved else None,
         "spatial_relation_cases": len(resolved),
         "spatial_relation_unresolved": len(tally.relation_hits.get("unresolved", [])),
@@ -389,6 +392,10 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             tallies[name].latencies_ms.append((time.perf_counter() - started) * 1000.0)
             tallies[name].passes.append(results[0].encoder_passes if results else 0)
             tallies[name].queries_per_frame.append(len(queries))
+            if results:
+                for stage, ms in results[0].timings_ms.items():
+                    if stage in ("proposals", "windows", "encode"):
+                        tallies[name].stages_ms.setdefault(stage, []).append(float(ms))
             score_frame(tallies[name], cases, results, frame)
         print(f"[{','.join(names)}/{args.model}] scene {index + 1}/{args.scenes}: {len(queries)} queries, "
               + ", ".join(f"{n} {tallies[n].latencies_ms[-1]:.0f} ms" for n in names), file=sys.stderr, flush=True)

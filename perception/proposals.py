@@ -117,27 +117,47 @@ def _to_o3d(points: npt.NDArray[np.float64]) -> o3d.geometry.PointCloud:
     return pcd
 
 
+_RAY_CACHE: dict[tuple, npt.NDArray[np.float64]] = {}
+
+
+def _world_rays(frame: RGBDFrame) -> npt.NDArray[np.float64]:
+    """(H*W, 3) world-frame ray per pixel scaled so that point = ray * depth + camera centre.
+
+    Cached per (intrinsics, pose): a fixed camera (the sim's, a mounted one) computes them once.
+    """
+    intr = frame.intrinsics
+    t = np.asarray(frame.cam_to_world, dtype=np.float64)
+    key = (intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy, t.tobytes())
+    rays = _RAY_CACHE.get(key)
+    if rays is None:
+        u = (np.arange(intr.width, dtype=np.float64) - intr.cx) / intr.fx
+        v = (np.arange(intr.height, dtype=np.float64) - intr.cy) / intr.fy
+        uu, vv = np.meshgrid(u, v)
+        cam = np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)], axis=1)
+        rays = np.empty_like(cam)
+        for k in range(3):  # elementwise (no BLAS, see valid_points)
+            rays[:, k] = t[k, 0] * cam[:, 0] + t[k, 1] * cam[:, 1] + t[k, 2]
+        if len(_RAY_CACHE) > 8:
+            _RAY_CACHE.clear()
+        _RAY_CACHE[key] = rays
+    return rays
+
+
 def valid_points(frame: RGBDFrame) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
     """(flat pixel indices, (N, 3) world points) of the pixels with valid depth (finite, > 0).
 
     Same result as :func:`perception.pointcloud.depth_to_points` restricted to valid pixels, computed
-    on those pixels only and without BLAS: a (N, 3) x (3, 3) product goes through multithreaded
-    OpenBLAS, which on a loaded 2-core machine took ~0.25 s per frame instead of ~0.02 s.
+    on those pixels only, from cached per-pixel rays, and without BLAS: a (N, 3) x (3, 3) product goes
+    through multithreaded OpenBLAS, which on a loaded 2-core machine took ~0.25 s per frame.
     """
     depth = np.asarray(frame.depth)
-    h, w = depth.shape[:2]
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(depth) & (depth > 0)
     flat_idx = np.flatnonzero(valid.ravel())
     z = depth.ravel()[flat_idx].astype(np.float64)
-    v, u = np.divmod(flat_idx, w)
-    intr = frame.intrinsics
-    x = (u - intr.cx) * (z / intr.fx)
-    y = (v - intr.cy) * (z / intr.fy)
-    t = np.asarray(frame.cam_to_world, dtype=np.float64)
-    pts = np.empty((len(flat_idx), 3), dtype=np.float64)
-    for k in range(3):
-        pts[:, k] = t[k, 0] * x + t[k, 1] * y + t[k, 2] * z + t[k, 3]
+    pts = _world_rays(frame)[flat_idx]
+    pts *= z[:, None]
+    pts += np.asarray(frame.cam_to_world, dtype=np.float64)[:3, 3]
     return flat_idx, pts
 
 
