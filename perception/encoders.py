@@ -180,6 +180,7 @@ class ClipEncoder:
         self.autocast_dtype = autocast_dtype
         self.low_precision_weights = bool(low_precision_weights)
         self._lowp: tuple[Any, Any, Any] | None = None
+        self._lowp_txt: tuple[Any, Any, Any] | None = None
         self.source = source
         self.name = f"clip:{Path(source).name if path.exists() else source}"
         vcfg = model.config.vision_config
@@ -257,6 +258,19 @@ class ClipEncoder:
             self._lowp = (dtype, vision, proj)
         return self._lowp
 
+    def _lowp_text(self) -> Any:
+        """The text tower cast once to ``autocast_dtype`` (as :meth:`_lowp_tower`), or None."""
+        dtype = self.autocast_dtype
+        if dtype is None or not self.low_precision_weights:
+            return None
+        if self._lowp_txt is None or self._lowp_txt[0] is not dtype:
+            import copy
+
+            text = copy.deepcopy(self.model.text_model).to(dtype).eval()
+            proj = copy.deepcopy(self.model.text_projection).to(dtype).eval()
+            self._lowp_txt = (dtype, text, proj)
+        return self._lowp_txt
+
     def embed_crops(self, crops: list[ProposalCrop]) -> FloatArray:
         if not crops:
             return np.zeros((0, self.embedding_dim), dtype=np.float32)
@@ -280,8 +294,14 @@ class ClipEncoder:
                 missing, padding=True, truncation=True, max_length=self.max_text_len, return_tensors="pt"
             )
             tok = {k: v.to(self.device) for k, v in tok.items() if k in ("input_ids", "attention_mask")}
-            with self.torch.inference_mode(), self._autocast():
-                feats = self._pooled(self.model.get_text_features(**tok))
+            lowp = self._lowp_text()
+            with self.torch.inference_mode():
+                if lowp is not None:
+                    _, text_model, proj = lowp
+                    feats = proj(text_model(**tok, return_dict=True).pooler_output)
+                else:
+                    with self._autocast():
+                        feats = self._pooled(self.model.get_text_features(**tok))
             self.text_forward_calls += 1
             for t, e in zip(missing, _l2n(feats.float().cpu().numpy())):
                 self._text_cache[t] = e

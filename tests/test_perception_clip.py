@@ -121,6 +121,9 @@ def test_low_precision_tower_matches_fp32(tiny_dir, frame):
     assert enc._lowp is not None and enc._lowp[1].embeddings.patch_embedding.weight.dtype == torch.bfloat16
     assert enc.model.vision_model.embeddings.patch_embedding.weight.dtype == torch.float32  # fp32 model untouched
     assert (np.sum(ref * low, axis=1) > 0.98).all()
+    words = ["red cube", "a blue mug", "table"]
+    t_ref = ClipEncoder(str(tiny_dir), local_files_only=True).embed_texts(words)
+    assert (np.sum(t_ref * enc.embed_texts(words), axis=1) > 0.98).all() and enc._lowp_txt is not None
     enc.autocast_dtype = None  # fp32 callers (the seed baseline) get the fp32 tower
     np.testing.assert_allclose(enc.embed_crops(crops), ref, atol=1e-5)
     assert Detector(enc).detect(frame, "cube").proposals
