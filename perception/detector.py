@@ -135,7 +135,8 @@ def count_passes(encoder: object) -> int | None:
 class Detector:
     """Proposals + encoder + calibrated scores for text queries over one RGB-D frame.
 
-    clahe: equalise the image's contrast before encoding. regions: named world-frame regions
+    clahe: equalise the image's contrast before encoding. overlap_text: in ``detect_many``, embed
+    the queries' phrases on a second thread while proposals and crops are computed. regions: named world-frame regions
     ((lo, hi) corners) that "in the <name>" resolves against, e.g. ``{"tray": ((x0, y0, z0), (x1, y1, z1))}``.
     """
 
@@ -149,8 +150,10 @@ class Detector:
         relation_pool: float = 0.3,
         clahe: bool = False,
         regions: dict[str, Region] | None = None,
+        overlap_text: bool = True,
     ) -> None:
         self.encoder = encoder
+        self.overlap_text = bool(overlap_text)
         if threshold is None:
             threshold = getattr(encoder, "default_threshold", None)
         self.threshold = float(threshold) if threshold is not None else 0.5
@@ -326,8 +329,30 @@ class Detector:
         """Several queries on one frame: proposals and crop embeddings computed once."""
         t_start = time.perf_counter()
         parses = [parse_query(q) for q in queries]
-        pset, _crops, emb, timings = self.prepare(frame)
-        self.prefetch_texts(parses)
+        if self.overlap_text:
+            # Text does not depend on the image: embed the phrases on a second thread while the
+            # geometry runs (torch and most numpy / open3d work release the GIL).
+            import threading
+
+            errors: list[BaseException] = []
+
+            def _texts() -> None:
+                try:
+                    self.prefetch_texts(parses)
+                except BaseException as exc:  # noqa: BLE001 - re-raised on the caller's thread
+                    errors.append(exc)
+
+            worker = threading.Thread(target=_texts, name="detector-text", daemon=True)
+            worker.start()
+            try:
+                pset, _crops, emb, timings = self.prepare(frame)
+            finally:
+                worker.join()
+            if errors:
+                raise errors[0]
+        else:
+            pset, _crops, emb, timings = self.prepare(frame)
+            self.prefetch_texts(parses)
         out = []
         for q in queries:
             out.append(self._result(frame, q, pset, emb, timings, t_start))
