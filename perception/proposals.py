@@ -69,6 +69,12 @@ class ProposalConfig:
     brightness (shading) is ignored, so the faces of one flat-coloured object do not split it."""
     split_min_fraction: float = 0.08
     """A part must hold this fraction of its cluster's pixels (and ``min_object_pixels``) to stand alone."""
+    merge_fragments: bool = True
+    """Merge a small cluster into a bigger one of the same colour nearby (a mug's handle seen apart
+    from its body); objects in the sim stand at least 2 cm apart."""
+    merge_distance: float = 0.015
+    merge_max_fraction: float = 0.35
+    """Only clusters with fewer pixels than this fraction of the bigger one are merged into it."""
     workspace_min: tuple[float, float, float] | None = None
     workspace_max: tuple[float, float, float] | None = None
     """Optional world-frame axis-aligned bounds; points outside are ignored."""
@@ -347,6 +353,8 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig())
             if config.grow_xy_radius > 0:
                 _grow_into_band(pts, height, flat_idx, labels_full, (h, w), config)
             timings["assign"] = (time.perf_counter() - t3) * 1e3
+            if config.merge_fragments:
+                _merge_fragments(pts, cols, labels_full, config)
             if config.split_touching:
                 t4 = time.perf_counter()
                 _split_touching(frame, flat_idx, pts, labels_full, (h, w), config)
@@ -407,6 +415,50 @@ def _grow_into_band(
     dist, nn = tree.query(pts[band_sel, :2], k=1, distance_upper_bound=config.grow_xy_radius)
     ok = np.isfinite(dist)
     labels_full[band_sel[ok]] = labs[low][nn[ok]]
+
+
+def _chroma_of(cols: npt.NDArray[np.uint8]) -> npt.NDArray[np.float64] | None:
+    c = cols.astype(np.float64)
+    total = c.sum(axis=1)
+    ok = total > 90.0
+    if ok.sum() < 10:
+        return None
+    return np.median(c[ok, :2] / total[ok, None], axis=0)
+
+
+def _merge_fragments(
+    pts: npt.NDArray[np.float64], cols: npt.NDArray[np.uint8], labels_full: npt.NDArray[np.int64], config: ProposalConfig
+) -> None:
+    """Relabel (in place) small clusters that are fragments of a bigger same-coloured neighbour."""
+    labs, counts = np.unique(labels_full[labels_full >= 0], return_counts=True)
+    if len(labs) < 2:
+        return
+    info = {}
+    for lab in labs:
+        idx = np.flatnonzero(labels_full == lab)
+        sample = idx[np.linspace(0, len(idx) - 1, min(len(idx), 1500)).astype(np.int64)]
+        info[int(lab)] = (idx, cKDTree(pts[sample]), _chroma_of(cols[idx]))
+    size = dict(zip((int(v) for v in labs), (int(c) for c in counts)))
+    for small in sorted(size, key=size.get):
+        idx_s, tree_s, chroma_s = info[small]
+        best = None
+        for big in sorted(size, key=size.get, reverse=True):
+            if big == small or size[small] >= config.merge_max_fraction * size[big]:
+                continue
+            _, tree_b, chroma_b = info[big]
+            if (chroma_s is None) != (chroma_b is None):
+                continue
+            if chroma_s is not None and np.linalg.norm(chroma_s - chroma_b) >= config.split_chroma_jump:
+                continue
+            if tree_s.sparse_distance_matrix(tree_b, config.merge_distance, output_type="ndarray").size:
+                best = big
+                break
+        if best is not None:
+            labels_full[idx_s] = best
+            idx_b, _, chroma_b = info[best]
+            merged = np.concatenate([idx_b, idx_s])
+            info[best] = (merged, cKDTree(pts[merged[np.linspace(0, len(merged) - 1, min(len(merged), 1500)).astype(np.int64)]]), chroma_b)
+            size[best] += size.pop(small)
 
 
 def _split_touching(

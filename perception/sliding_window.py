@@ -138,12 +138,13 @@ def window_proposal(
     x, y, w, h = box_xywh
     mask = np.zeros(shape, dtype=bool)
     mask[y : y + h, x : x + w] = True
-    sub_valid = valid[y : y + h, x : x + w]
-    pts = pts_img[y : y + h, x : x + w][sub_valid]
-    cols = rgb[y : y + h, x : x + w][sub_valid]
-    if len(pts) > max_points:
-        sel = np.linspace(0, len(pts) - 1, max_points).astype(np.int64)
-        pts, cols = pts[sel], cols[sel]
+    # Every ``step``-th pixel in each axis: the seed needs no geometry at all, so the adapter keeps
+    # its cost small (a few ms per frame) instead of taking percentiles over ~50k points per window.
+    step = max(1, int(np.sqrt(w * h / max_points)))
+    win = (slice(y, y + h, step), slice(x, x + w, step))
+    sub_valid = valid[win]
+    pts = pts_img[win][sub_valid]
+    cols = rgb[win][sub_valid]
     if len(pts):
         lo, hi = np.percentile(pts, 5, axis=0), np.percentile(pts, 95, axis=0)
         center = np.median(pts, axis=0)

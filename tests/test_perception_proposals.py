@@ -222,3 +222,18 @@ def test_objects_cut_by_top_and_left_borders():
     pset = propose_objects(frame)
     assert len(pset.proposals) == 2
     assert min(_match(pset.proposals, gt)) > 0.85
+
+
+def test_a_detached_fragment_of_the_same_colour_joins_its_object():
+    body = Obj.on_table("cylinder", (0.0, 0.0), (0.07, 0.07, 0.09), (30, 160, 40))
+    handle = Obj("box", (0.053, 0.0, 0.05), (0.008, 0.012, 0.04), (30, 160, 40))  # floats 1.4 cm off the side
+    frame, gt = render_scene([body, handle])
+    assert len(propose_objects(frame, ProposalConfig(merge_fragments=False)).proposals) == 2
+    pset = propose_objects(frame)
+    assert len(pset.proposals) == 1
+    assert mask_iou(pset.proposals[0].mask, gt[0] | gt[1]) > 0.9
+    # a small object of another colour, or one 3 cm away, stays its own proposal
+    other = Obj("box", (0.053, 0.0, 0.05), (0.008, 0.012, 0.04), (200, 30, 200))
+    assert len(propose_objects(render_scene([body, other])[0]).proposals) == 2
+    far = Obj.on_table("box", (0.072, 0.0), (0.012, 0.012, 0.03), (30, 160, 40))
+    assert len(propose_objects(render_scene([body, far])[0]).proposals) == 2
