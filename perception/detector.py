@@ -52,6 +52,9 @@ from .query import parse_query
 from .spatial import Region, resolve
 from .types import Detection, DetectionResult, ObjectProposal, QueryParse, Relation
 
+GENERIC_PHRASES = frozenset({"object", "objects", "thing", "things", "item", "items", "one"})
+"""Target phrases that name no kind: every proposal matches them."""
+
 DEFAULT_BACKGROUND_PROMPTS: tuple[str, ...] = (
     "table",
     "background",
@@ -205,7 +208,15 @@ class Detector:
         return self.score_phrase(crop_emb, parse.target_phrase)
 
     def score_phrase(self, crop_emb: np.ndarray, phrase: str) -> tuple[np.ndarray, np.ndarray]:
-        """(calibrated scores, raw cosines) of every crop for one target phrase."""
+        """(calibrated scores, raw cosines) of every crop for one target phrase.
+
+        A generic noun alone ("object", "thing", "item": what the parser leaves of "the leftmost
+        one") names no kind of object: every proposal is one (geometry found it standing on the
+        table), so every proposal scores 1 and the relations alone choose.
+        """
+        if phrase.strip().lower() in GENERIC_PHRASES:
+            n = len(crop_emb)
+            return np.ones(n), np.ones(n)
         frame_scores = getattr(self.encoder, "proposal_scores", None)
         if callable(frame_scores) and not isinstance(crop_emb, np.ndarray):
             scores, _iou = frame_scores(crop_emb, phrase)  # OWL: box scores matched to proposals

@@ -148,3 +148,16 @@ def test_resolve_with_given_candidates_and_reference():
     assert res.order[0] == 1
     res = resolve(cands, [Relation("leftmost", rank=3)], frame.cam_to_world)
     assert res.order[0] == 3  # x order: -0.15 (0), 0.0 (1), 0.05 (3), 0.15 (2)
+
+
+def test_a_generic_noun_lets_geometry_alone_choose(scene):
+    class Blind(ColourStub):
+        def calibrated_scores(self, crop_emb, query):
+            return np.zeros(len(crop_emb))  # recognises nothing
+
+    frame, masks = scene
+    det = Detector(Blind())
+    assert det.detect(frame, "the red cube").detections == []
+    assert _which(det.detect(frame, "the leftmost object"), masks) == 0
+    assert _which(det.detect(frame, "the farthest one"), masks) == 4
+    assert _which(det.detect(frame, "the second thing from the right"), masks) == 3
