@@ -217,6 +217,11 @@ class Detector:
         if phrase.strip().lower() in GENERIC_PHRASES:
             n = len(crop_emb)
             return np.ones(n), np.ones(n)
+        words = phrase.strip().lower().split()
+        if len(words) >= 2 and words[-1] in GENERIC_PHRASES and isinstance(crop_emb, np.ndarray):
+            generic = self._generic_head_scores(crop_emb, words[:-1])
+            if generic is not None:
+                return generic, generic
         frame_scores = getattr(self.encoder, "proposal_scores", None)
         if callable(frame_scores) and not isinstance(crop_emb, np.ndarray):
             scores, _iou = frame_scores(crop_emb, phrase)  # OWL: box scores matched to proposals
@@ -235,6 +240,28 @@ class Detector:
         prob = np.exp(logits)
         prob /= prob.sum(axis=1, keepdims=True)
         return prob[:, 0].astype(np.float64), cos[:, 0].astype(np.float64)
+
+    def _generic_head_scores(self, crop_emb: np.ndarray, modifiers: list[str]) -> np.ndarray | None:
+        """"red object" with an encoder that scores against a class bank (the embedded model): the
+        posterior mass of the object classes whose prompt contains every modifier word. None when the
+        encoder has no bank (CLIP and the attribute encoder read "red object" directly)."""
+        posterior = getattr(self.encoder, "class_posterior", None)
+        bank = getattr(self.encoder, "bank", None)
+        if not callable(posterior) or not isinstance(bank, dict) or len(crop_emb) == 0:
+            return None
+        classes = bank.get("classes") or []
+        truth = np.array(
+            [
+                1.0 if c.get("kind") == "object" and all(m in str(c.get("prompt", "")).split() for m in modifiers) else 0.0
+                for c in classes
+            ]
+        )
+        if not truth.any():
+            return None  # the modifiers name nothing the bank knows: let the encoder read the phrase
+        p = np.asarray(posterior(crop_emb), dtype=np.float64)
+        if p.shape[1] != len(truth):
+            return None
+        return np.clip(p @ truth, 0.0, 1.0)
 
     # ------------------------------------------------------------------ ranking + relations
     def rank(

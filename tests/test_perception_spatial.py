@@ -161,3 +161,20 @@ def test_a_generic_noun_lets_geometry_alone_choose(scene):
     assert _which(det.detect(frame, "the leftmost object"), masks) == 0
     assert _which(det.detect(frame, "the farthest one"), masks) == 4
     assert _which(det.detect(frame, "the second thing from the right"), masks) == 4  # the blue cylinder (x 0.07)
+
+
+def test_colour_plus_generic_noun_uses_a_class_bank_when_the_encoder_has_one(scene):
+    class Banked(ColourStub):
+        bank = {"classes": [{"prompt": f"{c} cube", "kind": "object"} for c in COLORS] + [{"prompt": "table", "kind": "background"}]}
+
+        def calibrated_scores(self, crop_emb, query):
+            return np.zeros(len(crop_emb))  # cannot read "red object" itself
+
+        def class_posterior(self, crop_emb):
+            return np.c_[crop_emb[:, : len(COLORS)], crop_emb[:, -1:]]
+
+    frame, masks = scene
+    det = Detector(Banked())
+    assert _which(det.detect(frame, "the leftmost red object"), masks) == 0
+    assert _which(det.detect(frame, "the blue thing"), masks) == 4
+    assert det.detect(frame, "the shiny object").detections == []  # modifiers the bank does not know
