@@ -218,6 +218,13 @@ class PandaArm:
             ]
         return self._fixed
 
+    def _fixture_name(self, body: int) -> str:
+        """'table' for a fixed body whose top is level with the arm's base (the table top), else
+        'tray' (the only other fixture in these scenes)."""
+        base_z = p.getBasePositionAndOrientation(self.body_id, physicsClientId=self.client)[0][2]
+        top = p.getAABB(body, -1, physicsClientId=self.client)[1][2]
+        return "table" if top <= base_z + 0.005 else "tray"
+
     def arm_clearance(self, q: Sequence[float], margin: float = ARM_CLEARANCE_M) -> str | None:
         """At arm configuration ``q``, the first link (from the upper arm on) closer than ``margin``
         to a fixed body (table, tray), as a sentence; None when clear. The sim state is untouched."""
@@ -229,9 +236,7 @@ class PandaArm:
                     pts = p.getClosestPoints(self.body_id, body, margin, linkIndexA=link, physicsClientId=self.client)
                     if pts:
                         gap = min(c[8] for c in pts)
-                        name = p.getBodyInfo(body, physicsClientId=self.client)[1].decode() or f"body {body}"
-                        what = "table" if name in ("tabletop", "link0") else name
-                        return f"arm link {link} would come within {max(gap, 0.0) * 100:.1f} cm of the {what}"
+                        return f"arm link {link} would come within {max(gap, 0.0) * 100:.1f} cm of the {self._fixture_name(body)}"
         finally:
             self._restore(saved)
         return None
