@@ -20,7 +20,11 @@ set-abstraction level samples 2048 centres, as the package's ``inference`` does)
 grasp whose contact point lies on the target cloud (within ``on_object_m``) becomes a candidate,
 ranked by the network's confidence. The network's grasp frame (origin at the hand base, +Z
 approach, +X the closing baseline, fingertips ``gripper_depth`` = 0.1034 m ahead) is converted to
-ours (origin between the fingertips, +Y closing, +Z approach). The candidates carry no checks of
+ours (origin between the fingertips, +Y closing, +Z approach). Depth check of that mapping: the
+package's own Panda model has its fingertips 0.1122 m ahead of the hand base; pybullet's
+``panda_grasptarget`` is 0.105 m ahead of the hand and its fingers end ~1.1 cm further, so mapping
+CGN's 0.1034 m point onto ``panda_grasptarget`` puts pybullet's fingertips about 2 mm deeper than
+CGN's model would have them. The candidates carry no checks of
 ours (``refusal`` is None), as the model has none; ``benchmarks.pick --planner cgn_checked`` runs
 them through :func:`manipulation.rescore` instead.
 """
