@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+from ._defaults import DEFAULT_MODEL
+
 DEFAULT_PORT = 8080
 
 
@@ -33,11 +35,13 @@ def build_serve_parser() -> argparse.ArgumentParser:
     parser.add_argument("--objects", type=int, default=6, help="number of objects on the table (1-10, default 6)")
     parser.add_argument(
         "--model",
-        default="attributes",
+        default=DEFAULT_MODEL,
         help=(
-            "vision-language backend: 'attributes' (default, offline: measured colour/size/shape words "
-            "matched with MiniLM), a transformers CLIP checkpoint id or local directory, or "
-            "'random:vit-b32' (random weights, timing only)"
+            f"vision-language backend (default '{DEFAULT_MODEL}': the small model trained on the sim's "
+            "renders, shipped, offline); 'embedded:PATH' for other trained weights; 'attributes' "
+            "(measured colour/size/shape words matched with MiniLM); a transformers CLIP checkpoint id "
+            "or local directory (e.g. openai/clip-vit-base-patch32 where the hub is reachable); "
+            "'owl:ID_OR_DIR' for OWLv2; or 'random:vit-b32' (random weights, timing only)"
         ),
     )
     parser.add_argument("--threshold", type=float, default=None, help="detection score threshold in [0, 1] (default: the backend's)")

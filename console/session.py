@@ -38,6 +38,8 @@ from perception.query import validate_query
 from perception.frames import RGBDFrame
 from perception.types import QueryParse
 from recordings import SessionRecorder
+
+from ._defaults import DEFAULT_MODEL
 from sim import PickOutcome, SceneSpec, SimWorld
 from sim.executor import ExecutionStep
 
@@ -92,7 +94,7 @@ class SessionConfig:
 
     seed: int = 0
     num_objects: int = 6
-    model: str = "attributes"
+    model: str = DEFAULT_MODEL
     threshold: float | None = None
     record_path: Path | None = None
     record: bool = True

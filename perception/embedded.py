@@ -327,9 +327,18 @@ class EmbeddedEncoder:
         outs = []
         with torch.inference_mode():
             for i in range(0, len(rgb), batch):
-                x = to_input(rgb[i : i + batch], mask[i : i + batch]).to(self.device)
-                e = torch.from_numpy(np.ascontiguousarray(extents[i : i + batch])).to(self.device)
-                outs.append(self.model.image(x, e).cpu().numpy())
+                n = min(batch, len(rgb) - i)
+                # Pad the batch to a multiple of 8: the CPU conv kernels are built per input shape, so
+                # a stable shape keeps per-frame latency flat. Eval-mode BatchNorm makes rows independent.
+                padded = min(batch, -(-n // 8) * 8)
+                r, m, ex = rgb[i : i + n], mask[i : i + n], extents[i : i + n]
+                if padded > n:
+                    r = np.concatenate([r, np.zeros((padded - n, *r.shape[1:]), r.dtype)])
+                    m = np.concatenate([m, np.zeros((padded - n, *m.shape[1:]), m.dtype)])
+                    ex = np.concatenate([ex, np.full((padded - n, 3), EXTENT_REF_M, np.float32)])
+                x = to_input(r, m).to(self.device)
+                e = torch.from_numpy(np.ascontiguousarray(ex, dtype=np.float32)).to(self.device)
+                outs.append(self.model.image(x, e)[:n].cpu().numpy())
                 self.image_forward_calls += 1
         return _l2n(np.concatenate(outs)) if outs else np.zeros((0, EMBED_DIM), np.float32)
 

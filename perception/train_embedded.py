@@ -337,7 +337,7 @@ class SceneRecord:
     proposal_masks: list[np.ndarray]
     segmentation: np.ndarray
     cases: list[Case]
-    latency_ms: float
+    latencies_ms: list[float]
 
 
 def _mask_iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -404,7 +404,8 @@ def collect_scenes(
     encoder: EmbeddedEncoder, seeds: list[int], mode: str, absent_per_scene: int, progress: str
 ) -> list[SceneRecord]:
     """Render each scene like the benchmark (default camera, 5-8 objects), run proposals + crop embedding
-    once per scene, time one full detect() per scene."""
+    once per scene for scoring, and time a full ``Detector.detect`` (proposals, crops, model, scoring)
+    for every benchmark-kind query, as the benchmark does."""
     from perception.detector import Detector
     from sim import CATALOG, SceneSpec, SimWorld
 
@@ -416,16 +417,25 @@ def collect_scenes(
     extra_rng = np.random.default_rng([seeds[0] if seeds else 0, 1])
     for i, seed in enumerate(seeds):
         n = int(rng.integers(5, 9))
-        world = SimWorld(SceneSpec(seed=seed, num_objects=n))
+        try:
+            world = SimWorld(SceneSpec(seed=seed, num_objects=n))
+        except (RuntimeError, ValueError) as exc:  # a draw the scene builder cannot place
+            print(f"[{progress}] scene {seed} skipped: {exc}", file=sys.stderr, flush=True)
+            continue
         try:
             frame = world.render()
             cases = build_cases(world.objects, rng, extra_rng, mode, pairs, absent_per_scene)
-            t = time.perf_counter()
-            detector.detect(frame, cases[0].text if cases else "red cube")
-            latency = (time.perf_counter() - t) * 1e3
+            if i == 0:
+                detector.detect(frame, "warm up")  # bank embedding, first kernels
+            latencies = []
+            for c in cases:
+                if c.kind in ("category", "color+category", "heldout-combo", "absent"):
+                    t = time.perf_counter()
+                    detector.detect(frame, c.text)
+                    latencies.append((time.perf_counter() - t) * 1e3)
             pset, _crops, emb, _ = detector.prepare(frame)
             records.append(
-                SceneRecord(seed, emb, [p.mask for p in pset.proposals], frame.segmentation.copy(), cases, latency)
+                SceneRecord(seed, emb, [p.mask for p in pset.proposals], frame.segmentation.copy(), cases, latencies)
             )
         finally:
             world.close()
@@ -583,7 +593,7 @@ Training time on this machine (2 CPU cores, shared): {tr.get('train_seconds', 0)
 - {tr.get('train_crops', 0)} training crops ({tr.get('train_background_crops', 0)} background) from {tr.get('scenes')} sim scenes
   (scene seeds {config['splits']['train_scene_seeds'][0]}-{config['splits']['train_scene_seeds'][1]}), {tr.get('views')} views each: view 0
   is the default camera, the others jitter eye (+-15 cm), target (+-6 cm), field of view (50-60 deg) and
-  light direction. 6-9 objects per scene.
+  light direction. 6-8 objects per scene.
 - Every crop goes through the detector's own preprocessing: `propose_objects` on the rendered RGB-D frame,
   `make_crops(context=0.15, size=64)`, mask as a 4th channel; a proposal is labelled with the ground-truth object
   it overlaps with mask IoU >= 0.5, proposals overlapping no object (robot links, tray) are background crops,
@@ -629,6 +639,18 @@ Ground-truth-matched crops of the evaluation scenes ({crop.get('crops')} crops):
 held-out combos {crop.get('class_top1_heldout_combos') or float('nan'):.3f} ({crop.get('heldout_combo_crops')} crops);
 category from the held-out synonyms alone {crop.get('heldout_synonym_category_top1', float('nan')):.3f};
 background proposals named background {crop.get('background_top1') or float('nan'):.3f}.
+
+## Where it falls short
+
+- Held-out colour x category combinations are the weak spot: the image tower does not compose colour and
+  shape for pairs it never saw. On validation crops the misses are whole-class swaps with high confidence
+  (a yellow duck read as a white duck, a yellow jenga block as a white one, a purple ball as a purple
+  cube), so neither the threshold nor factorising the posterior into colour x category marginals
+  (tried: no change) rescues them. More views of neighbouring colours per category is the next thing to try.
+- Absent objects named by held-out synonyms pass the threshold more often than absent objects named
+  plainly: false-positive rate {row('absent-synonym', 'false_positive_rate')}.
+- Training and latency above were measured while other jobs shared the 2 cores (load average 5-7);
+  they are upper bounds for this machine at rest.
 
 ## Limits
 
@@ -736,7 +758,8 @@ def main(argv: list[str] | None = None) -> int:
             "scenes": args.eval_scenes,
             "by_kind": by_kind,
             "grounding_top1_benchmark": float(np.mean([r["correct"] and r["score"] >= cal["threshold"] for r in bench])),
-            "latency_ms_median": float(np.median([r.latency_ms for r in ev])),
+            "latency_ms_median": float(np.median([x for r in ev for x in r.latencies_ms])),
+            "latency_ms_p90": float(np.percentile([x for r in ev for x in r.latencies_ms], 90)),
         }
         from sim.datagen import generate_crops
 

@@ -326,10 +326,12 @@ def class_prompts(include_heldout: bool = True) -> list[tuple[str, str, str]]:
 
 
 def class_alias_texts(color: str, category: str, include_train_synonyms: bool = True) -> list[str]:
-    """Phrasings of one (colour, category) class the calibration compares a query against:
-    the canonical prompt plus the class under every trained colour word and category synonym."""
+    """Phrasings of one (colour, category) class the calibration compares a query against: the
+    canonical prompt, the class under every trained colour word and category synonym, and the bare
+    category names (a query that names no colour fits every colour of its category)."""
     names = [category] + (list(TRAIN_SYNONYMS.get(category, ())) if include_train_synonyms else [])
-    return list(dict.fromkeys(f"{w} {n}" for w in color_words(color) for n in names))
+    coloured = [f"{w} {n}" for w in color_words(color) for n in names]
+    return list(dict.fromkeys([f"{color} {category}", *coloured, *names]))
 
 
 def phrasings_for(color: str | None, category: str, synonyms: dict[str, tuple[str, ...]]) -> list[str]:

@@ -42,7 +42,7 @@ class DatagenConfig:
     seed: int
     views_per_scene: int = 5
     min_objects: int = 6
-    max_objects: int = 9
+    max_objects: int = 8
     crop_size: int = 64
     crop_context: float = 0.15
     settle_steps: int = 60
@@ -115,7 +115,15 @@ def render_scene_crops(scene_seed: int, cfg: DatagenConfig) -> dict[str, np.ndar
     rng = np.random.default_rng([scene_seed, 7919])
     n_obj = int(rng.integers(cfg.min_objects, cfg.max_objects + 1))
     rows: dict[str, list] = {k: [] for k in ARRAY_KEYS}
-    world = SimWorld(SceneSpec(seed=scene_seed, num_objects=n_obj, settle_steps=cfg.settle_steps))
+    world = None
+    while world is None:
+        try:
+            world = SimWorld(SceneSpec(seed=scene_seed, num_objects=n_obj, settle_steps=cfg.settle_steps))
+        except (RuntimeError, ValueError):
+            # Crowded draw that cannot be placed without overlap: the same seed with one object fewer.
+            if n_obj <= 1:
+                raise
+            n_obj -= 1
     try:
         objs = world.objects
         for view in range(cfg.views_per_scene):

@@ -12,7 +12,7 @@ import pytest
 from console import Session, SessionConfig, SessionError
 from console.gui import pixel_from_click
 from recordings import read_episodes, read_recording
-from tests.test_console_session import crafted_world
+from tests.test_console_session import crafted_world, hold_execution
 
 
 @pytest.fixture()
@@ -130,15 +130,7 @@ def test_stop_ends_execution_with_a_reason_and_episodes_are_recorded(session: Se
 def test_a_second_execute_while_one_runs_is_refused(session: Session) -> None:
     session.detect("red cube")
     session.select_grasp(next(i for i, g in enumerate(session.grasps) if g.valid))
-    entered, release = threading.Event(), threading.Event()
-    original = session.world.execute
-
-    def held_execute(*args, **kwargs):
-        entered.set()
-        release.wait(30)
-        return original(*args, **kwargs)
-
-    session.world.execute = held_execute  # type: ignore[method-assign]
+    entered, release = hold_execution(session)
     outcomes = []
     worker = threading.Thread(target=lambda: outcomes.append(session.execute()))
     worker.start()

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import re
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -20,7 +19,7 @@ from console.gui import GIZMO_SCALE_M as GIZMO_SCALE, serve
 from console.session import Session, SessionConfig
 from manipulation import rescore
 from perception.geometry import pose_matrix
-from tests.test_console_session import crafted_world
+from tests.test_console_session import crafted_world, hold_execution
 
 CHROMIUM = Path("/usr/bin/chromium")
 SCREENSHOT = Path(__file__).resolve().parent.parent / "docs" / "console.png"
@@ -267,17 +266,8 @@ def test_two_tabs_share_state_and_a_second_execute_is_refused(console, page) -> 
     assert field(other, "Detection").input_value() == field(page, "Detection").input_value()
     choose(other, "Grasp", "#0:")
     wait_status(page, "Press Execute")  # a choice made in one tab shows in the other
-    # Hold the pick at its start until the second Execute has been answered: a sim pick takes well
-    # under a second of wall time, too short to click into reliably.
-    entered, release = threading.Event(), threading.Event()
-    original = session.world.execute
-
-    def held_execute(*args, **kwargs):
-        entered.set()
-        release.wait(30)
-        return original(*args, **kwargs)
-
-    session.world.execute = held_execute  # type: ignore[method-assign]
+    # Hold the pick at its start until the other tab has been checked.
+    entered, release = hold_execution(session)
     page.get_by_role("button", name="Execute").click()
     assert entered.wait(30)
     try:

@@ -36,6 +36,21 @@ def session(tmp_path: Path):
     s.close()
 
 
+def hold_execution(session: Session) -> tuple[threading.Event, threading.Event]:
+    """Make the session's next pick wait at its start: returns (entered, release). A sim pick takes
+    well under a second of wall time, too short to send a second command into reliably."""
+    entered, release = threading.Event(), threading.Event()
+    original = session.world.execute
+
+    def held_execute(*args, **kwargs):
+        entered.set()
+        release.wait(30)
+        return original(*args, **kwargs)
+
+    session.world.execute = held_execute  # type: ignore[method-assign]
+    return entered, release
+
+
 def target_of(session: Session, category: str) -> int:
     return next(o.object_id for o in session.world.objects if o.entry.category == category)
 
