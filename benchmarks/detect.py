@@ -31,19 +31,34 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-import numpy as np
 
-from perception import Detector, make_encoder
-from perception.query import parse_query
-from perception.sliding_window import SlidingWindowDetector
-from perception.spatial import resolve
-from sim import CATALOG, SceneSpec, SimWorld
+def _thread_env_from_argv(argv: list[str]) -> None:
+    """``--threads N`` also caps OpenMP (open3d) and OpenBLAS (numpy): they read the environment once,
+    at import, so this runs before numpy / open3d / torch are imported (command line runs only)."""
+    if "--threads" in argv:
+        i = argv.index("--threads")
+        if i + 1 < len(argv) and argv[i + 1].isdigit() and int(argv[i + 1]) > 0:
+            for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+                os.environ.setdefault(var, argv[i + 1])
+
+
+if __name__ == "__main__":
+    _thread_env_from_argv(sys.argv[1:])
+
+import numpy as np  # noqa: E402
+
+from perception import Detector, make_encoder  # noqa: E402
+from perception.query import parse_query  # noqa: E402
+from perception.sliding_window import SlidingWindowDetector  # noqa: E402
+from perception.spatial import resolve  # noqa: E402
+from sim import CATALOG, SceneSpec, SimWorld  # noqa: E402
 
 DETECTORS = ("proposals", "sliding-window")
 POS_MARGIN_M = 0.02
@@ -402,7 +417,13 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     results_out = [summarise(n, detectors[n], tallies[n], args.model, args.scenes, args.seed) for n in names]
     payload: dict[str, object] = {
         "command": "python -m benchmarks.detect " + " ".join(sys.argv[1:] if args.argv is None else args.argv),
-        "machine": {"cpu_count": __import__("os").cpu_count(), "platform": platform.platform(), "torch_threads": __import__("torch").get_num_threads()},
+        "machine": {
+            "cpu_count": os.cpu_count(),
+            "platform": platform.platform(),
+            "torch_threads": __import__("torch").get_num_threads(),
+            "omp_threads": os.environ.get("OMP_NUM_THREADS"),
+            "load_average_1min": os.getloadavg()[0],
+        },
         "precision_ours": str(getattr(encoder, "autocast_dtype", None)),
         "clahe": bool(args.clahe),
         "results": results_out,
