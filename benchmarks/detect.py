@@ -375,11 +375,13 @@ def run(args: argparse.Namespace) -> dict[str, object]:
 
         torch.set_num_threads(args.threads)
     encoder = make_encoder(args.model, autocast_dtype=_autocast(args.precision, args.model))
-    rng = np.random.default_rng(args.seed)
+    # Two streams: the scenes depend on the seed only, never on how the queries were worded.
+    rng_scenes = np.random.default_rng(args.seed)
+    rng = np.random.default_rng([args.seed, 1])
     detectors: dict[str, object] = {}
     tallies = {n: Tally() for n in names}
     for index in range(args.scenes):
-        n_obj = args.objects if args.objects is not None else int(rng.integers(5, 9))
+        n_obj = args.objects if args.objects is not None else int(rng_scenes.integers(5, 9))
         world = SimWorld(SceneSpec(seed=args.seed + index, num_objects=n_obj))
         try:
             frame = world.render()
