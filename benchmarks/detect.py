@@ -123,7 +123,7 @@ def _phrase(category: str, color: str, with_color: bool, phrasings: dict[str, li
 
 @dataclass
 class GT:
-    """Ground-truth geometry of one scene object, measured on the frame (visible part)."""
+    """Ground truth of one scene object (from the sim, not from the image)."""
 
     object_id: int
     category: str
@@ -133,16 +133,16 @@ class GT:
 
 
 def ground_truth(world: SimWorld, frame) -> dict[int, GT]:  # noqa: ANN001
-    from perception.pointcloud import depth_to_points
-
-    pts, valid = depth_to_points(frame)
+    """Every object visible in the frame (>= 20 pixels) with its true centre (the sim's AABB centre)
+    and its catalog volume. (The median of the visible surface is not the centre: a tall cylinder's
+    visible face sits centimetres nearer the camera than its middle.)"""
     out = {}
     for o in world.objects:
-        m = (frame.segmentation == o.object_id) & valid
-        if m.sum() < 20:
+        if (frame.segmentation == o.object_id).sum() < 20:
             continue
-        out[o.object_id] = GT(o.object_id, o.entry.category, o.entry.color, np.median(pts[m], axis=0),
-                              float(np.prod(o.entry.dims_m)))
+        lo, hi = world.object_aabb(o.object_id)
+        center = (np.asarray(lo, dtype=np.float64) + np.asarray(hi, dtype=np.float64)) / 2.0
+        out[o.object_id] = GT(o.object_id, o.entry.category, o.entry.color, center, float(np.prod(o.entry.dims_m)))
     return out
 
 
