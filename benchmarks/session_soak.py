@@ -54,15 +54,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--objects", type=int, default=6, help="objects per scene")
     parser.add_argument("--model", default=None, help="encoder (default: the console's default)")
     parser.add_argument("--record", type=Path, default=Path("runs/session-soak.rrd"), help="recording to write")
+    parser.add_argument("--no-record", action="store_true", help="run without a recording (to tell the recorder's memory from the rest)")
     parser.add_argument("--json", type=Path, default=None, help="also write the JSON here")
+    parser.add_argument("--no-arena-limit", action="store_true", help="leave glibc's malloc arenas uncapped (the console caps them)")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be at least 1")
 
+    from console._memory import limit_malloc_arenas
     from console.session import Session, SessionConfig, SessionError
+
+    arenas_capped = False if args.no_arena_limit else limit_malloc_arenas()
     from recordings import read_episodes
 
-    config = SessionConfig(seed=args.seed, num_objects=args.objects, record_path=args.record)
+    config = SessionConfig(seed=args.seed, num_objects=args.objects, record_path=args.record, record=not args.no_record)
     if args.model is not None:
         config.model = args.model
     rng = np.random.default_rng(args.seed)
@@ -99,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         session.close()
 
-    recorded = read_episodes(args.record)
+    recorded = [] if args.no_record else read_episodes(args.record)
     executed = sum(bool(o["executed"]) for o in outcomes)
     slope = float(np.polyfit(np.arange(len(rss)), rss, 1)[0]) if len(rss) > 1 else 0.0
     report = {
@@ -116,8 +121,9 @@ def main(argv: list[str] | None = None) -> int:
         "rss_slope_mb_per_episode": round(slope, 2),
         "wall_s_median": round(float(np.median(walls)), 2),
         "recording": str(args.record),
-        "recording_mb": round(args.record.stat().st_size / 2**20, 1),
+        "recording_mb": None if args.no_record else round(args.record.stat().st_size / 2**20, 1),
         "model": session.detector.backend,
+        "malloc_arenas_capped": arenas_capped,
         "per_episode": outcomes,
     }
     text = json.dumps(report, indent=2)

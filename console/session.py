@@ -40,6 +40,7 @@ from perception.types import QueryParse
 from recordings import SessionRecorder
 
 from ._defaults import DEFAULT_MODEL
+from ._memory import release_free_memory
 from sim import PickOutcome, SceneSpec, SimWorld
 from sim.executor import ExecutionStep
 
@@ -134,6 +135,7 @@ def outcome_to_dict(outcome: PickOutcome) -> dict[str, object]:
         "held_after_carry": bool(outcome.held_after_carry),
         "in_tray": bool(outcome.in_tray),
         "failed_phase": outcome.failed_phase,
+        "failure": outcome.failure,
         "reason": outcome.reason,
         "phases_completed": list(outcome.phases_completed),
         "sim_seconds": float(outcome.sim_seconds),
@@ -249,6 +251,7 @@ class Session:
         finally:
             with self._lock:
                 self._busy = None
+            release_free_memory()
             self._publish("idle", busy=None)
 
     @property

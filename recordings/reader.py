@@ -232,6 +232,8 @@ class Episode:
     execute_wall_s: float
     sim_seconds: float
     adjusted: bool = False
+    failure: str | None = None
+    """The executor's failure kind (``sim.executor.FAILURE_KINDS``), None on success."""
 
     @staticmethod
     def from_json(payload: dict[str, Any]) -> "Episode":
@@ -243,6 +245,7 @@ class Episode:
             grasp_score=float(payload.get("grasp_score", float("nan"))),
             success=bool(payload.get("success", False)),
             failed_phase=payload.get("failed_phase"),
+            failure=payload.get("failure"),
             reason=str(payload.get("reason", "")),
             detect_ms=float(payload.get("detect_ms", float("nan"))),
             plan_ms=float(payload.get("plan_ms", float("nan"))),
@@ -252,7 +255,7 @@ class Episode:
         )
 
     def line(self) -> str:
-        outcome = "success" if self.success else f"FAILED at {self.failed_phase}: {self.reason}"
+        outcome = "success" if self.success else f"FAILED at {self.failed_phase} ({self.failure or 'unknown'}): {self.reason}"
         adjusted = " (adjusted by operator)" if self.adjusted else ""
         return (
             f"#{self.index} '{self.query}' -> {self.object_label}; grasp {self.grasp}{adjusted} "

@@ -122,6 +122,7 @@ def test_stop_ends_execution_with_a_reason_and_episodes_are_recorded(session: Se
     episodes = read_episodes(tmp_path / "actions.rrd")
     assert [e.index for e in episodes] == [0, 1]
     assert episodes[0].query == "blue ball" and not episodes[0].success and "stopped" in episodes[0].reason
+    assert episodes[0].failure == "stopped" and episodes[1].failure is None
     assert episodes[1].query == "red cube" and episodes[1].success
     assert "red_cube" in episodes[1].object_label
     assert episodes[1].detect_ms > 0 and episodes[1].execute_wall_s > 0

@@ -23,6 +23,7 @@ EPISODE = {
     "execute_wall_s": 0.6,
     "success": False,
     "failed_phase": "lift",
+    "failure": "slipped_on_lift",
     "reason": "object slipped out of the gripper",
     "sim_seconds": 6.5,
 }
@@ -33,17 +34,18 @@ def test_episodes_round_trip_and_summary(tmp_path: Path) -> None:
     with SessionRecorder(path) as recorder:
         recorder.log_query("the red cube")
         recorder.log_episode(EPISODE)
-        recorder.log_episode(EPISODE | {"episode": 1, "success": True, "failed_phase": None, "reason": "placed in the tray", "adjusted": False})
+        recorder.log_episode(EPISODE | {"episode": 1, "success": True, "failed_phase": None, "failure": None, "reason": "placed in the tray", "adjusted": False})
     episodes = read_episodes(path)
     assert [e.index for e in episodes] == [0, 1]
     first, second = episodes
     assert first.query == "the red cube" and first.failed_phase == "lift" and first.adjusted
     assert first.object_label.endswith("red_cube_small)") and first.grasp_score == pytest.approx(0.94)
-    assert second.success and second.failed_phase is None
+    assert first.failure == "slipped_on_lift"
+    assert second.success and second.failed_phase is None and second.failure is None
     summary = summarize_recording(read_recording(path))
     lines = summary.splitlines()
     assert "2 episode(s)" in lines[1]
-    assert "#0 'the red cube'" in lines[2] and "FAILED at lift: object slipped" in lines[2]
+    assert "#0 'the red cube'" in lines[2] and "FAILED at lift (slipped_on_lift): object slipped" in lines[2]
     assert "(adjusted by operator)" in lines[2] and "detect 81 ms" in lines[2]
     assert "#1 'the red cube'" in lines[3] and "success" in lines[3]
 

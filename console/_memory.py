@@ -1,0 +1,43 @@
+"""Process-level memory settings the console applies at start-up (not a library side effect)."""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+
+M_ARENA_MAX = -8  # glibc <malloc.h>
+CONSOLE_MALLOC_ARENAS = 2
+
+
+def limit_malloc_arenas(arenas: int = CONSOLE_MALLOC_ARENAS) -> bool:
+    """Cap glibc's malloc arenas (as MALLOC_ARENA_MAX does); True if applied.
+
+    The console's threads (sim thread, GUI workers, viser's pool) each grow a malloc arena of their
+    own, and large short-lived arrays (frames, clouds) left the process's memory stepping up with
+    every new scene (about +300 MB over 20 episodes, measured by benchmarks.session_soak); with two
+    arenas it levels off. Call it before threads start. A no-op off glibc.
+    """
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False
+    try:
+        libc = ctypes.CDLL(name)
+        return bool(libc.mallopt(M_ARENA_MAX, int(arenas)))
+    except (OSError, AttributeError):
+        return False
+
+
+def release_free_memory() -> bool:
+    """Hand freed heap pages back to the OS (glibc ``malloc_trim``); True if any were released.
+
+    Called after each long command (new scene, execute): frames, clouds and physics buffers of the
+    finished step are freed by then, but glibc keeps their pages mapped, so the resident size only
+    ever climbs. A no-op off glibc.
+    """
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False
+    try:
+        return bool(ctypes.CDLL(name).malloc_trim(0))
+    except (OSError, AttributeError):
+        return False
