@@ -44,6 +44,8 @@ from perception.geometry import (
 NO_ITEMS = "(none)"
 IMAGE_PLANE_DEPTH_M = 0.15
 """How far in front of the camera the annotated image is drawn in 3D (clickable)."""
+MAX_DISPLAY_POINTS = 40_000
+"""The 3D view's scene cloud is thinned to at most this many points (a full frame is ~250k)."""
 GIZMO_SCALE_M = 0.12
 """Length of the grasp gizmo's arrows (metres): about a gripper's size."""
 
@@ -405,6 +407,9 @@ class ConsoleGui:
         points, segments = session.scene_cloud()
         colors = np.array([segment_color(int(s)) for s in range(-1, int(segments.max(initial=-1)) + 1)], np.uint8)
         point_colors = colors[segments + 1] if len(points) else np.zeros((0, 3), np.uint8)
+        if len(points) > MAX_DISPLAY_POINTS:  # every k-th point: enough to see, light to send and draw
+            step = -(-len(points) // MAX_DISPLAY_POINTS)
+            points, point_colors = points[::step], point_colors[::step]
         self.server.scene.add_point_cloud(
             "/world/scene/cloud", points.astype(np.float32), point_colors, point_size=0.004, point_shape="circle"
         )
