@@ -3,8 +3,9 @@
     python -m benchmarks.session_soak --episodes 20 --seed 0 --json benchmarks/results/session-soak.json
 
 The script is what an operator does, through the same headless ``Session`` the GUI drives: a fresh
-seeded scene every other episode (``new_scene``), a query built from the ground truth of one graspable
-object still on the table ("red cube"), Detect, the best valid grasp, Execute. The session records to
+seeded scene every other episode (``new_scene``), a query built from the ground truth of a graspable
+object still on the table ("red cube"), Detect, the best valid grasp, Execute; when the detection or
+its grasps give nothing to execute, the next object is tried (listed under ``skipped``). The session records to
 one ``.rrd`` as usual; at the end the file is read back with ``recordings.read_episodes``.
 
 Reported: resident memory (RSS, from /proc) after every episode, ``rss_growth_mb`` = last minus
@@ -33,18 +34,17 @@ def rss_mb() -> float:
     return float("nan")
 
 
-def target_query(session: object, rng: np.random.Generator) -> str | None:
-    """'colour category' of a graspable object still on the table (not in the tray), or None."""
+def target_queries(session: object, rng: np.random.Generator) -> list[str]:
+    """'colour category' of each graspable object still on the table (not in the tray), shuffled:
+    the script tries them in turn, as an operator picks another object when one has no valid grasp."""
     world = session.world  # type: ignore[attr-defined]
     tray = world.tray
     on_table = [
-        o for o in world.refresh_objects()
+        f"{o.entry.color} {o.entry.category}"
+        for o in world.refresh_objects()
         if o.entry.graspable and not tray.contains_xy(o.pose[:3, 3])
     ]
-    if not on_table:
-        return None
-    obj = on_table[int(rng.integers(len(on_table)))]
-    return f"{obj.entry.color} {obj.entry.category}"
+    return [on_table[i] for i in rng.permutation(len(on_table))]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -79,22 +79,32 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for episode in range(args.episodes):
             started = time.perf_counter()
-            query = target_query(session, rng)
-            if (episode % 2 == 0 and episode > 0) or query is None:
+            if episode % 2 == 0 and episode > 0:
                 scene += 1
                 session.new_scene(args.seed + scene)
-                query = target_query(session, rng)
-            record: dict[str, object] = {"episode": episode, "scene_seed": args.seed + scene, "query": query}
-            try:
-                session.detect(str(query))
-                valid = [i for i, g in enumerate(session.grasps) if g.valid]
-                if not valid:
-                    raise SessionError("no valid grasp")
+            queries = target_queries(session, rng)
+            if not queries:
+                scene += 1
+                session.new_scene(args.seed + scene)
+                queries = target_queries(session, rng)
+            record: dict[str, object] = {"episode": episode, "scene_seed": args.seed + scene}
+            skipped: list[str] = []
+            for query in queries:
+                try:
+                    session.detect(query)
+                    valid = [i for i, g in enumerate(session.grasps) if g.valid]
+                    if not valid:
+                        raise SessionError("no valid grasp")
+                except SessionError as exc:
+                    skipped.append(f"{query}: {exc}")
+                    continue
                 session.select_grasp(valid[0])
                 outcome = session.execute()
-                record |= {"executed": True, "success": bool(outcome.success), "reason": outcome.reason}
-            except SessionError as exc:
-                record |= {"executed": False, "success": False, "reason": str(exc)}
+                record |= {"query": query, "executed": True, "success": bool(outcome.success), "reason": outcome.reason}
+                break
+            else:
+                record |= {"query": None, "executed": False, "success": False, "reason": "no object with a valid grasp"}
+            record["skipped"] = skipped
             gc.collect()
             rss.append(rss_mb())
             walls.append(time.perf_counter() - started)
