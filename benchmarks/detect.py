@@ -386,9 +386,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         try:
             frame = world.render()
             assert frame.segmentation is not None
-            tray = world.tray
-            regions = {"tray": (tuple(tray.center[:2] - np.asarray(tray.outer_half_extents)) + (0.0,),
-                                tuple(tray.center[:2] + np.asarray(tray.outer_half_extents)) + (float(tray.top_z),))}
+            regions = world.named_regions()
             fixtures = world.fixture_boxes()
             cases = build_cases(world, frame, rng, phrasings)
         finally:

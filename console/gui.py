@@ -396,7 +396,10 @@ class ConsoleGui:
             self._draw_gizmo()
             result = session.result
             if result is not None:
-                self.parse_md.content = f"Parsed — {result.parse.describe()} | threshold {result.threshold:.2f}"
+                notes = "; ".join(result.relation_notes)
+                self.parse_md.content = f"Parsed — {result.parse.describe()} | threshold {result.threshold:.2f}" + (
+                    f" | {notes}" if notes else ""
+                )
             else:
                 self.parse_md.content = ""
             if not self.status_md.content:

@@ -355,6 +355,7 @@ class Session:
                 self.recorder.log_query(query, parse_query(queries[0]) if len(queries) == 1 else None)
             self._log_event(f"detect query={query!r}")
             self.detector.proposal_config = self._proposal_config()
+            self.detector.regions.update(self.world.named_regions())
             try:
                 if len(queries) == 1:
                     result = self.detector.detect(frame, queries[0])

@@ -177,6 +177,14 @@ class SimWorld:
     def tray(self) -> TrayRegion:
         return self._require()[0].tray
 
+    def named_regions(self) -> dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]]:
+        """World-frame boxes (lo, hi) that queries can name ("in the tray"), for the detector."""
+        tray = self.tray
+        half = np.asarray(tray.outer_half_extents, dtype=np.float64)
+        lo = (*(float(v) for v in tray.center[:2] - half), 0.0)
+        hi = (*(float(v) for v in tray.center[:2] + half), float(tray.top_z))
+        return {"tray": (lo, hi)}
+
     @property
     def tray_center(self) -> FloatArray:
         """Centre of the tray floor (world, z = floor top)."""

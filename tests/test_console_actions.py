@@ -146,3 +146,12 @@ def test_a_second_execute_while_one_runs_is_refused(session: Session) -> None:
         worker.join(60)
     assert len(outcomes) == 1 and outcomes[0].success
     assert len(session.episodes) == 1
+
+
+def test_in_the_tray_is_resolved_against_the_sim_tray(session: Session) -> None:
+    # The session hands the world's tray to the detector: the relation is resolved (nothing is in the
+    # tray, so nothing matches), not left "unresolved" for want of a region.
+    result = session.detect("red cube in the tray")
+    assert not result.detections
+    notes = " ".join(result.relation_notes)
+    assert "tray" in notes and "unresolved" not in notes, notes
