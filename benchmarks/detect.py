@@ -60,6 +60,8 @@ from perception.sliding_window import SlidingWindowDetector  # noqa: E402
 from perception.spatial import resolve  # noqa: E402
 from sim import CATALOG, SceneSpec, SimWorld  # noqa: E402
 
+from benchmarks._report import write_report  # noqa: E402
+
 DETECTORS = ("proposals", "sliding-window")
 POS_MARGIN_M = 0.02
 SIZE_RATIO = 1.6
@@ -462,11 +464,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.argv = argv
     payload = run(args)
-    text = json.dumps(payload, indent=2)
-    print(text)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text + "\n")
+    write_report(payload, args.json)
     return 0
 
 

@@ -50,6 +50,8 @@ from perception.frames import RGBDFrame
 from perception.pointcloud import depth_to_points
 from sim import CATALOG, SceneSpec, SimWorld
 
+from benchmarks._report import write_report
+
 PLANNERS = ("ours", "heuristic", "cgn", "heuristic_checked", "cgn_checked")
 MAX_SCENE_POINTS = 60_000
 
@@ -381,14 +383,11 @@ def main(argv: list[str] | None = None) -> int:
     }
     if args.trials:
         payload["trials"] = trials
-    text = json.dumps(payload, indent=2)
     keys = ("planner", "available", "reason", "picks", "pick_success_rate", "grasp_success_rate", "plan_ms_median",
             "failures_by_kind")
-    print(json.dumps({"results": [{k: r[k] for k in keys if k in r}
-                                  for r in payload["results"]]}, indent=2))  # type: ignore[index]
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text + "\n")
+    # stdout gets the headline numbers; the file gets everything (trials included).
+    write_report({"results": [{k: r[k] for k in keys if k in r} for r in payload["results"]]}, None)  # type: ignore[index]
+    write_report(payload, args.json, echo=False)
     return 0
 
 

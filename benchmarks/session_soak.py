@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks._report import write_report
+
 
 def rss_mb() -> float:
     """Resident set size of this process in MiB (Linux /proc)."""
@@ -136,11 +138,7 @@ def main(argv: list[str] | None = None) -> int:
         "malloc_arenas_capped": arenas_capped,
         "per_episode": outcomes,
     }
-    text = json.dumps(report, indent=2)
-    print(text)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text + "\n")
+    write_report(report, args.json)
     return 0
 
 

@@ -71,17 +71,13 @@ def merge_results(text: str, results: list[DetectionResult]) -> DetectionResult:
     )
     timings = dict(first.timings_ms)
     timings["total"] = max(r.timings_ms.get("total", 0.0) for r in results)
-    return DetectionResult(
+    return replace(
+        first,
         parse=parse,
         detections=detections,
-        proposals=first.proposals,
-        scene_points=first.scene_points,
-        scene_colors=first.scene_colors,
-        scene_segment=first.scene_segment,
-        threshold=first.threshold,
-        backend=first.backend,
         timings_ms=timings,
         all_scores=[d for r in results for d in r.all_scores],
+        relation_notes=[note for r in results for note in r.relation_notes],
     )
 
 

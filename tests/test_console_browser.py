@@ -147,8 +147,17 @@ def test_full_loop_in_browser(console, page) -> None:
     choose(page, "Grasp", "#0:")
     wait_status(page, "Press Execute")
     assert session.selected_grasp is session.grasps[0]
+    # Hold the pick at its start so the browser is seen showing the run (a sim pick takes well under
+    # a second of wall time: polling alone can miss every phase), then let it go.
+    entered, release = hold_execution(session)
     page.get_by_role("button", name="Execute").click()
-    wait_status(page, "Executing")
+    try:
+        assert entered.wait(30)
+        wait_status(page, "Executing")
+        progress = page.locator(".mantine-Progress-root")
+        progress.first.wait_for(state="visible", timeout=10_000)
+    finally:
+        release.set()
     outcome_text = wait_status(page, "Pick ", timeout_s=120)
     assert "succeeded" in outcome_text, outcome_text
     assert session.last_outcome is not None and session.last_outcome.success

@@ -6,6 +6,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 import urllib.request
 from pathlib import Path
@@ -82,6 +83,10 @@ def test_console_starts_serves_records_and_replays(tmp_path: Path) -> None:
             match = re.search(r"Console ready: (http://\S+)", line)
             url = match.group(1) if match else None
         assert url, "the console never said it was ready"
+        # Keep reading its output: a full pipe would block the console's next write (and its exit).
+        rest: list[str] = []
+        drain = threading.Thread(target=lambda: rest.extend(proc.stdout), daemon=True)
+        drain.start()
         assert url.startswith("http://127.0.0.1:"), "binds to localhost by default"
         page = urllib.request.urlopen(url, timeout=10).read().decode()
         assert "<html" in page.lower()
@@ -89,6 +94,8 @@ def test_console_starts_serves_records_and_replays(tmp_path: Path) -> None:
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=60)
     assert proc.returncode == 0
+    drain.join(10)
+    assert any("Shutting down" in line for line in rest), rest[-5:]
     summary = run_cli("replay", str(record), "--summary", "--verbose", timeout=60)
     assert summary.returncode == 0, summary.stderr
     assert "world/camera/image" in summary.stdout  # the start-up frame was recorded
