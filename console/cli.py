@@ -97,15 +97,21 @@ def _serve(args: argparse.Namespace) -> int:
     except ModelLoadError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    server, gui = serve(session, host=args.host, port=args.port, verbose=not args.quiet)
-    print(f"Console ready: http://{args.host}:{server.get_port()}  (Ctrl+C to quit)", flush=True)
-    if session.recorder is not None:
-        print(f"Recording to {session.recorder.path}", flush=True)
     try:
+        server, gui = serve(session, host=args.host, port=args.port, verbose=not args.quiet)
+    except BaseException:
+        session.close()
+        raise
+    # Everything after the server exists is inside the try: a Ctrl+C that lands while the ready
+    # lines are printed must still shut the server and the sim thread down (else the process hangs).
+    try:
+        print(f"Console ready: http://{args.host}:{server.get_port()}  (Ctrl+C to quit)", flush=True)
+        if session.recorder is not None:
+            print(f"Recording to {session.recorder.path}", flush=True)
         while True:
             time.sleep(1.0)
     except KeyboardInterrupt:
-        print("Shutting down.")
+        print("Shutting down.", flush=True)
     finally:
         gui.close()
         server.stop()

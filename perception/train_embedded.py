@@ -646,7 +646,10 @@ background proposals named background {crop.get('background_top1') or float('nan
   shape for pairs it never saw. On validation crops the misses are whole-class swaps with high confidence
   (a yellow duck read as a white duck, a yellow jenga block as a white one, a purple ball as a purple
   cube), so neither the threshold nor factorising the posterior into colour x category marginals
-  (tried: no change) rescues them. More views of neighbouring colours per category is the next thing to try.
+  (tried: no change) rescues them. Part of the cause is in the data: the duck and jenga meshes keep
+  their own texture under the palette tint (a sim bug, order-dependent inside pybullet), so a
+  "white duck" renders yellow and a "pink duck" orange, and the colour labels of those two categories
+  are wrong. Fixing the sim and re-training is the next step.
 - Absent objects named by held-out synonyms pass the threshold more often than absent objects named
   plainly: false-positive rate {row('absent-synonym', 'false_positive_rate')}.
 - Training and latency above were measured while other jobs shared the 2 cores (load average 5-7);

@@ -74,6 +74,7 @@ def test_console_starts_serves_records_and_replays(tmp_path: Path) -> None:
     )
     try:
         url = None
+        rest: list[str] = []
         deadline = time.monotonic() + 120
         assert proc.stdout is not None
         while time.monotonic() < deadline and url is None:
@@ -84,7 +85,6 @@ def test_console_starts_serves_records_and_replays(tmp_path: Path) -> None:
             url = match.group(1) if match else None
         assert url, "the console never said it was ready"
         # Keep reading its output: a full pipe would block the console's next write (and its exit).
-        rest: list[str] = []
         drain = threading.Thread(target=lambda: rest.extend(proc.stdout), daemon=True)
         drain.start()
         assert url.startswith("http://127.0.0.1:"), "binds to localhost by default"
@@ -92,7 +92,11 @@ def test_console_starts_serves_records_and_replays(tmp_path: Path) -> None:
         assert "<html" in page.lower()
     finally:
         proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=60)
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            raise AssertionError(f"the console did not exit on Ctrl+C; its last output: {rest[-10:]}") from None
     assert proc.returncode == 0
     drain.join(10)
     assert any("Shutting down" in line for line in rest), rest[-5:]

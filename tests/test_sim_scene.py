@@ -169,3 +169,23 @@ def test_custom_camera_and_explicit_entries() -> None:
         assert f.rgb.shape == (240, 320, 3)
     finally:
         w.close()
+
+
+def _rendered_colour(category: str, color: str) -> tuple[np.ndarray, tuple[float, float, float]]:
+    from sim import find_entries
+
+    entry = sorted(find_entries(category=category, color=color), key=lambda e: e.name)[0]
+    world = SimWorld(SceneSpec(seed=3, num_objects=1, entries=(entry.name,)))
+    try:
+        frame = world.render()
+        mask = frame.segmentation == world.objects[0].object_id
+        return frame.rgb[mask].astype(np.float64).mean(axis=0) / 255.0, entry.rgba[:3]
+    finally:
+        world.close()
+
+
+@pytest.mark.parametrize("category", ["mug", "lego brick", "domino", "cube"])
+def test_objects_render_in_their_catalog_colour(category: str) -> None:
+    mean, base = _rendered_colour(category, "blue")
+    # Lit and shaded, but the hue is the palette's: blue dominates, in proportion to the base colour.
+    assert mean[2] > 2.0 * mean[0] and mean[2] > 2.0 * mean[1], (mean, base)
