@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -64,6 +65,10 @@ def build_replay_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def _serve(args: argparse.Namespace) -> int:
     if not 1 <= args.objects <= 10:
         print(f"error: --objects must be between 1 and 10, got {args.objects}", file=sys.stderr)
@@ -102,8 +107,10 @@ def _serve(args: argparse.Namespace) -> int:
     except BaseException:
         session.close()
         raise
-    # Everything after the server exists is inside the try: a Ctrl+C that lands while the ready
-    # lines are printed must still shut the server and the sim thread down (else the process hangs).
+    # SIGTERM (a service manager's stop, `kill`) shuts down like Ctrl+C. Everything after the server
+    # exists is inside the try: a signal that lands while the ready lines print must still stop the
+    # server and the sim thread (else the process hangs).
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         print(f"Console ready: http://{args.host}:{server.get_port()}  (Ctrl+C to quit)", flush=True)
         if session.recorder is not None:

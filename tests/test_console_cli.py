@@ -91,12 +91,14 @@ def test_console_starts_serves_records_and_replays(tmp_path: Path) -> None:
         page = urllib.request.urlopen(url, timeout=10).read().decode()
         assert "<html" in page.lower()
     finally:
-        proc.send_signal(signal.SIGINT)
+        # SIGTERM, not SIGINT: a test runner started in the background has SIGINT ignored, and its
+        # children inherit that. The console treats both alike.
+        proc.send_signal(signal.SIGTERM)
         try:
             proc.wait(timeout=60)
         except subprocess.TimeoutExpired:
             proc.kill()
-            raise AssertionError(f"the console did not exit on Ctrl+C; its last output: {rest[-10:]}") from None
+            raise AssertionError(f"the console did not exit on SIGTERM; its last output: {rest[-10:]}") from None
     assert proc.returncode == 0
     drain.join(10)
     assert any("Shutting down" in line for line in rest), rest[-5:]
