@@ -128,6 +128,40 @@ def _looks_like_hub_id(spec: str) -> bool:
     return len(parts) == 2 and all(parts) and not spec.startswith((".", "/", "~"))
 
 
+def load_checkpoint(model_cls: Any, kind: str, model_id_or_dir: str | Path, local_files_only: bool) -> tuple[Any, Any, str, Path]:
+    """(model, tokenizer, source, path) of a transformers checkpoint: a local directory or a hub id.
+
+    Every failure is one :class:`ModelLoadError` that names the path or id: a file instead of a
+    directory, a directory without config.json, a path that does not exist, or the loader's own error
+    (with a hint when a hub id was asked for, since the hub may be unreachable here).
+    """
+    from transformers import AutoTokenizer
+
+    spec = str(model_id_or_dir)
+    path = Path(spec).expanduser()
+    if path.exists():
+        if not path.is_dir():
+            raise ModelLoadError(f"{kind} model path {spec!r} is a file, not a checkpoint directory.")
+        if not (path / "config.json").is_file():
+            raise ModelLoadError(f"{kind} model directory {str(path)!r} has no config.json: not a transformers checkpoint.")
+        source = str(path)
+    elif _looks_like_path(spec) or (local_files_only and not _looks_like_hub_id(spec)):
+        raise ModelLoadError(f"{kind} model directory {str(path)!r} does not exist.")
+    else:
+        source = spec
+    try:
+        model = model_cls.from_pretrained(source, local_files_only=local_files_only)
+        tokenizer = AutoTokenizer.from_pretrained(source, local_files_only=local_files_only)
+    except Exception as exc:  # noqa: BLE001 - any loader failure becomes one clear message
+        where = "directory" if path.exists() else "id"
+        hint = "" if path.exists() else " (offline? the hub may be unreachable; pass a local directory)"
+        raise ModelLoadError(
+            f"Could not load the {kind} checkpoint from {where} {source!r}{hint}: "
+            f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        ) from exc
+    return model, tokenizer, source, path
+
+
 class ClipEncoder:
     """A ``transformers`` CLIP checkpoint as a :class:`VisionLanguageEncoder`.
 
@@ -147,32 +181,9 @@ class ClipEncoder:
         low_precision_weights: bool = True,
     ) -> None:
         import torch
-        from transformers import AutoTokenizer, CLIPModel
+        from transformers import CLIPModel
 
-        spec = str(model_id_or_dir)
-        path = Path(spec).expanduser()
-        if path.exists():
-            if not path.is_dir():
-                raise ModelLoadError(f"CLIP model path {spec!r} is a file, not a checkpoint directory.")
-            if not (path / "config.json").is_file():
-                raise ModelLoadError(
-                    f"CLIP model directory {str(path)!r} has no config.json: not a transformers checkpoint."
-                )
-            source = str(path)
-        elif _looks_like_path(spec) or (local_files_only and not _looks_like_hub_id(spec)):
-            raise ModelLoadError(f"CLIP model directory {str(path)!r} does not exist.")
-        else:
-            source = spec
-        try:
-            model = CLIPModel.from_pretrained(source, local_files_only=local_files_only)
-            tokenizer = AutoTokenizer.from_pretrained(source, local_files_only=local_files_only)
-        except Exception as exc:  # noqa: BLE001 - any loader failure becomes one clear message
-            where = "directory" if path.exists() else "id"
-            hint = "" if path.exists() else " (offline? the hub may be unreachable; pass a local directory)"
-            raise ModelLoadError(
-                f"Could not load a CLIP checkpoint from {where} {source!r}{hint}: "
-                f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
-            ) from exc
+        model, tokenizer, source, path = load_checkpoint(CLIPModel, "CLIP", model_id_or_dir, local_files_only)
         self.torch = torch
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()

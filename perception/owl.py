@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from .encoders import ModelLoadError, ProposalCrop, _l2n
+from .encoders import ProposalCrop, _l2n, load_checkpoint
 from .types import ObjectProposal
 
 FloatArray = npt.NDArray[np.float32]
@@ -83,23 +83,9 @@ class OwlEncoder:
         match_iou: float = 0.5,
     ) -> None:
         import torch
-        from transformers import AutoTokenizer, Owlv2ForObjectDetection
+        from transformers import Owlv2ForObjectDetection
 
-        spec = str(model_id_or_dir)
-        path = Path(spec).expanduser()
-        if path.exists() and not (path / "config.json").is_file():
-            raise ModelLoadError(f"OWLv2 model directory {str(path)!r} has no config.json: not a transformers checkpoint.")
-        if not path.exists() and (spec.startswith((".", "/", "~")) or local_files_only and spec.count("/") != 1):
-            raise ModelLoadError(f"OWLv2 model directory {str(path)!r} does not exist.")
-        source = str(path) if path.exists() else spec
-        try:
-            model = Owlv2ForObjectDetection.from_pretrained(source, local_files_only=local_files_only)
-            tokenizer = AutoTokenizer.from_pretrained(source, local_files_only=local_files_only)
-        except Exception as exc:  # noqa: BLE001 - any loader failure becomes one clear message
-            raise ModelLoadError(
-                f"Could not load an OWLv2 checkpoint from {source!r}: {type(exc).__name__}: "
-                f"{str(exc).splitlines()[0] if str(exc) else ''}"
-            ) from exc
+        model, tokenizer, source, path = load_checkpoint(Owlv2ForObjectDetection, "OWLv2", model_id_or_dir, local_files_only)
         self.torch = torch
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
