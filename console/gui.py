@@ -295,7 +295,7 @@ class ConsoleGui:
             try:
                 self.session.adjust_grasp(pose, log=False)
             except SessionError:
-                pass
+                continue  # Session._fail has already put the reason in the status line
 
     def _on_gizmo_drag_end(self) -> None:
         def finish() -> None:

@@ -229,10 +229,6 @@ def load_model():
             import torch
         except ImportError as exc:  # pragma: no cover - torch is a core dependency
             raise RuntimeError("torch is not installed") from exc
-        try:
-            importlib.util.find_spec("cgn_pytorch")
-        except (ImportError, ValueError):
-            pass
         if importlib.util.find_spec("cgn_pytorch") is None:
             raise RuntimeError(
                 f"cgn-pytorch is not installed: pip install --no-deps cgn-pytorch=={CGN_VERSION} "

@@ -48,7 +48,7 @@ import cv2
 from .encoders import ProposalCrop, VisionLanguageEncoder, make_crops
 from .frames import RGBDFrame
 from .proposals import ProposalConfig, ProposalSet, propose_objects
-from .query import parse_query
+from .query import QueryError, parse_query
 from .spatial import Region, resolve
 from .types import Detection, DetectionResult, ObjectProposal, QueryParse, Relation
 
@@ -352,8 +352,8 @@ class Detector:
                 if rel.reference:
                     try:
                         texts.append(parse_query(rel.reference).target_phrase)
-                    except Exception:  # noqa: BLE001 - an unparsable reference is reported later
-                        pass
+                    except QueryError:
+                        continue  # reported in the relation notes when the relation is resolved
         self.encoder.embed_texts(list(dict.fromkeys(texts)))
 
     def detect(self, frame: RGBDFrame, query: str) -> DetectionResult:

@@ -128,6 +128,25 @@ def _looks_like_hub_id(spec: str) -> bool:
     return len(parts) == 2 and all(parts) and not spec.startswith((".", "/", "~"))
 
 
+CLIP_MEAN_STD = ([0.48145466, 0.4578275, 0.40821073], [0.26862954, 0.26130258, 0.27577711])
+
+
+def load_image_normalisation(source: str, local_files_only: bool) -> tuple[list[float], list[float]]:
+    """Image mean/std from a checkpoint's preprocessor config (OpenAI CLIP's values if absent)."""
+    default = CLIP_MEAN_STD
+    cfg_path = Path(source) / "preprocessor_config.json"
+    try:
+        if cfg_path.is_file():
+            cfg = json.loads(cfg_path.read_text())
+        else:
+            from transformers.image_processing_utils import ImageProcessingMixin
+
+            cfg, _ = ImageProcessingMixin.get_image_processor_dict(source, local_files_only=local_files_only)
+        return list(cfg.get("image_mean", default[0])), list(cfg.get("image_std", default[1]))
+    except Exception:  # noqa: BLE001 - normalisation constants only
+        return default
+
+
 def load_checkpoint(model_cls: Any, kind: str, model_id_or_dir: str | Path, local_files_only: bool) -> tuple[Any, Any, str, Path]:
     """(model, tokenizer, source, path) of a transformers checkpoint: a local directory or a hub id.
 
@@ -197,7 +216,7 @@ class ClipEncoder:
         vcfg = model.config.vision_config
         self.image_size = int(vcfg.image_size)
         self.max_text_len = int(getattr(model.config.text_config, "max_position_embeddings", 77))
-        mean, std = self._load_norm(source, local_files_only)
+        mean, std = load_image_normalisation(source, local_files_only)
         self.mean = np.asarray(mean, dtype=np.float32)
         self.std = np.asarray(std, dtype=np.float32)
         scale = float(model.logit_scale.detach().exp().item()) if hasattr(model, "logit_scale") else 100.0
@@ -206,22 +225,6 @@ class ClipEncoder:
         self.image_forward_calls = 0
         self.text_forward_calls = 0
         self.text_cache_hits = 0
-
-    @staticmethod
-    def _load_norm(source: str, local_files_only: bool) -> tuple[list[float], list[float]]:
-        """Image mean/std from the checkpoint's preprocessor config (OpenAI CLIP values if absent)."""
-        default = ([0.48145466, 0.4578275, 0.40821073], [0.26862954, 0.26130258, 0.27577711])
-        cfg_path = Path(source) / "preprocessor_config.json"
-        try:
-            if cfg_path.is_file():
-                cfg = json.loads(cfg_path.read_text())
-            else:
-                from transformers.image_processing_utils import ImageProcessingMixin
-
-                cfg, _ = ImageProcessingMixin.get_image_processor_dict(source, local_files_only=local_files_only)
-            return list(cfg.get("image_mean", default[0])), list(cfg.get("image_std", default[1]))
-        except Exception:  # noqa: BLE001 - normalisation constants only
-            return default
 
     def _autocast(self) -> Any:
         import contextlib

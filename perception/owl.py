@@ -23,16 +23,14 @@ own training (the ``default_threshold`` 0.1 is the value OWL-ViT's examples use)
 from __future__ import annotations
 
 import contextlib
-import json
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 import numpy.typing as npt
 
-from .encoders import ProposalCrop, _l2n, load_checkpoint
+from .encoders import ProposalCrop, _l2n, load_checkpoint, load_image_normalisation
 from .types import ObjectProposal
 
 FloatArray = npt.NDArray[np.float32]
@@ -95,24 +93,13 @@ class OwlEncoder:
         self.name = f"owlv2:{path.name if path.exists() else source}"
         self.image_size = int(model.config.vision_config.image_size)
         self.max_text_len = int(getattr(model.config.text_config, "max_position_embeddings", 16))
-        mean, std = self._load_norm(path if path.exists() else None)
+        mean, std = load_image_normalisation(source, local_files_only)
         self.mean = np.asarray(mean, dtype=np.float32)
         self.std = np.asarray(std, dtype=np.float32)
         self._text_cache: dict[str, FloatArray] = {}
         self.image_forward_calls = 0
         self.text_forward_calls = 0
         self.text_cache_hits = 0
-
-    @staticmethod
-    def _load_norm(path: Path | None) -> tuple[list[float], list[float]]:
-        default = ([0.48145466, 0.4578275, 0.40821073], [0.26862954, 0.26130258, 0.27577711])
-        try:
-            if path is not None and (path / "preprocessor_config.json").is_file():
-                cfg = json.loads((path / "preprocessor_config.json").read_text())
-                return list(cfg.get("image_mean", default[0])), list(cfg.get("image_std", default[1]))
-        except Exception:  # noqa: BLE001 - normalisation constants only
-            pass
-        return default
 
     @property
     def embedding_dim(self) -> int:

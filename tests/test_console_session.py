@@ -36,19 +36,25 @@ def session(tmp_path: Path):
     s.close()
 
 
-def hold_execution(session: Session) -> tuple[threading.Event, threading.Event]:
-    """Make the session's next pick wait at its start: returns (entered, release). A sim pick takes
-    well under a second of wall time, too short to send a second command into reliably."""
+def hold_call(owner: object, name: str) -> tuple[threading.Event, threading.Event]:
+    """Make the next call of ``owner.name`` wait at its start: returns (entered, release), so a
+    second command can be sent while the first is surely running."""
     entered, release = threading.Event(), threading.Event()
-    original = session.world.execute
+    original = getattr(owner, name)
 
-    def held_execute(*args, **kwargs):
+    def held(*args, **kwargs):
         entered.set()
         release.wait(30)
         return original(*args, **kwargs)
 
-    session.world.execute = held_execute  # type: ignore[method-assign]
+    setattr(owner, name, held)
     return entered, release
+
+
+def hold_execution(session: Session) -> tuple[threading.Event, threading.Event]:
+    """Hold the session's next pick at its start (a sim pick takes well under a second of wall time,
+    too short to send a second command into reliably)."""
+    return hold_call(session.world, "execute")
 
 
 def target_of(session: Session, category: str) -> int:
@@ -160,15 +166,7 @@ def test_bad_selection_indices(session: Session) -> None:
 
 
 def test_second_long_command_is_refused_not_raced(session: Session) -> None:
-    started, release = threading.Event(), threading.Event()
-    original = session.detector.detect
-
-    def slow_detect(*args, **kwargs):
-        started.set()
-        release.wait(10)
-        return original(*args, **kwargs)
-
-    session.detector.detect = slow_detect  # type: ignore[method-assign]
+    started, release = hold_call(session.detector, "detect")
     worker = threading.Thread(target=lambda: session.detect("red cube"))
     worker.start()
     assert started.wait(10)
