@@ -18,6 +18,7 @@ import pybullet as p
 import pybullet_data
 
 from perception.geometry import matrix_to_quat_xyzw, pose_from_xyzw, quat_xyzw_to_matrix, rotation_about_z
+from sim._untextured import untextured_urdf
 from sim.catalog import CATALOG, CatalogEntry, get_entry
 
 FloatArray = npt.NDArray[np.float64]
@@ -187,7 +188,7 @@ def _create_body(client: int, e: CatalogEntry, position: tuple[float, float, flo
     if e.shape == "mesh":
         assert e.urdf is not None
         body = p.loadURDF(
-            str(Path(pybullet_data.getDataPath()) / e.urdf),
+            str(untextured_urdf(e.urdf)),
             position,
             list(quat),
             globalScaling=e.scale,
@@ -195,7 +196,7 @@ def _create_body(client: int, e: CatalogEntry, position: tuple[float, float, flo
         )
         for shape in p.getVisualShapeData(body, physicsClientId=client):
             p.changeVisualShape(
-                body, shape[1], shapeIndex=-1, rgbaColor=list(e.rgba), textureUniqueId=-1, physicsClientId=client
+                body, shape[1], shapeIndex=-1, rgbaColor=list(e.rgba), physicsClientId=client
             )
         inertia = e.mass_kg * (e.dims_m[0] ** 2 + e.dims_m[1] ** 2 + e.dims_m[2] ** 2) / 18.0
         p.changeDynamics(body, -1, mass=e.mass_kg, localInertiaDiagonal=[inertia] * 3, physicsClientId=client)

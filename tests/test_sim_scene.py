@@ -171,21 +171,38 @@ def test_custom_camera_and_explicit_entries() -> None:
         w.close()
 
 
-def _rendered_colour(category: str, color: str) -> tuple[np.ndarray, tuple[float, float, float]]:
+def _rendered_colours(category: str, use_egl: bool | None) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """(colour, mean rendered rgb in the object's mask, catalog rgb) for every non-black colour of a category."""
     from sim import find_entries
 
-    entry = sorted(find_entries(category=category, color=color), key=lambda e: e.name)[0]
-    world = SimWorld(SceneSpec(seed=3, num_objects=1, entries=(entry.name,)))
+    by_colour = {}
+    for e in sorted(find_entries(category=category), key=lambda e: e.name):
+        if e.color != "black":
+            by_colour.setdefault(e.color, e)
+    entries = list(by_colour.values())
+    world = SimWorld(SceneSpec(seed=3, num_objects=len(entries), entries=tuple(e.name for e in entries)), use_egl=use_egl)
     try:
         frame = world.render()
-        mask = frame.segmentation == world.objects[0].object_id
-        return frame.rgb[mask].astype(np.float64).mean(axis=0) / 255.0, entry.rgba[:3]
+        out = []
+        for obj in world.objects:
+            mask = frame.segmentation == obj.object_id
+            assert mask.sum() > 50, (obj.entry.name, int(mask.sum()))
+            mean = frame.rgb[mask].astype(np.float64).mean(axis=0) / 255.0
+            out.append((obj.entry.color, mean, np.asarray(obj.entry.rgba[:3])))
+        return out
     finally:
         world.close()
 
 
-@pytest.mark.parametrize("category", ["mug", "lego brick", "domino", "cube"])
-def test_objects_render_in_their_catalog_colour(category: str) -> None:
-    mean, base = _rendered_colour(category, "blue")
-    # Lit and shaded, but the hue is the palette's: blue dominates, in proportion to the base colour.
-    assert mean[2] > 2.0 * mean[0] and mean[2] > 2.0 * mean[1], (mean, base)
+@pytest.mark.parametrize(
+    "category", ["mug", "duck", "teddy bear", "lego brick", "jenga block", "domino", "cube", "ball", "cylinder", "box"]
+)
+@pytest.mark.parametrize("use_egl", [None, False], ids=["egl", "tiny"])
+def test_objects_render_in_their_catalog_colour(category: str, use_egl: bool | None) -> None:
+    # Lit and shaded, so darker than the palette, but the hue must be the palette's: the rendered mean
+    # is the catalog rgb times one shade factor. (The duck and jenga textures once multiplied in and
+    # turned a blue duck olive.)
+    for colour, mean, base in _rendered_colours(category, use_egl):
+        shade = float(mean @ base / (base @ base))
+        assert 0.6 <= shade <= 1.05, (category, colour, mean, base)
+        assert np.abs(mean - shade * base).max() < 0.05, (category, colour, mean, base)
