@@ -111,6 +111,7 @@ class TrainConfig:
     background_fraction: float = 0.2
     class_weight: float = 1.0
     t2i_weight: float = 1.0
+    recolour_fraction: float = 0.3
     seed: int = 0
     widths: tuple[int, ...] = (32, 64, 128, 256)
     bf16: bool = False
@@ -148,6 +149,79 @@ def augment(rgb: torch.Tensor, mask: torch.Tensor, ext: torch.Tensor, gen: torch
     return torch.cat([img, m_part], dim=1).contiguous(memory_format=torch.channels_last), e
 
 
+_LUMA = torch.tensor([0.299, 0.587, 0.114])
+
+
+def rendered_palette(data: dict[str, np.ndarray], idx: np.ndarray) -> torch.Tensor:
+    """(len(COLORS), 3) median rendered rgb in [0, 1] of each colour's object pixels among crops ``idx``
+    (NaN for a colour with no crop). Measured from the renders, so lighting is already in it."""
+    out = torch.full((len(vocab.COLORS), 3), float("nan"))
+    cats, cols = data["category"][idx], data["color"][idx]
+    for k in range(len(vocab.COLORS)):
+        sel = idx[(cats >= 0) & (cols == k)][:400]
+        if len(sel) == 0:
+            continue
+        px = data["rgb"][sel][data["mask"][sel]]
+        out[k] = torch.from_numpy(np.median(px.astype(np.float32) / 255.0, axis=0))
+    return out
+
+
+def recolour_table(palette: torch.Tensor) -> torch.Tensor:
+    """(len(CATEGORIES), len(COLORS)) bool: colours a crop of that category may be repainted to.
+
+    Never to a held-out combo (its look must stay unseen), never to a colour with no measured
+    reference, and black only as a target (a near-black source has too little shading to rescale).
+    """
+    ok = torch.ones(len(vocab.CATEGORIES), len(vocab.COLORS), dtype=torch.bool)
+    ok[:, torch.isnan(palette).any(dim=1)] = False
+    for k, c in vocab.HELDOUT_COMBOS:
+        ok[vocab.CATEGORIES.index(c), vocab.COLORS.index(k)] = False
+    return ok
+
+
+def recolour(
+    rgb: torch.Tensor,
+    mask: torch.Tensor,
+    color: torch.Tensor,
+    category: torch.Tensor,
+    palette: torch.Tensor,
+    allowed: torch.Tensor,
+    fraction: float,
+    gen: torch.Generator,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Repaint a ``fraction`` of object crops in another palette colour, keeping their shading.
+
+    Inside the mask, new = (luma(pixel) / luma(reference of the old colour)) x reference of the new
+    colour. The label changes with the paint, so colour and shape are seen in combinations the
+    catalog never renders (a gray duck, a black ball) but never in a held-out one.
+    rgb (B, H, W, 3) uint8, mask (B, H, W) bool, color/category (B,) int64 (category -1 = background).
+    Returns the new rgb and colour labels.
+    """
+    b = rgb.shape[0]
+    black = vocab.COLORS.index("black")
+    pick = (torch.rand(b, generator=gen) < fraction) & (category >= 0) & (color != black)
+    if not bool(pick.any()):
+        return rgb, color
+    rows = torch.nonzero(pick).squeeze(1)
+    choices = allowed[category[rows]].clone()
+    choices[torch.arange(len(rows)), color[rows]] = False
+    has = choices.any(dim=1)
+    rows, choices = rows[has], choices[has]
+    if len(rows) == 0:
+        return rgb, color
+    new_color = torch.multinomial(choices.float(), 1, generator=gen).squeeze(1)
+    img = rgb[rows].float() / 255.0
+    old_ref, new_ref = palette[color[rows]], palette[new_color]
+    shade = (img @ _LUMA) / (old_ref @ _LUMA).clamp_min(0.02)[:, None, None]
+    painted = (shade[..., None] * new_ref[:, None, None, :]).clamp(0.0, 1.0)
+    m = mask[rows][..., None]
+    out_rgb = rgb.clone()
+    out_rgb[rows] = torch.where(m, (painted * 255.0).round().to(torch.uint8), rgb[rows])
+    out_color = color.clone()
+    out_color[rows] = new_color
+    return out_rgb, out_color
+
+
 def multi_positive_loss(logits: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
     """Mean over rows with a positive of -log(sum of softmax over the positive columns)."""
     has = pos.any(dim=1)
@@ -174,15 +248,26 @@ def train_model(
     model = EmbeddedModel(widths=cfg.widths)
     model.image.to(memory_format=torch.channels_last)
 
-    # Truth rows per label key (colour, category, size) / background.
-    cols, cats, sizes = vocab.label_arrays(data["color"], data["category"], data["size"])
-    keys = [(k, c, s) for k, c, s in zip(cols, cats, sizes)]
-    uniq = list(dict.fromkeys(keys))
-    key_index = {k: i for i, k in enumerate(uniq)}
-    crop_key = np.array([key_index[k] for k in keys], dtype=np.int64)
+    # Truth rows for every (colour, category, size) key of the grid, then one for background, so a
+    # recoloured crop finds its row too.
+    n_cat, n_size = len(vocab.CATEGORIES), len(vocab.SIZES)
+    grid = [(k, c, z) for k in vocab.COLORS for c in vocab.CATEGORIES for z in vocab.SIZES]
     truth = torch.from_numpy(
-        vocab.truth_matrix(descriptions, [u[0] for u in uniq], [u[1] for u in uniq], [u[2] for u in uniq])
+        vocab.truth_matrix(
+            descriptions, [g[0] for g in grid] + [None], [g[1] for g in grid] + [None], [g[2] for g in grid] + [None]
+        )
     )
+    background_key = len(grid)
+    color_all = torch.from_numpy(data["color"].astype(np.int64))
+    category_all = torch.from_numpy(data["category"].astype(np.int64))
+    size_all = torch.from_numpy(data["size"].astype(np.int64))
+
+    def label_key(color: torch.Tensor, category: torch.Tensor, size: torch.Tensor) -> torch.Tensor:
+        key = (color * n_cat + category.clamp_min(0)) * n_size + size
+        return torch.where(category >= 0, key, torch.full_like(key, background_key))
+
+    palette = rendered_palette(data, train_idx)
+    allowed = recolour_table(palette)
     text_raw_t = torch.from_numpy(text_raw)
     class_cols_t = torch.from_numpy(class_cols.astype(np.int64))
     other_cols = np.setdiff1d(np.arange(len(descriptions)), class_cols)
@@ -230,7 +315,11 @@ def train_model(
             for g, base in zip(opt.param_groups, base_lrs):
                 g["lr"] = base * lr_f
             idx = torch.from_numpy(epoch_idx[bi * cfg.batch : (bi + 1) * cfg.batch])
-            x, e = augment(rgb_all[idx], mask_all[idx], ext_all[idx], gen)
+            rgb_b, color_b = recolour(
+                rgb_all[idx], mask_all[idx], color_all[idx], category_all[idx], palette, allowed, cfg.recolour_fraction, gen
+            )
+            key_b = label_key(color_b, category_all[idx], size_all[idx])
+            x, e = augment(rgb_b, mask_all[idx], ext_all[idx], gen)
             rand_cols = torch.from_numpy(rng.choice(other_cols, min(cfg.texts_per_step, len(other_cols)), replace=False))
             cols_t = torch.cat([class_cols_t, rand_cols])
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
@@ -238,7 +327,7 @@ def train_model(
             t = model.text(text_raw_t[cols_t])
             s = model.scale()
             logits = s * v.float() @ t.T
-            pos = truth[torch.from_numpy(crop_key[idx.numpy()])][:, cols_t]
+            pos = truth[key_b][:, cols_t]
             l_i2t = multi_positive_loss(logits, pos)
             l_t2i = multi_positive_loss(logits.T, pos.T)
             nc = len(class_cols_t)
@@ -688,6 +777,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--eval-scenes", type=int, default=20)
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument(
+        "--recolour", type=float, default=0.3, help="fraction of object crops repainted in another allowed colour per batch"
+    )
     p.add_argument("--workers", type=int, default=None, help="rendering processes (default 2)")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--bf16", action="store_true", help="bf16 autocast for the image tower")
@@ -714,7 +806,7 @@ def main(argv: list[str] | None = None) -> int:
         [text_index[c["prompt"]] for c in bank["classes"] if c["prompt"] in text_index], dtype=np.int64
     )
 
-    cfg = TrainConfig(epochs=args.epochs, batch=args.batch, lr=args.lr, seed=args.seed, bf16=args.bf16, max_steps=args.max_steps)
+    cfg = TrainConfig(epochs=args.epochs, batch=args.batch, lr=args.lr, recolour_fraction=args.recolour, seed=args.seed, bf16=args.bf16, max_steps=args.max_steps)
     print(
         f"[train] {len(train_idx)} training crops ({int((data['category'][train_idx] < 0).sum())} background; "
         f"{len(data['rgb']) - len(train_idx)} held-out-combo crops dropped), {len(texts)} descriptions, "
@@ -733,6 +825,7 @@ def main(argv: list[str] | None = None) -> int:
         "scenes": args.scenes,
         "views": args.views,
         "epochs": args.epochs,
+        "recolour_fraction": args.recolour,
         "seed": args.seed,
         "train_crops": int(len(train_idx)),
         "train_background_crops": int((data["category"][train_idx] < 0).sum()),

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-DATAGEN_VERSION = 1
+DATAGEN_VERSION = 2  # 2: duck and jenga rendered without their mesh textures
 DEFAULT_CACHE_DIR = Path(__file__).resolve().parents[1] / "runs" / "embedded_data"
 
 

@@ -6,7 +6,14 @@ import numpy as np
 import torch
 
 from perception import vocabulary as vocab
-from perception.train_embedded import TrainConfig, multi_positive_loss, train_model
+from perception.train_embedded import (
+    TrainConfig,
+    multi_positive_loss,
+    recolour,
+    recolour_table,
+    rendered_palette,
+    train_model,
+)
 
 PAIRS = [("red", "cube"), ("blue", "cube"), ("red", "ball"), ("blue", "ball"), ("green", "box")]
 RGB = {"red": (215, 25, 25), "blue": (25, 60, 215), "green": (25, 165, 40)}
@@ -63,3 +70,37 @@ def test_small_training_run_reduces_loss():
     assert losses[-1] < 0.6 * losses[0], losses
     assert cfg.log[-1]["acc"] > 0.45, cfg.log[-1]  # chance: 0.2
     assert not model.training
+
+
+def test_recolour_repaints_the_mask_keeps_shading_and_never_makes_a_heldout_combo():
+    data = _synthetic_crops(200, seed=3)
+    # Make "purple" measurable, then hold out the (purple, ball) pair as the vocabulary does.
+    purple = vocab.COLORS.index("purple")
+    data["color"][:10] = purple
+    data["rgb"][:10][data["mask"][:10]] = (120, 40, 160)
+    assert ("purple", "ball") in vocab.HELDOUT_COMBOS
+    palette = rendered_palette(data, np.arange(200))
+    assert np.allclose(palette[vocab.COLORS.index("red")].numpy(), np.array(RGB["red"]) / 255 * 0.9, atol=0.06)
+    assert torch.isnan(palette[vocab.COLORS.index("orange")]).all()  # never rendered: never a target
+    allowed = recolour_table(palette)
+    assert not allowed[vocab.CATEGORIES.index("ball"), purple]
+    assert allowed[vocab.CATEGORIES.index("cube"), purple]
+
+    rgb, mask = torch.from_numpy(data["rgb"]), torch.from_numpy(data["mask"])
+    color = torch.from_numpy(data["color"].astype(np.int64))
+    category = torch.from_numpy(data["category"].astype(np.int64))
+    gen = torch.Generator().manual_seed(0)
+    new_rgb, new_color = recolour(rgb, mask, color, category, palette, allowed, 1.0, gen)
+
+    changed = new_color != color
+    assert changed.float().mean() > 0.9  # every crop with another allowed colour got one
+    assert torch.equal(new_rgb[~mask], rgb[~mask])  # outside the object nothing moves
+    for i in torch.nonzero(changed).squeeze(1)[:40].tolist():
+        assert allowed[category[i], new_color[i]]
+        inside = new_rgb[i][mask[i]].float() / 255
+        ref = palette[new_color[i]]
+        # Painted in the new colour's reference, scaled by the crop's own shading.
+        shade = (inside @ ref) / (ref @ ref)
+        assert torch.allclose(inside, shade[:, None] * ref[None, :], atol=0.02)
+    balls = category == vocab.CATEGORIES.index("ball")
+    assert not bool((new_color[balls] == purple).any())
