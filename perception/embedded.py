@@ -188,11 +188,14 @@ def default_bank() -> dict[str, Any]:
     category, every background prompt and every distractor noun. Stored in embedded.json at training."""
     classes: list[dict[str, Any]] = []
     for text, k, c in vocab.class_prompts(include_heldout=True):
-        classes.append({"prompt": text, "kind": "object", "color": k, "category": c, "aliases": vocab.class_alias_texts(k, c)})
+        names = [c, *vocab.TRAIN_SYNONYMS.get(c, ())]
+        classes.append(
+            {"prompt": text, "kind": "object", "color": k, "category": c, "aliases": vocab.class_alias_texts(k, c), "names": names}
+        )
     for t in vocab.BACKGROUND_PROMPTS:
-        classes.append({"prompt": t, "kind": "background", "aliases": [t]})
+        classes.append({"prompt": t, "kind": "background", "aliases": [t], "names": [t]})
     for n in vocab.DISTRACTOR_NOUNS:
-        classes.append({"prompt": n, "kind": "distractor", "aliases": [n]})
+        classes.append({"prompt": n, "kind": "distractor", "aliases": [n], "names": [n]})
     return {"classes": classes}
 
 
@@ -292,6 +295,9 @@ class EmbeddedEncoder:
         self.logit_scale = float(self.model.scale().item())
         cal = self.config.get("calibration", {})
         self.tau = float(cal.get("tau", 20.0))
+        # "joint": the whole query against each class's coloured phrasings; "factorised": colour words
+        # matched exactly, the rest of the query against category names only (see query_truth).
+        self.calibration_mode = str(cal.get("mode", "joint"))
         self.default_threshold = float(cal.get("threshold", 0.5))
         self.bank = self.config.get("bank") or default_bank()
         self._text_cache: dict[str, FloatArray] = {}
@@ -354,6 +360,11 @@ class EmbeddedEncoder:
         flat = [a for al in aliases for a in al]
         self._alias_emb = self.embed_texts(flat)
         self._alias_owner = np.repeat(np.arange(len(classes)), [len(a) for a in aliases])
+        names = [list(c.get("names") or c.get("aliases") or [c["prompt"]]) for c in classes]
+        self._name_emb = self.embed_texts([n for ns in names for n in ns])
+        self._name_owner = np.repeat(np.arange(len(classes)), [len(n) for n in names])
+        self._class_color = [c.get("color") for c in classes]
+        self._object_rows = np.array([k == "object" for k in self.class_kinds])
         self._bank_ready = True
 
     def warmup(self) -> None:
@@ -369,9 +380,40 @@ class EmbeddedEncoder:
         np.maximum.at(agree, self._alias_owner, cos)
         return agree
 
-    def query_truth(self, query: str, tau: float | None = None) -> npt.NDArray[np.float64]:
-        """t(c) in (0, 1] per bank class: how much the query fits class c relative to its best fit."""
-        return query_truth(self.query_agreement(query), self.tau if tau is None else tau)
+    def category_agreement(self, text: str) -> npt.NDArray[np.float64]:
+        """Per bank class: the best cosine between ``text`` and the class's names (no colour words)."""
+        self._prepare_bank()
+        q = self.embed_texts([text])[0].astype(np.float64)
+        cos = self._name_emb.astype(np.float64) @ q
+        agree = np.full(len(self.class_labels), -np.inf)
+        np.maximum.at(agree, self._name_owner, cos)
+        return agree
+
+    def query_truth(self, query: str, tau: float | None = None, mode: str | None = None) -> npt.NDArray[np.float64]:
+        """t(c) in [0, 1] per bank class: how much the query fits class c relative to its best fit.
+
+        mode "joint": from the whole query's agreement with each class's phrasings. mode "factorised":
+        MiniLM blurs colours in short phrases ("purple dice" sits near "purple box"), so colour words
+        are read exactly (an object class of another colour gets 0) and only the rest of the query is
+        compared with category, background and distractor names; a query that names only a colour
+        ("the red one") is true of every object class of that colour.
+        """
+        tau = self.tau if tau is None else tau
+        mode = self.calibration_mode if mode is None else mode
+        if mode == "joint":
+            return query_truth(self.query_agreement(query), tau)
+        if mode != "factorised":
+            raise ValueError(f"unknown calibration mode {mode!r}")
+        self._prepare_bank()
+        colours, rest = vocab.split_colour_words(query)
+        if vocab.names_a_category(rest):
+            truth = query_truth(self.category_agreement(rest), tau)
+        else:
+            truth = self._object_rows.astype(np.float64)
+        if colours:
+            wrong = np.array([is_obj and col not in colours for is_obj, col in zip(self._object_rows, self._class_color)])
+            truth = np.where(wrong, 0.0, truth)
+        return truth
 
     def class_posterior(self, crop_emb: npt.NDArray[np.float32]) -> npt.NDArray[np.float64]:
         """(N, C) p(class | crop) over the bank."""

@@ -117,6 +117,12 @@ def _empty_set(plane: tuple[float, float, float, float] | None = None) -> Propos
     )
 
 
+def _rows(a: npt.NDArray, idx: npt.NDArray[np.int64]) -> npt.NDArray:
+    """``a[idx]`` for integer row indices, as a new array. np.take along axis 0 gathers (N, 3) rows
+    about 6x faster than fancy indexing here (0.9 against 5 ms for a 640x480 frame's colours)."""
+    return np.take(a, idx, axis=0)
+
+
 def _to_o3d(points: npt.NDArray[np.float64]) -> o3d.geometry.PointCloud:
     pcd = o3d.geometry.PointCloud()
     pcd.points = o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64))
@@ -161,7 +167,7 @@ def valid_points(frame: RGBDFrame) -> tuple[npt.NDArray[np.int64], npt.NDArray[n
         valid = np.isfinite(depth) & (depth > 0)
     flat_idx = np.flatnonzero(valid.ravel())
     z = depth.ravel()[flat_idx].astype(np.float64)
-    pts = _world_rays(frame)[flat_idx]
+    pts = _rows(_world_rays(frame), flat_idx)
     pts *= z[:, None]
     pts += np.asarray(frame.cam_to_world, dtype=np.float64)[:3, 3]
     return flat_idx, pts
@@ -198,7 +204,7 @@ def find_table_plane(
     rng = np.random.default_rng(config.seed)
     sample = points
     if len(points) > config.plane_sample_points:
-        sample = points[rng.choice(len(points), config.plane_sample_points, replace=False)]
+        sample = _rows(points, rng.choice(len(points), config.plane_sample_points, replace=False))
     o3d.utility.random.seed(config.seed)
     remaining = sample
     cos_tilt = np.cos(np.deg2rad(config.plane_max_tilt_deg))
@@ -228,7 +234,7 @@ def find_table_plane(
     # Highest plane: height at the origin is -d / c.
     best = max(candidates, key=lambda pl: -pl[3] / pl[2])
     dist = np.abs(_plane_height(points, best))
-    inl = points[dist < config.plane_distance_threshold]
+    inl = _rows(points, np.flatnonzero(dist < config.plane_distance_threshold))
     if len(inl) > 20_000:
         inl = inl[rng.choice(len(inl), 20_000, replace=False)]
     if len(inl) >= 3:
@@ -295,10 +301,11 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig())
             drop |= (xn >= lo_b[0]) & (xn <= hi_b[0]) & (yn >= lo_b[1]) & (yn <= hi_b[1]) & (zn >= lo_b[2]) & (zn <= hi_b[2])
         keep[near[drop]] = False
     if not keep.all():
-        flat_idx, pts = flat_idx[keep], pts[keep]
+        kept = np.flatnonzero(keep)
+        flat_idx, pts = flat_idx[kept], _rows(pts, kept)
     if len(flat_idx) < 3:
         return _empty_set()
-    cols = np.asarray(frame.rgb, dtype=np.uint8).reshape(-1, 3)[flat_idx]
+    cols = _rows(np.asarray(frame.rgb, dtype=np.uint8).reshape(-1, 3), flat_idx)
 
     # Scene subsample for display (labels filled in at the end).
     rng = np.random.default_rng(config.seed)
@@ -326,8 +333,8 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig())
 
     if len(above_idx) >= config.min_object_points:
         t2 = time.perf_counter()
-        above_pts = pts[above_idx]
-        down_obj = np.asarray(_to_o3d(above_pts).voxel_down_sample(config.voxel_size).points)
+        above_pts = _rows(pts, above_idx)
+        down_obj, voxel_of = _voxelise(above_pts, config.voxel_size)
         if len(down_obj) >= config.dbscan_min_points:
             vlabels = np.asarray(
                 _to_o3d(down_obj).cluster_dbscan(
@@ -345,11 +352,16 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig())
         keep = vlabels >= 0
         if keep.any():
             t3 = time.perf_counter()
-            tree = cKDTree(down_obj[keep])
-            dist, nn = tree.query(above_pts, k=1, distance_upper_bound=config.assign_max_distance)
-            ok = np.isfinite(dist)
-            kept_labels = vlabels[keep]
-            labels_full[above_idx[ok]] = kept_labels[nn[ok]]
+            # A point takes its voxel's cluster; points of unclustered voxels take the nearest
+            # clustered voxel's within assign_max_distance (a KD-tree over every point cost ~15 ms).
+            point_labels = vlabels[voxel_of]
+            loose = np.flatnonzero(point_labels < 0)
+            if len(loose):
+                tree = cKDTree(down_obj[keep])
+                dist, nn = tree.query(above_pts[loose], k=1, distance_upper_bound=config.assign_max_distance)
+                ok = np.isfinite(dist)
+                point_labels[loose[ok]] = vlabels[keep][nn[ok]]
+            labels_full[above_idx] = point_labels
             if config.grow_xy_radius > 0:
                 _grow_into_band(pts, height, flat_idx, labels_full, (h, w), config)
             timings["assign"] = (time.perf_counter() - t3) * 1e3
@@ -369,12 +381,28 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig())
     timings["total"] = (time.perf_counter() - t0) * 1e3
     return ProposalSet(
         proposals=proposals,
-        scene_points=pts[scene_sel],
-        scene_colors=cols[scene_sel],
+        scene_points=_rows(pts, scene_sel),
+        scene_colors=_rows(cols, scene_sel),
         scene_segment=seg,
         table_plane=plane_t,
         timings_ms=timings,
     )
+
+
+def _voxelise(
+    points: npt.NDArray[np.float64], voxel: float
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]:
+    """(voxel centroids (V, 3), voxel index of every point (N,)) on a grid of ``voxel`` metres,
+    ordered by voxel key (so the result does not depend on a hash map's order)."""
+    lo = points.min(axis=0) - 0.5 * voxel
+    key = np.floor((points - lo) / voxel).astype(np.int64)
+    dims = key.max(axis=0) + 1
+    flat = (key[:, 0] * dims[1] + key[:, 1]) * dims[2] + key[:, 2]
+    _, voxel_of = np.unique(flat, return_inverse=True)
+    voxel_of = voxel_of.ravel()
+    counts = np.bincount(voxel_of).astype(np.float64)
+    centroids = np.stack([np.bincount(voxel_of, weights=points[:, k]) for k in range(3)], axis=1) / counts[:, None]
+    return centroids, voxel_of
 
 
 def _grow_into_band(
@@ -437,7 +465,7 @@ def _merge_fragments(
     for lab in labs:
         idx = np.flatnonzero(labels_full == lab)
         sample = idx[np.linspace(0, len(idx) - 1, min(len(idx), 1500)).astype(np.int64)]
-        info[int(lab)] = (idx, cKDTree(pts[sample]), _chroma_of(cols[idx]))
+        info[int(lab)] = (idx, cKDTree(_rows(pts, sample)), _chroma_of(_rows(cols, idx)))
     size = dict(zip((int(v) for v in labs), (int(c) for c in counts)))
     for small in sorted(size, key=size.get):
         idx_s, tree_s, chroma_s = info[small]
@@ -583,7 +611,7 @@ def _build_proposals(
         sel = np.flatnonzero(labels_full == lab)
         if len(sel) < config.min_object_pixels:
             continue
-        opts = pts[sel]
+        opts = _rows(pts, sel)
         center, extents, rot = _oriented_box(opts, plane)
         if max(extents[0], extents[1]) > config.max_object_extent:
             continue
@@ -603,8 +631,8 @@ def _build_proposals(
                 proposal_id=pid,
                 mask=mask,
                 box_xyxy=box,
-                points=pts[sel].copy(),
-                colors=cols[sel].copy(),
+                points=_rows(pts, sel),
+                colors=_rows(cols, sel),
                 center=center,
                 extents=extents,
                 rotation=rot,

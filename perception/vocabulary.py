@@ -77,18 +77,20 @@ TRAIN_SYNONYMS: dict[str, tuple[str, ...]] = {
 all of them."""
 
 VALIDATION_SYNONYMS: dict[str, tuple[str, ...]] = {
-    "mug": ("tea mug",),
-    "duck": ("duckling",),
-    "teddy bear": ("plush toy",),
-    "cube": ("cubic block",),
-    "lego brick": ("plastic brick",),
-    "jenga block": ("wooden bar",),
-    "domino": ("domino piece",),
-    "ball": ("toy ball",),
-    "cylinder": ("soda can",),
-    "box": ("shipping box",),
+    "mug": ("tea mug", "beer mug", "ceramic cup"),
+    "duck": ("duckling", "squeaky duck", "plastic duck"),
+    "teddy bear": ("plush toy", "cuddly bear", "soft toy"),
+    "cube": ("cubic block", "six-sided block", "square piece"),
+    "lego brick": ("plastic brick", "duplo brick", "interlocking brick"),
+    "jenga block": ("wooden bar", "timber block", "wooden stick"),
+    "domino": ("domino piece", "domino stone", "domino chip"),
+    "ball": ("toy ball", "marble", "globe"),
+    "cylinder": ("soda can", "drum", "pillar"),
+    "box": ("shipping box", "gift box", "case"),
 }
-"""Never trained on; used to fit the calibration and default threshold."""
+"""Never trained on; used to fit the calibration and default threshold. Three per category, some far
+from every trained word ("globe", "pillar", "case"), so that the threshold is fitted on wordings as
+unfamiliar as the held-out ones rather than on easy ones."""
 
 HELDOUT_SYNONYMS: dict[str, tuple[str, ...]] = {
     "mug": ("coffee cup",),
@@ -340,6 +342,33 @@ def phrasings_for(color: str | None, category: str, synonyms: dict[str, tuple[st
     for syn in synonyms.get(category, ()):
         out.append(syn if color is None else f"{color} {syn}")
     return out
+
+
+GENERIC_WORDS: frozenset[str] = frozenset(
+    {"the", "a", "an", "one", "ones", "object", "objects", "thing", "things", "something", "item", "it", "that", "this"}
+)
+"""Words that name no category: a query made only of these and colour words ("the red one") names a colour."""
+
+
+def split_colour_words(query: str) -> tuple[frozenset[str], str]:
+    """(palette colours the query names by a whole colour word, the query with those words removed).
+
+    "the violet dice" -> ({"purple"}, "the dice"); "cube" -> (frozenset(), "cube").
+    """
+    text = query.lower()
+    found: set[str] = set()
+    for k in COLORS:
+        for w in color_words(k):
+            pattern = rf"(?<![\w-]){re.escape(w)}(?![\w-])"
+            if re.search(pattern, text):
+                found.add(k)
+                text = re.sub(pattern, " ", text)
+    return frozenset(found), " ".join(text.split())
+
+
+def names_a_category(rest: str) -> bool:
+    """Whether the query's text left after its colour words holds anything but generic words."""
+    return any(w not in GENERIC_WORDS for w in re.findall(r"[\w-]+", rest.lower()))
 
 
 def _word_in(phrase: str, text: str) -> bool:

@@ -63,9 +63,50 @@ def scored(sim_scene):
     return enc, det, frame, emb, where
 
 
+def test_colour_words_are_split_from_the_query():
+    from perception.vocabulary import names_a_category, split_colour_words
+
+    assert split_colour_words("the violet dice") == (frozenset({"purple"}), "the dice")
+    assert split_colour_words("Grey mug") == (frozenset({"gray"}), "mug")
+    assert split_colour_words("red or blue cube") == (frozenset({"red", "blue"}), "or cube")
+    assert split_colour_words("cube") == (frozenset(), "cube")
+    assert split_colour_words("redwood block") == (frozenset(), "redwood block")  # whole words only
+    assert not names_a_category(split_colour_words("the red one")[1])
+    assert names_a_category(split_colour_words("the red dice")[1])
+
+
+@pytest.fixture(params=["joint", "factorised"])
+def mode_scored(request, scored):
+    enc = scored[0]
+    before = enc.calibration_mode
+    enc.calibration_mode = request.param
+    yield scored
+    enc.calibration_mode = before
+
+
 @pytest.mark.slow
-def test_red_cube_query_beats_alternatives_on_the_red_cube(scored):
-    enc, det, frame, emb, where = scored
+def test_factorised_truth_reads_colour_words_exactly(scored):
+    enc, _det, _frame, emb, where = scored
+    th = enc.default_threshold
+    truth = enc.query_truth("the red one", mode="factorised")
+    labels = enc.class_labels
+    assert truth[labels.index("red duck")] == 1.0 and truth[labels.index("blue duck")] == 0.0
+    assert truth[labels.index("table")] == 0.0
+    before = enc.calibration_mode
+    enc.calibration_mode = "factorised"
+    try:
+        s = enc.calibrated_scores(emb, "the red one")
+        assert s[where["red_cube_medium"]] >= th and s[where["red_ball_medium"]] >= th
+        assert s[where["blue_cube_medium"]] < th and s[where["green_cylinder_medium"]] < th
+        # A colour the scene lacks, on a category it has: nothing clears the threshold.
+        assert enc.calibrated_scores(emb, "yellow cube").max() < th
+    finally:
+        enc.calibration_mode = before
+
+
+@pytest.mark.slow
+def test_red_cube_query_beats_alternatives_on_the_red_cube(mode_scored):
+    enc, det, frame, emb, where = mode_scored
     red, blue = where["red_cube_medium"], where["blue_cube_medium"]
     s_red = enc.calibrated_scores(emb, "red cube")
     s_blue = enc.calibrated_scores(emb, "blue cube")

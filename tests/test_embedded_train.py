@@ -104,3 +104,25 @@ def test_recolour_repaints_the_mask_keeps_shading_and_never_makes_a_heldout_comb
         assert torch.allclose(inside, shade[:, None] * ref[None, :], atol=0.02)
     balls = category == vocab.CATEGORIES.index("ball")
     assert not bool((new_color[balls] == purple).any())
+
+
+def test_model_card_marks_each_target_met_or_missed():
+    from perception.train_embedded import _target_lines
+
+    det = {
+        "grounding_top1_benchmark": 0.96,
+        "latency_ms_median": 120.0,
+        "by_kind": {
+            "heldout-combo": {"grounding_top1": 0.80},
+            "heldout-synonym": {"grounding_top1": 0.90},
+            "absent": {"false_positive_rate": 0.0},
+            "absent-synonym": {"false_positive_rate": 0.10},
+        },
+    }
+    lines = {line.split(" | ")[0].lstrip("| "): line for line in _target_lines(det, 7.2, {"train_seconds": 400})[2:]}
+    assert lines["grounding top-1, benchmark queries"].endswith("| met |")
+    assert "**missed**" in lines["grounding top-1, held-out colour x category combos"]
+    assert lines["grounding top-1, held-out synonyms"].endswith("| met |")
+    assert "**missed**" in lines["false-positive rate, absent objects named by held-out synonyms"]
+    assert "**missed**" in lines["median latency per frame"]
+    assert lines["training"].endswith("| met |") and lines["weights"].endswith("| met |")
