@@ -23,7 +23,14 @@ classes it contradicts. The score is the expected truth of the query under the c
 
 so "cube" accepts a red cube (every cube class fits "cube"), "red cube" rejects a blue cube (its
 posterior sits on "blue cube", which "red cube" contradicts), and a query for an object absent from
-the scene scores low on every crop. tau and the default threshold are fitted on training-range
+the scene scores low on every crop.
+
+Two refinements, each chosen on validation against the plain form above (``calibration.mode`` and
+``calibration.posterior`` in ``embedded.json``): "factorised" truth reads colour words exactly and
+compares only the rest of the query with category names (MiniLM blurs colour and category in short
+phrases); the "neutral-category" posterior keeps p(colour) from the crop but takes p(category) from
+the crop repainted gray (:func:`neutral_view`), because a category never trained in some colour (a
+held-out pair) is otherwise vetoed by that colour. tau and the default threshold are fitted on training-range
 validation scenes and validation synonyms (never on evaluation seeds or held-out phrasings) and stored
 in ``embedded.json``.
 
@@ -35,6 +42,8 @@ bank, calibration, training record). Nothing is downloaded; a missing or corrupt
 from __future__ import annotations
 
 import json
+import warnings
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -223,6 +232,60 @@ def expected_truth(
     return np.clip(p @ truth, 0.0, 1.0)
 
 
+LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
+
+
+def neutral_view(rgb: npt.NDArray[np.uint8], mask: npt.NDArray[np.bool_], reference: npt.ArrayLike) -> npt.NDArray[np.uint8]:
+    """The crops repainted in one reference colour, shading kept: inside each mask,
+    new = luma(pixel) / median luma of the mask x reference (rgb in [0, 1]); outside, unchanged.
+
+    Training repaints crops the same way (``train_embedded.recolour``), so in the reference colour
+    (gray, in no held-out pair) every category has been seen: its category evidence does not depend
+    on which colours a category was rendered in.
+    """
+    if len(rgb) == 0:
+        return rgb.copy()
+    ref = np.asarray(reference, dtype=np.float32).reshape(1, 1, 1, 3)
+    img = rgb.astype(np.float32) / 255.0
+    luma = img @ LUMA
+    masked = np.where(mask, luma, np.nan).reshape(len(rgb), -1)
+    with warnings.catch_warnings():  # an empty mask gives an all-NaN row: its median falls back to 1
+        warnings.simplefilter("ignore", RuntimeWarning)
+        median = np.nanmedian(masked, axis=1)
+    median = np.where(np.isfinite(median), median, 1.0).astype(np.float32)
+    shade = luma / np.maximum(median, 0.02)[:, None, None]
+    painted = np.clip(shade[..., None] * ref, 0.0, 1.0)
+    out = np.where(mask[..., None], np.round(painted * 255.0), rgb).astype(np.uint8)
+    return out
+
+
+def factorised_posterior(
+    p: npt.NDArray[np.float64],
+    p_neutral: npt.NDArray[np.float64],
+    object_rows: npt.NDArray[np.bool_],
+    class_color: list[str | None],
+    class_category: list[str | None],
+) -> npt.NDArray[np.float64]:
+    """p(class | crop) with the object part rebuilt as p(object) x p(colour | object) x p(category |
+    object, neutral view): colour from the crop as it is, category from its neutral repaint. Rows of
+    ``p`` / ``p_neutral`` are crops; non-object classes keep ``p``."""
+    out = p.copy()
+    obj = np.flatnonzero(object_rows)
+    colours = sorted({class_color[i] for i in obj})
+    categories = sorted({class_category[i] for i in obj})
+    col_idx = np.array([colours.index(class_color[i]) for i in obj])
+    cat_idx = np.array([categories.index(class_category[i]) for i in obj])
+    p_obj = p[:, obj].sum(axis=1)
+    p_col = np.zeros((len(p), len(colours)))
+    np.add.at(p_col.T, col_idx, p[:, obj].T)
+    p_cat = np.zeros((len(p), len(categories)))
+    np.add.at(p_cat.T, cat_idx, p_neutral[:, obj].T)
+    p_col /= np.maximum(p_col.sum(axis=1, keepdims=True), 1e-12)
+    p_cat /= np.maximum(p_cat.sum(axis=1, keepdims=True), 1e-12)
+    out[:, obj] = p_obj[:, None] * p_col[:, col_idx] * p_cat[:, cat_idx]
+    return out
+
+
 # --------------------------------------------------------------------------------------------------
 # Encoder
 # --------------------------------------------------------------------------------------------------
@@ -298,6 +361,23 @@ class EmbeddedEncoder:
         # "joint": the whole query against each class's coloured phrasings; "factorised": colour words
         # matched exactly, the rest of the query against category names only (see query_truth).
         self.calibration_mode = str(cal.get("mode", "joint"))
+        # "joint": p(class | crop) from the crop alone; "neutral-category": its category part from the
+        # crop's neutral (gray) repaint, which needs the rendered palette stored at training.
+        self.posterior_mode = str(cal.get("posterior", "joint"))
+        palette = self.config.get("palette")
+        self.neutral_color = str(self.config.get("neutral_color", "gray"))
+        self.neutral_reference = (
+            np.asarray(palette[self.neutral_color], dtype=np.float32) if palette and self.neutral_color in palette else None
+        )
+        if self.posterior_mode != "joint" and self.neutral_reference is None:
+            raise ModelLoadError(
+                f"Embedded model config {str(weights_config_path(self.weights_path))!r} asks for the "
+                f"{self.posterior_mode!r} posterior but stores no palette entry for {self.neutral_color!r}."
+            )
+        # Neutral-view class posterior of every crop this encoder embedded, keyed by the crop's
+        # embedding bytes (an embedding is a function of its crop): calibrated_scores takes only the
+        # embeddings, the neutral view rides along with them.
+        self._neutral_posterior: OrderedDict[bytes, npt.NDArray[np.float64]] = OrderedDict()
         self.default_threshold = float(cal.get("threshold", 0.5))
         self.bank = self.config.get("bank") or default_bank()
         self._text_cache: dict[str, FloatArray] = {}
@@ -329,7 +409,31 @@ class EmbeddedEncoder:
     def embed_arrays(
         self, rgb: npt.NDArray[np.uint8], mask: npt.NDArray[np.bool_], extents: npt.NDArray[np.float32], batch: int = 512
     ) -> FloatArray:
-        """Embed pre-cut crop arrays (as :func:`crops_to_arrays` returns them)."""
+        """Embed pre-cut crop arrays (as :func:`crops_to_arrays` returns them).
+
+        With the neutral-category posterior, each crop's neutral repaint goes through the same batched
+        forward and its class posterior is remembered for :meth:`class_posterior`.
+        """
+        n = len(rgb)
+        if self.posterior_mode == "joint" or n == 0 or self.neutral_reference is None:
+            return self._forward(rgb, mask, extents, batch)
+        both = self._forward(
+            np.concatenate([rgb, neutral_view(rgb, mask, self.neutral_reference)]),
+            np.concatenate([mask, mask]),
+            np.concatenate([extents, extents]),
+            batch,
+        )
+        emb, neutral = both[:n], both[n:]
+        p_neutral = self._joint_posterior(neutral)
+        for row, pn in zip(emb, p_neutral):
+            self._neutral_posterior[row.tobytes()] = pn
+        while len(self._neutral_posterior) > 8192:
+            self._neutral_posterior.popitem(last=False)
+        return emb
+
+    def _forward(
+        self, rgb: npt.NDArray[np.uint8], mask: npt.NDArray[np.bool_], extents: npt.NDArray[np.float32], batch: int
+    ) -> FloatArray:
         outs = []
         with torch.inference_mode():
             for i in range(0, len(rgb), batch):
@@ -364,6 +468,7 @@ class EmbeddedEncoder:
         self._name_emb = self.embed_texts([n for ns in names for n in ns])
         self._name_owner = np.repeat(np.arange(len(classes)), [len(n) for n in names])
         self._class_color = [c.get("color") for c in classes]
+        self._class_category = [c.get("category") for c in classes]
         self._object_rows = np.array([k == "object" for k in self.class_kinds])
         self._bank_ready = True
 
@@ -415,16 +520,37 @@ class EmbeddedEncoder:
             truth = np.where(wrong, 0.0, truth)
         return truth
 
-    def class_posterior(self, crop_emb: npt.NDArray[np.float32]) -> npt.NDArray[np.float64]:
-        """(N, C) p(class | crop) over the bank."""
+    def _joint_posterior(self, crop_emb: npt.NDArray[np.float32]) -> npt.NDArray[np.float64]:
         self._prepare_bank()
         return softmax(self.logit_scale * (crop_emb.astype(np.float64) @ self.class_emb.astype(np.float64).T), axis=1)
+
+    def class_posterior(self, crop_emb: npt.NDArray[np.float32], mode: str | None = None) -> npt.NDArray[np.float64]:
+        """(N, C) p(class | crop) over the bank.
+
+        mode (default ``posterior_mode``) "neutral-category": the object classes' mass is rebuilt from
+        colour (this crop) x category (its neutral repaint, remembered when it was embedded); rows
+        this encoder did not embed keep the joint posterior.
+        """
+        p = self._joint_posterior(crop_emb)
+        mode = self.posterior_mode if mode is None else mode
+        if mode == "joint" or len(p) == 0:
+            return p
+        if mode != "neutral-category":
+            raise ValueError(f"unknown posterior mode {mode!r}")
+        known = [self._neutral_posterior.get(np.ascontiguousarray(row, dtype=np.float32).tobytes()) for row in crop_emb]
+        rows = [i for i, k in enumerate(known) if k is not None]
+        if rows:
+            p_neutral = np.stack([known[i] for i in rows])
+            p[rows] = factorised_posterior(p[rows], p_neutral, self._object_rows, self._class_color, self._class_category)
+        return p
 
     def calibrated_scores(self, crop_emb: npt.NDArray[np.float32], query: str) -> npt.NDArray[np.float64]:
         """(N,) in [0, 1]: the probability under each crop's class posterior that the query is true of it."""
         self._prepare_bank()
         crop_emb = np.asarray(crop_emb, dtype=np.float32).reshape(-1, EMBED_DIM) if len(crop_emb) else np.zeros((0, EMBED_DIM), np.float32)
-        return expected_truth(crop_emb, self.class_emb, self.query_truth(query), self.logit_scale)
+        if len(crop_emb) == 0:
+            return np.zeros(0)
+        return np.clip(self.class_posterior(crop_emb) @ self.query_truth(query), 0.0, 1.0)
 
     def describe(self, crop_emb: npt.NDArray[np.float32], top: int = 1) -> list[list[tuple[str, float]]]:
         """The most probable bank classes per crop (for display and debugging)."""

@@ -40,7 +40,6 @@ from .embedded import (
     EmbeddedEncoder,
     EmbeddedModel,
     default_bank,
-    expected_truth,
     load_model,
     to_input,
 )
@@ -89,9 +88,15 @@ def heldout_combo_mask(color: np.ndarray, category: np.ndarray) -> np.ndarray:
     return np.array([(int(k), int(c)) in held for k, c in zip(color, category)], dtype=bool)
 
 
+def untrained_combo_mask(color: np.ndarray, category: np.ndarray) -> np.ndarray:
+    """Bool per crop: the crop shows a held-out or a validation colour x category pair."""
+    held = {(vocab.COLORS.index(k), vocab.CATEGORIES.index(c)) for k, c in vocab.UNTRAINED_COMBOS}
+    return np.array([(int(k), int(c)) in held for k, c in zip(color, category)], dtype=bool)
+
+
 def training_split(data: dict[str, np.ndarray]) -> np.ndarray:
-    """Indices of crops allowed in training: every crop except those of held-out combos."""
-    return np.flatnonzero(~heldout_combo_mask(data["color"], data["category"]))
+    """Indices of crops allowed in training: every crop except those of held-out and validation combos."""
+    return np.flatnonzero(~untrained_combo_mask(data["color"], data["category"]))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -169,12 +174,12 @@ def rendered_palette(data: dict[str, np.ndarray], idx: np.ndarray) -> torch.Tens
 def recolour_table(palette: torch.Tensor) -> torch.Tensor:
     """(len(CATEGORIES), len(COLORS)) bool: colours a crop of that category may be repainted to.
 
-    Never to a held-out combo (its look must stay unseen), never to a colour with no measured
+    Never to a held-out or validation combo (its look must stay unseen), never to a colour with no measured
     reference, and black only as a target (a near-black source has too little shading to rescale).
     """
     ok = torch.ones(len(vocab.CATEGORIES), len(vocab.COLORS), dtype=torch.bool)
     ok[:, torch.isnan(palette).any(dim=1)] = False
-    for k, c in vocab.HELDOUT_COMBOS:
+    for k, c in vocab.UNTRAINED_COMBOS:
         ok[vocab.CATEGORIES.index(c), vocab.COLORS.index(k)] = False
     return ok
 
@@ -400,12 +405,28 @@ def base_config(cfg: TrainConfig, args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+NEUTRAL_COLOR = "gray"
+
+
+def palette_config(data: dict[str, np.ndarray], train_idx: np.ndarray) -> dict[str, Any]:
+    """The rendered palette (what recolouring and the neutral view paint with) and the neutral colour,
+    which must be in no held-out pair: every category is then seen in it."""
+    if any(k == NEUTRAL_COLOR for k, _ in vocab.UNTRAINED_COMBOS):
+        raise ValueError(f"the neutral colour {NEUTRAL_COLOR!r} is in an untrained combination")
+    palette = rendered_palette(data, train_idx)
+    return {
+        "palette": {k: [round(float(v), 4) for v in palette[i]] for i, k in enumerate(vocab.COLORS) if not torch.isnan(palette[i]).any()},
+        "neutral_color": NEUTRAL_COLOR,
+    }
+
+
 def splits(args: argparse.Namespace) -> dict[str, Any]:
     return {
         "train_scene_seeds": [args.scene_seed, args.scene_seed + args.scenes - 1],
         "val_scene_seeds": [args.val_seed, args.val_seed + args.val_scenes - 1],
         "eval_scene_seeds": [args.eval_seed, args.eval_seed + args.eval_scenes - 1],
         "heldout_combos": [list(p) for p in vocab.HELDOUT_COMBOS],
+        "validation_combos": [list(p) for p in vocab.VALIDATION_COMBOS],
         "heldout_synonyms": vocab.HELDOUT_SYNONYMS,
         "validation_synonyms": vocab.VALIDATION_SYNONYMS,
     }
@@ -451,7 +472,7 @@ def build_cases(
     with ``rng`` exactly as the benchmark draws its one, the extra ones with ``extra_rng``).
 
     mode "eval": adds held-out synonym queries and tags held-out combos; mode "val": uses validation
-    synonyms, leaves out every held-out combo query.
+    synonyms, leaves out every held-out combo query. Validation combos are tagged "val-combo" in both.
     """
     cases: list[Case] = []
     present = {(o.entry.color, o.entry.category) for o in objects}
@@ -473,6 +494,8 @@ def build_cases(
             if held:
                 if mode == "eval":
                     cases.append(Case(f"{k} {c}", "heldout-combo", o.object_id))
+            elif vocab.is_validation_combo(k, c):
+                cases.append(Case(f"{k} {c}", "val-combo", o.object_id))
             else:
                 cases.append(Case(f"{k} {c}", "color+category", o.object_id))
             if not (mode == "val" and held):
@@ -537,7 +560,7 @@ def collect_scenes(
 
 
 def score_cases(
-    encoder: EmbeddedEncoder, records: list[SceneRecord], tau: float, mode: str | None = None
+    encoder: EmbeddedEncoder, records: list[SceneRecord], tau: float, mode: str | None = None, posterior: str | None = None
 ) -> list[dict[str, Any]]:
     """Per case: top crop correct?, its score, and for absent cases the max score."""
     encoder._prepare_bank()
@@ -548,7 +571,7 @@ def score_cases(
                 out.append({"kind": c.kind, "text": c.text, "correct": False, "score": 0.0, "absent": c.target_id is None})
                 continue
             truth = encoder.query_truth(c.text, tau, mode)
-            scores = expected_truth(r.crop_emb, encoder.class_emb, truth, encoder.logit_scale)
+            scores = np.clip(encoder.class_posterior(r.crop_emb, posterior) @ truth, 0.0, 1.0)
             sims = r.crop_emb @ encoder.embed_texts([c.text])[0]
             top = max(range(len(scores)), key=lambda i: (scores[i], sims[i]))
             if c.target_id is None:
@@ -596,41 +619,61 @@ def fit_calibration(
     taus: tuple[float, ...] = (5, 10, 15, 20, 30, 40, 60),
     max_fp: float = 0.02,
     modes: tuple[str, ...] = ("joint", "factorised"),
+    posteriors: tuple[str, ...] = ("joint", "neutral-category"),
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    """Choose the query-truth mode, tau and the threshold on validation scenes: maximise the mean
-    grounding rate of known phrasings and validation synonyms subject to a false-positive rate <=
-    max_fp on absent queries."""
+    """Choose the query-truth mode, the posterior mode, tau and the threshold on validation scenes:
+    maximise the mean grounding rate of known phrasings, validation synonyms and validation combos
+    subject to a false-positive rate <= max_fp on absent queries."""
     thresholds = np.round(np.arange(0.05, 0.951, 0.01), 3)
     table = []
-    best: tuple[float, tuple[str, float], float] | None = None
-    for mode, tau in ((m, t) for m in modes for t in taus):
-        res = score_cases(encoder, records, tau, mode)
+    best: tuple[float, tuple[str, str, float], float] | None = None
+    if encoder.neutral_reference is None:
+        posteriors = ("joint",)
+    for mode, post, tau in ((m, q, t) for m in modes for q in posteriors for t in taus):
+        res = score_cases(encoder, records, tau, mode, post)
         known = [r for r in res if r["kind"] in ("category", "color+category")]
         syn = [r for r in res if r["kind"].startswith("val-synonym")]
+        combo = [r for r in res if r["kind"] == "val-combo"]
         absent = [r for r in res if r["absent"]]
         for th in thresholds:
             hk = np.mean([r["correct"] and r["score"] >= th for r in known]) if known else 0.0
             hs = np.mean([r["correct"] and r["score"] >= th for r in syn]) if syn else 0.0
+            hc = np.mean([r["correct"] and r["score"] >= th for r in combo]) if combo else 0.0
             fp = np.mean([r["score"] >= th for r in absent]) if absent else 0.0
-            obj = 0.5 * (hk + hs)
+            obj = (hk + hs + hc) / 3.0 if combo else 0.5 * (hk + hs)
             table.append(
-                {"mode": mode, "tau": tau, "threshold": float(th), "known": float(hk), "val_synonyms": float(hs), "fp": float(fp)}
+                {
+                    "mode": mode,
+                    "posterior": post,
+                    "tau": tau,
+                    "threshold": float(th),
+                    "known": float(hk),
+                    "val_synonyms": float(hs),
+                    "val_combos": float(hc),
+                    "fp": float(fp),
+                }
             )
             if fp <= max_fp and (best is None or obj > best[0] + 1e-9):
-                best = (obj, (mode, tau), float(th))
+                best = (obj, (mode, post, tau), float(th))
     if best is None:  # nothing meets the FP target: take the lowest FP
         row = min(table, key=lambda r: (r["fp"], -r["known"]))
-        best = (0.0, (row["mode"], row["tau"]), row["threshold"])
-    _, (mode, tau), _ = best
+        best = (0.0, (row["mode"], row["posterior"], row["tau"]), row["threshold"])
+    _, (mode, post, tau), _ = best
+
+    def same(r: dict[str, Any]) -> bool:
+        return r["mode"] == mode and r["posterior"] == post and r["tau"] == tau
+
     # Centre the threshold within the plateau of equally good thresholds at this mode and tau.
-    rows = [r for r in table if r["mode"] == mode and r["tau"] == tau and r["fp"] <= max_fp]
-    top = max(0.5 * (r["known"] + r["val_synonyms"]) for r in rows) if rows else 0.0
-    plateau = [r["threshold"] for r in rows if 0.5 * (r["known"] + r["val_synonyms"]) >= top - 1e-9]
+    rows = [r for r in table if same(r) and r["fp"] <= max_fp]
+    def objective(r: dict[str, Any]) -> float:
+        return (r["known"] + r["val_synonyms"] + r["val_combos"]) / 3.0 if has_combos else 0.5 * (r["known"] + r["val_synonyms"])
+
+    has_combos = any(c.kind == "val-combo" for rec in records for c in rec.cases)
+    top = max(objective(r) for r in rows) if rows else 0.0
+    plateau = [r["threshold"] for r in rows if objective(r) >= top - 1e-9]
     th = float(np.round(np.median(plateau), 3)) if plateau else best[2]
-    chosen = (
-        next(r for r in table if r["mode"] == mode and r["tau"] == tau and abs(r["threshold"] - th) < 1e-6) if plateau else None
-    )
-    return {"mode": mode, "tau": float(tau), "threshold": th, "max_fp": max_fp, "val": chosen}, table
+    chosen = next(r for r in table if same(r) and abs(r["threshold"] - th) < 1e-6) if plateau else None
+    return {"mode": mode, "posterior": post, "tau": float(tau), "threshold": th, "max_fp": max_fp, "val": chosen}, table
 
 
 def crop_level_eval(encoder: EmbeddedEncoder, data: dict[str, np.ndarray]) -> dict[str, Any]:
@@ -719,6 +762,7 @@ def write_model_card(out_dir: Path, config: dict[str, Any], command: str) -> Non
     held_syn = ", ".join(f'"{s}"' for v in vocab.HELDOUT_SYNONYMS.values() for s in v)
     val_syn = ", ".join(f'"{s}"' for v in vocab.VALIDATION_SYNONYMS.values() for s in v)
     combos = ", ".join(f"{k} {c}" for k, c in vocab.HELDOUT_COMBOS)
+    val_combos = ", ".join(f"{k} {c}" for k, c in vocab.VALIDATION_COMBOS)
     recal = "".join(f"\nRecalibrated since (weights unchanged): `{c}`." for c in tr.get("recalibrations", []))
     targets = "\n".join(_target_lines(det, size_mb, tr))
     failure_lines = "\n".join(
@@ -767,6 +811,8 @@ Training time on this machine (2 CPU cores): {tr.get('train_seconds', 0) / 60:.1
 - Colour x category combinations (crops dropped from training, no training text names them): {combos}.
 - Synonyms (evaluation only): {held_syn}.
 - Validation synonyms (not trained; used only to fit the calibration): {val_syn}.
+- Validation colour x category combinations (kept out of training like the held-out ones; used only to
+  fit the calibration): {val_combos}.
 - Scenes: validation seeds {config['splits']['val_scene_seeds'][0]}-{config['splits']['val_scene_seeds'][1]} (calibration),
   evaluation seeds {config['splits']['eval_scene_seeds'][0]}-{config['splits']['eval_scene_seeds'][1]} (the benchmark's range; nothing is fitted there).
 
@@ -777,7 +823,11 @@ Score = expected truth of the query under the crop's class posterior over a bank
 The query's truth per class comes in one of two modes, chosen on validation: "joint" compares the whole
 query with each class's phrasings; "factorised" reads colour words exactly (another colour's class gets
 truth 0) and compares only the rest of the query with category names, because MiniLM blurs colour and
-category in short phrases. Fitted on validation scenes and validation synonyms: mode = {cal.get('mode', 'joint')},
+category in short phrases. The crop's posterior comes in two modes too: "joint" from the crop alone;
+"neutral-category" keeps the colour from the crop and takes the category from the crop repainted
+{config.get('neutral_color', 'gray')} (shading kept), a colour every category was trained in (through the colour augmentation) and
+no held-out pair uses, so a category's absence from some colour in training cannot veto it. Fitted on
+validation scenes and validation synonyms: mode = {cal.get('mode', 'joint')}, posterior = {cal.get('posterior', 'joint')},
 tau = {cal.get('tau')}, default threshold = {cal.get('threshold')} (best mean hit rate of known phrasings and
 validation synonyms with a false-positive rate <= {cal.get('max_fp')} on validation absent queries).
 
@@ -785,9 +835,10 @@ validation synonyms with a false-positive rate <= {cal.get('max_fp')} on validat
 
 | measure | value |
 |---|---|
-| grounding top-1, benchmark queries (category + colour+category, held-out combos included) | {det.get('grounding_top1_benchmark', float('nan')):.3f} |
+| grounding top-1, benchmark queries (category + colour+category, untrained combos included) | {det.get('grounding_top1_benchmark', float('nan')):.3f} |
 | category | {row('category')} |
 | colour + category (seen combos) | {row('color+category')} |
+| validation colour x category combos (untrained, used for calibration) | {row('val-combo')} |
 | held-out colour x category combos | {row('heldout-combo')} |
 | held-out synonyms (alone) | {row('heldout-synonym')} |
 | held-out synonyms with colour | {row('heldout-synonym+color')} |
@@ -856,6 +907,7 @@ def _train(args: argparse.Namespace, text_encoder: Any, command: str) -> tuple[E
     train_seconds = time.perf_counter() - t_train
 
     config = base_config(cfg, args)
+    config.update(palette_config(data, train_idx))
     n_params = sum(p.numel() for p in model.parameters())
     config["training"] = {
         "command": command,
@@ -886,7 +938,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="training randomness (init, batches, augmentation)")
     p.add_argument("--scene-seed", type=int, default=100000, help="first training scene seed")
     p.add_argument("--val-seed", type=int, default=190000, help="first validation scene seed (calibration)")
-    p.add_argument("--val-scenes", type=int, default=30)
+    p.add_argument("--val-scenes", type=int, default=40)
     p.add_argument("--eval-seed", type=int, default=1000, help="first evaluation scene seed")
     p.add_argument("--eval-scenes", type=int, default=20)
     p.add_argument("--batch", type=int, default=256)
@@ -921,6 +973,10 @@ def main(argv: list[str] | None = None) -> int:
         model, config = load_model(weights)
         config["bank"] = default_bank()
         config["splits"] = splits(args)
+        if "palette" not in config:  # weights trained before the palette was stored: measure it again
+            data = load_training_crops(args.scenes, args.scene_seed, args.views, args.workers)
+            config.update(palette_config(data, training_split(data)))
+        save_model(model, out_dir, config)  # the encoder below reads the refreshed config
         config["training"].setdefault("recalibrations", []).append(command)
         print(f"[calibrate-only] weights {weights} kept", file=sys.stderr, flush=True)
     else:
@@ -928,18 +984,21 @@ def main(argv: list[str] | None = None) -> int:
 
     if not args.no_eval:
         encoder = EmbeddedEncoder(weights, text_encoder=text_encoder)
+        if encoder.neutral_reference is not None:
+            encoder.posterior_mode = "neutral-category"  # embed the neutral views too, so both modes can be fitted
         val = collect_scenes(encoder, [args.val_seed + i for i in range(args.val_scenes)], "val", 4, "val")
         cal, table = fit_calibration(encoder, val)
         config["calibration"] = cal
         print(
-            f"[calibrate] mode {cal['mode']} tau {cal['tau']} threshold {cal['threshold']} val {cal['val']}", file=sys.stderr, flush=True
+            f"[calibrate] mode {cal['mode']} posterior {cal['posterior']} tau {cal['tau']} threshold {cal['threshold']} val {cal['val']}", file=sys.stderr, flush=True
         )
         encoder.tau, encoder.default_threshold, encoder.calibration_mode = cal["tau"], cal["threshold"], cal["mode"]
+        encoder.posterior_mode = cal["posterior"]
 
         ev = collect_scenes(encoder, [args.eval_seed + i for i in range(args.eval_scenes)], "eval", 4, "eval")
-        res = score_cases(encoder, ev, cal["tau"], cal["mode"])
+        res = score_cases(encoder, ev, cal["tau"], cal["mode"], cal["posterior"])
         by_kind = summarize(res, cal["threshold"])
-        bench = [r for r in res if r["kind"] in ("category", "color+category", "heldout-combo")]
+        bench = [r for r in res if r["kind"] in ("category", "color+category", "val-combo", "heldout-combo")]
         detection = {
             "scenes": args.eval_scenes,
             "by_kind": by_kind,

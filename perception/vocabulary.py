@@ -11,7 +11,7 @@ Three disjoint phrasings per category:
   threshold (a stand-in for "a wording the model has not seen").
 - ``HELDOUT_SYNONYMS``: never trained on and never used for any choice; evaluation only.
 
-``HELDOUT_COMBOS``: colour x category pairs (each in the sim catalog) whose crops are dropped from
+``HELDOUT_COMBOS`` (evaluation) and ``VALIDATION_COMBOS`` (calibration): colour x category pairs (each in the sim catalog) whose crops are dropped from
 training and whose colour+category phrasings never appear in a training text.
 
 This module only holds words and small predicates: no torch, no sim, no pybullet. The colour and
@@ -119,6 +119,25 @@ HELDOUT_COMBOS: tuple[tuple[str, str], ...] = (
 )
 """(colour, category) pairs, each in the sim catalog: their crops are never trained on and no training
 text names the pair."""
+
+VALIDATION_COMBOS: tuple[tuple[str, str], ...] = (
+    ("green", "mug"),
+    ("pink", "duck"),
+    ("white", "teddy bear"),
+    ("orange", "cube"),
+    ("red", "lego brick"),
+    ("green", "jenga block"),
+    ("blue", "domino"),
+    ("green", "ball"),
+    ("yellow", "cylinder"),
+    ("blue", "box"),
+)
+"""Pairs kept out of training exactly like ``HELDOUT_COMBOS``, but used to choose the calibration (as
+validation synonyms are): so the choice can see how unseen pairs fare without looking at the held-out
+ones."""
+
+UNTRAINED_COMBOS: tuple[tuple[str, str], ...] = HELDOUT_COMBOS + VALIDATION_COMBOS
+"""Every pair training never sees (crops dropped, no text names it, never a recolouring target)."""
 
 BACKGROUND_PROMPTS: tuple[str, ...] = (
     "table",
@@ -310,7 +329,7 @@ def training_descriptions() -> list[Description]:
         descs.append(Description(n, distractor=True))
         for k in COLORS:
             descs.append(Description(f"{k} {n}", distractor=True))
-    held = set(HELDOUT_COMBOS)
+    held = set(UNTRAINED_COMBOS)
     descs = [d for d in _dedupe(descs) if not (d.names_pairs() & held)]
     check_training_texts([d.text for d in descs])
     return descs
@@ -384,7 +403,7 @@ def check_training_texts(texts: Iterable[str]) -> None:
     all_names = _category_names({c: TRAIN_SYNONYMS.get(c, ()) + HELDOUT_SYNONYMS.get(c, ()) + VALIDATION_SYNONYMS.get(c, ()) for c in CATEGORIES})
     forbidden_combo = [
         f"{w} {n}"
-        for k, c in HELDOUT_COMBOS
+        for k, c in UNTRAINED_COMBOS
         for w in color_words(k)
         for n, cats in all_names.items()
         if cats == {c}
@@ -400,6 +419,10 @@ def check_training_texts(texts: Iterable[str]) -> None:
 
 def is_heldout_combo(color: str, category: str) -> bool:
     return (color, category) in set(HELDOUT_COMBOS)
+
+
+def is_validation_combo(color: str, category: str) -> bool:
+    return (color, category) in set(VALIDATION_COMBOS)
 
 
 def truth_matrix(

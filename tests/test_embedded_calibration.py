@@ -128,3 +128,39 @@ def test_red_cube_query_beats_alternatives_on_the_red_cube(mode_scored):
     best = det.detect(frame, "the red cube").best
     assert best is not None and best.proposal.proposal_id == det.prepare(frame)[0].proposals[red].proposal_id
     assert det.detect(frame, "yellow duck").best is None
+
+
+def test_neutral_view_repaints_inside_the_mask_with_the_crops_own_shading():
+    from perception.embedded import neutral_view
+
+    rgb = np.zeros((2, 8, 8, 3), np.uint8)
+    rgb[...] = (30, 40, 50)  # background
+    mask = np.zeros((2, 8, 8), bool)
+    mask[:, 2:6, 2:6] = True
+    rgb[0][mask[0]] = (200, 20, 20)  # a red object...
+    rgb[0, 2, 2] = (100, 10, 10)  # ...with one pixel in shadow (half as bright)
+    rgb[1][mask[1]] = (20, 20, 200)  # a blue one, flat
+    gray = (0.43, 0.43, 0.43)
+    out = neutral_view(rgb, mask, gray)
+    assert np.array_equal(out[~mask], rgb[~mask])
+    # Both objects become the same gray at their median brightness; the shadow stays half as bright.
+    assert np.allclose(out[0, 3, 3], 0.43 * 255, atol=1) and np.allclose(out[1, 3, 3], 0.43 * 255, atol=1)
+    assert np.allclose(out[0, 2, 2], 0.43 * 255 / 2, atol=1.5)
+    assert neutral_view(rgb[:0], mask[:0], gray).shape == (0, 8, 8, 3)
+
+
+def test_factorised_posterior_takes_colour_from_the_crop_and_category_from_its_neutral_view():
+    from perception.embedded import factorised_posterior
+
+    colors = ["yellow", "yellow", "white", "white", None]
+    cats = ["domino", "jenga block", "domino", "jenga block", None]
+    objects = np.array([True, True, True, True, False])
+    # The crop alone: "yellow domino" (a yellow jenga block never seen in training gets vetoed).
+    p = np.array([[0.85, 0.0, 0.0, 0.05, 0.10]])
+    # Its gray repaint: a jenga block (as gray, colour says nothing).
+    p_neutral = np.array([[0.05, 0.90, 0.0, 0.0, 0.05]])
+    out = factorised_posterior(p, p_neutral, objects, colors, cats)
+    np.testing.assert_allclose(out.sum(axis=1), 1.0)
+    assert out[0, 4] == pytest.approx(0.10)  # background mass unchanged
+    assert int(np.argmax(out[0, :4])) == 1  # yellow jenga block
+    assert out[0, 1] == pytest.approx(0.9 * (0.85 / 0.9) * (0.9 / 0.95))

@@ -20,8 +20,14 @@ def test_palette_and_categories_mirror_the_sim_catalog():
     assert vocab.CATEGORIES == tuple(CATEGORIES)
     assert vocab.SIZES == tuple(SIZE_CLASSES)
     pairs = {(e.color, e.category) for e in CATALOG}
-    for combo in vocab.HELDOUT_COMBOS:
-        assert combo in pairs, f"held-out combo {combo} is not in the catalog"
+    for combo in vocab.UNTRAINED_COMBOS:
+        assert combo in pairs, f"untrained combo {combo} is not in the catalog"
+    assert not set(vocab.HELDOUT_COMBOS) & set(vocab.VALIDATION_COMBOS)
+    # Every category keeps at least two trained colours, and the neutral colour is never untrained.
+    for cat in vocab.CATEGORIES:
+        trained = {k for k, c in pairs if c == cat} - {k for k, c in vocab.UNTRAINED_COMBOS if c == cat}
+        assert len(trained) >= 2, cat
+    assert "gray" not in {k for k, _ in vocab.UNTRAINED_COMBOS}
 
 
 def test_named_heldout_lists():
@@ -44,7 +50,7 @@ def test_training_texts_never_use_heldout_synonyms_or_combos():
     joined = "\n".join(texts)
     for s in _all_held_synonyms() + [s for v in vocab.VALIDATION_SYNONYMS.values() for s in v]:
         assert not any(vocab._word_in(s, t) for t in texts), s
-    held = set(vocab.HELDOUT_COMBOS)
+    held = set(vocab.UNTRAINED_COMBOS)
     for d in descs:
         assert not (d.names_pairs() & held), d
     for k, c in vocab.HELDOUT_COMBOS:
@@ -56,7 +62,7 @@ def test_training_texts_never_use_heldout_synonyms_or_combos():
 
 def test_check_training_texts_rejects_violations():
     vocab.check_training_texts(["red cube", "a blue mug", "rubber duck"])
-    for bad in ("red dice", "a carton", "small wooden plank", "tea mug", "red mug", "a red cup", "green cube"):
+    for bad in ("red dice", "a carton", "small wooden plank", "tea mug", "red mug", "a red cup", "green cube", "pink duck", "a pink rubber duck"):
         with pytest.raises(ValueError):
             vocab.check_training_texts(["red cube", bad])
 
@@ -69,7 +75,8 @@ def test_crop_split_drops_heldout_combo_crops():
     data = {"color": colors, "category": cats}
     held = heldout_combo_mask(colors, cats)
     assert held.tolist() == [True, False, True, False, True, False]
-    assert training_split(data).tolist() == [1, 3, 5]
+    assert ("green", "ball") in vocab.VALIDATION_COMBOS  # untrained too, but not held out
+    assert training_split(data).tolist() == [1, 5]
 
 
 def test_truth_matrix_predicates():
