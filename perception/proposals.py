@@ -123,6 +123,12 @@ def _rows(a: npt.NDArray, idx: npt.NDArray[np.int64]) -> npt.NDArray:
     return np.take(a, idx, axis=0)
 
 
+def _present(labels: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+    """The sorted non-negative labels that occur (np.unique hashes here, ~10x slower for this)."""
+    valid = labels[labels >= 0]
+    return np.flatnonzero(np.bincount(valid)) if len(valid) else np.zeros(0, np.int64)
+
+
 def _to_o3d(points: npt.NDArray[np.float64]) -> o3d.geometry.PointCloud:
     pcd = o3d.geometry.PointCloud()
     pcd.points = o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64))
@@ -204,7 +210,8 @@ def find_table_plane(
     rng = np.random.default_rng(config.seed)
     sample = points
     if len(points) > config.plane_sample_points:
-        sample = _rows(points, rng.choice(len(points), config.plane_sample_points, replace=False))
+        # With replacement: a draw without it permutes all ~300k points (2.5 ms); RANSAC does not mind repeats.
+        sample = _rows(points, rng.integers(0, len(points), config.plane_sample_points))
     o3d.utility.random.seed(config.seed)
     remaining = sample
     cos_tilt = np.cos(np.deg2rad(config.plane_max_tilt_deg))
@@ -236,7 +243,7 @@ def find_table_plane(
     dist = np.abs(_plane_height(points, best))
     inl = _rows(points, np.flatnonzero(dist < config.plane_distance_threshold))
     if len(inl) > 20_000:
-        inl = inl[rng.choice(len(inl), 20_000, replace=False)]
+        inl = _rows(inl, rng.integers(0, len(inl), 20_000))
     if len(inl) >= 3:
         refined = _refine_plane(inl)
         if refined[2] >= cos_tilt:
@@ -308,9 +315,11 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig())
     cols = _rows(np.asarray(frame.rgb, dtype=np.uint8).reshape(-1, 3), flat_idx)
 
     # Scene subsample for display (labels filled in at the end).
-    rng = np.random.default_rng(config.seed)
     if len(pts) > config.max_scene_points:
-        scene_sel = np.sort(rng.choice(len(pts), config.max_scene_points, replace=False))
+        # Evenly spaced in image order: as uniform over the scene as a random draw, without permuting
+        # every point.
+        # (n > max, so the step exceeds 1 and no index repeats.)
+        scene_sel = np.linspace(0, len(pts) - 1, config.max_scene_points).astype(np.int64)
     else:
         scene_sel = np.arange(len(pts))
 
@@ -422,7 +431,7 @@ def _grow_into_band(
     near = np.zeros((h, w), dtype=bool)
     pad = 6
     labs = labels_full[lab_sel]
-    for lab in np.unique(labs):
+    for lab in _present(labs):
         m = labs == lab
         near[max(0, vv[m].min() - pad): vv[m].max() + pad + 1, max(0, uu[m].min() - pad): uu[m].max() + pad + 1] = True
     band = (
@@ -461,31 +470,37 @@ def _merge_fragments(
     labs, counts = np.unique(labels_full[labels_full >= 0], return_counts=True)
     if len(labs) < 2:
         return
-    info = {}
-    for lab in labs:
-        idx = np.flatnonzero(labels_full == lab)
-        sample = idx[np.linspace(0, len(idx) - 1, min(len(idx), 1500)).astype(np.int64)]
-        info[int(lab)] = (idx, cKDTree(_rows(pts, sample)), _chroma_of(_rows(cols, idx)))
+    members = {int(lab): np.flatnonzero(labels_full == lab) for lab in labs}
+    chroma = {lab: _chroma_of(_rows(cols, idx)) for lab, idx in members.items()}
+    trees: dict[int, cKDTree] = {}
+
+    def tree_of(lab: int) -> cKDTree:
+        # Built only for pairs that pass the size and colour tests (most frames have none).
+        if lab not in trees:
+            idx = members[lab]
+            sample = idx[np.linspace(0, len(idx) - 1, min(len(idx), 1500)).astype(np.int64)]
+            trees[lab] = cKDTree(_rows(pts, sample))
+        return trees[lab]
+
     size = dict(zip((int(v) for v in labs), (int(c) for c in counts)))
     for small in sorted(size, key=size.get):
-        idx_s, tree_s, chroma_s = info[small]
+        chroma_s = chroma[small]
         best = None
         for big in sorted(size, key=size.get, reverse=True):
             if big == small or size[small] >= config.merge_max_fraction * size[big]:
                 continue
-            _, tree_b, chroma_b = info[big]
+            chroma_b = chroma[big]
             if (chroma_s is None) != (chroma_b is None):
                 continue
             if chroma_s is not None and np.linalg.norm(chroma_s - chroma_b) >= config.split_chroma_jump:
                 continue
-            if tree_s.sparse_distance_matrix(tree_b, config.merge_distance, output_type="ndarray").size:
+            if tree_of(small).sparse_distance_matrix(tree_of(big), config.merge_distance, output_type="ndarray").size:
                 best = big
                 break
         if best is not None:
-            labels_full[idx_s] = best
-            idx_b, _, chroma_b = info[best]
-            merged = np.concatenate([idx_b, idx_s])
-            info[best] = (merged, cKDTree(pts[merged[np.linspace(0, len(merged) - 1, min(len(merged), 1500)).astype(np.int64)]]), chroma_b)
+            labels_full[members[small]] = best
+            members[best] = np.concatenate([members[best], members.pop(small)])
+            trees.pop(best, None)  # rebuilt from the merged points when next needed
             size[best] += size.pop(small)
 
 
@@ -511,9 +526,9 @@ def _split_touching(
     """
     h, w = shape
     next_label = int(labels_full.max()) + 1
-    depth_full = np.asarray(frame.depth, dtype=np.float64)
-    rgb_full = np.asarray(frame.rgb, dtype=np.float64)
-    for lab in np.unique(labels_full[labels_full >= 0]):
+    depth_full = np.asarray(frame.depth)
+    rgb_full = np.asarray(frame.rgb)
+    for lab in _present(labels_full):
         sel = np.flatnonzero(labels_full == lab)
         min_part = max(config.min_object_pixels, int(config.split_min_fraction * len(sel)))
         if len(sel) < 2 * min_part:
@@ -523,8 +538,8 @@ def _split_touching(
         hh, ww = int(vv.max()) - v0 + 1, int(uu.max()) - u0 + 1
         m = np.zeros((hh, ww), dtype=bool)
         m[vv - v0, uu - u0] = True
-        z = np.where(m, depth_full[v0 : v0 + hh, u0 : u0 + ww], np.nan)
-        rgb = rgb_full[v0 : v0 + hh, u0 : u0 + ww]
+        z = np.where(m, depth_full[v0 : v0 + hh, u0 : u0 + ww].astype(np.float64), np.nan)
+        rgb = rgb_full[v0 : v0 + hh, u0 : u0 + ww].astype(np.float64)
         total = rgb.sum(axis=-1)
         chroma = rgb[..., :2] / np.maximum(total, 1e-6)[..., None]
         chroma_ok = m & (total > 90.0)
@@ -607,7 +622,7 @@ def _build_proposals(
     """Per-cluster masks, boxes and clouds; ids renumbered 0.. left to right in the image."""
     h, w = shape
     candidates = []
-    for lab in np.unique(labels_full[labels_full >= 0]):
+    for lab in _present(labels_full):
         sel = np.flatnonzero(labels_full == lab)
         if len(sel) < config.min_object_pixels:
             continue
