@@ -106,7 +106,7 @@ def training_split(data: dict[str, np.ndarray]) -> np.ndarray:
 
 @dataclass
 class TrainConfig:
-    epochs: int = 24
+    epochs: int = 16
     batch: int = 256
     lr: float = 2e-3
     adapter_lr: float = 1e-3
@@ -116,7 +116,7 @@ class TrainConfig:
     background_fraction: float = 0.2
     class_weight: float = 1.0
     t2i_weight: float = 1.0
-    recolour_fraction: float = 0.3
+    recolour_fraction: float = 0.5
     seed: int = 0
     widths: tuple[int, ...] = (32, 64, 128, 256)
     bf16: bool = False
@@ -763,10 +763,22 @@ def write_model_card(out_dir: Path, config: dict[str, Any], command: str) -> Non
     val_syn = ", ".join(f'"{s}"' for v in vocab.VALIDATION_SYNONYMS.values() for s in v)
     combos = ", ".join(f"{k} {c}" for k, c in vocab.HELDOUT_COMBOS)
     val_combos = ", ".join(f"{k} {c}" for k, c in vocab.VALIDATION_COMBOS)
-    recal = "".join(f"\nRecalibrated since (weights unchanged): `{c}`." for c in tr.get("recalibrations", []))
+    recal = "".join(
+        f"\nRecalibrated since (weights unchanged): `{c}`." for c in dict.fromkeys(tr.get("recalibrations", []))
+    )
+    data_s = tr.get("data_seconds")
+    data_line = (
+        "data rendering not timed in this run"
+        if data_s is None
+        else ("data loaded from the render cache" if data_s < 30 else f"{data_s / 60:.1f} min rendering the data")
+    )
     targets = "\n".join(_target_lines(det, size_mb, tr))
+    grouped: dict[tuple[str, str, str], list[float]] = {}
+    for f in det.get("failures", []):
+        grouped.setdefault((f["kind"], f["text"], f["why"]), []).append(float(f["score"]))
     failure_lines = "\n".join(
-        f"- {f['kind']}: \"{f['text']}\" ({f['why']}, score {f['score']:.2f})" for f in det.get("failures", [])
+        f"- {kind}: \"{text}\", {why} x{len(sc)} (score {min(sc):.2f}-{max(sc):.2f})"
+        for (kind, text, why), sc in sorted(grouped.items(), key=lambda kv: -len(kv[1]))
     ) or "- nothing"
     text = f"""# Embedded vision-language model (`--model embedded`)
 
@@ -779,11 +791,12 @@ calibration: `embedded.json`, per-epoch log: `train_log.json`.
 ## Reproduce
 
 ```
-{command}
+{tr.get('command', command)}
 ```
 
-Training time on this machine (2 CPU cores): {tr.get('train_seconds', 0) / 60:.1f} min training,
-{tr.get('total_seconds', 0) / 60:.1f} min for the whole command (data rendering, training, calibration, evaluation).{recal}
+(with this version's defaults the same run is `python -m perception.train_embedded --out perception/weights`).
+Time on this machine (2 CPU cores): {data_line}, {tr.get('train_seconds', 0) / 60:.1f} min training,
+{tr.get('total_seconds', 0) / 60:.1f} min for the whole command (data, training, calibration, evaluation).{recal}
 
 ## Data
 
@@ -827,9 +840,10 @@ category in short phrases. The crop's posterior comes in two modes too: "joint" 
 "neutral-category" keeps the colour from the crop and takes the category from the crop repainted
 {config.get('neutral_color', 'gray')} (shading kept), a colour every category was trained in (through the colour augmentation) and
 no held-out pair uses, so a category's absence from some colour in training cannot veto it. Fitted on
-validation scenes and validation synonyms: mode = {cal.get('mode', 'joint')}, posterior = {cal.get('posterior', 'joint')},
-tau = {cal.get('tau')}, default threshold = {cal.get('threshold')} (best mean hit rate of known phrasings and
-validation synonyms with a false-positive rate <= {cal.get('max_fp')} on validation absent queries).
+validation scenes, validation synonyms and validation combos: mode = {cal.get('mode', 'joint')}, posterior = {cal.get('posterior', 'joint')},
+tau = {cal.get('tau')}, default threshold = {cal.get('threshold')} (best mean hit rate of known phrasings,
+validation synonyms and validation combos with a false-positive rate <= {cal.get('max_fp')} on validation absent queries;
+the choices, with each one's validation numbers, are in `calibration_table.json`).
 
 ## Results (evaluation scenes {config['splits']['eval_scene_seeds'][0]}-{config['splits']['eval_scene_seeds'][1]}, full pipeline: proposals + crops + model, default threshold)
 
@@ -844,7 +858,8 @@ validation synonyms with a false-positive rate <= {cal.get('max_fp')} on validat
 | held-out synonyms with colour | {row('heldout-synonym+color')} |
 | false-positive rate, benchmark absent query (1 per scene) | {row('absent', 'false_positive_rate')} |
 | false-positive rate, extra absent queries | {row('absent-extra', 'false_positive_rate')} |
-| median latency per frame (proposals + crops + model + scoring) | {det.get('latency_ms_median', float('nan')):.0f} ms |
+| false-positive rate, absent objects named by held-out synonyms | {row('absent-synonym', 'false_positive_rate')} |
+| median latency per query, one torch thread (proposals + crops + model + scoring) | {det.get('latency_ms_median', float('nan')):.0f} ms |
 
 Ground-truth-matched crops of the evaluation scenes ({crop.get('crops')} crops): class top-1 over the bank
 {crop.get('class_top1', float('nan')):.3f}; seen combos {crop.get('class_top1_seen_combos') or float('nan'):.3f};
@@ -871,6 +886,11 @@ held-out synonyms):
 - Size words ("small", "large") only re-rank through the raw similarity; the calibrated score ignores them.
 - Category words that several categories share ("block") are genuinely ambiguous.
 - Proposals merging two touching objects, or splitting one, cannot be named correctly.
+- The neutral-category posterior costs a second image pass per crop (the gray repaint, batched with the
+  crop itself): the encode stage went from 17 to 30 ms per frame here (benchmark, 5-8 objects, one
+  thread, before the tower was traced and frozen).
+- Words MiniLM places between categories stay hard: "dice" sits about as close to "dominoes" and "round
+  ball" as to "cube".
 """
     (out_dir / "MODEL_CARD.md").write_text(text)
 
@@ -882,7 +902,9 @@ held-out synonyms):
 
 def _train(args: argparse.Namespace, text_encoder: Any, command: str) -> tuple[EmbeddedModel, dict[str, Any], Path]:
     """Render (or load) the crops, train, save; returns the model, its config and the weights path."""
+    t_data = time.perf_counter()
     data = load_training_crops(args.scenes, args.scene_seed, args.views, args.workers)
+    data_seconds = time.perf_counter() - t_data
     train_idx = training_split(data)
     descriptions = vocab.training_descriptions()
     texts = [d.text for d in descriptions]
@@ -921,6 +943,7 @@ def _train(args: argparse.Namespace, text_encoder: Any, command: str) -> tuple[E
         "descriptions": len(texts),
         "parameters": int(n_params),
         "train_seconds": train_seconds,
+        "data_seconds": data_seconds,
         "final_logit_scale": float(model.scale().item()),
     }
     weights = save_model(model, args.out, config)
@@ -934,7 +957,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("perception/weights"))
     p.add_argument("--scenes", type=int, default=200, help="training scenes")
     p.add_argument("--views", type=int, default=8, help="camera views per training scene")
-    p.add_argument("--epochs", type=int, default=24)
+    p.add_argument("--epochs", type=int, default=16)
     p.add_argument("--seed", type=int, default=0, help="training randomness (init, batches, augmentation)")
     p.add_argument("--scene-seed", type=int, default=100000, help="first training scene seed")
     p.add_argument("--val-seed", type=int, default=190000, help="first validation scene seed (calibration)")
@@ -944,10 +967,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument(
-        "--recolour", type=float, default=0.3, help="fraction of object crops repainted in another allowed colour per batch"
+        "--recolour", type=float, default=0.5, help="fraction of object crops repainted in another allowed colour per batch"
     )
     p.add_argument("--workers", type=int, default=None, help="rendering processes (default 2)")
-    p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument("--threads", type=int, default=2, help="torch threads for training and calibration")
+    p.add_argument("--eval-threads", type=int, default=1, help="torch threads while the evaluation times detection")
     p.add_argument("--bf16", action="store_true", help="bf16 autocast for the image tower")
     p.add_argument("--max-steps", type=int, default=None, help="stop early (smoke runs)")
     p.add_argument("--no-eval", action="store_true", help="skip calibration and evaluation")
@@ -995,6 +1019,8 @@ def main(argv: list[str] | None = None) -> int:
         encoder.tau, encoder.default_threshold, encoder.calibration_mode = cal["tau"], cal["threshold"], cal["mode"]
         encoder.posterior_mode = cal["posterior"]
 
+        # Latency is timed as benchmarks/detect.py --threads 1 times it: one torch thread.
+        torch.set_num_threads(args.eval_threads)
         ev = collect_scenes(encoder, [args.eval_seed + i for i in range(args.eval_scenes)], "eval", 4, "eval")
         res = score_cases(encoder, ev, cal["tau"], cal["mode"], cal["posterior"])
         by_kind = summarize(res, cal["threshold"])
