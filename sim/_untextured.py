@@ -6,9 +6,10 @@ into the tint: a "blue duck" rendered olive, a "white jenga block" brown, which 
 colour names wrong for those categories. Loading a copy of the visual ``.obj`` with its material
 lines removed leaves nothing to multiply, so the rgba is the colour, as it is for primitives.
 
-The copies are written once per pybullet version into a cache folder under the system temp dir
-(atomic renames, so concurrent processes never read half a file); collision meshes keep pointing at
-the originals in pybullet_data.
+The copies are written once into a cache folder under the system temp dir, named by the source
+file's path, size and modification time (so an upgraded pybullet_data gets fresh copies), with atomic
+renames so concurrent processes never read half a file; collision meshes keep pointing at the
+originals in pybullet_data.
 """
 
 from __future__ import annotations
@@ -25,11 +26,14 @@ _MATERIAL_PREFIXES = ("mtllib", "usemtl")
 
 
 def _cache_dir() -> Path:
-    data = Path(pybullet_data.getDataPath()).resolve()
-    key = hashlib.sha1(str(data).encode()).hexdigest()[:10]
-    folder = Path(tempfile.gettempdir()) / f"pick-console-untextured-{key}"
+    folder = Path(tempfile.gettempdir()) / "pick-console-untextured"
     folder.mkdir(parents=True, exist_ok=True)
     return folder
+
+
+def _stamp(path: Path) -> str:
+    st = path.stat()
+    return hashlib.sha1(f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}".encode()).hexdigest()[:10]
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -56,8 +60,8 @@ def untextured_urdf(urdf_relative: str) -> Path:
     if not source.is_file():
         raise FileNotFoundError(f"mesh URDF {urdf_relative!r} is not in pybullet_data ({data})")
     cache = _cache_dir()
-    name = urdf_relative.replace("/", "__")
-    target = cache / name
+    name = f"{urdf_relative.replace('/', '__')}-{_stamp(source)}"
+    target = cache / f"{name}.urdf"
     if target.is_file():
         return target
     tree = ET.parse(source)
@@ -67,7 +71,7 @@ def untextured_urdf(urdf_relative: str) -> Path:
         for mesh in element.iter("mesh"):
             mesh_path = (source.parent / mesh.attrib["filename"]).resolve()
             if element.tag == "visual" and mesh_path.suffix.lower() == ".obj":
-                stripped = cache / f"{name}__{mesh_path.name}"
+                stripped = cache / f"{name}__{mesh_path.stem}-{_stamp(mesh_path)}.obj"
                 if not stripped.is_file():
                     _write_atomic(stripped, strip_materials(mesh_path.read_text(errors="replace")))
                 mesh.attrib["filename"] = str(stripped)

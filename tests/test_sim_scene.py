@@ -206,3 +206,25 @@ def test_objects_render_in_their_catalog_colour(category: str, use_egl: bool | N
         shade = float(mean @ base / (base @ base))
         assert 0.6 <= shade <= 1.05, (category, colour, mean, base)
         assert np.abs(mean - shade * base).max() < 0.05, (category, colour, mean, base)
+
+
+def test_untextured_copy_keeps_geometry_and_drops_materials() -> None:
+    import xml.etree.ElementTree as ET
+    from pathlib import Path
+
+    import pybullet_data
+
+    from sim._untextured import untextured_urdf
+
+    copy = untextured_urdf("duck_vhacd.urdf")
+    root = ET.parse(copy).getroot()
+    visual = Path(root.find(".//visual//mesh").attrib["filename"])
+    collision = Path(root.find(".//collision//mesh").attrib["filename"])
+    assert collision == (Path(pybullet_data.getDataPath()) / "duck_vhacd.obj").resolve()
+    text = visual.read_text()
+    original = (Path(pybullet_data.getDataPath()) / "duck.obj").read_text()
+    assert "mtllib" in original and "mtllib" not in text and "usemtl" not in text
+    assert text.count("\nv ") == original.count("\nv ") and text.count("\nf ") == original.count("\nf ")
+    assert untextured_urdf("duck_vhacd.urdf") == copy  # written once, then reused
+    with pytest.raises(FileNotFoundError):
+        untextured_urdf("no_such_object.urdf")
