@@ -56,6 +56,7 @@ import numpy as np  # noqa: E402
 
 from perception import Detector, make_encoder  # noqa: E402
 from perception.query import parse_query  # noqa: E402
+from perception import vocabulary as vocab  # noqa: E402
 from perception.sliding_window import SlidingWindowDetector  # noqa: E402
 from perception.spatial import resolve  # noqa: E402
 from sim import CATALOG, SceneSpec, SimWorld  # noqa: E402
@@ -76,6 +77,7 @@ class QueryCase:
     relation: str | None = None
     group: list[int] = field(default_factory=list)  # ground-truth objects the target phrase names
     reference_id: int | None = None
+    pair: tuple[str, str] | None = None  # (colour, category) of a colour+category query's target
 
 
 @dataclass
@@ -89,6 +91,7 @@ class Tally:
     queries_per_frame: list[int] = field(default_factory=list)
     relation_hits: dict[str, list[bool]] = field(default_factory=dict)
     stages_ms: dict[str, list[float]] = field(default_factory=dict)
+    pair_hits: dict[str, list[bool]] = field(default_factory=dict)
 
     def add(self, kind: str, hit: bool, center_hit: bool) -> None:
         self.hits.setdefault(kind, []).append(hit)
@@ -225,7 +228,14 @@ def build_cases(world: SimWorld, frame, rng: np.random.Generator,  # noqa: ANN00
             cases.append(QueryCase(_phrase(obj.entry.category, obj.entry.color, False, phrasings, rng), "category", obj.object_id))
         same_pair = [o for o in same_category if o.entry.color == obj.entry.color]
         if len(same_pair) == 1:
-            cases.append(QueryCase(_phrase(obj.entry.category, obj.entry.color, True, phrasings, rng), "color+category", obj.object_id))
+            cases.append(
+                QueryCase(
+                    _phrase(obj.entry.category, obj.entry.color, True, phrasings, rng),
+                    "color+category",
+                    obj.object_id,
+                    pair=(obj.entry.color, obj.entry.category),
+                )
+            )
     gts = ground_truth(world, frame)
     cases += _spatial_cases(gts, frame.cam_to_world, rng)
     absent = sorted({(e.color, e.category) for e in CATALOG} - present)
@@ -260,6 +270,15 @@ def relation_case_correct(case: QueryCase, result, frame) -> bool | None:  # noq
     return case.group[res.order[0]] == case.target_id
 
 
+def pair_split(color: str, category: str) -> str:
+    """Which split of the embedded model's training a colour x category pair belongs to."""
+    if vocab.is_heldout_combo(color, category):
+        return "held-out"
+    if vocab.is_validation_combo(color, category):
+        return "validation"
+    return "trained"
+
+
 def score_frame(tally: Tally, cases: list[QueryCase], results, frame) -> None:  # noqa: ANN001
     for case, result in zip(cases, results):
         top = result.best
@@ -274,6 +293,8 @@ def score_frame(tally: Tally, cases: list[QueryCase], results, frame) -> None:  
             ty, tx = (float(c.mean()) for c in np.nonzero(truth))
             box_hit = bool(x0 <= tx < x1 and y0 <= ty < y1)
         tally.add(case.kind, iou >= 0.5, box_hit)
+        if case.pair is not None:
+            tally.pair_hits.setdefault(pair_split(*case.pair), []).append(iou >= 0.5)
         if case.kind != "spatial":
             tally.ious.append(max((mask_iou(p.mask, truth) for p in result.proposals), default=0.0))
         else:
@@ -302,6 +323,11 @@ def summarise(name: str, detector, tally: Tally, model: str, scenes: int, seed: 
                 "queries": len(h),
             }
             for kind, h in sorted(tally.hits.items())
+        },
+        # colour+category queries split by the embedded model's training pairs (held-out: never trained
+        # on nor used to choose anything; validation: not trained on, used for its calibration).
+        "color_category_by_pair": {
+            split: {"grounding_top1": float(np.mean(h)), "queries": len(h)} for split, h in sorted(tally.pair_hits.items())
         },
         "mask_iou_median": float(np.median(tally.ious)) if tally.ious else None,
         "false_positive_rate": float(np.mean(tally.false_positives)) if tally.false_positives else None,
