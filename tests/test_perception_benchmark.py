@@ -40,6 +40,17 @@ def test_both_detectors_report_every_field_and_speedup(run_both):
     assert 0.85 <= run_both["proposals_touching"]["touching_mask_iou_median"] <= 1.0
     assert res["proposals"]["mask_iou_median"] > 0.85  # geometry, model-independent
     assert res["sliding-window"]["mask_iou_median"] < 0.3  # window-sized boxes
+    # colour+category queries split by training pair: the splits partition that kind exactly.
+    for r in res.values():
+        split = r["color_category_by_pair"]
+        assert set(split) <= {"trained", "validation", "held-out"}
+        assert sum(v["queries"] for v in split.values()) == r["by_kind"]["color+category"]["queries"]
+
+
+def test_pair_split_names_the_training_splits():
+    assert bench.pair_split("yellow", "duck") == "held-out"
+    assert bench.pair_split("pink", "duck") == "validation"
+    assert bench.pair_split("red", "cube") == "trained"
 
 
 def test_queries_from_ground_truth_and_phrasings():
