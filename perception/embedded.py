@@ -491,23 +491,24 @@ class EmbeddedEncoder:
         """Embed the calibration bank now (otherwise done on the first query)."""
         self._prepare_bank()
 
+    def _best_cosine(self, text: str, phrase_emb: FloatArray, owner: npt.NDArray[np.int64]) -> npt.NDArray[np.float64]:
+        """Per bank class: the best cosine between ``text`` and the class's rows of ``phrase_emb``."""
+        self._prepare_bank()
+        q = self.embed_texts([text])[0].astype(np.float64)
+        cos = phrase_emb.astype(np.float64) @ q
+        agree = np.full(len(self.class_labels), -np.inf)
+        np.maximum.at(agree, owner, cos)
+        return agree
+
     def query_agreement(self, query: str) -> npt.NDArray[np.float64]:
         """Per bank class: the best cosine between the query and the class's phrasings."""
         self._prepare_bank()
-        q = self.embed_texts([query])[0].astype(np.float64)
-        cos = self._alias_emb.astype(np.float64) @ q
-        agree = np.full(len(self.class_labels), -np.inf)
-        np.maximum.at(agree, self._alias_owner, cos)
-        return agree
+        return self._best_cosine(query, self._alias_emb, self._alias_owner)
 
     def category_agreement(self, text: str) -> npt.NDArray[np.float64]:
         """Per bank class: the best cosine between ``text`` and the class's names (no colour words)."""
         self._prepare_bank()
-        q = self.embed_texts([text])[0].astype(np.float64)
-        cos = self._name_emb.astype(np.float64) @ q
-        agree = np.full(len(self.class_labels), -np.inf)
-        np.maximum.at(agree, self._name_owner, cos)
-        return agree
+        return self._best_cosine(text, self._name_emb, self._name_owner)
 
     def query_truth(self, query: str, tau: float | None = None, mode: str | None = None) -> npt.NDArray[np.float64]:
         """t(c) in [0, 1] per bank class: how much the query fits class c relative to its best fit.
@@ -570,13 +571,22 @@ class EmbeddedEncoder:
             p[rows] = factorised_posterior(p[rows], p_neutral, self._object_rows, self._class_color, self._class_category)
         return p
 
-    def calibrated_scores(self, crop_emb: npt.NDArray[np.float32], query: str) -> npt.NDArray[np.float64]:
-        """(N,) in [0, 1]: the probability under each crop's class posterior that the query is true of it."""
+    def calibrated_scores(
+        self,
+        crop_emb: npt.NDArray[np.float32],
+        query: str,
+        tau: float | None = None,
+        mode: str | None = None,
+        posterior: str | None = None,
+    ) -> npt.NDArray[np.float64]:
+        """(N,) in [0, 1]: the probability under each crop's class posterior that the query is true of it.
+
+        tau / mode / posterior override the fitted calibration (the calibration fit tries them)."""
         self._prepare_bank()
         crop_emb = np.asarray(crop_emb, dtype=np.float32).reshape(-1, EMBED_DIM) if len(crop_emb) else np.zeros((0, EMBED_DIM), np.float32)
         if len(crop_emb) == 0:
             return np.zeros(0)
-        return np.clip(self.class_posterior(crop_emb) @ self.query_truth(query), 0.0, 1.0)
+        return np.clip(self.class_posterior(crop_emb, posterior) @ self.query_truth(query, tau, mode), 0.0, 1.0)
 
     def describe(self, crop_emb: npt.NDArray[np.float32], top: int = 1) -> list[list[tuple[str, float]]]:
         """The most probable bank classes per crop (for display and debugging)."""

@@ -317,8 +317,7 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig())
     # Scene subsample for display (labels filled in at the end).
     if len(pts) > config.max_scene_points:
         # Evenly spaced in image order: as uniform over the scene as a random draw, without permuting
-        # every point.
-        # (n > max, so the step exceeds 1 and no index repeats.)
+        # every point (n > max, so the step exceeds 1 and no index repeats).
         scene_sel = np.linspace(0, len(pts) - 1, config.max_scene_points).astype(np.int64)
     else:
         scene_sel = np.arange(len(pts))

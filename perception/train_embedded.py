@@ -35,6 +35,7 @@ from . import vocabulary as vocab
 from .embedded import (
     EMBED_DIM,
     IMAGE_SIZE,
+    LUMA,
     RGB_MEAN,
     RGB_STD,
     EmbeddedEncoder,
@@ -82,16 +83,19 @@ def embed_descriptions(texts: list[str], text_encoder: Any = None, batch: int = 
     return arr
 
 
+def _combo_mask(color: np.ndarray, category: np.ndarray, combos: tuple[tuple[str, str], ...]) -> np.ndarray:
+    pairs = {(vocab.COLORS.index(k), vocab.CATEGORIES.index(c)) for k, c in combos}
+    return np.array([(int(k), int(c)) in pairs for k, c in zip(color, category)], dtype=bool)
+
+
 def heldout_combo_mask(color: np.ndarray, category: np.ndarray) -> np.ndarray:
     """Bool per crop: the crop shows a held-out colour x category pair."""
-    held = {(vocab.COLORS.index(k), vocab.CATEGORIES.index(c)) for k, c in vocab.HELDOUT_COMBOS}
-    return np.array([(int(k), int(c)) in held for k, c in zip(color, category)], dtype=bool)
+    return _combo_mask(color, category, vocab.HELDOUT_COMBOS)
 
 
 def untrained_combo_mask(color: np.ndarray, category: np.ndarray) -> np.ndarray:
     """Bool per crop: the crop shows a held-out or a validation colour x category pair."""
-    held = {(vocab.COLORS.index(k), vocab.CATEGORIES.index(c)) for k, c in vocab.UNTRAINED_COMBOS}
-    return np.array([(int(k), int(c)) in held for k, c in zip(color, category)], dtype=bool)
+    return _combo_mask(color, category, vocab.UNTRAINED_COMBOS)
 
 
 def training_split(data: dict[str, np.ndarray]) -> np.ndarray:
@@ -154,7 +158,7 @@ def augment(rgb: torch.Tensor, mask: torch.Tensor, ext: torch.Tensor, gen: torch
     return torch.cat([img, m_part], dim=1).contiguous(memory_format=torch.channels_last), e
 
 
-_LUMA = torch.tensor([0.299, 0.587, 0.114])
+_LUMA = torch.from_numpy(LUMA)  # the luma weights the neutral view uses too
 
 
 def rendered_palette(data: dict[str, np.ndarray], idx: np.ndarray) -> torch.Tensor:
@@ -570,8 +574,7 @@ def score_cases(
             if len(r.crop_emb) == 0:
                 out.append({"kind": c.kind, "text": c.text, "correct": False, "score": 0.0, "absent": c.target_id is None})
                 continue
-            truth = encoder.query_truth(c.text, tau, mode)
-            scores = np.clip(encoder.class_posterior(r.crop_emb, posterior) @ truth, 0.0, 1.0)
+            scores = encoder.calibrated_scores(r.crop_emb, c.text, tau, mode, posterior)
             sims = r.crop_emb @ encoder.embed_texts([c.text])[0]
             top = max(range(len(scores)), key=lambda i: (scores[i], sims[i]))
             if c.target_id is None:

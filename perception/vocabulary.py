@@ -378,7 +378,7 @@ def split_colour_words(query: str) -> tuple[frozenset[str], str]:
     found: set[str] = set()
     for k in COLORS:
         for w in color_words(k):
-            pattern = rf"(?<![\w-]){re.escape(w)}(?![\w-])"
+            pattern = _word_pattern(w)
             if re.search(pattern, text):
                 found.add(k)
                 text = re.sub(pattern, " ", text)
@@ -390,8 +390,13 @@ def names_a_category(rest: str) -> bool:
     return any(w not in GENERIC_WORDS for w in re.findall(r"[\w-]+", rest.lower()))
 
 
+def _word_pattern(phrase: str) -> str:
+    """A regex matching ``phrase`` as whole words (not inside "redwood" or "red-ish")."""
+    return rf"(?<![\w-]){re.escape(phrase)}(?![\w-])"
+
+
 def _word_in(phrase: str, text: str) -> bool:
-    return re.search(rf"(?<![\w-]){re.escape(phrase)}(?![\w-])", text) is not None
+    return re.search(_word_pattern(phrase), text) is not None
 
 
 def check_training_texts(texts: Iterable[str]) -> None:
