@@ -56,8 +56,8 @@ import numpy as np  # noqa: E402
 
 from perception import Detector, make_encoder  # noqa: E402
 from perception.query import parse_query  # noqa: E402
-from perception import vocabulary as vocab  # noqa: E402
-from perception.sliding_window import SlidingWindowDetector  # noqa: E402
+from core import vocabulary as vocab  # noqa: E402
+from baselines.sliding_window import SlidingWindowDetector  # noqa: E402
 from perception.spatial import resolve  # noqa: E402
 from sim import CATALOG, SceneSpec, SimWorld  # noqa: E402
 

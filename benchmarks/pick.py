@@ -46,8 +46,8 @@ from pathlib import Path
 import numpy as np
 
 from manipulation import GraspCandidate, PlanError, make_pick_plan
-from perception.frames import RGBDFrame
-from perception.pointcloud import depth_to_points
+from core.frames import RGBDFrame
+from core.pointcloud import depth_to_points
 from sim import CATALOG, SceneSpec, SimWorld
 
 from benchmarks._report import write_report
@@ -107,13 +107,13 @@ def _ours(inp: PlanInput) -> list[GraspCandidate]:
 
 
 def _heuristic(inp: PlanInput) -> list[GraspCandidate]:
-    from manipulation.heuristic import plan_heuristic_grasps
+    from baselines.heuristic_grasps import plan_heuristic_grasps
 
     return plan_heuristic_grasps(inp.object_points, inp.scene_points, inp.table_height, object_id=inp.object_id)
 
 
 def _cgn(inp: PlanInput) -> list[GraspCandidate]:
-    from manipulation.cgn import plan_cgn_grasps
+    from baselines.contact_graspnet import plan_cgn_grasps
 
     return plan_cgn_grasps(inp.object_points, inp.scene_points, inp.table_height, cam_to_world=inp.cam_to_world,
                            object_id=inp.object_id)
@@ -341,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
     unavailable: dict[str, str] = {}
     notes: dict[str, str] = {}
     if any(p.startswith("cgn") for p in planners):
-        from manipulation.cgn import CGN_VERSION, cgn_available
+        from baselines.contact_graspnet import CGN_VERSION, cgn_available
 
         ok, why = cgn_available()
         if ok:

@@ -32,7 +32,7 @@ import viser
 
 from console.session import Session, SessionError, SessionEvent
 from manipulation import PICK_PHASES, GraspCandidate, PandaGripper
-from perception.geometry import (
+from core.geometry import (
     matrix_to_quat_xyzw,
     pose_matrix,
     quat_xyzw_to_matrix,

@@ -35,8 +35,8 @@ from perception import (
     propose_objects,
 )
 from perception.query import validate_query
-from perception.frames import RGBDFrame
-from perception.types import QueryParse
+from core.frames import RGBDFrame
+from core.detection import QueryParse
 from recordings import SessionRecorder
 
 from ._defaults import DEFAULT_MODEL

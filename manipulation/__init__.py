@@ -3,7 +3,7 @@
 from manipulation.grasps import SCORE_PARTS, GraspPlannerConfig, plan_grasps, rescore
 from manipulation.gripper import BOX_NAMES, PandaGripper, box_corners
 from manipulation.plan import PlanError, make_pick_plan
-from manipulation.types import PICK_PHASES, GraspCandidate, PickPlan
+from core.grasp import PICK_PHASES, GraspCandidate, PickPlan
 
 __all__ = [
     "BOX_NAMES",

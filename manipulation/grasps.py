@@ -1,6 +1,6 @@
 """Grasp candidates for one object cloud: generate, check, score, rank.
 
-Generation (all poses in the gripper frame of ``perception.geometry``: +Z approach, +Y closing):
+Generation (all poses in the gripper frame of ``core.geometry``: +Z approach, +Y closing):
 
 - **Antipodal pairs from the cloud's normals.** The object cloud is voxelised (``voxel_size``) and
   its normals estimated with open3d (oriented toward ``viewpoint`` when given, else away from the
@@ -94,8 +94,8 @@ import numpy.typing as npt
 from scipy.spatial import cKDTree
 
 from manipulation.gripper import BOX_NAMES, PandaGripper, box_corners
-from manipulation.types import GraspCandidate
-from perception.geometry import rotation_about_z
+from core.grasp import GraspCandidate
+from core.geometry import rotation_about_z
 
 FloatArray = npt.NDArray[np.float64]
 Reachability = Callable[[np.ndarray], "tuple[bool, str]"]

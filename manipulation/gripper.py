@@ -1,6 +1,6 @@
 """A box model of the Franka Panda hand, for collision checks and for drawing grasp glyphs.
 
-Gripper frame (see ``perception.geometry``): origin between the finger tips, +Z is the approach
+Gripper frame (see ``core.geometry``): origin between the finger tips, +Z is the approach
 direction (from the palm into the object), +Y is the closing axis, +X = Y x Z runs across the
 finger pads. In that frame every box of the model is axis-aligned:
 
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from perception.geometry import transform_points
+from core.geometry import transform_points
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -6,7 +6,7 @@ import numpy as np
 import numpy.typing as npt
 
 from manipulation.gripper import PandaGripper
-from manipulation.types import GraspCandidate, PickPlan
+from core.grasp import GraspCandidate, PickPlan
 
 
 class PlanError(ValueError):

@@ -16,11 +16,11 @@ from .encoders import (
     make_encoder,
     name_color,
 )
-from .frames import CameraIntrinsics, RGBDFrame
-from .pointcloud import depth_to_points
+from core.frames import CameraIntrinsics, RGBDFrame
+from core.pointcloud import depth_to_points
 from .proposals import ProposalConfig, ProposalSet, propose_objects
 from .query import MAX_QUERY_CHARS, QueryError, parse_query, validate_query
-from .types import Detection, DetectionResult, ObjectProposal, QueryParse
+from core.detection import Detection, DetectionResult, ObjectProposal, QueryParse
 
 __all__ = [
     "AttributeEncoder",

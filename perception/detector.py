@@ -46,11 +46,11 @@ from dataclasses import replace
 import cv2
 
 from .encoders import ProposalCrop, VisionLanguageEncoder, make_crops
-from .frames import RGBDFrame
+from core.frames import RGBDFrame
 from .proposals import ProposalConfig, ProposalSet, propose_objects
 from .query import QueryError, parse_query
 from .spatial import Region, resolve
-from .types import Detection, DetectionResult, ObjectProposal, QueryParse, Relation
+from core.detection import Detection, DetectionResult, ObjectProposal, QueryParse, Relation
 
 GENERIC_PHRASES = frozenset({"object", "objects", "thing", "things", "item", "items", "one"})
 """Target phrases that name no kind: every proposal matches them."""

@@ -26,8 +26,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from .frames import RGBDFrame
-from .types import ObjectProposal
+from core.frames import RGBDFrame
+from core.detection import ObjectProposal
 
 FloatArray = npt.NDArray[np.float32]
 

@@ -31,7 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .encoders import ProposalCrop, _l2n, load_checkpoint, load_image_normalisation
-from .types import ObjectProposal
+from core.detection import ObjectProposal
 
 FloatArray = npt.NDArray[np.float32]
 

@@ -18,9 +18,9 @@ import numpy.typing as npt
 import open3d as o3d
 from scipy.spatial import cKDTree
 
-from .frames import RGBDFrame
-from .geometry import rotation_about_z
-from .types import ObjectProposal
+from core.frames import RGBDFrame
+from core.geometry import rotation_about_z
+from core.detection import ObjectProposal
 
 
 @dataclass(frozen=True)
@@ -164,7 +164,7 @@ def _world_rays(frame: RGBDFrame) -> npt.NDArray[np.float64]:
 def valid_points(frame: RGBDFrame) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
     """(flat pixel indices, (N, 3) world points) of the pixels with valid depth (finite, > 0).
 
-    Same result as :func:`perception.pointcloud.depth_to_points` restricted to valid pixels, computed
+    Same result as :func:`core.pointcloud.depth_to_points` restricted to valid pixels, computed
     on those pixels only, from cached per-pixel rays, and without BLAS: a (N, 3) x (3, 3) product goes
     through multithreaded OpenBLAS, which on a loaded 2-core machine took ~0.25 s per frame.
     """

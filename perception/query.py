@@ -3,7 +3,7 @@
 ``validate_query`` rejects what no detector can answer (empty, whitespace-only, over
 ``MAX_QUERY_CHARS``). ``parse_query`` splits a query into the phrase the vision-language model must
 recognise and the spatial words geometry resolves in 3D (:mod:`perception.spatial`): articles and a
-leading command verb are dropped, and the words below become :class:`~perception.types.Relation`
+leading command verb are dropped, and the words below become :class:`~core.detection.Relation`
 values (``QueryParse.spatial``; their display names in ``QueryParse.relations``).
 
     kind          words
@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import re
 
-from .types import QueryParse, Relation
+from core.detection import QueryParse, Relation
 
 MAX_QUERY_CHARS = 200
 

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from .types import ObjectProposal, Relation
+from core.detection import ObjectProposal, Relation
 
 SUPERLATIVES = ("leftmost", "rightmost", "nearest", "farthest", "largest", "smallest")
 BINARY = ("left_of", "right_of", "next_to", "behind", "in_front_of")

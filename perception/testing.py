@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from .frames import CameraIntrinsics, RGBDFrame
+from core.frames import CameraIntrinsics, RGBDFrame
 
 # --------------------------------------------------------------------------------------------------
 # Synthetic RGB-D scenes (no pybullet): a table plane at z=0, a floor below, boxes/cylinders/spheres.

@@ -49,10 +49,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from manipulation.gripper import PandaGripper
-from manipulation.types import GraspCandidate
-from perception.frames import RGBDFrame
-from perception.geometry import matrix_to_quat_xyzw
-from perception.types import DetectionResult, QueryParse
+from core.grasp import GraspCandidate
+from core.frames import RGBDFrame
+from core.geometry import matrix_to_quat_xyzw
+from core.detection import DetectionResult, QueryParse
 
 _PALETTE = np.array(
     [

@@ -1,4 +1,4 @@
-"""The sim's RGB-D camera: renders an :class:`perception.frames.RGBDFrame` from a pybullet client.
+"""The sim's RGB-D camera: renders an :class:`core.frames.RGBDFrame` from a pybullet client.
 
 Output contract (same with the EGL plugin or the CPU tiny renderer): rgb uint8 (H, W, 3), metric
 depth float32 along the camera z axis (NaN on background), segmentation int32 holding the
@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
-from perception.frames import CameraIntrinsics, RGBDFrame
-from perception.geometry import opengl_view_to_cam_to_world
+from core.frames import CameraIntrinsics, RGBDFrame
+from core.geometry import opengl_view_to_cam_to_world
 
 
 @dataclass(frozen=True)

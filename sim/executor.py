@@ -1,4 +1,4 @@
-"""Runs a :class:`manipulation.types.PickPlan` on the simulated Panda and judges it from physics.
+"""Runs a :class:`core.grasp.PickPlan` on the simulated Panda and judges it from physics.
 
 Phases (``PICK_PHASES``): approach (free motion to the pre-grasp pose, then a straight line along
 the approach direction to the grasp pose), grasp (close until contact), lift (straight up by
@@ -20,8 +20,8 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
-from manipulation.types import PICK_PHASES, PickPlan
-from perception.geometry import matrix_to_quat_xyzw, quat_xyzw_to_matrix, rotation_about_z
+from core.grasp import PICK_PHASES, PickPlan
+from core.geometry import matrix_to_quat_xyzw, quat_xyzw_to_matrix, rotation_about_z
 from sim.robot import FINGER_JOINTS, SIM_HZ, PandaArm
 from sim.scene import TrayRegion, body_pose
 

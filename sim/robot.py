@@ -3,7 +3,7 @@
 Joint layout of ``franka_panda/panda.urdf`` in pybullet_data: revolute arm joints 0-6, fixed
 joints 7 and 8 (flange, hand), prismatic finger joints 9 and 10 (0..0.04 m each, so 8 cm max
 opening), fixed joint 11 whose child link ``panda_grasptarget`` is the gripper frame of
-``perception.geometry``: origin between the finger tips, +Z approach, +Y closing axis.
+``core.geometry``: origin between the finger tips, +Z approach, +Y closing axis.
 
 Every pybullet call names the physics client this arm was given; nothing here is global.
 """
@@ -17,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
-from perception.geometry import pose_from_xyzw, pose_to_xyzw
+from core.geometry import pose_from_xyzw, pose_to_xyzw
 
 FloatArray = npt.NDArray[np.float64]
 

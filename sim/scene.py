@@ -17,7 +17,7 @@ import numpy.typing as npt
 import pybullet as p
 import pybullet_data
 
-from perception.geometry import matrix_to_quat_xyzw, pose_from_xyzw, quat_xyzw_to_matrix, rotation_about_z
+from core.geometry import matrix_to_quat_xyzw, pose_from_xyzw, quat_xyzw_to_matrix, rotation_about_z
 from sim._untextured import untextured_urdf
 from sim.catalog import CATALOG, CatalogEntry, get_entry
 

@@ -20,8 +20,8 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
-from manipulation.types import PickPlan
-from perception.frames import RGBDFrame
+from core.grasp import PickPlan
+from core.frames import RGBDFrame
 from sim.camera import EGL_GUARD, CameraConfig, quiet_native_stdout, render, try_load_egl
 from sim.executor import ExecutionStep, PickOutcome, execute_pick
 from sim.robot import DT, IKResult, PandaArm

@@ -1,0 +1,84 @@
+"""Dataclasses that cross manipulation's border: grasp candidates and the pick/place plan.
+
+The plan follows moveit_msgs/Grasp in spirit: a grasp pose, a pre-grasp approach, a post-grasp
+retreat, then a place pose and a post-place retreat, with the gripper widths for each step.
+Poses are 4x4 world-frame matrices in the gripper frame described in ``core.geometry``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+
+@dataclass
+class GraspCandidate:
+    """One way to hold an object.
+
+    pose: 4x4 gripper pose at the grasp (fingertip centre), world frame. width: finger opening at
+    contact, metres. approach: 'top' or 'side'. score: total in [0, 1]; score_parts: its named parts
+    (each in [0, 1]) so an operator can see why a grasp ranks where it does. refusal: why this grasp
+    must not be executed, or None when it may.
+    """
+
+    pose: npt.NDArray[np.float64]
+    width: float
+    approach: str
+    score: float
+    score_parts: dict[str, float] = field(default_factory=dict)
+    refusal: str | None = None
+    object_id: int | None = None
+
+    @property
+    def valid(self) -> bool:
+        return self.refusal is None
+
+    @property
+    def position(self) -> npt.NDArray[np.float64]:
+        return self.pose[:3, 3]
+
+    @property
+    def approach_direction(self) -> npt.NDArray[np.float64]:
+        return self.pose[:3, 2]
+
+    def summary(self) -> str:
+        parts = " ".join(f"{k}={v:.2f}" for k, v in self.score_parts.items())
+        state = "ok" if self.valid else f"refused: {self.refusal}"
+        return f"{self.approach} w={self.width * 100:.1f}cm score={self.score:.2f} [{parts}] {state}"
+
+
+@dataclass
+class PickPlan:
+    """A pick-and-place plan for the executor.
+
+    pre_grasp_distance: how far back along the approach direction the gripper starts.
+    lift_height: how high above the grasp the object is lifted (world +Z).
+    place_position: where the gripper centre goes over the tray before release (world).
+    post_place_retreat: how far up the gripper retreats after release.
+    """
+
+    grasp: GraspCandidate
+    pre_grasp_distance: float = 0.10
+    lift_height: float = 0.20
+    place_position: npt.NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+    place_yaw: float = 0.0
+    post_place_retreat: float = 0.15
+    open_width: float = 0.08
+    close_force_n: float = 40.0
+
+    @property
+    def pre_grasp_pose(self) -> npt.NDArray[np.float64]:
+        pose = self.grasp.pose.copy()
+        pose[:3, 3] -= self.grasp.approach_direction * self.pre_grasp_distance
+        return pose
+
+    @property
+    def lift_pose(self) -> npt.NDArray[np.float64]:
+        pose = self.grasp.pose.copy()
+        pose[:3, 3] += np.array([0.0, 0.0, self.lift_height])
+        return pose
+
+
+PICK_PHASES: tuple[str, ...] = ("approach", "grasp", "lift", "carry", "place", "retreat")

@@ -1,0 +1,198 @@
+"""Headless Session: the full loop on a seeded scene, bad input, busy rules, and the recording."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from console import Session, SessionConfig, SessionError
+from manipulation import rescore
+from core.geometry import pose_matrix
+from recordings import read_recording, verify_recording
+from sim import SceneSpec, SimWorld, find_entries
+
+# A crafted, uncluttered scene: one object per category that the default backend can tell apart by
+# colour and shape words, so this test checks the wiring, not the model's limits.
+CRAFTED_ENTRIES = ("cube", "ball", "cylinder")
+
+
+def crafted_world(seed: int = 3) -> SimWorld:
+    names: list[str] = []
+    colors = ("red", "blue", "yellow")
+    for category, color in zip(CRAFTED_ENTRIES, colors, strict=True):
+        entries = [e for e in find_entries(category=category, color=color, graspable=True)]
+        assert entries, f"catalog has no graspable {color} {category}"
+        names.append(sorted(entries, key=lambda e: e.name)[0].name)
+    return SimWorld(SceneSpec(seed=seed, num_objects=len(names), entries=tuple(names)))
+
+
+@pytest.fixture()
+def session(tmp_path: Path):
+    s = Session(SessionConfig(record_path=tmp_path / "session.rrd"), world=crafted_world())
+    yield s
+    s.close()
+
+
+def hold_call(owner: object, name: str) -> tuple[threading.Event, threading.Event]:
+    """Make the next call of ``owner.name`` wait at its start: returns (entered, release), so a
+    second command can be sent while the first is surely running."""
+    entered, release = threading.Event(), threading.Event()
+    original = getattr(owner, name)
+
+    def held(*args, **kwargs):
+        entered.set()
+        release.wait(30)
+        return original(*args, **kwargs)
+
+    setattr(owner, name, held)
+    return entered, release
+
+
+def hold_execution(session: Session) -> tuple[threading.Event, threading.Event]:
+    """Hold the session's next pick at its start (a sim pick takes well under a second of wall time,
+    too short to send a second command into reliably)."""
+    return hold_call(session.world, "execute")
+
+
+def target_of(session: Session, category: str) -> int:
+    return next(o.object_id for o in session.world.objects if o.entry.category == category)
+
+
+@pytest.mark.slow
+def test_full_loop_picks_into_tray_and_records(session: Session, tmp_path: Path) -> None:
+    events: list[str] = []
+    session.subscribe(lambda e: events.append(e.kind))
+    result = session.detect("the red cube")
+    assert result.detections, session.status
+    truth = session.frame.segmentation == target_of(session, "cube")
+    top_mask = result.detections[0].proposal.mask
+    assert (top_mask & truth).sum() / (top_mask | truth).sum() >= 0.5
+    assert session.grasps, "grasps are planned for the auto-selected best detection"
+    index = next(i for i, g in enumerate(session.grasps) if g.valid)
+    session.select_grasp(index)
+    outcome = session.execute()
+    assert outcome.success, outcome.reason
+    assert outcome.in_tray and outcome.grasped
+    assert "phase" in events and "outcome" in events
+    # The world agrees with the outcome: the cube now rests inside the tray footprint.
+    cube_pos = session.world.object_pose(target_of(session, "cube"))[:3, 3]
+    half = np.asarray(session.world.tray_inner_extents)[:2] / 2
+    assert np.all(np.abs(cube_pos[:2] - session.world.tray_center[:2]) <= half + 0.01)
+
+    session.close()
+    path = tmp_path / "session.rrd"
+    verify_recording(path)
+    recording = read_recording(path)
+    assert any("red cube" in t for t in recording.texts["session/query"])
+    assert any("select grasp" in t for t in recording.texts["session/events"])
+    assert recording.texts["session/outcome"] and '"success": true' in recording.texts["session/outcome"][-1]
+    assert "world/camera/image/detections" in recording.entity_paths
+    assert "world/grasps/chosen" in recording.entity_paths
+    assert any(p.startswith("world/robot/joints/") for p in recording.entity_paths)
+
+
+def test_empty_and_huge_queries_are_refused_and_session_keeps_working(session: Session) -> None:
+    with pytest.raises(SessionError, match="(?i)empty"):
+        session.detect("   ")
+    with pytest.raises(SessionError, match="(?i)too long|characters"):
+        session.detect("x" * 10_000)
+    assert session.busy is None
+    result = session.detect("blue ball")
+    assert result.detections
+
+
+def test_query_matching_nothing_says_so(session: Session) -> None:
+    result = session.detect("a purple giraffe wearing a hat")
+    if result.detections:
+        pytest.skip("backend matched something; covered by the threshold test below")
+    assert "Nothing matches" in session.status
+
+
+def test_threshold_one_matches_nothing_with_clear_status(tmp_path: Path) -> None:
+    s = Session(SessionConfig(threshold=1.0, record=False), world=crafted_world())
+    try:
+        result = s.detect("red cube")
+        assert result.detections == []
+        assert "Nothing matches 'red cube'" in s.status and "threshold 1.00" in s.status
+        with pytest.raises(SessionError, match="Nothing selected"):
+            s.execute()
+    finally:
+        s.close()
+
+
+def test_execute_with_nothing_selected(session: Session) -> None:
+    with pytest.raises(SessionError, match="Nothing selected"):
+        session.execute()
+    session.detect("red cube")
+    with pytest.raises(SessionError, match="Nothing selected"):
+        session.execute()  # a detection is selected but no grasp yet
+    assert session.busy is None
+
+
+def test_unreachable_grasp_is_refused_with_reason(session: Session) -> None:
+    session.detect("red cube")
+    detection = session.selected_detection
+    assert detection is not None
+    far = pose_matrix([2.5, 0.0, 0.3], np.diag([1.0, -1.0, -1.0]))
+    candidate = rescore(
+        far,
+        detection.proposal.points,
+        session.result.scene_points,
+        session.world.table_height,
+        reachability=session.world.reachability_check,
+    )
+    assert not candidate.valid
+    session.grasps.append(candidate)
+    session.select_grasp(len(session.grasps) - 1)
+    with pytest.raises(SessionError, match="Grasp refused"):
+        session.execute()
+    # The session still works after the refusal.
+    assert session.select_grasp(0) is session.grasps[0]
+
+
+def test_bad_selection_indices(session: Session) -> None:
+    with pytest.raises(SessionError, match="No detections"):
+        session.select_detection(0)
+    with pytest.raises(SessionError, match="No grasp candidates"):
+        session.select_grasp(0)
+    session.detect("red cube")
+    with pytest.raises(SessionError, match="does not exist"):
+        session.select_detection(99)
+    with pytest.raises(SessionError, match="does not exist"):
+        session.select_grasp(999)
+
+
+def test_second_long_command_is_refused_not_raced(session: Session) -> None:
+    started, release = hold_call(session.detector, "detect")
+    worker = threading.Thread(target=lambda: session.detect("red cube"))
+    worker.start()
+    assert started.wait(10)
+    with pytest.raises(SessionError, match="Busy"):
+        session.detect("blue ball")
+    with pytest.raises(SessionError, match="Busy"):
+        session.new_scene(5)
+    release.set()
+    worker.join(10)
+    assert session.busy is None
+    assert session.result is not None and session.result.parse.text == "red cube"
+
+
+def test_new_scene_is_seeded(session: Session) -> None:
+    session.new_scene(11)
+    first = [(o.entry.name, tuple(np.round(o.pose[:3, 3], 4))) for o in session.world.objects]
+    frame_a = session.frame
+    session.new_scene(12)
+    session.new_scene(11)
+    again = [(o.entry.name, tuple(np.round(o.pose[:3, 3], 4))) for o in session.world.objects]
+    assert first == again
+    frame_b = session.frame
+    assert np.array_equal(frame_a.segmentation, frame_b.segmentation)
+    assert np.array_equal(frame_a.depth, frame_b.depth, equal_nan=True)
+    # llvmpipe's EGL rasteriser can leave a handful of pixels off by one (see test_sim_scene).
+    diff = np.abs(frame_a.rgb.astype(np.int16) - frame_b.rgb.astype(np.int16)).max(axis=-1)
+    assert (diff > 0).mean() < 1e-3
+    with pytest.raises(SessionError, match="non-negative"):
+        session.new_scene(-1)

@@ -1,0 +1,120 @@
+"""Scripted picks judged by physics: successes into the tray, air grasps, IK failures, stop."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from core.grasp import PICK_PHASES, PickPlan
+from sim import ExecutionStep, SceneSpec, SimWorld
+from sim.oracle import oracle_plan, oracle_top_down_grasp
+
+
+def _world(*names: str) -> SimWorld:
+    return SimWorld(SceneSpec(seed=3, entries=names), use_egl=False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["red_cube_small", "yellow_duck_small", "brown_jenga_block_medium", "blue_cylinder_small"])
+def test_top_down_pick_into_tray(name: str) -> None:
+    w = _world(name, "green_box_small", "white_domino_small")
+    try:
+        steps: list[ExecutionStep] = []
+        phases: list[str] = []
+        # The oracle grasps a 1.5 cm jenga block at mid-height: the fingertips, which reach ~1 cm past
+        # the grasp frame (PandaGripper.tip_offset), would press on the table, which the executor's
+        # approach watch reports as a collision. Raise it so the tips clear the table by ~4 mm.
+        offset = 0.0065 if "jenga" in name else 0.0
+        out = w.execute(oracle_plan(w, 0, height_offset_m=offset), 0, on_step=steps.append, on_phase=phases.append)
+        assert out.success, out
+        assert out.grasped and out.held_after_carry and out.in_tray and out.failed_phase is None
+        assert out.failure is None
+        assert out.phases_completed == list(PICK_PHASES) and phases == list(PICK_PHASES)
+        assert w.tray.contains_xy(out.object_final_position)
+        # on_step about every 0.05 s of sim time
+        assert len(steps) == pytest.approx(out.sim_seconds / 0.05, rel=0.1)
+        assert steps[0].joint_names == w.joint_names() and steps[0].joint_positions.shape == (9,)
+        # the other objects were not disturbed much
+        assert np.linalg.norm(w.object_pose(1)[:2, 3] - w.objects[1].pose[:2, 3]) < 0.02
+        # a second pick goes to another free slot
+        out2 = w.execute(oracle_plan(w, 1), 1)
+        assert out2.success, out2
+        assert np.linalg.norm(out2.object_final_position[:2] - out.object_final_position[:2]) > 0.03
+    finally:
+        w.close()
+
+
+@pytest.mark.slow
+def test_grasping_air_fails_at_grasp_or_lift() -> None:
+    w = _world("red_cube_small")
+    try:
+        out = w.execute(oracle_plan(w, 0, height_offset_m=0.10), 0)
+        assert not out.success and not out.grasped and not out.in_tray
+        assert out.failed_phase in ("grasp", "lift"), out
+        assert out.failure in ("nothing_grasped", "slipped_on_lift")
+        assert w.objects[0].position[2] < 0.05  # still on the table
+    finally:
+        w.close()
+
+
+def test_unreachable_place_fails_at_carry_without_moving() -> None:
+    w = _world("red_cube_small")
+    try:
+        before = w.joint_positions()
+        plan = PickPlan(grasp=oracle_top_down_grasp(w, 0), place_position=np.array([1.8, 0.0, 0.2]))
+        out = w.execute(plan, 0)
+        assert not out.success and out.failed_phase == "carry" and out.failure == "no_ik"
+        assert out.reason.startswith("no IK solution")
+        assert out.sim_seconds == 0.0 and np.array_equal(before, w.joint_positions())
+    finally:
+        w.close()
+
+
+def test_stop_event_stops_the_pick() -> None:
+    w = _world("red_cube_small")
+    try:
+        stop = threading.Event()
+        seen: list[ExecutionStep] = []
+
+        def on_step(s: ExecutionStep) -> None:
+            seen.append(s)
+            if s.sim_time_s > 0.5:
+                stop.set()
+
+        out = w.execute(oracle_plan(w, 0), 0, on_step=on_step, stop=stop)
+        assert not out.success and out.failed_phase == "approach" and out.reason == "stopped by operator"
+        assert out.failure == "stopped"
+    finally:
+        w.close()
+
+
+@pytest.mark.slow
+def test_pick_from_worker_thread() -> None:
+    w = _world("orange_cube_medium")
+    try:
+        result: list[object] = []
+        t = threading.Thread(target=lambda: result.append(w.execute(oracle_plan(w, 0), 0)))
+        t.start()
+        t.join(60)
+        assert result and result[0].success  # type: ignore[attr-defined]
+    finally:
+        w.close()
+
+
+@pytest.mark.slow
+def test_hand_pushed_into_a_neighbour_fails_as_collision_on_approach() -> None:
+    # the oracle grasp on the cube, moved sideways onto the box beside it: the fingers come down on it
+    w = SimWorld(SceneSpec(seed=3, entries=("red_cube_small", "blue_box_medium")), use_egl=False)
+    try:
+        grasp = oracle_top_down_grasp(w, 0)
+        other = w.object_center(1)
+        grasp.pose[:2, 3] = other[:2]
+        grasp.pose[2, 3] = 0.02  # below the box top
+        plan = PickPlan(grasp=grasp, place_position=w.place_position())
+        out = w.execute(plan, 0)
+        assert not out.success and out.failed_phase == "approach", out
+        assert out.failure == "collision_on_approach" and "collision on approach" in out.reason
+    finally:
+        w.close()
