@@ -257,7 +257,7 @@ def run_scene(spec: SceneSpec, planners: list[str], min_score: float) -> list[di
                     trials.append(trial.__dict__)
                     continue
                 t0 = time.perf_counter()
-                out = world.execute(plan, obj.object_id)
+                out = world.execute_on_object(plan, obj.object_id)
                 trial.wall_seconds = time.perf_counter() - t0
                 trial.success, trial.grasped = bool(out.success), bool(out.grasped)
                 trial.failure = None if out.success else (out.failure or "unknown")

@@ -39,7 +39,7 @@ def rss_mb() -> float:
 def target_queries(session: object, rng: np.random.Generator) -> list[str]:
     """'colour category' of each graspable object still on the table (not in the tray), shuffled:
     the script tries them in turn, as an operator picks another object when one has no valid grasp."""
-    world = session.world  # type: ignore[attr-defined]
+    world = session.cell  # type: ignore[attr-defined]
     tray = world.tray
     on_table = [
         f"{o.entry.color} {o.entry.category}"

@@ -211,7 +211,7 @@ class ConsoleGui:
         if self._robot is None:
             return
         if positions is None:
-            positions = self.session.world.joint_positions()
+            positions = self.session.cell.joint_positions()
         positions = np.asarray(positions, dtype=np.float64)
         # ViserUrdf actuates 7 arm joints + finger 1 (finger 2 mimics it); the sim reports 7 + 2.
         self._robot.update_cfg(np.concatenate([positions[:7], positions[7:8]]))
@@ -416,8 +416,8 @@ class ConsoleGui:
         self.server.scene.add_point_cloud(
             "/world/scene/cloud", points.astype(np.float32), point_colors, point_size=0.004, point_shape="circle"
         )
-        tray = session.world.tray_center
-        extents = session.world.tray_inner_extents
+        tray = session.cell.tray_center
+        extents = session.cell.tray_inner_extents
         self.server.scene.add_box(
             "/world/tray", color=(90, 90, 200), dimensions=(extents[0], extents[1], 0.06),
             wireframe=True, position=(tray[0], tray[1], tray[2] + 0.03),

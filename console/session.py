@@ -17,68 +17,32 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 
-from manipulation import GraspCandidate, PickPlan, PlanError, make_pick_plan, plan_grasps, rescore
-from perception import (
-    Detection,
-    DetectionResult,
-    Detector,
-    ProposalConfig,
-    QueryError,
-    make_encoder,
-    parse_query,
-    propose_objects,
-)
-from perception.query import validate_query
+from core.cell import ExecutionStep, PickOutcome, TargetError, WorkCell
+from core.detection import Detection, DetectionResult
 from core.frames import RGBDFrame
-from core.detection import QueryParse
+from core.grasp import GraspCandidate, PickPhase, PickPlan
+from manipulation import PlanError
+from perception import Detector, QueryError, make_encoder, parse_query
+from pipeline import GraspSet, PickPipeline
 from recordings import SessionRecorder
+from sim import SceneSpec, SimWorld
 
 from ._defaults import DEFAULT_MODEL
 from ._memory import release_free_memory
-from sim import PickOutcome, SceneSpec, SimWorld
-from sim.executor import ExecutionStep
 
 
-QUERY_SEPARATOR = ";"
-MAX_QUERIES_AT_ONCE = 8
 HISTORY_LENGTH = 20
 BUSY_MESSAGES = {
     "detect": "Detecting...",
     "execute": "Executing: planning the pick...",
     "new scene": "Building the scene...",
 }
-
-
-def split_queries(text: str) -> list[str]:
-    """'red cube; blue ball' -> ['red cube', 'blue ball'] (empty parts dropped)."""
-    return [part.strip() for part in text.split(QUERY_SEPARATOR) if part.strip()]
-
-
-def merge_results(text: str, results: list[DetectionResult]) -> DetectionResult:
-    """Several queries' results as one: detections from all queries, best score first."""
-    first = results[0]
-    detections = sorted((d for r in results for d in r.detections), key=lambda d: -d.score)
-    parse = QueryParse(
-        text=text,
-        target_phrase=" ; ".join(r.parse.target_phrase for r in results),
-        relations=[rel for r in results for rel in r.parse.relations],
-    )
-    timings = dict(first.timings_ms)
-    timings["total"] = max(r.timings_ms.get("total", 0.0) for r in results)
-    return replace(
-        first,
-        parse=parse,
-        detections=detections,
-        timings_ms=timings,
-        all_scores=[d for r in results for d in r.all_scores],
-        relation_notes=[note for r in results for note in r.relation_notes],
-    )
 
 
 class SessionError(RuntimeError):
@@ -161,24 +125,28 @@ class Session:
         self,
         config: SessionConfig | None = None,
         *,
-        world: SimWorld | None = None,
+        cell: WorkCell | None = None,
         detector: Detector | None = None,
         recorder: SessionRecorder | None = None,
+        cell_factory: Callable[[int], WorkCell] | None = None,
     ) -> None:
+        """cell: the work cell to start on (default: ``cell_factory(config.seed)``). cell_factory:
+        builds the cell for a scene seed (New scene, Reset); default: a seeded ``sim.SimWorld``."""
         self.config = config or SessionConfig()
         self._lock = threading.RLock()
         self._busy: str | None = None
         self._subscribers: list[Callable[[SessionEvent], None]] = []
         self._stop = threading.Event()
 
-        self.world = world or SimWorld(self._scene_spec(self.config.seed))
+        self._cell_factory = cell_factory or self._sim_cell
+        self.cell: WorkCell = cell if cell is not None else self._cell_factory(self.config.seed)
         if detector is None:
             encoder = make_encoder(self.config.model)
             detector = Detector(encoder) if self.config.threshold is None else Detector(
                 encoder, threshold=self.config.threshold
             )
         self.detector = detector
-        self._base_proposal_config: ProposalConfig = detector.proposal_config
+        self.pipeline = PickPipeline(self.cell, detector)
         if recorder is None and self.config.record:
             path = self.config.record_path or default_record_path()
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -196,11 +164,10 @@ class Session:
         self.selected_grasp_index: int | None = None
         self.grasp_adjusted = False
         self.query_history: list[str] = []
-        self._plan_inputs: tuple[np.ndarray, np.ndarray] | None = None
-        self._plan_ms = 0.0
+        self._grasp_set: GraspSet | None = None
         self.last_outcome: PickOutcome | None = None
         self.episodes: list[EpisodeRecord] = []
-        self.phase: str | None = None
+        self.phase: PickPhase | None = None
         self._scene_cloud: tuple[np.ndarray, np.ndarray] | None = None
         self.status = "Ready. Type what to pick and press Detect."
         self._capture()
@@ -255,8 +222,9 @@ class Session:
         return self._busy
 
     # ------------------------------------------------------------------ scene
-    def _scene_spec(self, seed: int) -> SceneSpec:
-        return SceneSpec(seed=seed, num_objects=self.config.num_objects, graspable_only=self.config.graspable_only)
+    def _sim_cell(self, seed: int) -> WorkCell:
+        spec = SceneSpec(seed=seed, num_objects=self.config.num_objects, graspable_only=self.config.graspable_only)
+        return SimWorld(spec)
 
     def scene_cloud(self) -> tuple[np.ndarray, np.ndarray]:
         """The scene point cloud and its per-point segment ids (-1: table/background) for display."""
@@ -264,18 +232,14 @@ class Session:
             if self.result is not None:
                 return self.result.scene_points, self.result.scene_segment
             if self._scene_cloud is None and self.frame is not None:
-                proposal_set = propose_objects(self.frame, self._proposal_config())
+                proposal_set = self.pipeline.propose(self.frame)
                 self._scene_cloud = (proposal_set.scene_points, proposal_set.scene_segment)
             if self._scene_cloud is None:
                 return np.zeros((0, 3)), np.zeros(0, np.int32)
             return self._scene_cloud
 
-    def _proposal_config(self) -> ProposalConfig:
-        """The detector's proposal settings with this world's fixtures (robot, tray) masked out."""
-        return replace(self._base_proposal_config, exclude_boxes=self.world.fixture_boxes())
-
     def _capture(self) -> RGBDFrame:
-        frame = self.world.render()
+        frame = self.pipeline.observe()
         self.frame = frame
         self._scene_cloud = None
         if self.recorder is not None:
@@ -289,7 +253,7 @@ class Session:
         self.selected_grasp = None
         self.selected_grasp_index = None
         self.grasp_adjusted = False
-        self._plan_inputs = None
+        self._grasp_set = None
 
     def new_scene(self, seed: int | None = None) -> None:
         """Replace the work cell with a freshly seeded one (a random seed when None)."""
@@ -298,19 +262,23 @@ class Session:
         if seed < 0:
             raise self._fail(f"Seed must be a non-negative integer, got {seed}.")
         with self._long_command("new scene"):
-            # Close first: only one live world per process gets the (faster) EGL renderer.
-            self.world.close()
+            # Close first: only one live sim world per process gets the (faster) EGL renderer.
+            self.cell.close()
             try:
-                self.world = SimWorld(self._scene_spec(seed))
+                self._set_cell(self._cell_factory(seed))
             except Exception as exc:
-                self.world = SimWorld(self._scene_spec(self.seed))
+                self._set_cell(self._cell_factory(self.seed))
                 raise self._fail(f"Could not build scene {seed}: {exc}; kept seed {self.seed}.") from None
             self.seed = seed
             with self._lock:
                 self._clear_selection()
             self._log_event(f"new scene seed={seed}")
             self._capture()
-        self._publish("scene", f"New scene (seed {seed}, {len(self.world.objects)} objects).", seed=seed)
+        self._publish("scene", f"New scene (seed {seed}).", seed=seed)
+
+    def _set_cell(self, cell: WorkCell) -> None:
+        self.cell = cell
+        self.pipeline = PickPipeline(cell, self.detector)
 
     def reset(self) -> None:
         """Rebuild the current scene as it was at the start (same seed)."""
@@ -335,14 +303,8 @@ class Session:
         Several queries at once are separated by ';' ("red cube; blue ball"): the frame's proposals
         and crop embeddings are computed once and the detections of all queries are merged.
         """
-        queries = split_queries(query) if QUERY_SEPARATOR in query else [query]
-        if not queries:
-            raise self._fail("The query is empty: type what to pick, e.g. 'the red cube'.")
-        if len(queries) > MAX_QUERIES_AT_ONCE:
-            raise self._fail(f"Too many queries at once ({len(queries)}); at most {MAX_QUERIES_AT_ONCE}, separated by ';'.")
         try:
-            for part in queries:
-                validate_query(part)
+            queries = self.pipeline.parse_queries(query)
         except QueryError as exc:
             raise self._fail(str(exc)) from None
         with self._long_command("detect"):
@@ -350,13 +312,8 @@ class Session:
             if self.recorder is not None:
                 self.recorder.log_query(query, parse_query(queries[0]) if len(queries) == 1 else None)
             self._log_event(f"detect query={query!r}")
-            self.detector.proposal_config = self._proposal_config()
-            self.detector.regions.update(self.world.named_regions())
             try:
-                if len(queries) == 1:
-                    result = self.detector.detect(frame, queries[0])
-                else:
-                    result = merge_results(query, self.detector.detect_many(frame, queries))
+                result = self.pipeline.detect(frame, query)
             except QueryError as exc:
                 raise self._fail(str(exc)) from None
             with self._lock:
@@ -423,24 +380,20 @@ class Session:
                 raise self._fail(f"Detection {index} does not exist (there are {len(self.result.detections)}).")
             detection = self.result.detections[index]
             result = self.result
-        started = time.perf_counter()
+            frame = self.frame
+        if frame is None:
+            raise self._fail("No camera frame yet: press Detect first.")
         target_id = detection.proposal.proposal_id
-        others = result.scene_points[result.scene_segment != target_id]
-        grasps = plan_grasps(
-            detection.proposal.points,
-            others,
-            self.world.table_height,
-            reachability=self.world.reachability_check,
-        )
-        plan_ms = (time.perf_counter() - started) * 1000.0
+        grasp_set = self.pipeline.plan(frame, self.pipeline.target_from_detection(frame, result, detection))
+        grasps = list(grasp_set.candidates)
+        plan_ms = grasp_set.plan_ms
         with self._lock:
             self.selected_detection = detection
             self.grasps = grasps
             self.selected_grasp = None
             self.selected_grasp_index = None
             self.grasp_adjusted = False
-            self._plan_inputs = (detection.proposal.points, others)
-            self._plan_ms = plan_ms
+            self._grasp_set = grasp_set
         if self.recorder is not None:
             self.recorder.log_grasps(grasps)
         self._log_event(f"select detection {index} (proposal {target_id}, score {detection.score:.2f})")
@@ -489,19 +442,12 @@ class Session:
         with self._lock:
             if self._busy == "execute":
                 raise self._fail("Busy: execute is running; the grasp cannot be adjusted now.")
-            if self.selected_grasp is None or self._plan_inputs is None or self.selected_grasp_index is None:
+            if self.selected_grasp is None or self._grasp_set is None or self.selected_grasp_index is None:
                 raise self._fail("Select a grasp before adjusting it.")
-            object_points, scene_points = self._plan_inputs
+            grasp_set = self._grasp_set
             before = self.selected_grasp
             index = self.selected_grasp_index
-        adjusted = rescore(
-            pose,
-            object_points,
-            scene_points,
-            self.world.table_height,
-            reachability=self.world.reachability_check,
-            object_id=before.object_id,
-        )
+        adjusted = self.pipeline.rescore(grasp_set, pose, object_id=before.object_id)
         with self._lock:
             if self.selected_grasp_index != index:
                 raise self._fail("The selection changed while the grasp was being re-scored.")
@@ -538,29 +484,34 @@ class Session:
         with self._lock:
             grasp = self.selected_grasp
             detection = self.selected_detection
+            grasp_set = self._grasp_set
             query = self.result.parse.text if self.result is not None else ""
-        if grasp is None or detection is None:
+        if grasp is None or detection is None or grasp_set is None:
             raise self._fail("Nothing selected: detect an object and select a grasp before Execute.")
         if not grasp.valid:
             raise self._fail(f"Grasp refused: {grasp.refusal}")
         try:
-            plan: PickPlan = make_pick_plan(grasp, self.world.place_position())
+            plan: PickPlan = self.pipeline.make_plan(grasp)
         except PlanError as exc:
             raise self._fail(f"Cannot plan this pick: {exc}") from None
         with self._long_command("execute"):
             self._stop.clear()
-            target_id = self._ground_truth_object(detection)
             self._log_event(f"execute grasp on proposal {detection.proposal.proposal_id}")
             started = time.perf_counter()
-            outcome = self.world.execute(
-                plan,
-                target_id,
-                on_step=self._on_execution_step,
-                on_phase=self._on_phase,
-                stop=self._stop,
-            )
+            try:
+                outcome = self.pipeline.execute(
+                    plan,
+                    grasp_set.target,
+                    on_step=self._on_execution_step,
+                    on_phase=self._on_phase,
+                    stop=self._stop,
+                )
+            except TargetError as exc:
+                raise self._fail(f"Cannot execute: {exc}.") from None
             wall = time.perf_counter() - started
-            label = f"proposal {detection.proposal.proposal_id} (sim: {self.world.objects[target_id].entry.name})"
+            label = f"proposal {detection.proposal.proposal_id}"
+            if outcome.target_label:
+                label += f" ({outcome.target_label})"
             with self._lock:
                 detect_ms = self.result.timings_ms.get("total", 0.0) if self.result is not None else 0.0
                 record = EpisodeRecord(
@@ -574,7 +525,7 @@ class Session:
                     grasp_score=grasp.score,
                     adjusted=self.grasp_adjusted,
                     detect_ms=detect_ms,
-                    plan_ms=self._plan_ms,
+                    plan_ms=grasp_set.plan_ms,
                 )
                 self.last_outcome = outcome
                 self.phase = None
@@ -602,21 +553,7 @@ class Session:
         self._publish("outcome", describe_outcome(outcome), success=outcome.success)
         return outcome
 
-    def _ground_truth_object(self, detection: Detection) -> int:
-        """The sim object under the detection's mask: the executor judges the outcome on it.
-
-        The judgement uses the sim's ground truth on purpose: success must come from physics, not
-        from perception's belief.
-        """
-        if self.frame is None or self.frame.segmentation is None:
-            raise self._fail("The camera gives no segmentation: cannot identify the object to judge.")
-        ids = self.frame.segmentation[detection.proposal.mask]
-        ids = ids[ids >= 0]
-        if ids.size == 0:
-            raise self._fail("The selected detection covers no known object (is it the table?).")
-        return int(np.bincount(ids).argmax())
-
-    def _on_phase(self, phase: str) -> None:
+    def _on_phase(self, phase: PickPhase) -> None:
         self.phase = phase
         self._log_event(f"phase {phase}")
         self._publish("phase", f"Executing: {phase}...", phase=phase)
@@ -630,4 +567,4 @@ class Session:
     def close(self) -> None:
         if self.recorder is not None:
             self.recorder.close()
-        self.world.close()
+        self.cell.close()

@@ -8,9 +8,16 @@ Poses are 4x4 world-frame matrices in the gripper frame described in ``core.geom
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
+
+Approach = Literal["top", "side"]
+"""How the gripper comes to the object: from above, or from the side (roughly horizontal)."""
+PickPhase = Literal["approach", "grasp", "lift", "carry", "place", "retreat"]
+"""The phases of one pick, in order; the executor reports each as it starts."""
+PICK_PHASES: tuple[PickPhase, ...] = get_args(PickPhase)
 
 
 @dataclass
@@ -25,7 +32,7 @@ class GraspCandidate:
 
     pose: npt.NDArray[np.float64]
     width: float
-    approach: str
+    approach: Approach
     score: float
     score_parts: dict[str, float] = field(default_factory=dict)
     refusal: str | None = None
@@ -79,6 +86,3 @@ class PickPlan:
         pose = self.grasp.pose.copy()
         pose[:3, 3] += np.array([0.0, 0.0, self.lift_height])
         return pose
-
-
-PICK_PHASES: tuple[str, ...] = ("approach", "grasp", "lift", "carry", "place", "retreat")

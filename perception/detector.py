@@ -36,7 +36,7 @@ before crops are cut, for the low-light limits the seed lists; geometry and mask
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import numpy as np
 import numpy.typing as npt
@@ -185,10 +185,12 @@ class Detector:
         """The frame the encoder sees (contrast-normalised when ``clahe``)."""
         return replace(frame, rgb=clahe_rgb(frame.rgb)) if self.clahe else frame
 
-    def prepare(self, frame: RGBDFrame) -> tuple[ProposalSet, list[ProposalCrop], np.ndarray, dict[str, float]]:
+    def prepare(
+        self, frame: RGBDFrame, proposal_config: ProposalConfig | None = None
+    ) -> tuple[ProposalSet, list[ProposalCrop], np.ndarray, dict[str, float]]:
         """Proposals, crops and crop embeddings of a frame (shared by every query on it)."""
         t0 = time.perf_counter()
-        pset = propose_objects(frame, self.proposal_config)
+        pset = propose_objects(frame, proposal_config or self.proposal_config)
         t1 = time.perf_counter()
         before = count_passes(self.encoder)
         frame_hook = getattr(self.encoder, "frame_features", None)
@@ -272,6 +274,7 @@ class Detector:
         sims: np.ndarray,
         cam_to_world: np.ndarray,
         reference: "Callable[[str], ObjectProposal | None] | None" = None,
+        regions: Mapping[str, Region] | None = None,
     ) -> tuple[list[Detection], list[Detection], list[str]]:
         """(detections above threshold with relations applied, all scored proposals, relation notes)."""
         all_scores = [
@@ -285,14 +288,16 @@ class Detector:
             notes = [f"{r.describe()}: no candidate above threshold" for r in relations] if relations else []
             return kept, all_scores, notes
         pool = relation_pool(kept, self.relation_pool, float(getattr(self.encoder, "logit_scale", 10.0)), self.calibrated)
-        res = resolve([kept[i].proposal for i in pool], relations, cam_to_world, reference, self.regions)
+        res = resolve([kept[i].proposal for i in pool], relations, cam_to_world, reference,
+                      dict(self.regions if regions is None else regions))
         if res.failed:
             return [], all_scores, res.notes
         ordered = [pool[i] for i in res.order]
         rest = [i for i in range(len(kept)) if i not in ordered]
         return [kept[i] for i in ordered + rest], all_scores, res.notes
 
-    def _reference_lookup(self, frame: RGBDFrame, proposals: list[ObjectProposal], crop_emb: np.ndarray, depth: int = 1):
+    def _reference_lookup(self, frame: RGBDFrame, proposals: list[ObjectProposal], crop_emb: np.ndarray, depth: int = 1,
+                          regions: Mapping[str, Region] | None = None):
         """phrase -> the best proposal for it (its own relations applied), or None below threshold."""
 
         def lookup(phrase: str) -> ObjectProposal | None:
@@ -301,8 +306,8 @@ class Detector:
             except Exception:  # noqa: BLE001 - an unparsable reference just is not found
                 return None
             scores, sims = self.score_phrase(crop_emb, parse.target_phrase)
-            ref = self._reference_lookup(frame, proposals, crop_emb, depth - 1) if depth > 0 else None
-            kept, _, _ = self.rank(parse, proposals, scores, sims, frame.cam_to_world, ref)
+            ref = self._reference_lookup(frame, proposals, crop_emb, depth - 1, regions) if depth > 0 else None
+            kept, _, _ = self.rank(parse, proposals, scores, sims, frame.cam_to_world, ref, regions)
             return kept[0].proposal if kept else None
 
         return lookup
@@ -315,6 +320,7 @@ class Detector:
         crop_emb: np.ndarray,
         timings: dict[str, float],
         t_start: float,
+        regions: Mapping[str, Region] | None = None,
     ) -> DetectionResult:
         parse = parse_query(query)
         t0 = time.perf_counter()
@@ -322,7 +328,8 @@ class Detector:
         text_ms = (time.perf_counter() - t0) * 1e3
         kept, all_scores, notes = self.rank(
             parse, pset.proposals, scores, sims, frame.cam_to_world,
-            self._reference_lookup(frame, pset.proposals, crop_emb),
+            self._reference_lookup(frame, pset.proposals, crop_emb, regions=regions),
+            regions,
         )
         t = dict(timings)
         t["encode"] = t.get("encode", 0.0) + text_ms
@@ -356,14 +363,32 @@ class Detector:
                         continue  # reported in the relation notes when the relation is resolved
         self.encoder.embed_texts(list(dict.fromkeys(texts)))
 
-    def detect(self, frame: RGBDFrame, query: str) -> DetectionResult:
-        """Validate + parse the query, propose, embed, score; raises QueryError on a bad query."""
+    def detect(
+        self,
+        frame: RGBDFrame,
+        query: str,
+        *,
+        proposal_config: ProposalConfig | None = None,
+        regions: Mapping[str, Region] | None = None,
+    ) -> DetectionResult:
+        """Validate + parse the query, propose, embed, score; raises QueryError on a bad query.
+
+        proposal_config / regions: this call's proposal settings (e.g. the work cell's fixtures
+        masked out) and named regions, instead of the detector's own.
+        """
         t_start = time.perf_counter()
         parse_query(query)  # fail fast, before any compute
-        pset, _crops, emb, timings = self.prepare(frame)
-        return self._result(frame, query, pset, emb, timings, t_start)
+        pset, _crops, emb, timings = self.prepare(frame, proposal_config)
+        return self._result(frame, query, pset, emb, timings, t_start, regions)
 
-    def detect_many(self, frame: RGBDFrame, queries: list[str]) -> list[DetectionResult]:
+    def detect_many(
+        self,
+        frame: RGBDFrame,
+        queries: list[str],
+        *,
+        proposal_config: ProposalConfig | None = None,
+        regions: Mapping[str, Region] | None = None,
+    ) -> list[DetectionResult]:
         """Several queries on one frame: proposals and crop embeddings computed once."""
         t_start = time.perf_counter()
         parses = [parse_query(q) for q in queries]
@@ -383,15 +408,15 @@ class Detector:
             worker = threading.Thread(target=_texts, name="detector-text", daemon=True)
             worker.start()
             try:
-                pset, _crops, emb, timings = self.prepare(frame)
+                pset, _crops, emb, timings = self.prepare(frame, proposal_config)
             finally:
                 worker.join()
             if errors:
                 raise errors[0]
         else:
-            pset, _crops, emb, timings = self.prepare(frame)
+            pset, _crops, emb, timings = self.prepare(frame, proposal_config)
             self.prefetch_texts(parses)
         out = []
         for q in queries:
-            out.append(self._result(frame, q, pset, emb, timings, t_start))
+            out.append(self._result(frame, q, pset, emb, timings, t_start, regions))
         return out

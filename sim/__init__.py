@@ -3,7 +3,7 @@ and a pick executor judged from physics. ``SimWorld`` is the entry point."""
 
 from sim.camera import CameraConfig
 from sim.catalog import CATALOG, CATEGORIES, COLORS, CatalogEntry, find_entries, get_entry
-from sim.executor import ExecutionStep, PickOutcome
+from core.cell import ExecutionStep, PickOutcome
 from sim.robot import IKResult
 from sim.scene import SceneObject, SceneSpec, TrayRegion, panda_urdf_path
 from sim.world import SimWorld

@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
+from core.cell import FAILURE_KINDS, ExecutionStep, PickOutcome
 from core.grasp import PICK_PHASES, PickPlan
 from core.geometry import matrix_to_quat_xyzw, quat_xyzw_to_matrix, rotation_about_z
 from sim.robot import FINGER_JOINTS, SIM_HZ, PandaArm
@@ -42,54 +43,6 @@ COLLISION_CHECK_EVERY = 2
 KNOCKED_DISTANCE_M = 0.02
 KNOCKED_TILT_RAD = np.deg2rad(20.0)
 APPROACH, GRASP, LIFT, CARRY, PLACE, RETREAT = PICK_PHASES
-
-
-@dataclass
-class ExecutionStep:
-    """A snapshot sent to ``on_step`` about every 0.05 s of sim time."""
-
-    phase: str
-    sim_time_s: float
-    joint_names: list[str]
-    joint_positions: FloatArray
-    gripper_width: float
-
-
-@dataclass
-class PickOutcome:
-    """What happened, decided from physics.
-
-    grasped: lifted and held between both fingers after the lift. held_after_carry: still touching
-    a finger and near the gripper after the carry. in_tray: resting inside the tray's footprint,
-    below its rim. failed_phase: the first phase that failed (None on success).
-    """
-
-    success: bool
-    grasped: bool
-    held_after_carry: bool
-    in_tray: bool
-    failed_phase: str | None
-    reason: str
-    phases_completed: list[str] = field(default_factory=list)
-    sim_seconds: float = 0.0
-    object_final_position: FloatArray = field(default_factory=lambda: np.zeros(3))
-    failure: str | None = None
-    """What went wrong, as one of ``FAILURE_KINDS`` (None on success)."""
-
-
-#: Failure kinds, in pick order: no IK for some phase pose, the hand touched another object / the
-#: table / the tray (or knocked the target) before closing, the fingers closed on nothing, the
-#: object slipped out on the lift, dropped during the carry, did not end up in the tray, or the
-#: operator stopped the run.
-FAILURE_KINDS: tuple[str, ...] = (
-    "no_ik",
-    "collision_on_approach",
-    "nothing_grasped",
-    "slipped_on_lift",
-    "dropped_in_carry",
-    "missed_tray",
-    "stopped",
-)
 
 
 def _slerp(q0: FloatArray, q1: FloatArray, t: float) -> FloatArray:

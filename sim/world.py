@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import functools
 import threading
+from dataclasses import replace
 from collections.abc import Callable
+from pathlib import Path
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, TypeVar
 
@@ -20,10 +22,11 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
-from core.grasp import PickPlan
+from core.cell import Box, ExecutionStep, PhaseCallback, PickOutcome, PickTarget, StepCallback, TargetError
 from core.frames import RGBDFrame
+from core.grasp import PickPlan
 from sim.camera import EGL_GUARD, CameraConfig, quiet_native_stdout, render, try_load_egl
-from sim.executor import ExecutionStep, PickOutcome, execute_pick
+from sim.executor import execute_pick
 from sim.robot import DT, IKResult, PandaArm
 from sim.scene import (
     TABLE_HEIGHT,
@@ -63,7 +66,7 @@ PLACE_SLOT_SPACING_M = 0.065
 
 
 class SimWorld:
-    """A seeded tabletop world with a Panda, a tray and catalog objects.
+    """A seeded tabletop world with a Panda, a tray and catalog objects: the sim's :class:`core.cell.WorkCell`.
 
     use_egl: None tries the EGL plugin and falls back to the tiny renderer; False forces the tiny
     renderer. Only one live world per process gets EGL (see ``sim.camera.EglGuard``); the
@@ -177,7 +180,7 @@ class SimWorld:
     def tray(self) -> TrayRegion:
         return self._require()[0].tray
 
-    def named_regions(self) -> dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]]:
+    def named_regions(self) -> dict[str, Box]:
         """World-frame boxes (lo, hi) that queries can name ("in the tray"), for the detector."""
         tray = self.tray
         half = np.asarray(tray.outer_half_extents, dtype=np.float64)
@@ -225,13 +228,13 @@ class SimWorld:
             return self.objects
 
     @_on_sim_thread
-    def fixture_boxes(self, margin: float = 0.01) -> tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...]:
+    def fixture_boxes(self, margin: float = 0.01) -> tuple[Box, ...]:
         """World-frame AABBs (lo, hi) of the fixtures a camera sees besides the objects: every robot
         link at its current joint state and the tray's floor and four walls, each grown by
         ``margin``. Perception masks these out (robot self-filtering); objects inside the tray
         stay visible because only the tray's floor slab and wall ring are listed."""
         scene, _ = self._require()
-        boxes: list[tuple[tuple[float, float, float], tuple[float, float, float]]] = []
+        boxes: list[Box] = []
         robot = scene.robot_body
         for link in range(-1, p.getNumJoints(robot, physicsClientId=self._client)):
             lo, hi = p.getAABB(robot, link, physicsClientId=self._client)
@@ -255,6 +258,10 @@ class SimWorld:
         return tuple(boxes)
 
     # ------------------------------------------------------------------ camera
+    def capture(self) -> RGBDFrame:
+        """A fresh RGB-D frame (the WorkCell name for :meth:`render`)."""
+        return self.render()
+
     @_on_sim_thread
     def render(self) -> RGBDFrame:
         with self._lock:
@@ -324,13 +331,45 @@ class SimWorld:
             for _ in range(n):
                 arm.step()
 
-    @_on_sim_thread
+    def robot_description(self) -> Path:
+        return panda_urdf_path()
+
+    def target_object(self, target: PickTarget) -> int:
+        """The sim object under the target's mask (the most common ground-truth id there).
+
+        The outcome is judged on this object on purpose: success must come from physics, not from
+        perception's belief about what it was looking at.
+        """
+        segmentation = target.frame.segmentation
+        if segmentation is None:
+            raise TargetError("the frame has no segmentation: cannot identify the object to judge")
+        if segmentation.shape != target.mask.shape:
+            raise TargetError(f"mask shape {target.mask.shape} does not match the frame {segmentation.shape}")
+        ids = segmentation[target.mask]
+        ids = ids[ids >= 0]
+        if ids.size == 0:
+            raise TargetError("the target's mask covers no object (is it the table?)")
+        return int(np.bincount(ids).argmax())
+
     def execute(
         self,
         plan: PickPlan,
+        target: PickTarget,
+        *,
+        on_step: StepCallback | None = None,
+        on_phase: PhaseCallback | None = None,
+        stop: threading.Event | None = None,
+    ) -> PickOutcome:
+        """WorkCell: run the plan on the object under the target's mask; see :meth:`execute_on_object`."""
+        return self.execute_on_object(plan, self.target_object(target), on_step=on_step, on_phase=on_phase, stop=stop)
+
+    @_on_sim_thread
+    def execute_on_object(
+        self,
+        plan: PickPlan,
         target_object_id: int,
-        on_step: Callable[[ExecutionStep], None] | None = None,
-        on_phase: Callable[[str], None] | None = None,
+        on_step: StepCallback | None = None,
+        on_phase: PhaseCallback | None = None,
         stop: threading.Event | None = None,
     ) -> PickOutcome:
         """Run a pick/place plan on object ``target_object_id``; the outcome comes from physics.
@@ -351,5 +390,5 @@ class SimWorld:
                 stop=stop,
             )
             self.objects = snapshot_objects(scene)
-            return out
+            return replace(out, target_label=f"sim: {self.objects[target_object_id].entry.name}")
 

@@ -42,7 +42,7 @@ pytestmark = [
 
 @pytest.fixture()
 def console(tmp_path: Path) -> Iterator[tuple[Session, str]]:
-    session = Session(SessionConfig(record_path=tmp_path / "browser.rrd"), world=crafted_world())
+    session = Session(SessionConfig(record_path=tmp_path / "browser.rrd"), cell=crafted_world())
     server, gui = serve(session, host="127.0.0.1", port=0, verbose=False)
     try:
         yield session, f"http://127.0.0.1:{server.get_port()}", server
@@ -179,8 +179,8 @@ def test_unreachable_grasp_refused_in_browser(console, page) -> None:
     detection = session.selected_detection
     assert detection is not None
     far = pose_matrix([2.5, 0.0, 0.3], np.diag([1.0, -1.0, -1.0]))
-    candidate = rescore(far, detection.proposal.points, session.result.scene_points, session.world.table_height,
-                        reachability=session.world.reachability_check)
+    candidate = rescore(far, detection.proposal.points, session.result.scene_points, session.cell.table_height,
+                        reachability=session.cell.reachability_check)
     session.grasps.append(candidate)
     session._publish("grasps", "An out-of-reach grasp was added for this test.")
     choose(page, "Grasp", f"#{len(session.grasps) - 1}:")

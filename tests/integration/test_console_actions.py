@@ -17,7 +17,7 @@ from tests.integration.test_console_session import crafted_world, hold_execution
 
 @pytest.fixture()
 def session(tmp_path: Path):
-    s = Session(SessionConfig(record_path=tmp_path / "actions.rrd"), world=crafted_world())
+    s = Session(SessionConfig(record_path=tmp_path / "actions.rrd"), cell=crafted_world())
     yield s
     s.close()
 

@@ -31,7 +31,7 @@ def crafted_world(seed: int = 3) -> SimWorld:
 
 @pytest.fixture()
 def session(tmp_path: Path):
-    s = Session(SessionConfig(record_path=tmp_path / "session.rrd"), world=crafted_world())
+    s = Session(SessionConfig(record_path=tmp_path / "session.rrd"), cell=crafted_world())
     yield s
     s.close()
 
@@ -54,11 +54,11 @@ def hold_call(owner: object, name: str) -> tuple[threading.Event, threading.Even
 def hold_execution(session: Session) -> tuple[threading.Event, threading.Event]:
     """Hold the session's next pick at its start (a sim pick takes well under a second of wall time,
     too short to send a second command into reliably)."""
-    return hold_call(session.world, "execute")
+    return hold_call(session.cell, "execute")
 
 
 def target_of(session: Session, category: str) -> int:
-    return next(o.object_id for o in session.world.objects if o.entry.category == category)
+    return next(o.object_id for o in session.cell.objects if o.entry.category == category)
 
 
 @pytest.mark.slow
@@ -78,9 +78,9 @@ def test_full_loop_picks_into_tray_and_records(session: Session, tmp_path: Path)
     assert outcome.in_tray and outcome.grasped
     assert "phase" in events and "outcome" in events
     # The world agrees with the outcome: the cube now rests inside the tray footprint.
-    cube_pos = session.world.object_pose(target_of(session, "cube"))[:3, 3]
-    half = np.asarray(session.world.tray_inner_extents)[:2] / 2
-    assert np.all(np.abs(cube_pos[:2] - session.world.tray_center[:2]) <= half + 0.01)
+    cube_pos = session.cell.object_pose(target_of(session, "cube"))[:3, 3]
+    half = np.asarray(session.cell.tray_inner_extents)[:2] / 2
+    assert np.all(np.abs(cube_pos[:2] - session.cell.tray_center[:2]) <= half + 0.01)
 
     session.close()
     path = tmp_path / "session.rrd"
@@ -112,7 +112,7 @@ def test_query_matching_nothing_says_so(session: Session) -> None:
 
 
 def test_threshold_one_matches_nothing_with_clear_status(tmp_path: Path) -> None:
-    s = Session(SessionConfig(threshold=1.0, record=False), world=crafted_world())
+    s = Session(SessionConfig(threshold=1.0, record=False), cell=crafted_world())
     try:
         result = s.detect("red cube")
         assert result.detections == []
@@ -141,8 +141,8 @@ def test_unreachable_grasp_is_refused_with_reason(session: Session) -> None:
         far,
         detection.proposal.points,
         session.result.scene_points,
-        session.world.table_height,
-        reachability=session.world.reachability_check,
+        session.cell.table_height,
+        reachability=session.cell.reachability_check,
     )
     assert not candidate.valid
     session.grasps.append(candidate)
@@ -182,11 +182,11 @@ def test_second_long_command_is_refused_not_raced(session: Session) -> None:
 
 def test_new_scene_is_seeded(session: Session) -> None:
     session.new_scene(11)
-    first = [(o.entry.name, tuple(np.round(o.pose[:3, 3], 4))) for o in session.world.objects]
+    first = [(o.entry.name, tuple(np.round(o.pose[:3, 3], 4))) for o in session.cell.objects]
     frame_a = session.frame
     session.new_scene(12)
     session.new_scene(11)
-    again = [(o.entry.name, tuple(np.round(o.pose[:3, 3], 4))) for o in session.world.objects]
+    again = [(o.entry.name, tuple(np.round(o.pose[:3, 3], 4))) for o in session.cell.objects]
     assert first == again
     frame_b = session.frame
     assert np.array_equal(frame_a.segmentation, frame_b.segmentation)

@@ -36,7 +36,7 @@ def test_planned_pick_per_category(category: str) -> None:
                              reachability=inp.reachability, object_id=0, viewpoint=inp.camera_position)
         best = grasps[0]
         assert best.valid, best.summary()
-        out = w.execute(make_pick_plan(best, w.place_position()), 0)
+        out = w.execute_on_object(make_pick_plan(best, w.place_position()), 0)
         assert out.success, f"{name}: {out.failed_phase} / {out.failure}: {out.reason} ({best.summary()})"
         assert out.failure is None and w.tray.contains_xy(out.object_final_position)
     finally:

@@ -27,7 +27,7 @@ def test_top_down_pick_into_tray(name: str) -> None:
         # the grasp frame (PandaGripper.tip_offset), would press on the table, which the executor's
         # approach watch reports as a collision. Raise it so the tips clear the table by ~4 mm.
         offset = 0.0065 if "jenga" in name else 0.0
-        out = w.execute(oracle_plan(w, 0, height_offset_m=offset), 0, on_step=steps.append, on_phase=phases.append)
+        out = w.execute_on_object(oracle_plan(w, 0, height_offset_m=offset), 0, on_step=steps.append, on_phase=phases.append)
         assert out.success, out
         assert out.grasped and out.held_after_carry and out.in_tray and out.failed_phase is None
         assert out.failure is None
@@ -39,7 +39,7 @@ def test_top_down_pick_into_tray(name: str) -> None:
         # the other objects were not disturbed much
         assert np.linalg.norm(w.object_pose(1)[:2, 3] - w.objects[1].pose[:2, 3]) < 0.02
         # a second pick goes to another free slot
-        out2 = w.execute(oracle_plan(w, 1), 1)
+        out2 = w.execute_on_object(oracle_plan(w, 1), 1)
         assert out2.success, out2
         assert np.linalg.norm(out2.object_final_position[:2] - out.object_final_position[:2]) > 0.03
     finally:
@@ -50,7 +50,7 @@ def test_top_down_pick_into_tray(name: str) -> None:
 def test_grasping_air_fails_at_grasp_or_lift() -> None:
     w = _world("red_cube_small")
     try:
-        out = w.execute(oracle_plan(w, 0, height_offset_m=0.10), 0)
+        out = w.execute_on_object(oracle_plan(w, 0, height_offset_m=0.10), 0)
         assert not out.success and not out.grasped and not out.in_tray
         assert out.failed_phase in ("grasp", "lift"), out
         assert out.failure in ("nothing_grasped", "slipped_on_lift")
@@ -64,7 +64,7 @@ def test_unreachable_place_fails_at_carry_without_moving() -> None:
     try:
         before = w.joint_positions()
         plan = PickPlan(grasp=oracle_top_down_grasp(w, 0), place_position=np.array([1.8, 0.0, 0.2]))
-        out = w.execute(plan, 0)
+        out = w.execute_on_object(plan, 0)
         assert not out.success and out.failed_phase == "carry" and out.failure == "no_ik"
         assert out.reason.startswith("no IK solution")
         assert out.sim_seconds == 0.0 and np.array_equal(before, w.joint_positions())
@@ -83,7 +83,7 @@ def test_stop_event_stops_the_pick() -> None:
             if s.sim_time_s > 0.5:
                 stop.set()
 
-        out = w.execute(oracle_plan(w, 0), 0, on_step=on_step, stop=stop)
+        out = w.execute_on_object(oracle_plan(w, 0), 0, on_step=on_step, stop=stop)
         assert not out.success and out.failed_phase == "approach" and out.reason == "stopped by operator"
         assert out.failure == "stopped"
     finally:
@@ -95,7 +95,7 @@ def test_pick_from_worker_thread() -> None:
     w = _world("orange_cube_medium")
     try:
         result: list[object] = []
-        t = threading.Thread(target=lambda: result.append(w.execute(oracle_plan(w, 0), 0)))
+        t = threading.Thread(target=lambda: result.append(w.execute_on_object(oracle_plan(w, 0), 0)))
         t.start()
         t.join(60)
         assert result and result[0].success  # type: ignore[attr-defined]
@@ -113,7 +113,7 @@ def test_hand_pushed_into_a_neighbour_fails_as_collision_on_approach() -> None:
         grasp.pose[:2, 3] = other[:2]
         grasp.pose[2, 3] = 0.02  # below the box top
         plan = PickPlan(grasp=grasp, place_position=w.place_position())
-        out = w.execute(plan, 0)
+        out = w.execute_on_object(plan, 0)
         assert not out.success and out.failed_phase == "approach", out
         assert out.failure == "collision_on_approach" and "collision on approach" in out.reason
     finally:

@@ -1,0 +1,157 @@
+"""The work cell: the one seam between the pick pipeline and whatever holds the camera and the arm.
+
+``sim.SimWorld`` implements :class:`WorkCell` over pybullet; a ROS 2 bridge or real hardware implements
+the same methods. The console, the benchmarks and the pipeline talk to a cell only through this
+interface, so what they measure is what the operator runs.
+
+Everything that crosses this border is a small dataclass of numpy arrays in the world frame (+Z up,
+metres): frames (:class:`core.frames.RGBDFrame`), boxes, plans (:class:`core.grasp.PickPlan`) and
+outcomes (:class:`PickOutcome`).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal, Protocol, get_args, runtime_checkable
+
+import numpy as np
+import numpy.typing as npt
+
+from core.frames import RGBDFrame
+from core.grasp import PickPhase, PickPlan
+
+FloatArray = npt.NDArray[np.float64]
+
+Point3 = tuple[float, float, float]
+Box = tuple[Point3, Point3]
+"""An axis-aligned world-frame box as its (lo, hi) corners."""
+
+FailureKind = Literal[
+    "no_ik",
+    "collision_on_approach",
+    "nothing_grasped",
+    "slipped_on_lift",
+    "dropped_in_carry",
+    "missed_tray",
+    "stopped",
+]
+"""Why a pick failed, in pick order: no IK for some phase pose; the hand touched another object, the
+table or the tray (or knocked the target) before closing; the fingers closed on nothing; the object
+slipped out on the lift, was dropped during the carry, or did not end up in the tray; the operator
+stopped the run."""
+FAILURE_KINDS: tuple[FailureKind, ...] = get_args(FailureKind)
+
+
+@dataclass
+class ExecutionStep:
+    """A snapshot sent to ``on_step`` at a steady sim-time period while the arm moves."""
+
+    phase: PickPhase
+    sim_time_s: float
+    joint_names: list[str]
+    joint_positions: FloatArray
+    gripper_width: float
+
+
+@dataclass
+class PickOutcome:
+    """What happened, decided from physics (or the hardware's sensors), never from the plan.
+
+    grasped: lifted and held between both fingers after the lift. held_after_carry: still touching
+    a finger and near the gripper after the carry. in_tray: resting inside the tray's footprint,
+    below its rim. failed_phase: the first phase that failed (None on success).
+    """
+
+    success: bool
+    grasped: bool
+    held_after_carry: bool
+    in_tray: bool
+    failed_phase: PickPhase | None
+    reason: str
+    phases_completed: list[PickPhase] = field(default_factory=list)
+    sim_seconds: float = 0.0
+    object_final_position: FloatArray = field(default_factory=lambda: np.zeros(3))
+    failure: FailureKind | None = None
+    target_label: str = ""
+    """What the cell knows the target was (the sim's ground-truth name), for the episode log."""
+
+
+@dataclass(frozen=True)
+class PickTarget:
+    """The object a plan is for, as the camera saw it: its mask in ``frame``.
+
+    A cell that can judge the outcome from ground truth (the sim) maps the mask to its own object;
+    hardware judges from its sensors and may ignore it.
+    """
+
+    frame: RGBDFrame
+    mask: npt.NDArray[np.bool_]
+    label: str = ""
+
+
+class TargetError(ValueError):
+    """The cell cannot tell which object a :class:`PickTarget` means (e.g. the mask covers only table)."""
+
+
+StepCallback = Callable[[ExecutionStep], None]
+PhaseCallback = Callable[[PickPhase], None]
+
+
+@runtime_checkable
+class WorkCell(Protocol):
+    """A camera over a table, an arm that can pick from it, and the fixtures around them.
+
+    Methods may be called from any thread; an implementation serialises them as it needs to.
+    """
+
+    @property
+    def table_height(self) -> float:
+        """World z of the table top (m)."""
+        ...
+
+    def capture(self) -> RGBDFrame:
+        """A fresh RGB-D frame with intrinsics and the camera pose."""
+        ...
+
+    def fixture_boxes(self) -> tuple[Box, ...]:
+        """Boxes of what the camera sees besides the objects (robot links at their current joints,
+        tray walls and floor): perception masks them out."""
+        ...
+
+    def named_regions(self) -> dict[str, Box]:
+        """World boxes that queries can name ("in the tray")."""
+        ...
+
+    def reachability_check(self, pose: npt.ArrayLike) -> tuple[bool, str]:
+        """Can the gripper reach this 4x4 world pose? (ok, reason when not). Must not move the arm."""
+        ...
+
+    def place_position(self) -> FloatArray:
+        """Where the gripper centre goes to release the next object (world)."""
+        ...
+
+    def joint_names(self) -> list[str]: ...
+
+    def joint_positions(self) -> FloatArray: ...
+
+    def robot_description(self) -> Path:
+        """The arm's URDF, for display."""
+        ...
+
+    def execute(
+        self,
+        plan: PickPlan,
+        target: PickTarget,
+        *,
+        on_step: StepCallback | None = None,
+        on_phase: PhaseCallback | None = None,
+        stop: threading.Event | None = None,
+    ) -> PickOutcome:
+        """Run the plan; return the outcome once the arm is back or stopped. Setting ``stop`` halts
+        the arm at the next control step. Raises :class:`TargetError` when the target is unknown."""
+        ...
+
+    def close(self) -> None: ...

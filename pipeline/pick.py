@@ -1,0 +1,228 @@
+"""The pick pipeline over a work cell (see the package docstring for why there is exactly one).
+
+Typical use, as the console's session does it::
+
+    pipeline = PickPipeline(cell, detector)
+    frame = pipeline.observe()
+    result = pipeline.detect(frame, "the red mug")
+    grasps = pipeline.plan(frame, pipeline.target_from_detection(frame, result, result.detections[0]))
+    plan = pipeline.make_plan(grasps.valid()[0])
+    outcome = pipeline.execute(plan, grasps.target)
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+import numpy.typing as npt
+
+from core.cell import PhaseCallback, PickOutcome, PickTarget, StepCallback, WorkCell
+from core.detection import Detection, DetectionResult, QueryParse
+from core.frames import RGBDFrame
+from core.grasp import GraspCandidate, PickPlan
+from core.pointcloud import depth_to_points
+from manipulation import make_pick_plan, plan_grasps, rescore
+from perception import Detector, ProposalConfig, ProposalSet, QueryError, propose_objects, validate_query
+
+FloatArray = npt.NDArray[np.float64]
+
+QUERY_SEPARATOR = ";"
+MAX_QUERIES_AT_ONCE = 8
+MAX_SCENE_POINTS = 60_000
+"""Ground-truth targets: the rest of the frame is thinned to this many points for the planner."""
+
+
+def split_queries(text: str) -> list[str]:
+    """'red cube; blue ball' -> ['red cube', 'blue ball'] (empty parts dropped)."""
+    return [part.strip() for part in text.split(QUERY_SEPARATOR) if part.strip()]
+
+
+def merge_results(text: str, results: Sequence[DetectionResult]) -> DetectionResult:
+    """Several queries' results as one: detections from all queries, best score first."""
+    first = results[0]
+    detections = sorted((d for r in results for d in r.detections), key=lambda d: -d.score)
+    parse = QueryParse(
+        text=text,
+        target_phrase=" ; ".join(r.parse.target_phrase for r in results),
+        relations=[rel for r in results for rel in r.parse.relations],
+    )
+    timings = dict(first.timings_ms)
+    timings["total"] = max(r.timings_ms.get("total", 0.0) for r in results)
+    return replace(
+        first,
+        parse=parse,
+        detections=detections,
+        timings_ms=timings,
+        all_scores=[d for r in results for d in r.all_scores],
+        relation_notes=[note for r in results for note in r.relation_notes],
+    )
+
+
+@dataclass(frozen=True)
+class GraspTarget:
+    """What the grasp planner plans on: the object's cloud and the rest of the scene's (fixtures
+    already masked out), with the mask that tells the cell which object it is."""
+
+    object_points: FloatArray
+    scene_points: FloatArray
+    pick_target: PickTarget
+    proposal_id: int | None = None
+    """The detection's proposal, or None for a target given by a mask (e.g. ground truth)."""
+
+
+@dataclass(frozen=True)
+class GraspSet:
+    """Ranked candidates for one target (valid first, best score first), and how they were made."""
+
+    target: GraspTarget
+    candidates: list[GraspCandidate]
+    viewpoint: FloatArray
+    plan_ms: float
+
+    def valid(self) -> list[GraspCandidate]:
+        return [g for g in self.candidates if g.valid]
+
+
+class PickPipeline:
+    """Frame -> proposals -> grounding -> grasp candidates -> pick plan, over one work cell.
+
+    Holds no per-request state: every method takes what it needs and returns a value, so one
+    pipeline serves the console, a benchmark loop or a ROS node from any thread.
+    """
+
+    def __init__(self, cell: WorkCell, detector: Detector, *, max_scene_points: int = MAX_SCENE_POINTS) -> None:
+        self.cell = cell
+        self.detector = detector
+        self.max_scene_points = int(max_scene_points)
+
+    # ------------------------------------------------------------------ observe + propose
+    def observe(self) -> RGBDFrame:
+        """A fresh frame from the cell's camera."""
+        return self.cell.capture()
+
+    def proposal_config(self) -> ProposalConfig:
+        """The detector's proposal settings with the cell's fixtures (robot links, tray) masked out."""
+        return replace(self.detector.proposal_config, exclude_boxes=self.cell.fixture_boxes())
+
+    def propose(self, frame: RGBDFrame) -> ProposalSet:
+        """Objects found by geometry alone (no query), fixtures masked: what the scene view shows."""
+        return propose_objects(frame, self.proposal_config())
+
+    # ------------------------------------------------------------------ ground
+    def parse_queries(self, text: str) -> list[str]:
+        """The queries in the operator's text ("red cube; blue ball"), each validated.
+
+        Raises QueryError with a message for the operator when the text is empty, holds too many
+        queries or a query is not acceptable.
+        """
+        queries = split_queries(text) if QUERY_SEPARATOR in text else [text]
+        if not queries:
+            raise QueryError("The query is empty: type what to pick, e.g. 'the red cube'.")
+        if len(queries) > MAX_QUERIES_AT_ONCE:
+            raise QueryError(
+                f"Too many queries at once ({len(queries)}); at most {MAX_QUERIES_AT_ONCE}, separated by "
+                f"'{QUERY_SEPARATOR}'."
+            )
+        for query in queries:
+            validate_query(query)
+        return queries
+
+    def detect(self, frame: RGBDFrame, text: str) -> DetectionResult:
+        """Ground the text's queries in the frame; several queries share one proposal + encoder pass."""
+        queries = self.parse_queries(text)
+        config = self.proposal_config()
+        regions = self.cell.named_regions()
+        if len(queries) == 1:
+            return self.detector.detect(frame, queries[0], proposal_config=config, regions=regions)
+        return merge_results(text, self.detector.detect_many(frame, queries, proposal_config=config, regions=regions))
+
+    # ------------------------------------------------------------------ grasp targets
+    def target_from_detection(self, frame: RGBDFrame, result: DetectionResult, detection: Detection) -> GraspTarget:
+        """The detection's cloud against the rest of the scene cloud of the frame it was found in."""
+        proposal = detection.proposal
+        others = result.scene_points[result.scene_segment != proposal.proposal_id]
+        return GraspTarget(
+            object_points=proposal.points,
+            scene_points=others,
+            pick_target=PickTarget(frame=frame, mask=proposal.mask, label=detection.query),
+            proposal_id=proposal.proposal_id,
+        )
+
+    def target_from_mask(self, frame: RGBDFrame, mask: npt.NDArray[np.bool_], *, seed: int = 0, label: str = "") -> GraspTarget:
+        """A target given by an image mask (ground truth, or an operator's own segmentation).
+
+        The object's cloud is the mask back-projected; the scene cloud is every other valid pixel
+        with the fixtures masked out, thinned (seeded) to ``max_scene_points``.
+        """
+        points, valid = depth_to_points(frame)
+        keep = valid & ~self._fixture_pixels(points)
+        object_points = points[keep & mask]
+        rest = points[keep & ~mask]
+        if len(rest) > self.max_scene_points:
+            rng = np.random.default_rng(seed)
+            rest = rest[np.sort(rng.choice(len(rest), self.max_scene_points, replace=False))]
+        return GraspTarget(object_points, rest, PickTarget(frame=frame, mask=mask, label=label))
+
+    def _fixture_pixels(self, points: FloatArray) -> npt.NDArray[np.bool_]:
+        inside = np.zeros(points.shape[:-1], dtype=bool)
+        with np.errstate(invalid="ignore"):
+            for lo, hi in self.cell.fixture_boxes():
+                inside |= np.all(points >= np.asarray(lo), axis=-1) & np.all(points <= np.asarray(hi), axis=-1)
+        return inside
+
+    # ------------------------------------------------------------------ plan
+    @staticmethod
+    def viewpoint(frame: RGBDFrame) -> FloatArray:
+        """Where the planner looks from to orient surface normals: the camera that saw the target."""
+        return np.asarray(frame.cam_to_world, dtype=np.float64)[:3, 3].copy()
+
+    def plan(self, frame: RGBDFrame, target: GraspTarget, *, object_id: int | None = None) -> GraspSet:
+        """Ranked grasp candidates for the target, reachability checked by the cell."""
+        started = time.perf_counter()
+        viewpoint = self.viewpoint(frame)
+        candidates = plan_grasps(
+            target.object_points,
+            target.scene_points,
+            self.cell.table_height,
+            reachability=self.cell.reachability_check,
+            object_id=object_id if object_id is not None else target.proposal_id,
+            viewpoint=viewpoint,
+        )
+        return GraspSet(target, candidates, viewpoint, (time.perf_counter() - started) * 1000.0)
+
+    def rescore(self, grasps: GraspSet, pose: npt.ArrayLike, *, object_id: int | None = None) -> GraspCandidate:
+        """Check and score any pose for the grasp set's target exactly as :meth:`plan` does."""
+        target = grasps.target
+        return rescore(
+            pose,
+            target.object_points,
+            target.scene_points,
+            self.cell.table_height,
+            reachability=self.cell.reachability_check,
+            object_id=object_id if object_id is not None else target.proposal_id,
+            viewpoint=grasps.viewpoint,
+        )
+
+    def make_plan(self, grasp: GraspCandidate) -> PickPlan:
+        """The pick/place plan for a grasp, releasing at the cell's next place position.
+
+        Raises ``manipulation.PlanError`` when the grasp may not be executed.
+        """
+        return make_pick_plan(grasp, self.cell.place_position())
+
+    # ------------------------------------------------------------------ execute
+    def execute(
+        self,
+        plan: PickPlan,
+        target: GraspTarget,
+        *,
+        on_step: StepCallback | None = None,
+        on_phase: PhaseCallback | None = None,
+        stop: threading.Event | None = None,
+    ) -> PickOutcome:
+        """Run the plan in the cell; the outcome comes from physics (or the cell's sensors)."""
+        return self.cell.execute(plan, target.pick_target, on_step=on_step, on_phase=on_phase, stop=stop)
