@@ -9,9 +9,11 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from console.session import EpisodeRecord, Session, SessionConfig, SessionError, SessionEvent
+    from console.events import SessionEvent
+    from console.session import Session, SessionConfig, SessionError
+    from console.snapshot import EpisodeRecord, SessionSnapshot
 
-__all__ = ["EpisodeRecord", "Session", "SessionConfig", "SessionError", "SessionEvent"]
+__all__ = ["EpisodeRecord", "Session", "SessionConfig", "SessionError", "SessionEvent", "SessionSnapshot"]
 
 
 def __getattr__(name: str) -> Any:

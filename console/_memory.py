@@ -14,8 +14,8 @@ def limit_malloc_arenas(arenas: int = CONSOLE_MALLOC_ARENAS) -> bool:
 
     The console's threads (sim thread, GUI workers, viser's pool) each grow a malloc arena of their
     own, and large short-lived arrays (frames, clouds) left the process's memory stepping up with
-    every new scene (about +300 MB over 20 episodes, measured by benchmarks.session_soak); with two
-    arenas it levels off. Call it before threads start. A no-op off glibc.
+    every new scene (``benchmarks.session_soak`` measures it); with two arenas it levels off. Call it
+    before threads start. A no-op off glibc.
     """
     name = ctypes.util.find_library("c")
     if name is None:

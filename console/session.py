@@ -2,7 +2,8 @@
 
 scene -> query -> detections -> (select detection) -> grasp candidates -> (select grasp) -> execute
 -> outcome. Every step is recorded. Nothing here imports viser: the GUI is a thin layer that calls
-these methods from worker threads and redraws on the events the session publishes.
+these methods from worker threads, redraws from :meth:`Session.snapshot` on the typed events the
+session publishes (:mod:`console.events`), and never touches the work cell itself.
 
 Rules:
 - Commands that change state are refused while a long command (detect, execute) is running, with a
@@ -17,13 +18,36 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
+import numpy.typing as npt
 
-from core.cell import ExecutionStep, PickOutcome, TargetError, WorkCell
+from console._defaults import DEFAULT_MODEL
+from console._memory import release_free_memory
+from console.events import (
+    Busy,
+    BusyCommand,
+    DetectionsFound,
+    GraspAdjusted,
+    GraspSelected,
+    GraspsPlanned,
+    Idle,
+    JointsMoved,
+    PhaseStarted,
+    PickFinished,
+    Refused,
+    SceneChanged,
+    SessionEvent,
+    StatusChanged,
+    ThresholdChanged,
+    readonly,
+)
+from console.snapshot import CameraView, EpisodeRecord, SessionSnapshot
+from core.cell import Box, ExecutionStep, PickOutcome, TargetError, WorkCell
 from core.detection import Detection, DetectionResult
 from core.frames import RGBDFrame
 from core.grasp import GraspCandidate, PickPhase, PickPlan
@@ -33,12 +57,21 @@ from pipeline import GraspSet, PickPipeline
 from recordings import SessionRecorder
 from sim import SceneSpec, SimWorld
 
-from ._defaults import DEFAULT_MODEL
-from ._memory import release_free_memory
-
+__all__ = [
+    "BUSY_MESSAGES",
+    "HISTORY_LENGTH",
+    "EpisodeRecord",
+    "Session",
+    "SessionConfig",
+    "SessionError",
+    "SessionEvent",
+    "SessionSnapshot",
+    "describe_outcome",
+    "outcome_to_dict",
+]
 
 HISTORY_LENGTH = 20
-BUSY_MESSAGES = {
+BUSY_MESSAGES: dict[BusyCommand, str] = {
     "detect": "Detecting...",
     "execute": "Executing: planning the pick...",
     "new scene": "Building the scene...",
@@ -60,32 +93,6 @@ class SessionConfig:
     record_path: Path | None = None
     record: bool = True
     graspable_only: bool = False
-
-
-@dataclass(frozen=True)
-class SessionEvent:
-    """Published to subscribers (the GUI) after each change. kind names what changed."""
-
-    kind: str
-    message: str = ""
-    payload: dict[str, object] = field(default_factory=dict)
-
-
-@dataclass
-class EpisodeRecord:
-    """One executed pick, kept for the 'last episodes' view and the recording summary."""
-
-    episode: int
-    query: str
-    object_proposal_id: int
-    grasp_summary: str
-    outcome: PickOutcome
-    wall_seconds: float
-    object_label: str = ""
-    grasp_score: float = 0.0
-    adjusted: bool = False
-    detect_ms: float = 0.0
-    plan_ms: float = 0.0
 
 
 def outcome_to_dict(outcome: PickOutcome) -> dict[str, object]:
@@ -115,10 +122,12 @@ def default_record_path() -> Path:
 
 
 class Session:
-    """One operator session over one simulated work cell.
+    """One operator session over one work cell.
 
     Thread-safe: any method may be called from any thread. Long commands hold the 'busy' slot so
     that a second long command (two Executes, Detect during Execute) is refused with a message.
+    The status line is the session's own: it changes with the events it publishes, and readers
+    (the GUI) take it from :meth:`snapshot`.
     """
 
     def __init__(
@@ -134,7 +143,7 @@ class Session:
         builds the cell for a scene seed (New scene, Reset); default: a seeded ``sim.SimWorld``."""
         self.config = config or SessionConfig()
         self._lock = threading.RLock()
-        self._busy: str | None = None
+        self._busy: BusyCommand | None = None
         self._subscribers: list[Callable[[SessionEvent], None]] = []
         self._stop = threading.Event()
 
@@ -159,6 +168,7 @@ class Session:
         self.frame: RGBDFrame | None = None
         self.result: DetectionResult | None = None
         self.selected_detection: Detection | None = None
+        self.selected_detection_index: int | None = None
         self.grasps: list[GraspCandidate] = []
         self.selected_grasp: GraspCandidate | None = None
         self.selected_grasp_index: int | None = None
@@ -168,13 +178,28 @@ class Session:
         self.last_outcome: PickOutcome | None = None
         self.episodes: list[EpisodeRecord] = []
         self.phase: PickPhase | None = None
-        self._scene_cloud: tuple[np.ndarray, np.ndarray] | None = None
-        self.status = "Ready. Type what to pick and press Detect."
+        self._scene_cloud: tuple[RGBDFrame, npt.NDArray[np.float64], npt.NDArray[np.int32]] | None = None
+        self._status = "Ready. Type what to pick and press Detect."
+        self._status_is_error = False
+        self._regions: dict[str, Box] = {}
+        self._robot_description = Path()
+        self._joint_names: tuple[str, ...] = ()
+        self._joint_positions: npt.NDArray[np.float64] = np.zeros(0)
+        self._describe_cell()
         self._capture()
 
-    # ------------------------------------------------------------------ events
+    # ------------------------------------------------------------------ events and state
+    @property
+    def status(self) -> str:
+        """The status line: what happened last, or why a command was refused."""
+        return self._status
+
     def subscribe(self, callback: Callable[[SessionEvent], None]) -> Callable[[], None]:
-        """Register a listener; returns a function that unsubscribes it."""
+        """Register a listener; returns a function that unsubscribes it.
+
+        Listeners run on the thread that made the change (a worker, or the cell's thread during a
+        pick): they should be quick and must not wait on the cell.
+        """
         with self._lock:
             self._subscribers.append(callback)
 
@@ -185,17 +210,20 @@ class Session:
 
         return unsubscribe
 
-    def _publish(self, kind: str, message: str = "", **payload: object) -> None:
-        if message:
-            self.status = message
-        event = SessionEvent(kind, message, dict(payload))
-        for callback in list(self._subscribers):
+    def _publish(self, event: SessionEvent) -> None:
+        with self._lock:
+            if event.message:
+                self._status = event.message
+                self._status_is_error = isinstance(event, Refused) or (
+                    isinstance(event, GraspAdjusted) and not event.valid
+                )
+            subscribers = list(self._subscribers)
+        for callback in subscribers:
             callback(event)
 
     def _fail(self, message: str) -> SessionError:
-        self.status = message
         self._log_event(f"refused: {message}")
-        self._publish("error", message)
+        self._publish(Refused(message=message))
         return SessionError(message)
 
     def _log_event(self, text: str) -> None:
@@ -203,45 +231,108 @@ class Session:
             self.recorder.log_event(text)
 
     @contextmanager
-    def _long_command(self, name: str) -> Iterator[None]:
+    def _long_command(self, name: BusyCommand) -> Iterator[None]:
         with self._lock:
             if self._busy is not None:
                 raise self._fail(f"Busy: {self._busy} is running. Wait for it to finish (or press Stop).")
             self._busy = name
-        self._publish("busy", BUSY_MESSAGES.get(name, f"{name.capitalize()}..."), busy=name)
+        self._publish(Busy(command=name, message=BUSY_MESSAGES[name]))
         try:
             yield
         finally:
             with self._lock:
                 self._busy = None
             release_free_memory()
-            self._publish("idle", busy=None)
+            self._publish(Idle(command=name))
 
     @property
-    def busy(self) -> str | None:
+    def busy(self) -> BusyCommand | None:
         return self._busy
+
+    def snapshot(self) -> SessionSnapshot:
+        """A read-only picture of the whole state, consistent at one moment: what the GUI draws."""
+        points, segments = self.scene_cloud()
+        with self._lock:
+            result = self.result
+            frame = self.frame
+            if result is not None:
+                points, segments = result.scene_points, result.scene_segment
+            camera = None
+            if frame is not None:
+                camera = CameraView(readonly(frame.rgb), frame.intrinsics, readonly(frame.cam_to_world))
+            detections = tuple(result.detections) if result is not None else ()
+            return SessionSnapshot(
+                status=self._status,
+                status_is_error=self._status_is_error,
+                busy=self._busy,
+                phase=self.phase,
+                seed=self.seed,
+                threshold=self.threshold,
+                camera=camera,
+                parse=result.parse if result is not None else None,
+                detections=detections,
+                detection_threshold=result.threshold if result is not None else None,
+                relation_notes=tuple(result.relation_notes) if result is not None else (),
+                selected_detection_index=self.selected_detection_index,
+                grasps=tuple(self.grasps),
+                selected_grasp_index=self.selected_grasp_index,
+                grasp_adjusted=self.grasp_adjusted,
+                scene_points=readonly(points),
+                scene_segments=readonly(segments),
+                episodes=tuple(self.episodes),
+                query_history=tuple(self.query_history),
+                regions=MappingProxyType(dict(self._regions)),
+                robot_description=self._robot_description,
+                joint_names=self._joint_names,
+                joint_positions=readonly(self._joint_positions),
+                last_outcome=self.last_outcome,
+            )
 
     # ------------------------------------------------------------------ scene
     def _sim_cell(self, seed: int) -> WorkCell:
         spec = SceneSpec(seed=seed, num_objects=self.config.num_objects, graspable_only=self.config.graspable_only)
         return SimWorld(spec)
 
-    def scene_cloud(self) -> tuple[np.ndarray, np.ndarray]:
+    def _describe_cell(self) -> None:
+        """Cache what the GUI shows of the cell (regions, URDF, joints), so snapshots never ask it."""
+        regions = dict(self.cell.named_regions())
+        description = self.cell.robot_description()
+        names = tuple(self.cell.joint_names())
+        with self._lock:
+            self._regions = regions
+            self._robot_description = description
+            self._joint_names = names
+
+    def scene_cloud(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int32]]:
         """The scene point cloud and its per-point segment ids (-1: table/background) for display."""
         with self._lock:
             if self.result is not None:
                 return self.result.scene_points, self.result.scene_segment
-            if self._scene_cloud is None and self.frame is not None:
-                proposal_set = self.pipeline.propose(self.frame)
-                self._scene_cloud = (proposal_set.scene_points, proposal_set.scene_segment)
-            if self._scene_cloud is None:
-                return np.zeros((0, 3)), np.zeros(0, np.int32)
-            return self._scene_cloud
+            cached, frame, pipeline = self._scene_cloud, self.frame, self.pipeline
+            if cached is not None and cached[0] is frame:
+                return cached[1], cached[2]
+        if frame is None:
+            return np.zeros((0, 3)), np.zeros(0, np.int32)
+        # Proposed outside the lock: it asks the cell for its fixtures, and the cell may be busy.
+        try:
+            proposal_set = pipeline.propose(frame)
+        except Exception:
+            if self.frame is frame:
+                raise
+            return np.zeros((0, 3)), np.zeros(0, np.int32)  # the scene was replaced meanwhile
+        points, segments = proposal_set.scene_points, proposal_set.scene_segment
+        with self._lock:
+            if self.frame is frame:
+                self._scene_cloud = (frame, points, segments)
+        return points, segments
 
     def _capture(self) -> RGBDFrame:
         frame = self.pipeline.observe()
-        self.frame = frame
-        self._scene_cloud = None
+        positions = np.array(self.cell.joint_positions(), dtype=np.float64)
+        with self._lock:
+            self.frame = frame
+            self._scene_cloud = None
+            self._joint_positions = positions
         if self.recorder is not None:
             self.recorder.log_frame(frame)
         return frame
@@ -249,6 +340,7 @@ class Session:
     def _clear_selection(self) -> None:
         self.result = None
         self.selected_detection = None
+        self.selected_detection_index = None
         self.grasps = []
         self.selected_grasp = None
         self.selected_grasp_index = None
@@ -262,23 +354,27 @@ class Session:
         if seed < 0:
             raise self._fail(f"Seed must be a non-negative integer, got {seed}.")
         with self._long_command("new scene"):
+            with self._lock:  # the old cell's frame and selection go with it
+                self.frame = None
+                self._clear_selection()
             # Close first: only one live sim world per process gets the (faster) EGL renderer.
             self.cell.close()
             try:
                 self._set_cell(self._cell_factory(seed))
             except Exception as exc:
                 self._set_cell(self._cell_factory(self.seed))
+                self._capture()
                 raise self._fail(f"Could not build scene {seed}: {exc}; kept seed {self.seed}.") from None
-            self.seed = seed
             with self._lock:
-                self._clear_selection()
+                self.seed = seed
             self._log_event(f"new scene seed={seed}")
             self._capture()
-        self._publish("scene", f"New scene (seed {seed}).", seed=seed)
+        self._publish(SceneChanged(seed=seed, message=f"New scene (seed {seed})."))
 
     def _set_cell(self, cell: WorkCell) -> None:
         self.cell = cell
         self.pipeline = PickPipeline(cell, self.detector)
+        self._describe_cell()
 
     def reset(self) -> None:
         """Rebuild the current scene as it was at the start (same seed)."""
@@ -295,7 +391,9 @@ class Session:
             raise self._fail(f"Threshold must be between 0 and 1, got {value}.")
         self.detector.threshold = float(value)
         self._log_event(f"threshold {value:.2f}")
-        self._publish("status", f"Threshold set to {value:.2f}; press Detect to apply.")
+        self._publish(
+            ThresholdChanged(threshold=float(value), message=f"Threshold set to {value:.2f}; press Detect to apply.")
+        )
 
     def detect(self, query: str) -> DetectionResult:
         """Find the objects that match a plain-words query in a fresh camera frame.
@@ -334,12 +432,17 @@ class Session:
                     f"Nothing matches '{result.parse.target_phrase}': best score {best:.2f} is below "
                     f"the threshold {result.threshold:.2f} ({len(result.proposals)} objects seen)."
                 )
-            self._publish("detections", message)
+            self._publish(DetectionsFound(query=query, count=0, message=message))
             return result
         self._publish(
-            "detections",
-            f"{len(result.detections)} detection(s) for '{result.parse.target_phrase}' "
-            f"({result.timings_ms.get('total', 0.0):.0f} ms).",
+            DetectionsFound(
+                query=query,
+                count=len(result.detections),
+                message=(
+                    f"{len(result.detections)} detection(s) for '{result.parse.target_phrase}' "
+                    f"({result.timings_ms.get('total', 0.0):.0f} ms)."
+                ),
+            )
         )
         self.select_detection(0)
         return result
@@ -355,7 +458,7 @@ class Session:
         result = self.result
         if result is None:
             return None
-        col, row = int(round(u)), int(round(v))
+        col, row = round(u), round(v)
         for index, detection in enumerate(result.detections):
             mask = detection.proposal.mask
             if 0 <= row < mask.shape[0] and 0 <= col < mask.shape[1] and mask[row, col]:
@@ -388,7 +491,10 @@ class Session:
         grasps = list(grasp_set.candidates)
         plan_ms = grasp_set.plan_ms
         with self._lock:
+            if self.result is not result:
+                raise self._fail("The detections changed while the grasps were being planned.")
             self.selected_detection = detection
+            self.selected_detection_index = index
             self.grasps = grasps
             self.selected_grasp = None
             self.selected_grasp_index = None
@@ -403,7 +509,7 @@ class Session:
         else:
             reason = grasps[0].refusal if grasps else "no candidates could be generated"
             message = f"Detection {index} selected, but no grasp is valid: {reason}"
-        self._publish("grasps", message, detection=index)
+        self._publish(GraspsPlanned(detection=index, valid=valid, total=len(grasps), message=message))
         return grasps
 
     def select_grasp(self, index: int) -> GraspCandidate:
@@ -426,15 +532,15 @@ class Session:
             message = f"Grasp {index} selected (score {grasp.score:.2f}). Press Execute."
         else:
             message = f"Grasp {index} selected but refused: {grasp.refusal}"
-        self._publish("selection", message, grasp=index)
+        self._publish(GraspSelected(grasp=index, valid=grasp.valid, message=message))
         return grasp
 
-    def adjust_grasp(self, pose: np.ndarray, *, log: bool = True) -> GraspCandidate:
+    def adjust_grasp(self, pose: npt.ArrayLike, *, log: bool = True) -> GraspCandidate:
         """Re-check and re-score an operator-adjusted pose of the selected grasp (the gizmo).
 
         The adjusted grasp replaces the selection; it may be refused (with the reason), in which case
         Execute refuses it until it is moved back to a valid pose. ``log=False`` skips the recording
-        while dragging; the GUI logs the final pose when the drag ends.
+        while dragging; the GUI logs the final pose when the drag ends (:meth:`log_adjustment`).
         """
         pose = np.asarray(pose, dtype=np.float64)
         if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
@@ -449,7 +555,7 @@ class Session:
             index = self.selected_grasp_index
         adjusted = self.pipeline.rescore(grasp_set, pose, object_id=before.object_id)
         with self._lock:
-            if self.selected_grasp_index != index:
+            if self.selected_grasp_index != index or self._grasp_set is not grasp_set:
                 raise self._fail("The selection changed while the grasp was being re-scored.")
             self.grasps[index] = adjusted
             self.selected_grasp = adjusted
@@ -457,13 +563,20 @@ class Session:
         if log:
             self.log_adjustment(before.pose, adjusted)
         state = f"valid, score {adjusted.score:.2f}" if adjusted.valid else f"refused: {adjusted.refusal}"
-        self._publish("adjusted", f"Adjusted grasp {index}: {state}.", grasp=index, valid=adjusted.valid)
+        self._publish(GraspAdjusted(grasp=index, valid=adjusted.valid, message=f"Adjusted grasp {index}: {state}."))
         return adjusted
 
-    def log_adjustment(self, from_pose: np.ndarray, to: GraspCandidate) -> None:
-        """Record an operator adjustment (from pose -> to pose, with the new verdict)."""
-        def where(pose: np.ndarray) -> str:
-            return "[" + ", ".join(f"{v:.3f}" for v in pose[:3, 3]) + "]"
+    def log_adjustment(self, from_pose: npt.ArrayLike, to: GraspCandidate | None = None) -> None:
+        """Record an operator adjustment (from pose -> to pose, with the new verdict).
+
+        to: the adjusted grasp (default: the selected one; nothing is logged when none is).
+        """
+        to = to if to is not None else self.selected_grasp
+        if to is None:
+            return
+
+        def where(pose: npt.ArrayLike) -> str:
+            return "[" + ", ".join(f"{v:.3f}" for v in np.asarray(pose)[:3, 3]) + "]"
 
         verdict = f"score {to.score:.2f}" if to.valid else f"refused: {to.refusal}"
         self._log_event(f"adjust grasp {self.selected_grasp_index} from {where(from_pose)} to {where(to.pose)} ({verdict})")
@@ -477,7 +590,7 @@ class Session:
         if self._busy == "execute":
             self._stop.set()
             self._log_event("stop requested")
-            self._publish("status", "Stopping...")
+            self._publish(StatusChanged(message="Stopping..."))
 
     def execute(self) -> PickOutcome:
         """Run the pick/place plan for the selected grasp; the outcome comes from physics."""
@@ -550,18 +663,38 @@ class Session:
                 )
             self._log_event(f"outcome: {describe_outcome(outcome)}")
             self._capture()
-        self._publish("outcome", describe_outcome(outcome), success=outcome.success)
+        self._publish(
+            PickFinished(
+                episode=record.episode,
+                success=outcome.success,
+                failed_phase=outcome.failed_phase,
+                failure=outcome.failure,
+                message=describe_outcome(outcome),
+            )
+        )
         return outcome
 
     def _on_phase(self, phase: PickPhase) -> None:
-        self.phase = phase
+        with self._lock:
+            self.phase = phase
         self._log_event(f"phase {phase}")
-        self._publish("phase", f"Executing: {phase}...", phase=phase)
+        self._publish(PhaseStarted(phase=phase, message=f"Executing: {phase}..."))
 
     def _on_execution_step(self, step: ExecutionStep) -> None:
+        positions = np.array(step.joint_positions, dtype=np.float64)
+        with self._lock:
+            self._joint_positions = positions
         if self.recorder is not None:
-            self.recorder.log_joint_state(step.joint_names, step.joint_positions, step.sim_time_s, step.gripper_width)
-        self._publish("joints", phase=step.phase, positions=step.joint_positions)
+            self.recorder.log_joint_state(step.joint_names, positions, step.sim_time_s, step.gripper_width)
+        self._publish(
+            JointsMoved(
+                phase=step.phase,
+                names=tuple(step.joint_names),
+                positions=readonly(positions),
+                gripper_width=float(step.gripper_width),
+                sim_time_s=float(step.sim_time_s),
+            )
+        )
 
     # ------------------------------------------------------------------ shutdown
     def close(self) -> None:

@@ -6,27 +6,25 @@ Never imports pybullet or viser.
 from recordings.reader import (
     TEXT_COMPONENTS,
     Episode,
-    read_episodes,
     Recording,
     RecordingError,
+    read_episodes,
     read_recording,
     rerun_cli_path,
     summarize_recording,
     verify_recording,
 )
-from recordings.recorder import SessionRecorder, score_color, segment_colors
+from recordings.recorder import SessionRecorder
 
 __all__ = [
     "TEXT_COMPONENTS",
     "Episode",
-    "read_episodes",
     "Recording",
     "RecordingError",
     "SessionRecorder",
+    "read_episodes",
     "read_recording",
     "rerun_cli_path",
-    "score_color",
-    "segment_colors",
     "summarize_recording",
     "verify_recording",
 ]

@@ -155,7 +155,7 @@ def read_recording(path: str | Path, *, allow_incomplete: bool = False) -> Recor
                 continue
             row_ids = batch.column(_ROW_ID).to_pylist() if _ROW_ID in names else [b""] * n
             for name in wanted:
-                for index, (row_id, values) in enumerate(zip(row_ids, batch.column(name).to_pylist())):
+                for index, (row_id, values) in enumerate(zip(row_ids, batch.column(name).to_pylist(), strict=True)):
                     if values is None:
                         continue
                     if isinstance(values, str):
@@ -233,10 +233,10 @@ class Episode:
     sim_seconds: float
     adjusted: bool = False
     failure: str | None = None
-    """The executor's failure kind (``sim.executor.FAILURE_KINDS``), None on success."""
+    """The cell's failure kind (one of ``core.cell.FAILURE_KINDS``), None on success."""
 
     @staticmethod
-    def from_json(payload: dict[str, Any]) -> "Episode":
+    def from_json(payload: dict[str, Any]) -> Episode:
         return Episode(
             index=int(payload.get("episode", -1)),
             query=str(payload.get("query", "")),
@@ -287,7 +287,8 @@ def summarize_recording(recording: Recording, *, verbose: bool = False) -> str:
     header += [f"  {episode.line()}" for episode in episodes]
     if not verbose:
         return "\n".join(header)
-    lines = header + [
+    lines = [
+        *header,
         f"  application: {recording.application_id}  id: {recording.recording_id}",
         f"  {recording.num_rows} rows in {recording.num_chunks} chunks, {len(recording.entity_paths)} entities, "
         f"timelines: {', '.join(sorted(recording.timelines)) or 'none'}"

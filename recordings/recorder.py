@@ -19,7 +19,7 @@ Entity paths (following Rerun's example hierarchy)::
     world/camera/depth                      DepthImage (meter=1)
     world/camera/image/detections           Boxes2D (labels, class ids = proposal ids)
     world/scene/cloud                       Points3D coloured by segment
-    world/objects/<id>/cloud                Points3D (object colours)
+    world/objects/<id>/cloud                Points3D (the object's own colours)
     world/objects/<id>/box                  Boxes3D (oriented, labelled)
     world/grasps/candidates                 LineStrips3D gripper glyphs coloured by score
     world/grasps/chosen                     LineStrips3D of the chosen glyph (labelled with its summary)
@@ -31,6 +31,7 @@ Entity paths (following Rerun's example hierarchy)::
     session/events                          TextLog of operator actions
     session/outcome                         TextDocument: JSON of the outcome dict
 
+Segments, boxes and grasps take their colours from :mod:`core.palette`, as the console's GUI does.
 Nothing here imports pybullet or viser; outcomes arrive as plain dicts.
 """
 
@@ -40,45 +41,28 @@ import dataclasses
 import json
 import threading
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 import rerun as rr
 import rerun.blueprint as rrb
 
-from manipulation.gripper import PandaGripper
-from core.grasp import GraspCandidate
+from core.detection import DetectionResult, QueryParse
 from core.frames import RGBDFrame
 from core.geometry import matrix_to_quat_xyzw
-from core.detection import DetectionResult, QueryParse
-
-_PALETTE = np.array(
-    [
-        [230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180],
-        [70, 240, 240], [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128], [220, 190, 255],
-        [170, 110, 40], [255, 250, 200], [128, 0, 0], [170, 255, 195], [128, 128, 0], [255, 215, 180],
-    ],
-    dtype=np.uint8,
+from core.grasp import GraspCandidate
+from core.palette import (
+    BACKGROUND_COLOUR,
+    CHOSEN_GRASP_COLOUR,
+    RGB,
+    colour_for_object,
+    colours_for_objects,
+    grasp_score_colour,
 )
-_BACKGROUND = np.array([128, 128, 128], dtype=np.uint8)
-
-
-def segment_colors(segment: npt.ArrayLike) -> npt.NDArray[np.uint8]:
-    """(N,) int segment ids -> (N, 3) uint8 colours; negative ids (background) are grey."""
-    seg = np.asarray(segment, dtype=np.int64).reshape(-1)
-    colors = _PALETTE[np.mod(seg, len(_PALETTE))]
-    colors[seg < 0] = _BACKGROUND
-    return colors
-
-
-def score_color(candidate: GraspCandidate) -> tuple[int, int, int]:
-    """Refused: red. Valid: from amber (score 0) to green (score 1)."""
-    if not candidate.valid:
-        return (220, 40, 40)
-    s = float(np.clip(candidate.score, 0.0, 1.0))
-    return (int(round(255 * (1.0 - s))), int(round(160 + 60 * s)), 40)
+from manipulation.gripper import PandaGripper
 
 
 def _json_default(value: Any) -> Any:
@@ -155,7 +139,7 @@ class SessionRecorder:
         self.stream.set_time("step", sequence=self._step)
         self.stream.disable_timeline("sim_time")
 
-    def __enter__(self) -> "SessionRecorder":
+    def __enter__(self) -> SessionRecorder:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -225,7 +209,7 @@ class SessionRecorder:
                         array_format=rr.Box2DFormat.XYXY,
                         labels=[d.label for d in result.detections],
                         class_ids=ids,
-                        colors=_PALETTE[np.mod(ids, len(_PALETTE))],
+                        colors=colours_for_objects(ids),
                     ),
                 )
             else:
@@ -233,7 +217,7 @@ class SessionRecorder:
             points = np.asarray(result.scene_points, dtype=np.float32).reshape(-1, 3)
             if len(points):
                 segment = np.asarray(result.scene_segment).reshape(-1)
-                colors = segment_colors(segment) if len(segment) == len(points) else _BACKGROUND
+                colors = colours_for_objects(segment) if len(segment) == len(points) else np.array(BACKGROUND_COLOUR)
                 self.stream.log("world/scene/cloud", rr.Points3D(points, colors=colors, radii=0.002))
             # objects from an earlier Detect disappear from here on
             if self._object_ids:
@@ -244,7 +228,7 @@ class SessionRecorder:
                 self._object_ids.add(pid)
                 detection = detected.get(pid)
                 label = detection.label if detection else f"object {pid}"
-                color = _PALETTE[pid % len(_PALETTE)]
+                color = colour_for_object(pid)
                 base = f"world/objects/{pid}"
                 if len(proposal.points):
                     self.stream.log(
@@ -263,11 +247,11 @@ class SessionRecorder:
                     ),
                 )
 
-    def _glyph_strips(self, candidates: Sequence[GraspCandidate]) -> tuple[list[np.ndarray], list]:
-        strips: list[np.ndarray] = []
-        colors: list[tuple[int, int, int]] = []
+    def _glyph_strips(self, candidates: Sequence[GraspCandidate]) -> tuple[list[npt.NDArray[np.float32]], list[RGB]]:
+        strips: list[npt.NDArray[np.float32]] = []
+        colors: list[RGB] = []
         for candidate in candidates:
-            color = score_color(candidate)
+            color = grasp_score_colour(candidate.score, valid=candidate.valid)
             for segment in self.gripper.glyph_lines(candidate.pose, candidate.width):
                 strips.append(segment.astype(np.float32))
                 colors.append(color)
@@ -290,13 +274,13 @@ class SessionRecorder:
             labels = [candidate.summary()] + [""] * (len(strips) - 1)
             self.stream.log(
                 "world/grasps/chosen",
-                rr.LineStrips3D(strips, colors=[(255, 220, 0)] * len(strips), radii=0.003, labels=labels),
+                rr.LineStrips3D(strips, colors=[CHOSEN_GRASP_COLOUR] * len(strips), radii=0.003, labels=labels),
             )
 
     def log_joint_state(
         self,
         names: Sequence[str],
-        positions: Sequence[float],
+        positions: Sequence[float] | npt.NDArray[np.float64],
         sim_time_s: float,
         gripper_width: float | None = None,
         *,
@@ -313,14 +297,14 @@ class SessionRecorder:
                 raise RuntimeError(f"recorder for {self.path} is closed")
             self.stream.set_time("step", sequence=max(self._step, 0))
             self.stream.set_time("sim_time", duration=float(sim_time_s))
-            for name, value in zip(names, positions):
+            for name, value in zip(names, positions, strict=True):
                 self.stream.log(f"world/robot/joints/{name}", rr.Scalars(float(value)))
             if gripper_width is not None:
                 self.stream.log("world/robot/gripper_width", rr.Scalars(float(gripper_width)))
             if ee_position is not None:
                 ee = np.asarray(ee_position, dtype=np.float64)
                 ee = ee[:3, 3] if ee.shape == (4, 4) else ee.reshape(3)
-                self.stream.log("world/robot/ee", rr.Points3D([ee], radii=0.01, colors=[(255, 220, 0)]))
+                self.stream.log("world/robot/ee", rr.Points3D([ee], radii=0.01, colors=[CHOSEN_GRASP_COLOUR]))
             self.stream.disable_timeline("sim_time")
 
     def log_event(self, text: str, level: str = "INFO") -> None:

@@ -14,12 +14,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import viser
 
-from console.gui import GIZMO_SCALE_M as GIZMO_SCALE, serve
+from console.events import GraspsPlanned
+from console.gui import serve
+from console.gui.scene_view import GIZMO_SCALE_M as GIZMO_SCALE
 from console.session import Session, SessionConfig
-from manipulation import rescore
 from core.geometry import pose_matrix
-from tests.integration.test_console_session import crafted_world, hold_execution
+from manipulation import rescore
+from tests.support.cells import crafted_world, hold_execution
 
 CHROMIUM = Path("/usr/bin/chromium")
 SCREENSHOT = Path(__file__).resolve().parents[2] / "docs" / "console.png"
@@ -41,7 +44,7 @@ pytestmark = [
 
 
 @pytest.fixture()
-def console(tmp_path: Path) -> Iterator[tuple[Session, str]]:
+def console(tmp_path: Path) -> Iterator[tuple[Session, str, viser.ViserServer]]:
     session = Session(SessionConfig(record_path=tmp_path / "browser.rrd"), cell=crafted_world())
     server, gui = serve(session, host="127.0.0.1", port=0, verbose=False)
     try:
@@ -179,10 +182,13 @@ def test_unreachable_grasp_refused_in_browser(console, page) -> None:
     detection = session.selected_detection
     assert detection is not None
     far = pose_matrix([2.5, 0.0, 0.3], np.diag([1.0, -1.0, -1.0]))
+    assert session.result is not None
     candidate = rescore(far, detection.proposal.points, session.result.scene_points, session.cell.table_height,
                         reachability=session.cell.reachability_check)
     session.grasps.append(candidate)
-    session._publish("grasps", "An out-of-reach grasp was added for this test.")
+    valid = sum(g.valid for g in session.grasps)
+    session._publish(GraspsPlanned(detection=0, valid=valid, total=len(session.grasps),
+                                   message="An out-of-reach grasp was added for this test."))
     choose(page, "Grasp", f"#{len(session.grasps) - 1}:")
     wait_status(page, "refused")
     page.get_by_role("button", name="Execute").click()

@@ -4,19 +4,21 @@ pixel, grasp adjustment (valid -> refused -> valid), stop, episodes in the recor
 from __future__ import annotations
 
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from console import Session, SessionConfig, SessionError
-from console.gui import pixel_from_click
+from console.events import PhaseStarted, SessionEvent
+from console.gui.scene_view import pixel_from_click
 from recordings import read_episodes, read_recording
-from tests.integration.test_console_session import crafted_world, hold_execution
+from tests.support.cells import crafted_world, hold_execution
 
 
 @pytest.fixture()
-def session(tmp_path: Path):
+def session(tmp_path: Path) -> Iterator[Session]:
     s = Session(SessionConfig(record_path=tmp_path / "actions.rrd"), cell=crafted_world())
     yield s
     s.close()
@@ -59,8 +61,8 @@ def test_click_ray_maps_back_to_the_pixel() -> None:
     direction_cam = np.array([(400 - cx) / fx, (120 - cy) / fy, 1.0])
     direction_world = cam_to_world[:3, :3] @ direction_cam
     origin_world = cam_to_world[:3, 3] - 0.5 * direction_world  # a viewer standing behind the camera
-    u, v = pixel_from_click(cam_to_world, fx, fy, cx, cy, origin_world, direction_world)
-    assert (u, v) == pytest.approx((400.0, 120.0), abs=1e-6)
+    pixel = pixel_from_click(cam_to_world, fx, fy, cx, cy, origin_world, direction_world)
+    assert pixel == pytest.approx((400.0, 120.0), abs=1e-6)
     assert pixel_from_click(cam_to_world, fx, fy, cx, cy, origin_world, -direction_world) is None
 
 
@@ -85,6 +87,7 @@ def test_adjust_grasp_turns_invalid_and_back(session: Session, tmp_path: Path) -
 
 
 def read_recording_events(session: Session) -> list[str]:
+    assert session.recorder is not None
     session.recorder.flush()
     return read_recording(session.recorder.path, allow_incomplete=True).events
 
@@ -100,10 +103,10 @@ def test_stop_ends_execution_with_a_reason_and_episodes_are_recorded(session: Se
     session.select_grasp(next(i for i, g in enumerate(session.grasps) if g.valid))
     phases: list[str] = []
 
-    def stop_on_lift(event) -> None:
-        if event.kind == "phase":
-            phases.append(event.payload["phase"])
-            if event.payload["phase"] == "lift":
+    def stop_on_lift(event: SessionEvent) -> None:
+        if isinstance(event, PhaseStarted):
+            phases.append(event.phase)
+            if event.phase == "lift":
                 threading.Thread(target=session.stop).start()
 
     unsubscribe = session.subscribe(stop_on_lift)
@@ -139,6 +142,7 @@ def test_a_second_execute_while_one_runs_is_refused(session: Session) -> None:
         assert entered.wait(30)
         with pytest.raises(SessionError, match="Busy"):
             session.execute()
+        assert session.selected_grasp is not None
         with pytest.raises(SessionError, match="Busy"):
             session.adjust_grasp(session.selected_grasp.pose)
     finally:

@@ -3,62 +3,41 @@
 from __future__ import annotations
 
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from console import Session, SessionConfig, SessionError
-from manipulation import rescore
+from core.frames import RGBDFrame
 from core.geometry import pose_matrix
+from manipulation import rescore
 from recordings import read_recording, verify_recording
-from sim import SceneSpec, SimWorld, find_entries
-
-# A crafted, uncluttered scene: one object per category that the default backend can tell apart by
-# colour and shape words, so this test checks the wiring, not the model's limits.
-CRAFTED_ENTRIES = ("cube", "ball", "cylinder")
-
-
-def crafted_world(seed: int = 3) -> SimWorld:
-    names: list[str] = []
-    colors = ("red", "blue", "yellow")
-    for category, color in zip(CRAFTED_ENTRIES, colors, strict=True):
-        entries = [e for e in find_entries(category=category, color=color, graspable=True)]
-        assert entries, f"catalog has no graspable {color} {category}"
-        names.append(sorted(entries, key=lambda e: e.name)[0].name)
-    return SimWorld(SceneSpec(seed=seed, num_objects=len(names), entries=tuple(names)))
+from sim import SimWorld
+from tests.support.cells import crafted_world, hold_call
 
 
 @pytest.fixture()
-def session(tmp_path: Path):
+def session(tmp_path: Path) -> Iterator[Session]:
     s = Session(SessionConfig(record_path=tmp_path / "session.rrd"), cell=crafted_world())
     yield s
     s.close()
 
 
-def hold_call(owner: object, name: str) -> tuple[threading.Event, threading.Event]:
-    """Make the next call of ``owner.name`` wait at its start: returns (entered, release), so a
-    second command can be sent while the first is surely running."""
-    entered, release = threading.Event(), threading.Event()
-    original = getattr(owner, name)
-
-    def held(*args, **kwargs):
-        entered.set()
-        release.wait(30)
-        return original(*args, **kwargs)
-
-    setattr(owner, name, held)
-    return entered, release
+def sim_of(session: Session) -> SimWorld:
+    """The session's cell as the sim it is here (for ground truth the WorkCell interface does not give)."""
+    assert isinstance(session.cell, SimWorld)
+    return session.cell
 
 
-def hold_execution(session: Session) -> tuple[threading.Event, threading.Event]:
-    """Hold the session's next pick at its start (a sim pick takes well under a second of wall time,
-    too short to send a second command into reliably)."""
-    return hold_call(session.cell, "execute")
+def frame_of(session: Session) -> RGBDFrame:
+    assert session.frame is not None
+    return session.frame
 
 
 def target_of(session: Session, category: str) -> int:
-    return next(o.object_id for o in session.cell.objects if o.entry.category == category)
+    return next(o.object_id for o in sim_of(session).objects if o.entry.category == category)
 
 
 @pytest.mark.slow
@@ -67,7 +46,7 @@ def test_full_loop_picks_into_tray_and_records(session: Session, tmp_path: Path)
     session.subscribe(lambda e: events.append(e.kind))
     result = session.detect("the red cube")
     assert result.detections, session.status
-    truth = session.frame.segmentation == target_of(session, "cube")
+    truth = frame_of(session).segmentation == target_of(session, "cube")
     top_mask = result.detections[0].proposal.mask
     assert (top_mask & truth).sum() / (top_mask | truth).sum() >= 0.5
     assert session.grasps, "grasps are planned for the auto-selected best detection"
@@ -78,9 +57,10 @@ def test_full_loop_picks_into_tray_and_records(session: Session, tmp_path: Path)
     assert outcome.in_tray and outcome.grasped
     assert "phase" in events and "outcome" in events
     # The world agrees with the outcome: the cube now rests inside the tray footprint.
-    cube_pos = session.cell.object_pose(target_of(session, "cube"))[:3, 3]
-    half = np.asarray(session.cell.tray_inner_extents)[:2] / 2
-    assert np.all(np.abs(cube_pos[:2] - session.cell.tray_center[:2]) <= half + 0.01)
+    world = sim_of(session)
+    cube_pos = world.object_pose(target_of(session, "cube"))[:3, 3]
+    half = np.asarray(world.tray_inner_extents)[:2] / 2
+    assert np.all(np.abs(cube_pos[:2] - world.tray_center[:2]) <= half + 0.01)
 
     session.close()
     path = tmp_path / "session.rrd"
@@ -95,9 +75,9 @@ def test_full_loop_picks_into_tray_and_records(session: Session, tmp_path: Path)
 
 
 def test_empty_and_huge_queries_are_refused_and_session_keeps_working(session: Session) -> None:
-    with pytest.raises(SessionError, match="(?i)empty"):
+    with pytest.raises(SessionError, match=r"(?i)empty"):
         session.detect("   ")
-    with pytest.raises(SessionError, match="(?i)too long|characters"):
+    with pytest.raises(SessionError, match=r"(?i)too long|characters"):
         session.detect("x" * 10_000)
     assert session.busy is None
     result = session.detect("blue ball")
@@ -135,7 +115,7 @@ def test_execute_with_nothing_selected(session: Session) -> None:
 def test_unreachable_grasp_is_refused_with_reason(session: Session) -> None:
     session.detect("red cube")
     detection = session.selected_detection
-    assert detection is not None
+    assert detection is not None and session.result is not None
     far = pose_matrix([2.5, 0.0, 0.3], np.diag([1.0, -1.0, -1.0]))
     candidate = rescore(
         far,
@@ -182,13 +162,14 @@ def test_second_long_command_is_refused_not_raced(session: Session) -> None:
 
 def test_new_scene_is_seeded(session: Session) -> None:
     session.new_scene(11)
-    first = [(o.entry.name, tuple(np.round(o.pose[:3, 3], 4))) for o in session.cell.objects]
-    frame_a = session.frame
+    first = [(o.entry.name, tuple(np.round(o.pose[:3, 3], 4))) for o in sim_of(session).objects]
+    frame_a = frame_of(session)
     session.new_scene(12)
     session.new_scene(11)
-    again = [(o.entry.name, tuple(np.round(o.pose[:3, 3], 4))) for o in session.cell.objects]
+    again = [(o.entry.name, tuple(np.round(o.pose[:3, 3], 4))) for o in sim_of(session).objects]
     assert first == again
-    frame_b = session.frame
+    frame_b = frame_of(session)
+    assert frame_a.segmentation is not None and frame_b.segmentation is not None
     assert np.array_equal(frame_a.segmentation, frame_b.segmentation)
     assert np.array_equal(frame_a.depth, frame_b.depth, equal_nan=True)
     # llvmpipe's EGL rasteriser can leave a handful of pixels off by one (see test_sim_scene).

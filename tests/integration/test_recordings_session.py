@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 import recordings
-from manipulation import GraspCandidate
+from core.detection import Detection, DetectionResult, ObjectProposal, QueryParse
 from core.frames import CameraIntrinsics, RGBDFrame
 from core.geometry import pose_matrix
-from core.detection import Detection, DetectionResult, ObjectProposal, QueryParse
+from manipulation import GraspCandidate
 from recordings import Recording, RecordingError, SessionRecorder, read_recording, summarize_recording, verify_recording
 
 H, W = 48, 64

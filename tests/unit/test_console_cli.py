@@ -76,16 +76,17 @@ def test_console_starts_serves_records_and_replays(tmp_path: Path) -> None:
         url = None
         rest: list[str] = []
         deadline = time.monotonic() + 120
-        assert proc.stdout is not None
+        stdout = proc.stdout
+        assert stdout is not None
         while time.monotonic() < deadline and url is None:
-            line = proc.stdout.readline()
+            line = stdout.readline()
             if not line:
                 break
             match = re.search(r"Console ready: (http://\S+)", line)
             url = match.group(1) if match else None
         assert url, "the console never said it was ready"
         # Keep reading its output: a full pipe would block the console's next write (and its exit).
-        drain = threading.Thread(target=lambda: rest.extend(proc.stdout), daemon=True)
+        drain = threading.Thread(target=lambda: rest.extend(stdout), daemon=True)
         drain.start()
         assert url.startswith("http://127.0.0.1:"), "binds to localhost by default"
         page = urllib.request.urlopen(url, timeout=10).read().decode()

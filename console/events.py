@@ -1,0 +1,208 @@
+"""What the session publishes to its subscribers (the GUI, tests): one small frozen dataclass per kind.
+
+Every event has a ``kind`` (an :data:`EventKind`, fixed per class, so ``event.kind == "phase"``
+narrows the type) and a ``message``: when it is not empty it is the session's new status line.
+Events say what changed; a subscriber that needs the whole state reads ``Session.snapshot()``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, TypeVar, get_args
+
+import numpy as np
+import numpy.typing as npt
+
+from core.cell import FailureKind
+from core.grasp import PickPhase
+
+EventKind = Literal[
+    "busy",
+    "idle",
+    "status",
+    "refused",
+    "threshold",
+    "scene",
+    "detections",
+    "grasps",
+    "selection",
+    "adjusted",
+    "phase",
+    "joints",
+    "outcome",
+]
+EVENT_KINDS: tuple[EventKind, ...] = get_args(EventKind)
+
+BusyCommand = Literal["detect", "execute", "new scene"]
+"""The long commands: while one runs, a second is refused."""
+BUSY_COMMANDS: tuple[BusyCommand, ...] = get_args(BusyCommand)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Busy:
+    """A long command started."""
+
+    command: BusyCommand
+    message: str = ""
+    kind: Literal["busy"] = field(default="busy", init=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Idle:
+    """The long command ``command`` ended (whether it worked or was refused)."""
+
+    command: BusyCommand
+    message: str = ""
+    kind: Literal["idle"] = field(default="idle", init=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class StatusChanged:
+    """Only the status line changed (e.g. "Stopping...")."""
+
+    message: str = ""
+    kind: Literal["status"] = field(default="status", init=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Refused:
+    """A command was refused or failed; ``message`` says why, in plain words."""
+
+    message: str = ""
+    kind: Literal["refused"] = field(default="refused", init=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ThresholdChanged:
+    """The detection threshold changed; it applies from the next Detect."""
+
+    threshold: float
+    message: str = ""
+    kind: Literal["threshold"] = field(default="threshold", init=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SceneChanged:
+    """The work cell was rebuilt (New scene, Reset): detections and grasps are gone."""
+
+    seed: int
+    message: str = ""
+    kind: Literal["scene"] = field(default="scene", init=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class DetectionsFound:
+    """A Detect finished: ``count`` detections above the threshold (0: nothing matched)."""
+
+    query: str
+    count: int
+    message: str = ""
+    kind: Literal["detections"] = field(default="detections", init=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class GraspsPlanned:
+    """A detection was selected and its grasp candidates planned (none selected yet)."""
+
+    detection: int
+    valid: int
+    total: int
+    message: str = ""
+    kind: Literal["grasps"] = field(default="grasps", init=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class GraspSelected:
+    """The operator chose grasp ``grasp``; ``valid`` False when it is refused."""
+
+    grasp: int
+    valid: bool
+    message: str = ""
+    kind: Literal["selection"] = field(default="selection", init=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class GraspAdjusted:
+    """The selected grasp was moved (the gizmo) and re-checked."""
+
+    grasp: int
+    valid: bool
+    message: str = ""
+    kind: Literal["adjusted"] = field(default="adjusted", init=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PhaseStarted:
+    """The running pick entered ``phase``."""
+
+    phase: PickPhase
+    message: str = ""
+    kind: Literal["phase"] = field(default="phase", init=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class JointsMoved:
+    """The arm's joints during a pick (at the cell's step period). ``positions`` is read-only."""
+
+    phase: PickPhase
+    names: tuple[str, ...]
+    positions: npt.NDArray[np.float64]
+    gripper_width: float
+    sim_time_s: float
+    message: str = ""
+    kind: Literal["joints"] = field(default="joints", init=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PickFinished:
+    """A pick ended; the outcome comes from physics. ``episode`` indexes ``snapshot().episodes``."""
+
+    episode: int
+    success: bool
+    failed_phase: PickPhase | None
+    failure: FailureKind | None
+    message: str = ""
+    kind: Literal["outcome"] = field(default="outcome", init=False)
+
+
+SessionEvent = (
+    Busy
+    | Idle
+    | StatusChanged
+    | Refused
+    | ThresholdChanged
+    | SceneChanged
+    | DetectionsFound
+    | GraspsPlanned
+    | GraspSelected
+    | GraspAdjusted
+    | PhaseStarted
+    | JointsMoved
+    | PickFinished
+)
+"""Any event the session publishes."""
+EVENT_TYPES: tuple[type[SessionEvent], ...] = (
+    Busy,
+    Idle,
+    StatusChanged,
+    Refused,
+    ThresholdChanged,
+    SceneChanged,
+    DetectionsFound,
+    GraspsPlanned,
+    GraspSelected,
+    GraspAdjusted,
+    PhaseStarted,
+    JointsMoved,
+    PickFinished,
+)
+
+
+_Scalar = TypeVar("_Scalar", bound=np.generic)
+
+
+def readonly(array: npt.NDArray[_Scalar]) -> npt.NDArray[_Scalar]:
+    """A read-only view of ``array`` (no copy): what events and snapshots hand out."""
+    view = array.view()
+    view.flags.writeable = False
+    return view
