@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Create .venv and install pick-console into it (idempotent). Usage: scripts/setup.sh [--dev]
+# Create .venv and install pick-console into it (idempotent: safe to re-run). Usage: scripts/setup.sh [--dev]
+# --dev adds the dev extras: pytest, playwright, ruff and pyright (pinned in pyproject.toml).
 # System packages: open3d needs libusb-1.0-0; the browser tests need chromium. Installed with apt
 # when missing and we are root; otherwise we say what to install.
 set -euo pipefail
@@ -35,6 +36,11 @@ if [[ $DEV == 1 ]]; then
   # suite skips its model test when it is missing.
   .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps cgn-pytorch==0.4.3 \
     || echo "warning: cgn-pytorch not installed; the Contact-GraspNet baseline will report itself unavailable"
+  # The linter and the type checker that scripts/test.sh runs (pinned in the dev extras; pyright's
+  # [nodejs] extra brings its own node, so it needs no system node and no download).
+  ruff_version=$(.venv/bin/ruff --version)
+  pyright_version=$(.venv/bin/pyright --version)
+  echo "==> dev tools: $ruff_version, $pyright_version"
 else
   .venv/bin/python -m pip install -q --disable-pip-version-check -e .
 fi

@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from manipulation import plan_grasps
 from core.geometry import pose_matrix, rotation_about_z
+from manipulation import plan_grasps
 from sim import SceneSpec, SimWorld
-from tests.unit.test_grasps_planner import box_surface, table_points
+from tests.support.clouds import box_surface, table_points
 
 DOWN = np.diag([1.0, -1.0, -1.0])
 
@@ -53,7 +53,7 @@ def test_planner_refuses_an_unreachable_object_with_the_ik_reason(world):
     grasps = plan_grasps(far, table_points(center=(0.95, 0.0)), 0.0, reachability=world.reachability_check)
     assert grasps and not any(g.valid for g in grasps)
     asked = [g for g in grasps if g.score_parts["reach"] == 0.0]
-    assert asked and all("IK" in g.refusal for g in asked)
+    assert asked and all("IK" in str(g.refusal) for g in asked)
     near = box_surface([0.5, 0.0, 0.025], 0.05)
     best = plan_grasps(near, table_points(), 0.0, reachability=world.reachability_check)[0]
     assert best.valid and best.score_parts["reach"] == 1.0

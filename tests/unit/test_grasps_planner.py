@@ -7,6 +7,7 @@ import pytest
 
 from manipulation import (
     GraspCandidate,
+    GraspPlanner,
     GraspPlannerConfig,
     PandaGripper,
     PlanError,
@@ -14,34 +15,9 @@ from manipulation import (
     plan_grasps,
     rescore,
 )
+from tests.support.clouds import box_surface, table_points
 
 SCORE_KEYS = {"width_fit", "contact_depth", "clearance", "approach", "reach", "antipodal", "balance"}
-
-
-def box_surface(center, size, spacing=0.0025) -> np.ndarray:
-    """Points on the six faces of an axis-aligned box (size: full extents)."""
-    center = np.asarray(center, float)
-    sx, sy, sz = np.broadcast_to(np.asarray(size, float), (3,))
-    def grid(a, b):
-        u = np.linspace(-a / 2, a / 2, max(2, int(round(a / spacing)) + 1))
-        v = np.linspace(-b / 2, b / 2, max(2, int(round(b / spacing)) + 1))
-        uu, vv = np.meshgrid(u, v)
-        return uu.ravel(), vv.ravel()
-    faces = []
-    for sign in (-1, 1):
-        x, y = grid(sx, sy)
-        faces.append(np.c_[x, y, np.full_like(x, sign * sz / 2)])
-        x, z = grid(sx, sz)
-        faces.append(np.c_[x, np.full_like(x, sign * sy / 2), z])
-        y, z = grid(sy, sz)
-        faces.append(np.c_[np.full_like(y, sign * sx / 2), y, z])
-    return np.vstack(faces) + center
-
-
-def table_points(half=0.3, spacing=0.01, center=(0.5, 0.0)) -> np.ndarray:
-    u = np.arange(-half, half + 1e-9, spacing)
-    xx, yy = np.meshgrid(u + center[0], u + center[1])
-    return np.c_[xx.ravel(), yy.ravel(), np.zeros(xx.size)]
 
 
 CUBE_CENTER = np.array([0.5, 0.0, 0.025])
@@ -107,9 +83,9 @@ def test_wide_box_every_candidate_refused_for_width():
     assert len(across_a_face) >= 8
     for g in across_a_face:
         assert not g.valid
-        assert "across the closing axis; the gripper opens 8.0 cm" in g.refusal, g.refusal
+        assert "across the closing axis; the gripper opens 8.0 cm" in str(g.refusal), g.refusal
         assert g.score_parts["width_fit"] == 0.0
-    assert any("object is 12.0 cm across" in g.refusal for g in across_a_face)
+    assert any("object is 12.0 cm across" in str(g.refusal) for g in across_a_face)
     # what may pass is a pinch across a corner: never a good grasp
     for g in grasps:
         if g.valid:
@@ -120,12 +96,12 @@ def test_neighbour_blocks_grasps_on_that_side(cube):
     # a tall box right beside the cube on +y: 1 cm gap
     neighbour = box_surface([0.5, 0.0625, 0.05], [0.05, 0.05, 0.10])
     grasps = plan_grasps(cube, np.vstack([neighbour, table_points()]), 0.0)
-    refused_scene = [g for g in grasps if g.refusal and "another object" in g.refusal]
+    refused_scene = [g for g in grasps if g.refusal and "another object" in str(g.refusal)]
     assert refused_scene, "nothing was refused for hitting the neighbour"
     # every top-down grasp whose finger or palm swings toward +y is blocked
     for g in grasps:
         if g.approach == "top" and abs(g.pose[1, 1]) > 0.5:  # closing axis mostly along y
-            assert not g.valid and "another object" in g.refusal
+            assert not g.valid and "another object" in str(g.refusal)
         if g.approach == "side" and g.approach_direction[1] < -0.5:  # approaching from the neighbour's side
             assert not g.valid
     best = grasps[0]
@@ -133,7 +109,7 @@ def test_neighbour_blocks_grasps_on_that_side(cube):
     # the best remaining grasp closes along x (fingers do not go between the cube and the neighbour)
     assert abs(best.pose[0, 1]) > 0.9 or best.approach == "side"
     boxes = PandaGripper().finger_boxes(best.pose, PandaGripper().max_width)  # fingers approach fully open
-    for name, box in zip(("left finger", "right finger", "palm"), boxes):
+    for name, box in zip(("left finger", "right finger", "palm"), boxes, strict=True):
         center, rotation, extents = box
         local = (neighbour - center) @ rotation
         assert not (np.abs(local) <= extents / 2).all(axis=1).any(), name
@@ -161,13 +137,13 @@ def test_unreachable_callback_refuses_with_its_reason(cube):
     grasps = plan_grasps(cube, None, 0.0, reachability=reach, config=config)
     assert calls and all(np.asarray(p).shape == (4, 4) for p in calls)
     # asked for the best geometric candidates only, a bounded number of times per approach label
-    assert len(calls) <= 2 * config.max_reach_checks
+    assert config.max_reach_checks is not None and len(calls) <= 2 * config.max_reach_checks
     assert grasps and all(not g.valid for g in grasps)
     asked = [g for g in grasps if g.score_parts["reach"] == 0.0]
     assert len(asked) == len(calls)
     assert all(g.refusal == "IK failed: 12 cm beyond the arm's reach" for g in asked)
     # the rest were refused by a geometric check before the callback was asked
-    assert all(g.refusal and "IK failed" not in g.refusal for g in grasps if g.score_parts["reach"] == 1.0)
+    assert all(g.refusal and "IK failed" not in str(g.refusal) for g in grasps if g.score_parts["reach"] == 1.0)
 
 
 def test_reachability_only_side(cube):
@@ -183,7 +159,7 @@ def test_reachability_only_side(cube):
 def test_workspace_box(cube):
     config = GraspPlannerConfig(workspace_min=(-0.2, -0.5, -0.1), workspace_max=(0.3, 0.5, 1.0))
     grasps = plan_grasps(cube, None, 0.0, config=config)
-    assert all("outside the workspace" in g.refusal for g in grasps)
+    assert all("outside the workspace" in str(g.refusal) for g in grasps)
 
 
 def test_short_object_keeps_fingertips_above_table():
@@ -217,7 +193,7 @@ def test_rescore_into_table_refused(cube):
     pose[2, 3] -= 0.20
     moved = rescore(pose, cube, table_points(), 0.0)
     assert not moved.valid
-    assert "table" in moved.refusal
+    assert "table" in str(moved.refusal)
     assert moved.score_parts["clearance"] == 0.0
 
 
@@ -239,7 +215,7 @@ def test_rescore_miss_refused(cube):
     pose = best.pose.copy()
     pose[:3, 3] += np.array([0.3, 0.0, 0.0])
     miss = rescore(pose, cube, None, 0.0)
-    assert not miss.valid and "misses" in miss.refusal
+    assert not miss.valid and "misses" in str(miss.refusal)
 
 
 def test_rescore_on_large_scene_runs(cube):
@@ -284,7 +260,7 @@ def test_make_pick_plan(cube):
 
 def test_make_pick_plan_refusals(cube):
     wide = next(g for g in plan_grasps(box_surface([0.5, 0, 0.06], 0.12), None, 0.0) if not g.valid)
-    with pytest.raises(PlanError, match="gripper opens 8.0 cm"):
+    with pytest.raises(PlanError, match=r"gripper opens 8\.0 cm"):
         make_pick_plan(wide, np.zeros(3))
     with pytest.raises(PlanError, match="never to a refusal"):
         make_pick_plan(wide, np.zeros(3), override_refusal=True)
@@ -320,7 +296,60 @@ def test_collision_checked_with_fingers_fully_open(cube):
     # a low block 2 cm from the cube's +y face: clear of fingers opened to 6 cm, not of fingers at 8 cm
     block = box_surface([0.5, 0.025 + 0.02 + 0.01, 0.01], [0.04, 0.02, 0.02])
     top_y = [g for g in plan_grasps(cube, block, 0.0) if g.approach == "top" and abs(g.pose[1, 1]) > 0.99]
-    assert top_y and all("another object" in g.refusal for g in top_y)
+    assert top_y and all("another object" in str(g.refusal) for g in top_y)
     narrow = GraspPlannerConfig(approach_opening=0.0)  # approach at the grasp width
     top_y = [g for g in plan_grasps(cube, block, 0.0, config=narrow) if g.approach == "top" and abs(g.pose[1, 1]) > 0.99]
     assert top_y and all(g.valid for g in top_y)
+
+
+# ------------------------------------------------------------------------------ the planner object
+def _same(a: list[GraspCandidate], b: list[GraspCandidate]) -> bool:
+    return len(a) == len(b) and all(
+        np.array_equal(x.pose, y.pose) and (x.width, x.approach, x.score, x.score_parts, x.refusal, x.object_id)
+        == (y.width, y.approach, y.score, y.score_parts, y.refusal, y.object_id)
+        for x, y in zip(a, b, strict=True)
+    )
+
+
+def test_planner_caches_per_instance(cube):
+    first, second = GraspPlanner(), GraspPlanner()
+    scene = table_points()
+    planned = first.plan(cube, scene, 0.0, object_id=2)
+    assert first.cached_contexts == 1 and second.cached_contexts == 0  # two planners share nothing
+    ctx = first.context(cube, scene, 0.0)
+    assert first.context(cube, scene, 0.0) is ctx and second.context(cube, scene, 0.0) is not ctx
+    assert second.cached_contexts == 1
+    # the same numbers with or without a cache hit, and from the one-off free function
+    assert _same(first.plan(cube, scene, 0.0, object_id=2), planned)
+    assert _same(second.plan(cube, scene, 0.0, object_id=2), planned)
+    assert _same(plan_grasps(cube, scene, 0.0, object_id=2), planned)
+    first.clear_cache()
+    assert first.cached_contexts == 0 and second.cached_contexts == 1
+
+
+def test_planner_cache_is_keyed_on_contents_viewpoint_and_settings(cube):
+    planner = GraspPlanner(max_cached_contexts=2)
+    ctx = planner.context(cube, None, 0.0)
+    assert planner.context(cube.copy(), None, 0.0) is ctx  # same contents, another array
+    assert planner.context(cube, None, 0.0, viewpoint=[0.5, 0.0, 1.0]) is not ctx
+    assert planner.cached_contexts == 2
+    planner.config.voxel_size = 0.004  # a changed knob is a new context
+    assert planner.context(cube, None, 0.0) is not ctx
+    assert planner.cached_contexts == 2  # bounded: the oldest went
+    uncached = GraspPlanner(max_cached_contexts=0)
+    uncached.plan(cube, None, 0.0)
+    assert uncached.cached_contexts == 0
+
+
+def test_no_module_level_caches():
+    """What the planner caches lives on a planner: no module of the package holds a mutable container."""
+    import importlib
+    import pkgutil
+
+    import manipulation
+
+    for info in pkgutil.walk_packages(manipulation.__path__, "manipulation."):
+        module = importlib.import_module(info.name)
+        held = {k: type(v).__name__ for k, v in vars(module).items()
+                if k != "__all__" and isinstance(v, dict | list | set | bytearray) and not k.startswith("__")}
+        assert not held, f"{info.name} holds module-level state: {held}"

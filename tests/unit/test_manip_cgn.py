@@ -7,10 +7,9 @@ import importlib.util
 
 import numpy as np
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from baselines import contact_graspnet as cgn  # noqa: E402
+from baselines import contact_graspnet as cgn
 
 
 def test_fps_spreads_points_and_respects_ratio():
@@ -32,11 +31,11 @@ def test_radius_matches_brute_force_with_neighbour_cap():
     row, col = cgn._radius(x, y, 0.2, max_num_neighbors=500)
     d = torch.cdist(y, x)
     expected = {(int(i), int(j)) for i, j in torch.nonzero(d <= 0.2)}
-    assert set(zip(row.tolist(), col.tolist())) == expected
+    assert set(zip(row.tolist(), col.tolist(), strict=True)) == expected
     row, col = cgn._radius(x, y, 0.5, max_num_neighbors=8)
     counts = torch.bincount(row, minlength=40)
     assert int(counts.max()) <= 8
-    for i, j in zip(row.tolist(), col.tolist()):  # the nearest ones are kept
+    for i, j in zip(row.tolist(), col.tolist(), strict=True):  # the nearest ones are kept
         assert d[i, j] <= torch.sort(d[i]).values[7] + 1e-6
 
 
@@ -73,16 +72,43 @@ def test_to_gripper_frame():
     assert np.linalg.det(pose[:3, :3]) == pytest.approx(1.0)
 
 
+def test_stand_ins_only_while_importing():
+    """The stand-ins for cgn-pytorch's missing imports are in sys.modules only inside the loader's block."""
+    import sys
+
+    missing = cgn.missing_dependencies()
+    before = {name: sys.modules.get(name) for name in ("torch_geometric", "meshcat", "importlib_resources")}
+    with cgn._stand_ins_while_importing() as notes:
+        assert len(notes) == len(missing)
+        for name in missing:
+            assert sys.modules[name] is not None
+        if "torch_geometric" in missing:
+            from torch_geometric.nn import fps  # pyright: ignore[reportMissingImports]  -- the stand-in, not installed
+
+            assert fps is cgn._fps
+    assert {name: sys.modules.get(name) for name in before} == before
+
+
+def test_planners_own_their_model():
+    first, second = cgn.ContactGraspNetPlanner(), cgn.ContactGraspNetPlanner(cgn.CgnConfig(max_points=3000))
+    assert first._model is None and second._model is None  # nothing loads before it is needed
+    assert first.config.max_points == cgn.CgnConfig().max_points and second.config.max_points == 3000
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(importlib.util.find_spec("cgn_pytorch") is None, reason="cgn-pytorch not installed (extra 'cgn')")
 def test_cgn_plans_on_a_crafted_cube():
-    from tests.unit.test_grasps_planner import box_surface, table_points
+    import sys
 
-    ok, why = cgn.cgn_available()
+    from tests.support.clouds import box_surface, table_points
+
+    planner = cgn.ContactGraspNetPlanner(cgn.CgnConfig(max_points=3000))
+    ok, why = planner.available()
     assert ok, why
+    assert planner.load() is planner.load()  # loaded once, kept by the planner
+    assert all(sys.modules.get(name) is None for name in cgn.missing_dependencies())  # no stand-in left behind
     cube = box_surface([0.5, 0.0, 0.025], 0.05, spacing=0.004)
-    grasps = cgn.plan_cgn_grasps(cube, table_points(half=0.15, spacing=0.006), 0.0, object_id=3,
-                                 config=cgn.CgnConfig(max_points=3000))
+    grasps = planner.plan(cube, table_points(half=0.15, spacing=0.006), object_id=3)
     assert grasps, "no grasp with its contact on the cube"
     assert all(g.object_id == 3 and g.valid and 0 <= g.score <= 1 for g in grasps)
     assert [g.score for g in grasps] == sorted((g.score for g in grasps), reverse=True)

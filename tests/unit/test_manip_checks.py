@@ -9,10 +9,10 @@ import time
 import numpy as np
 import pytest
 
-from manipulation import GraspPlannerConfig, PandaGripper, plan_grasps, rescore
-from manipulation.grasps import SCORE_PARTS, estimate_normals
 from core.geometry import pose_matrix, rotation_about_z
-from tests.unit.test_grasps_planner import box_surface, table_points
+from manipulation import GraspPlanner, GraspPlannerConfig, PandaGripper, plan_grasps, rescore
+from manipulation.grasps import SCORE_PARTS, estimate_normals
+from tests.support.clouds import box_surface, table_points
 
 DOWN = np.diag([1.0, -1.0, -1.0])  # gripper frame pointing down, closing along world -y
 
@@ -130,7 +130,7 @@ def test_too_wide_cylinder_refused_with_the_width_reason():
     drum = cylinder_surface((0.5, 0.0, 0.0), 0.06, 0.08)  # 12 cm across
     grasps = plan_grasps(drum, table_points(), 0.0)
     assert grasps and not any(g.valid for g in grasps)
-    assert all("gripper opens 8.0 cm" in g.refusal for g in grasps), [g.refusal for g in grasps][:3]
+    assert all("gripper opens 8.0 cm" in str(g.refusal) for g in grasps), [g.refusal for g in grasps][:3]
     assert all(g.score_parts["width_fit"] == 0.0 for g in grasps)
 
 
@@ -147,7 +147,7 @@ def test_wide_mug_taken_by_its_rim_not_across_the_body():
     # grasps centred on the body straddle the hollow: the fingers land on the walls
     centred = [g for g in grasps if np.linalg.norm(g.position[:2] - [0.5, 0.0]) < 0.01]
     assert centred and not any(g.valid for g in centred)
-    assert all("collides with the target" in g.refusal or "misses" in g.refusal for g in centred)
+    assert all("collides with the target" in str(g.refusal) or "misses" in str(g.refusal) for g in centred)
 
 
 # ------------------------------------------------------------------------------ contact depth, table
@@ -164,7 +164,7 @@ def test_contact_depth_full_on_tall_partial_on_flat():
 def test_pose_into_the_table_refused():
     cube = box_surface([0.5, 0, 0.025], 0.05)
     low = rescore(top_pose([0.5, 0.0], -0.005), cube, None, 0.0)
-    assert not low.valid and "hits the table" in low.refusal
+    assert not low.valid and "hits the table" in str(low.refusal)
     assert low.score_parts["clearance"] == 0.0
 
 
@@ -180,7 +180,7 @@ def test_clearance_against_the_whole_scene_not_only_the_target():
     blocked = rescore(pose, cube, np.vstack([table_points(), blocking]), 0.0)
     assert alone.valid and alone.score_parts["clearance"] == 1.0  # table points are the table check's
     assert near.valid and 0.0 < near.score_parts["clearance"] < 1.0
-    assert not blocked.valid and "collides with another object" in blocked.refusal
+    assert not blocked.valid and "collides with another object" in str(blocked.refusal)
 
 
 # ------------------------------------------------------------------------------ approach, balance
@@ -201,15 +201,15 @@ def test_approach_and_balance_parts():
 def test_unreachable_object_refused_by_reach_and_workspace():
     far = box_surface([0.95, 0.0, 0.025], 0.05)
     grasps = plan_grasps(far, None, 0.0, config=GraspPlannerConfig(workspace_max=(0.9, 1.0, 1.5)))
-    assert grasps and all("outside the workspace" in g.refusal for g in grasps)
+    assert grasps and all("outside the workspace" in str(g.refusal) for g in grasps)
 
     def reach(pose):
         d = np.linalg.norm(pose[:2, 3])
-        return (d < 0.85, f"IK does not converge {d - 0.85:.2f} m beyond reach")
+        return (bool(d < 0.85), f"IK does not converge {d - 0.85:.2f} m beyond reach")
 
     grasps = plan_grasps(far, None, 0.0, reachability=reach)
     assert grasps and not any(g.valid for g in grasps)
-    assert any("beyond reach" in g.refusal for g in grasps)
+    assert any("beyond reach" in str(g.refusal) for g in grasps)
 
 
 def test_score_is_the_weighted_mean_of_the_parts():
@@ -236,20 +236,22 @@ def test_rescore_matches_plan_and_runs_while_dragging():
         calls.append(1)
         return True, "reachable"
 
-    grasps = plan_grasps(cube, scene, 0.0, reachability=reach)
+    planner = GraspPlanner()
+    grasps = planner.plan(cube, scene, 0.0, reachability=reach)
     best = grasps[0]
-    again = rescore(best.pose, cube, scene, 0.0, reachability=reach)
+    again = planner.rescore(best.pose, cube, scene, 0.0, reachability=reach)
     assert again.score == pytest.approx(best.score) and again.refusal == best.refusal
+    assert planner.cached_contexts == 1  # the plan's context, reused
     times = []
     for i in range(15):
         pose = best.pose.copy()
         pose[:3, 3] += [0.002 * np.sin(i), 0.002 * np.cos(i), 0.0]
         t0 = time.perf_counter()
-        moved = rescore(pose, cube, scene, 0.0, reachability=reach)
+        moved = planner.rescore(pose, cube, scene, 0.0, reachability=reach)
         times.append(time.perf_counter() - t0)
         assert moved.valid
     assert np.median(times) < 0.050, f"rescore median {np.median(times) * 1000:.1f} ms"
     # a new object cloud is a new context, not the cached one
     other = box_surface([0.5, 0, 0.02], [0.03, 0.03, 0.04])
-    moved = rescore(best.pose, other, scene, 0.0)
-    assert moved.width < best.width
+    moved = planner.rescore(best.pose, other, scene, 0.0)
+    assert moved.width < best.width and planner.cached_contexts == 2
