@@ -5,6 +5,13 @@ depth float32 along the camera z axis (NaN on background), segmentation int32 ho
 project's object ids (``SceneObject.object_id``; -1 for table, tray, robot and background),
 intrinsics from the projection matrix, and ``cam_to_world`` in the OpenCV camera convention.
 ``frame.meta['renderer']`` says which renderer produced the frame.
+
+Depth noise (``CameraConfig.depth_noise``, see ``sim.noise``): 'none' (default), 'dex' (the clutter
+protocol's) or 'sensor' (dex plus structured-light edge effects), applied to the depth only and drawn from
+a generator seeded by (``CameraConfig.noise_seed``, capture key) so that a capture's noise is repeatable:
+the key is the ``capture_index`` the caller passes, else the frame's sim time in microseconds (two renders
+at the same sim time then share their noise). ``frame.meta['depth_noise']`` names the kind and
+``frame.meta['depth_noise_key']`` the seed and key used.
 """
 
 from __future__ import annotations
@@ -22,12 +29,15 @@ import pybullet as p
 
 from core.frames import CameraIntrinsics, RGBDFrame
 from core.geometry import opengl_view_to_cam_to_world
+from sim.noise import DepthNoise, apply_depth_noise, check_kind, noise_rng
 
 
 @dataclass(frozen=True)
 class CameraConfig:
     """A fixed pinhole camera. fov_deg is the vertical field of view. Default: in front of the
-    table, above it, looking down at the workspace, so every object and the tray are in view."""
+    table, above it, looking down at the workspace, so every object and the tray are in view.
+    depth_noise / noise_seed: the depth noise model and its seed (see the module); give each round of a
+    benchmark its own noise_seed (e.g. the scene seed), or every round draws the same noise sequence."""
 
     width: int = 640
     height: int = 480
@@ -38,6 +48,13 @@ class CameraConfig:
     near: float = 0.05
     far: float = 4.0
     light_direction: tuple[float, float, float] = (0.6, -0.4, 1.0)
+    depth_noise: DepthNoise = "none"
+    noise_seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_kind(self.depth_noise)
+        if self.noise_seed < 0:
+            raise ValueError("noise_seed must be >= 0")
 
     def view_matrix(self, client: int) -> list[float]:
         return list(p.computeViewMatrix(self.eye, self.target, self.up, physicsClientId=client))
@@ -107,7 +124,7 @@ def try_load_egl(client: int) -> bool:
     """
     try:
         loader = pkgutil.get_loader("eglRenderer")
-    except Exception:  # noqa: BLE001 - a missing module simply means no EGL
+    except Exception:  # a missing module simply means no EGL
         loader = None
     if loader is None:
         return False
@@ -136,10 +153,12 @@ def render(
     body_to_object: Mapping[int, int] | None = None,
     use_egl: bool = False,
     timestamp_s: float = 0.0,
+    capture_index: int | None = None,
 ) -> RGBDFrame:
     """Render one RGB-D frame. ``body_to_object`` maps pybullet body ids to project object ids;
     bodies not in it (table, tray, robot) and background get -1. ``use_egl`` says whether the
-    client has the EGL plugin loaded (then ER_BULLET_HARDWARE_OPENGL is used)."""
+    client has the EGL plugin loaded (then ER_BULLET_HARDWARE_OPENGL is used). ``capture_index``
+    keys the depth noise (default: the sim time, see the module)."""
     view = config.view_matrix(client)
     proj = config.projection_matrix(client)
     renderer = p.ER_BULLET_HARDWARE_OPENGL if use_egl else p.ER_TINY_RENDERER
@@ -166,12 +185,19 @@ def render(
     seg_out = np.full((h, w), -1, dtype=np.int32)
     for body, obj in (body_to_object or {}).items():
         seg_out[bodies == body] = obj
+    intrinsics = intrinsics_from_projection(proj, w, h)
+    meta = {"renderer": "egl" if use_egl else "tiny", "source": "sim", "depth_noise": config.depth_noise}
+    if config.depth_noise != "none":
+        key = capture_index if capture_index is not None else round(max(timestamp_s, 0.0) * 1e6)
+        rng = noise_rng(config.noise_seed, key)
+        depth, _ = apply_depth_noise(depth, config.depth_noise, rng, fx=intrinsics.fx)
+        meta["depth_noise_key"] = f"{config.noise_seed}:{'capture' if capture_index is not None else 'time_us'}:{key}"
     return RGBDFrame(
         rgb=rgb,
         depth=depth,
-        intrinsics=intrinsics_from_projection(proj, w, h),
+        intrinsics=intrinsics,
         cam_to_world=opengl_view_to_cam_to_world(view),
         segmentation=seg_out,
         timestamp_s=timestamp_s,
-        meta={"renderer": "egl" if use_egl else "tiny", "source": "sim"},
+        meta=meta,
     )

@@ -69,11 +69,14 @@ MESH_ASSETS: dict[str, tuple[str, tuple[float, float, float, float], tuple[float
 class CatalogEntry:
     """One placeable object.
 
-    shape: 'mesh' (``urdf`` in pybullet_data at ``scale``), or a procedural 'box' / 'cylinder' /
-    'sphere' of ``dims_m``. dims_m: axis-aligned size (x, y, z) in metres in the object's own
+    shape: 'mesh' (``urdf`` in pybullet_data at ``scale``, recoloured to the palette colour), 'urdf'
+    (``urdf`` loaded as it is, in its own ``material_rgba``: the random object set, see
+    ``sim.random_objects``), or a procedural 'box' / 'cylinder' / 'sphere' of ``dims_m``. dims_m: axis-aligned size (x, y, z) in metres in the object's own
     frame after ``base_orientation_xyzw`` (z up), i.e. its size standing on the table at yaw 0.
     graspable: whether the Panda's 8 cm parallel gripper can close on it at all (some horizontal
     width fits the opening with clearance, and it is tall enough for the finger pads).
+    material_rgba: the colour the body renders in when it is not the palette colour (random objects;
+    ``color`` is then the nearest palette colour). random_id: the random_urdfs id (None for the catalog).
     """
 
     name: str
@@ -89,9 +92,22 @@ class CatalogEntry:
     base_orientation_xyzw: tuple[float, float, float, float] = _QID
     lateral_friction: float = 1.0
     rolling_friction: float = 0.0
+    material_rgba: tuple[float, float, float, float] | None = None
+    random_id: int | None = None
+
+    @property
+    def is_random(self) -> bool:
+        """From the random object set (no catalog category), not the catalog."""
+        return self.random_id is not None
+
+    @property
+    def render_rgba(self) -> tuple[float, float, float, float]:
+        """The colour the body is drawn in: ``material_rgba`` when set, else the palette colour."""
+        return self.material_rgba if self.material_rgba is not None else self.rgba
 
     @property
     def rgb(self) -> tuple[float, float, float]:
+        """The palette colour of ``color``."""
         return COLORS[self.color]
 
     @property

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -41,7 +42,7 @@ LOOSE_AABB = {"duck", "teddy bear", "mug"}
 
 
 @pytest.fixture(scope="module")
-def world() -> SimWorld:
+def world() -> Iterator[SimWorld]:
     w = SimWorld(SceneSpec(seed=0, num_objects=8))
     yield w
     w.close()
@@ -56,7 +57,7 @@ def test_same_seed_same_scene_and_render(world: SimWorld) -> None:
         a = first.render()
         b = other.render()
         assert [o.entry.name for o in other.objects] == [o.entry.name for o in world.objects]
-        for oa, ob in zip(world.objects, other.objects):
+        for oa, ob in zip(world.objects, other.objects, strict=True):
             assert np.array_equal(oa.pose, ob.pose)
         assert a.rgb.tobytes() == b.rgb.tobytes()
         assert a.depth.tobytes() == b.depth.tobytes()
@@ -95,9 +96,9 @@ def test_layouts_do_not_overlap() -> None:
         entries = choose_entries(spec, rng)
         layout = sample_layout(entries, rng)
         assert len({(e.category, e.color) for e in entries}) == len(entries)
-        for (e1, (x1, y1, _)), (e2, (x2, y2, _)) in itertools.combinations(zip(entries, layout), 2):
+        for (e1, (x1, y1, _)), (e2, (x2, y2, _)) in itertools.combinations(zip(entries, layout, strict=True), 2):
             assert np.hypot(x1 - x2, y1 - y2) > e1.footprint_radius_m + e2.footprint_radius_m
-        for e, (x, y, _) in zip(entries, layout):
+        for e, (x, y, _) in zip(entries, layout, strict=True):
             assert 0.35 <= np.hypot(x, y) <= 0.68
             d = np.abs(np.array([x, y]) - np.array(TRAY_CENTER_XY))
             assert not (d[0] < TRAY_OUTER_HALF + e.footprint_radius_m and d[1] < TRAY_OUTER_HALF + e.footprint_radius_m)
@@ -109,14 +110,15 @@ def test_settled_objects_stay_apart_and_on_table(world: SimWorld) -> None:
     for (lo1, hi1), (lo2, hi2) in itertools.combinations(boxes, 2):
         overlap = np.all(np.minimum(hi1, hi2) - np.maximum(lo1, lo2) > 0.002)
         assert not overlap
-    for (lo, hi), is_tight in zip(boxes, tight):
+    for (lo, _), is_tight in zip(boxes, tight, strict=True):
         assert -0.03 < lo[2] < 0.01  # resting on the table (z = 0)
         if is_tight:
-            assert -0.005 < lo[2]
+            assert lo[2] > -0.005
 
 
 def test_segmentation_ids_are_scene_object_ids(world: SimWorld) -> None:
     f = world.render()
+    assert f.segmentation is not None
     ids = set(np.unique(f.segmentation).tolist())
     assert ids == {-1} | {o.object_id for o in world.objects}
     for o in world.objects:
@@ -131,6 +133,7 @@ def test_depth_back_projection_lands_on_objects(world: SimWorld) -> None:
     z = f.depth[v, u].astype(np.float64)
     cam = np.stack([(u - k.cx) * z / k.fx, (v - k.cy) * z / k.fy, z], axis=1)
     pts = transform_points(f.cam_to_world, cam)
+    assert f.segmentation is not None
     seg = f.segmentation[v, u]
     for o in world.objects:
         lo, hi = world.object_aabb(o.object_id)
@@ -149,7 +152,7 @@ def test_camera_sees_tray_and_tiny_renderer_fallback() -> None:
     w = SimWorld(SceneSpec(seed=0, num_objects=8), use_egl=False)
     try:
         f = w.render()
-        assert f.meta["renderer"] == "tiny"
+        assert f.meta["renderer"] == "tiny" and f.segmentation is not None
         assert set(np.unique(f.segmentation).tolist()) == {-1} | {o.object_id for o in w.objects}
         # the tray centre projects inside the image
         c = np.linalg.inv(f.cam_to_world) @ np.append(w.tray_center, 1.0)
@@ -218,8 +221,10 @@ def test_untextured_copy_keeps_geometry_and_drops_materials() -> None:
 
     copy = untextured_urdf("duck_vhacd.urdf")
     root = ET.parse(copy).getroot()
-    visual = Path(root.find(".//visual//mesh").attrib["filename"])
-    collision = Path(root.find(".//collision//mesh").attrib["filename"])
+    visual_mesh, collision_mesh = root.find(".//visual//mesh"), root.find(".//collision//mesh")
+    assert visual_mesh is not None and collision_mesh is not None
+    visual = Path(visual_mesh.attrib["filename"])
+    collision = Path(collision_mesh.attrib["filename"])
     assert collision == (Path(pybullet_data.getDataPath()) / "duck_vhacd.obj").resolve()
     text = visual.read_text()
     original = (Path(pybullet_data.getDataPath()) / "duck.obj").read_text()
@@ -228,3 +233,31 @@ def test_untextured_copy_keeps_geometry_and_drops_materials() -> None:
     assert untextured_urdf("duck_vhacd.urdf") == copy  # written once, then reused
     with pytest.raises(FileNotFoundError):
         untextured_urdf("no_such_object.urdf")
+
+
+def test_spread_draw_is_pinned() -> None:
+    """The spread scenes of the existing seeds (what every benchmark, model card and recording used) must
+    not move when scene kinds or object sets are added: the draw for two seeds, pinned."""
+    cases = {
+        (0, 6, False): (
+            ["green_mug_large", "black_domino_small", "red_cube_small", "red_ball_small", "red_cylinder_large", "black_lego_brick_small"],
+            [(0.542654, 0.121468, 0.274104), (0.370262, 0.209698, 0.260509)],
+        ),
+        (3, 4, True): (
+            ["red_mug_small", "green_box_medium", "white_cube_small", "pink_teddy_bear_medium"],
+            [(0.363896, 0.124821, -2.42737), (0.456491, -0.018951, -0.435877)],
+        ),
+    }
+    for (seed, n, graspable), (names, first_two) in cases.items():
+        spec = SceneSpec(seed=seed, num_objects=n, graspable_only=graspable)
+        assert spec.kind == "spread" and spec.object_set == "catalog"
+        rng = np.random.default_rng(seed)
+        entries = choose_entries(spec, rng)
+        layout = sample_layout(entries, rng)
+        assert [e.name for e in entries] == names
+        np.testing.assert_allclose(layout[:2], first_two, atol=1e-6)
+
+
+def test_noise_free_frames_say_so(world: SimWorld) -> None:
+    f = world.render()
+    assert f.meta["depth_noise"] == "none" and "depth_noise_key" not in f.meta
