@@ -20,8 +20,8 @@ otherwise a softmax against the background prompts), so one threshold means the 
 detectors and they are compared on the same encoder and the same rule. ``score="cosine"``: the seed's
 raw cosine similarity with its default threshold 0.25 (meaningful only for a real CLIP checkpoint).
 
-Any :class:`~perception.encoders.VisionLanguageEncoder` works. Each window is handed to the encoder as
-a :class:`~perception.encoders.ProposalCrop` whose mask is all true (nothing is dimmed: the seed sees
+Any :class:`~perception.models.base.VisionLanguageEncoder` works. Each window is handed to the encoder as
+a :class:`~perception.models.base.ProposalCrop` whose mask is all true (nothing is dimmed: the seed sees
 the whole window) and whose pseudo-proposal carries the window's geometry from its valid depth
 pixels: the world points of the window, their median as centre and their 5th-95th percentile spans
 along the world axes as extents (an axis-aligned box). The embedded model, which takes the mask as a
@@ -35,23 +35,36 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Iterator
+from types import TracebackType
+from typing import Literal, get_args
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 
-from perception.detector import DEFAULT_BACKGROUND_PROMPTS, Detector, clahe_rgb, count_passes, relation_pool
-from perception.encoders import ProposalCrop, VisionLanguageEncoder
+from core.detection import Detection, DetectionResult, ObjectProposal, QueryParse
 from core.frames import RGBDFrame
 from core.pointcloud import depth_to_points
-from perception.query import parse_query
-from perception.spatial import Region, resolve
-from core.detection import Detection, DetectionResult, ObjectProposal
+from perception.detector import DEFAULT_BACKGROUND_PROMPTS, Detector, clahe_rgb, forward_passes
+from perception.models.base import (
+    Autocasting,
+    CachesTextEmbeddings,
+    PreferredCropSize,
+    ProposalCrop,
+    VisionLanguageEncoder,
+    resize_square,
+)
+from perception.query import QueryError, parse_query
+from perception.spatial import Region
 
 SEED_WINDOW_SIZES: tuple[tuple[int, int], ...] = ((224, 224), (336, 336))
 SEED_STRIDE = 112
 SEED_NMS_IOU = 0.5
 SEED_COSINE_THRESHOLD = 0.25
+
+WindowMode = Literal["seed", "batched"]
+"""One fp32 window per encoder pass as the seed runs it, or all windows in batches."""
+WindowScore = Literal["calibrated", "cosine"]
+"""The proposal detector's calibrated score, or the seed's raw cosine."""
 
 
 def window_boxes(
@@ -99,13 +112,13 @@ def nms_per_label(
 @contextlib.contextmanager
 def fp32(encoder: object) -> Iterator[None]:
     """Switch an encoder's autocast off for the duration (the seed runs fp32)."""
-    if hasattr(encoder, "autocast_dtype"):
-        saved = encoder.autocast_dtype  # type: ignore[attr-defined]
-        encoder.autocast_dtype = None  # type: ignore[attr-defined]
+    if isinstance(encoder, Autocasting):
+        saved = encoder.autocast_dtype
+        encoder.autocast_dtype = None
         try:
             yield
         finally:
-            encoder.autocast_dtype = saved  # type: ignore[attr-defined]
+            encoder.autocast_dtype = saved
     else:
         yield
 
@@ -114,13 +127,9 @@ def fp32(encoder: object) -> Iterator[None]:
 def fresh_text_cache(encoder: object) -> Iterator[None]:
     """Run with an empty text-embedding cache (the seed encodes its queries on every call), then put
     the encoder's own cache back untouched."""
-    if isinstance(getattr(encoder, "_text_cache", None), dict):
-        saved = encoder._text_cache  # type: ignore[attr-defined]
-        encoder._text_cache = {}  # type: ignore[attr-defined]
-        try:
+    if isinstance(encoder, CachesTextEmbeddings):
+        with encoder.text_cache.set_aside():
             yield
-        finally:
-            encoder._text_cache = saved  # type: ignore[attr-defined]
     else:
         yield
 
@@ -139,7 +148,7 @@ def window_proposal(
     mask = np.zeros(shape, dtype=bool)
     mask[y : y + h, x : x + w] = True
     # Every ``step``-th pixel in each axis: the seed needs no geometry at all, so the adapter keeps
-    # its cost small (a few ms per frame) instead of taking percentiles over ~50k points per window.
+    # its cost small (at most ``max_points`` points per window) instead of taking percentiles over all.
     step = max(1, int(np.sqrt(w * h / max_points)))
     win = (slice(y, y + h, step), slice(x, x + w, step))
     sub_valid = valid[win]
@@ -176,24 +185,24 @@ class SlidingWindowDetector:
         self,
         encoder: VisionLanguageEncoder,
         threshold: float | None = None,
-        mode: str = "seed",
+        mode: WindowMode = "seed",
         window_sizes: tuple[tuple[int, int], ...] = SEED_WINDOW_SIZES,
         stride: int = SEED_STRIDE,
         nms_iou: float = SEED_NMS_IOU,
         batch_size: int = 32,
-        score: str = "calibrated",
+        score: WindowScore = "calibrated",
         background_prompts: tuple[str, ...] = DEFAULT_BACKGROUND_PROMPTS,
         clahe: bool = False,
         regions: dict[str, Region] | None = None,
         max_scene_points: int = 60_000,
     ) -> None:
-        if mode not in ("seed", "batched"):
+        if mode not in get_args(WindowMode):
             raise ValueError(f"mode must be 'seed' or 'batched', got {mode!r}")
-        if score not in ("calibrated", "cosine"):
+        if score not in get_args(WindowScore):
             raise ValueError(f"score must be 'calibrated' or 'cosine', got {score!r}")
         self.encoder = encoder
         self.mode = mode
-        self.window_sizes = tuple(tuple(int(v) for v in s) for s in window_sizes)
+        self.window_sizes = tuple((int(h), int(w)) for h, w in window_sizes)
         self.stride = int(stride)
         self.nms_iou = float(nms_iou)
         self.batch_size = int(batch_size)
@@ -205,6 +214,17 @@ class SlidingWindowDetector:
         if threshold is None and score == "cosine":
             self._scorer.threshold = SEED_COSINE_THRESHOLD
         self.encoder_passes = 0
+
+    def close(self) -> None:
+        self._scorer.close()
+
+    def __enter__(self) -> SlidingWindowDetector:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
 
     @property
     def threshold(self) -> float:
@@ -225,14 +245,19 @@ class SlidingWindowDetector:
     def _crop(self, rgb: npt.NDArray[np.uint8], prop: ObjectProposal) -> ProposalCrop:
         x0, y0, x1, y1 = prop.box_xyxy
         win = rgb[y0:y1, x0:x1]
-        size = getattr(self.encoder, "image_size", None)
-        if size:
-            s = int(size)
-            interp = cv2.INTER_AREA if max(win.shape[:2]) > s else cv2.INTER_LINEAR
-            win = cv2.resize(win, (s, s), interpolation=interp)
+        if isinstance(self.encoder, PreferredCropSize) and self.encoder.image_size:
+            win = resize_square(win, int(self.encoder.image_size))
         return ProposalCrop(rgb=np.ascontiguousarray(win), mask=np.ones(win.shape[:2], dtype=bool), proposal=prop)
 
-    def prepare(self, frame: RGBDFrame) -> tuple[list[ObjectProposal], np.ndarray, dict[str, float], int, tuple]:
+    def prepare(
+        self, frame: RGBDFrame
+    ) -> tuple[
+        list[ObjectProposal],
+        np.ndarray,
+        dict[str, float],
+        int,
+        tuple[npt.NDArray[np.float64], npt.NDArray[np.uint8], npt.NDArray[np.int32]],
+    ]:
         """Windows (as pseudo-proposals), their embeddings, timings, encoder passes, scene cloud."""
         t0 = time.perf_counter()
         h, w = frame.rgb.shape[:2]
@@ -242,7 +267,7 @@ class SlidingWindowDetector:
         props = [window_proposal(i, b, (h, w), pts_img, valid, frame.rgb) for i, b in enumerate(boxes)]
         crops = [self._crop(rgb, p) for p in props]
         t1 = time.perf_counter()
-        before = count_passes(self.encoder)
+        before = forward_passes(self.encoder)
         calls = 0
         parts: list[np.ndarray] = []
         if self.mode == "seed":
@@ -255,7 +280,7 @@ class SlidingWindowDetector:
                 parts.append(self.encoder.embed_crops(crops[i : i + self.batch_size]))
                 calls += 1
         emb = np.concatenate(parts) if parts else np.zeros((0, 1), np.float32)
-        after = count_passes(self.encoder)
+        after = forward_passes(self.encoder)
         passes = (after - before) if (before is not None and after is not None) else calls
         t2 = time.perf_counter()
         flat = valid.ravel()
@@ -275,13 +300,15 @@ class SlidingWindowDetector:
             return cos, cos
         return self._scorer.score_phrase(emb, phrase)
 
-    def _ranked(self, props: list[ObjectProposal], emb: np.ndarray, text: str, cam_to_world: np.ndarray, depth: int = 1):
-        """(NMS survivors above threshold with relations applied, all windows scored, notes)."""
+    def _ranked(
+        self, props: list[ObjectProposal], emb: np.ndarray, text: str, cam_to_world: np.ndarray, depth: int = 1
+    ) -> tuple[QueryParse, list[Detection], list[Detection], list[str]]:
+        """(parse, NMS survivors above threshold with relations applied, all windows scored, notes)."""
         parse = parse_query(text)
         scores, sims = self._scores(emb, parse.target_phrase)
         all_scores = [
             Detection(proposal=p, query=parse.text, score=float(s), similarity=float(c))
-            for p, s, c in zip(props, scores, sims)
+            for p, s, c in zip(props, scores, sims, strict=True)
         ]
         above = [
             (parse.text, d.score, (d.proposal.box_xyxy[0], d.proposal.box_xyxy[1],
@@ -302,18 +329,13 @@ class SlidingWindowDetector:
                 return None
             try:
                 _, ref_kept, _, _ = self._ranked(props, emb, phrase, cam_to_world, depth - 1)
-            except Exception:  # noqa: BLE001
+            except QueryError:  # an unparsable reference just is not found
                 return None
             return ref_kept[0].proposal if ref_kept else None
 
-        pool = relation_pool(kept, self._scorer.relation_pool, float(getattr(self.encoder, "logit_scale", 10.0)),
-                             self._scorer.calibrated and self.score_mode == "calibrated")
-        res = resolve([kept[i].proposal for i in pool], relations, cam_to_world, reference, self.regions)
-        if res.failed:
-            return parse, [], all_scores, res.notes
-        ordered = [pool[i] for i in res.order]
-        rest = [i for i in range(len(kept)) if i not in ordered]
-        return parse, [kept[i] for i in ordered + rest], all_scores, res.notes
+        calibrated = self._scorer.calibrated and self.score_mode == "calibrated"
+        ordered, notes = self._scorer.resolve_relations(kept, relations, cam_to_world, reference, calibrated=calibrated)
+        return parse, ordered, all_scores, notes
 
     def detect(self, frame: RGBDFrame, query: str) -> DetectionResult:
         return self.detect_many(frame, [query])[0]
@@ -324,7 +346,7 @@ class SlidingWindowDetector:
         with fresh_text_cache(self.encoder) if self.mode == "seed" else contextlib.nullcontext():
             return self._detect_many(frame, queries, parses)
 
-    def _detect_many(self, frame: RGBDFrame, queries: list[str], parses) -> list[DetectionResult]:  # noqa: ANN001
+    def _detect_many(self, frame: RGBDFrame, queries: list[str], parses: list[QueryParse]) -> list[DetectionResult]:
         t_start = time.perf_counter()
         props, emb, timings, passes, scene = self.prepare(frame)
         self.encoder_passes += passes

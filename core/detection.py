@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
+
+from core.vocabulary import SuperlativeKind, is_superlative
 
 
 @dataclass
@@ -36,14 +39,16 @@ class ObjectProposal:
         return float(self.points[:, 2].max()) if len(self.points) else float(self.center[2])
 
 
-RELATION_KINDS: tuple[str, ...] = (
-    # superlatives (rank among the candidates; ``rank`` 2 = "second ...")
-    "leftmost", "rightmost", "nearest", "farthest", "largest", "smallest",
-    # binary (need a reference object, named by ``reference``)
-    "left_of", "right_of", "next_to", "behind", "in_front_of",
-    # region (``region`` names a known place, e.g. "tray")
-    "in",
-)
+BinaryRelationKind = Literal["left_of", "right_of", "next_to", "behind", "in_front_of"]
+"""Relations that need a reference object, named by ``Relation.reference``."""
+RegionRelationKind = Literal["in"]
+"""``Relation.region`` names a known place, e.g. "tray"."""
+RelationKind = Literal[SuperlativeKind, BinaryRelationKind, RegionRelationKind]
+"""Every relation kind: the superlatives (rank among the candidates; ``rank`` 2 = "second ..."), the
+binary relations and the region relation."""
+
+RELATION_KINDS: tuple[RelationKind, ...] = get_args(RelationKind)
+BINARY_RELATIONS: tuple[BinaryRelationKind, ...] = get_args(BinaryRelationKind)
 
 _ORDINAL_NAMES = {1: "", 2: "2nd ", 3: "3rd "}
 
@@ -58,7 +63,7 @@ class Relation:
     place of ``in`` ("tray").
     """
 
-    kind: str
+    kind: RelationKind
     rank: int = 1
     reference: str | None = None
     region: str | None = None
@@ -95,7 +100,7 @@ class QueryParse:
         """The structured relations (falls back to the superlative names in ``relations``)."""
         if self.spatial:
             return list(self.spatial)
-        return [Relation(r) for r in self.relations if r in RELATION_KINDS[:6]]
+        return [Relation(r) for r in self.relations if is_superlative(r)]
 
 
 @dataclass

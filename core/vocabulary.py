@@ -1,4 +1,8 @@
-"""Words for the embedded model: descriptions of ground truth, synonyms, and the held-out splits.
+"""Words: the palette and catalog names, spatial superlatives, and the embedded model's descriptions.
+
+The colour names (:data:`COLORS`) and the superlative relation words (:data:`SUPERLATIVES`,
+:data:`SUPERLATIVE_WORDS`) are defined here once; perception's query parser, spatial resolver, colour
+naming and the embedded model all read them from this module.
 
 A :class:`Description` is a phrase plus the predicate it asserts over an object's ground truth
 (colour set, category set, size, or "background"). Training pulls each crop towards every description
@@ -15,7 +19,7 @@ Three disjoint phrasings per category:
 training and whose colour+category phrasings never appear in a training text.
 
 This module only holds words and small predicates: no torch, no sim, no pybullet. The colour and
-category lists mirror ``sim.catalog`` (``tests/test_embedded_vocabulary.py`` checks they agree).
+category lists mirror ``sim.catalog`` (``tests/unit/test_embedded_vocabulary.py`` checks they agree).
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from __future__ import annotations
 import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Literal, TypeGuard, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -57,6 +62,31 @@ CATEGORIES: tuple[str, ...] = (
 """The sim catalog's categories, in ``sim.catalog.CATEGORIES`` order."""
 
 SIZES: tuple[str, ...] = ("small", "medium", "large")
+
+SuperlativeKind = Literal["leftmost", "rightmost", "nearest", "farthest", "largest", "smallest"]
+"""A relation that ranks the candidates by one geometric quantity ("the leftmost cube")."""
+SUPERLATIVES: tuple[SuperlativeKind, ...] = get_args(SuperlativeKind)
+
+SUPERLATIVE_WORDS: dict[str, SuperlativeKind] = {
+    "leftmost": "leftmost",
+    "left": "leftmost",
+    "rightmost": "rightmost",
+    "right": "rightmost",
+    "nearest": "nearest",
+    "closest": "nearest",
+    "farthest": "farthest",
+    "furthest": "farthest",
+    "largest": "largest",
+    "biggest": "largest",
+    "smallest": "smallest",
+    "tiniest": "smallest",
+}
+"""Query words that name a superlative, and the superlative each names."""
+
+
+def is_superlative(kind: str) -> TypeGuard[SuperlativeKind]:
+    """Whether ``kind`` is one of :data:`SUPERLATIVES`."""
+    return kind in SUPERLATIVES
 
 COLOR_SYNONYMS: dict[str, tuple[str, ...]] = {"gray": ("grey",), "purple": ("violet",)}
 """Extra colour words (trained)."""
@@ -146,9 +176,11 @@ BACKGROUND_PROMPTS: tuple[str, ...] = (
     "robot arm",
     "a tray",
 )
-"""The detector's default background prompts (``perception.detector.DEFAULT_BACKGROUND_PROMPTS``)."""
+"""The detector's default background prompts (``perception.detector.DEFAULT_BACKGROUND_PROMPTS`` is this
+tuple) and the calibration bank's background classes."""
 
-TRAIN_BACKGROUND_PHRASES: tuple[str, ...] = BACKGROUND_PROMPTS + (
+TRAIN_BACKGROUND_PHRASES: tuple[str, ...] = (
+    *BACKGROUND_PROMPTS,
     "the table",
     "wooden table",
     "table surface",
@@ -201,6 +233,7 @@ DISTRACTOR_NOUNS: tuple[str, ...] = (
 )
 """Everyday objects that are not in the catalog: pure negatives in training, and extra classes in the
 calibration bank so a query for something absent from the catalog maps to "not here"."""
+
 
 @dataclass(frozen=True)
 class Description:
@@ -255,7 +288,7 @@ def with_article(phrase: str) -> str:
 
 
 def color_words(color: str) -> tuple[str, ...]:
-    return (color,) + COLOR_SYNONYMS.get(color, ())
+    return (color, *COLOR_SYNONYMS.get(color, ()))
 
 
 def _object_descriptions(
@@ -456,9 +489,11 @@ def truth_matrix(
         bg[j] = d.background and not d.distractor
         obj_ok[j] = not d.background and not d.distractor
     out = np.zeros((len(colors), m), bool)
-    for i, (k, c, s) in enumerate(zip(colors, categories, sizes)):
+    for i, (k, c, s) in enumerate(zip(colors, categories, sizes, strict=True)):
         if c is None:
             out[i] = bg
+        elif k is None or s is None:
+            raise ValueError(f"object {i} ({c}) needs a colour and a size class")
         else:
             out[i] = obj_ok & cmask[:, col_idx[k]] & kmask[:, cat_idx[c]] & smask[:, size_idx[s]]
     return out
@@ -469,7 +504,7 @@ def label_arrays(
 ) -> tuple[list[str | None], list[str | None], list[str | None]]:
     """Index arrays (category -1 = background) -> name lists for :func:`truth_matrix`."""
     cols, cats, sizes = [], [], []
-    for k, c, s in zip(np.asarray(color_idx), np.asarray(category_idx), np.asarray(size_idx)):
+    for k, c, s in zip(np.asarray(color_idx), np.asarray(category_idx), np.asarray(size_idx), strict=True):
         if int(c) < 0:
             cols.append(None)
             cats.append(None)

@@ -1,47 +1,49 @@
 """Perception: one RGB-D frame plus a text query -> detections (mask, 2D box, object cloud, 3D box).
 
-Never imports pybullet or viser. Heavy backends (torch / transformers) load only when an encoder is built.
+Never imports pybullet or viser. Heavy backends (torch / transformers) load only when an encoder is
+built (:func:`make_encoder`); the backends live in :mod:`perception.models`.
 """
 
-from .detector import DEFAULT_BACKGROUND_PROMPTS, Detector, apply_relations
-from .encoders import (
-    AttributeEncoder,
-    ClipEncoder,
-    MiniLMTextEncoder,
-    ModelLoadError,
-    ProposalCrop,
-    VisionLanguageEncoder,
-    describe_proposal,
-    make_crops,
-    make_encoder,
-    name_color,
-)
+from core.detection import Detection, DetectionResult, ObjectProposal, QueryParse
 from core.frames import CameraIntrinsics, RGBDFrame
 from core.pointcloud import depth_to_points
-from .proposals import ProposalConfig, ProposalSet, propose_objects
-from .query import MAX_QUERY_CHARS, QueryError, parse_query, validate_query
-from core.detection import Detection, DetectionResult, ObjectProposal, QueryParse
+from perception.detector import DEFAULT_BACKGROUND_PROMPTS, Detector, PreparedFrame
+from perception.models.attributes import AttributeEncoder, describe_proposal, name_color
+from perception.models.base import (
+    ModelLoadError,
+    ProposalCrop,
+    TextEmbeddingCache,
+    VisionLanguageEncoder,
+    make_crops,
+)
+from perception.models.clip import ClipEncoder
+from perception.models.minilm import MiniLMTextEncoder
+from perception.models.registry import make_encoder
+from perception.proposals import ProposalConfig, ProposalSet, RayCache, propose_objects
+from perception.query import MAX_QUERY_CHARS, QueryError, parse_query, validate_query
 
 __all__ = [
+    "DEFAULT_BACKGROUND_PROMPTS",
+    "MAX_QUERY_CHARS",
     "AttributeEncoder",
     "CameraIntrinsics",
     "ClipEncoder",
-    "DEFAULT_BACKGROUND_PROMPTS",
     "Detection",
     "DetectionResult",
     "Detector",
-    "MAX_QUERY_CHARS",
     "MiniLMTextEncoder",
     "ModelLoadError",
     "ObjectProposal",
+    "PreparedFrame",
     "ProposalConfig",
     "ProposalCrop",
     "ProposalSet",
     "QueryError",
     "QueryParse",
     "RGBDFrame",
+    "RayCache",
+    "TextEmbeddingCache",
     "VisionLanguageEncoder",
-    "apply_relations",
     "depth_to_points",
     "describe_proposal",
     "make_crops",

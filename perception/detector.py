@@ -13,55 +13,74 @@ from the camera, size by 3D box volume, "next to / left of X" against the refere
 running X as a query of its own on the same crop embeddings, "in the tray" against ``regions``). They
 choose among the candidates that plausibly are the target: the detections above threshold whose
 likelihood relative to the best match, exp(s * (similarity - best similarity)), is at least
-``relation_pool`` (for an encoder with ``calibrated_scores`` every detection above threshold, since its
-score already separates a blue cube from a red one). The relation's winner comes first; a relation no
-candidate satisfies leaves no detection, and ``DetectionResult.relation_notes`` says why. The background softmax says "is this the query rather than the
-table?"; it does not separate a blue cube from a red one for "red cube" (both beat "table"): rank order
-and the relative likelihood do that.
+``relation_pool`` (for a calibrated encoder every detection above threshold, since its score already
+separates a blue cube from a red one). The relation's winner comes first; a relation no candidate
+satisfies leaves no detection, and ``DetectionResult.relation_notes`` says why. The background softmax
+says "is this the query rather than the table?"; it does not separate a blue cube from a red one for
+"red cube" (both beat "table"): rank order and the relative likelihood do that.
 
-Encoder hooks (both optional): an encoder with ``calibrated_scores(crop_emb, query) -> (N,)`` in [0, 1]
-supplies its own calibrated score (e.g. against a bank of concrete alternatives, see
-``perception.embedded``); it replaces the background softmax, while ``similarity`` stays the raw cosine.
-An encoder with ``default_threshold`` supplies the threshold used when none is passed; an explicit
-``threshold`` argument always wins (without either, 0.5).
-
-Detector-style backends: an encoder with ``frame_features(rgb, proposals)`` and
-``proposal_scores(frame_state, phrase) -> (scores, iou)`` (OWLv2, :mod:`perception.owl`) replaces the
-crops: one image pass per frame, its own boxes matched to the proposals, its own sigmoid score.
+Encoder capabilities (the protocols of :mod:`perception.models.base`, all optional): a
+:class:`~perception.models.base.CalibratedScorer` supplies its own calibrated score (the embedded
+model's class bank); it replaces the background softmax, while ``similarity`` stays the raw cosine. A
+:class:`~perception.models.base.DefaultThreshold` supplies the threshold used when none is passed; an
+explicit ``threshold`` argument always wins (without either, 0.5). A
+:class:`~perception.models.base.FrameLevelDetector` (OWLv2) replaces the crops: one image pass per
+frame, its own boxes matched to the proposals, its own sigmoid score. A
+:class:`~perception.models.base.ClassBankPosterior` reads "red object" as the bank's red classes.
 
 Contrast normalisation (``clahe=True``): the RGB image is equalised (CLAHE on the L channel of Lab)
 before crops are cut, for the low-light limits the seed lists; geometry and masks are unaffected.
+
+Concurrency: a :class:`Detector` may be shared by threads; everything a call produces (timings,
+encoder passes) comes back in its results. ``detect_many`` embeds the queries' text on one worker
+thread the detector owns while the geometry runs; :meth:`Detector.close` (or ``with Detector(...)``)
+shuts it down.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import wait as wait_futures
+from dataclasses import dataclass, replace
+from types import TracebackType
+from typing import Any
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 
-from dataclasses import replace
-
-import cv2
-
-from .encoders import ProposalCrop, VisionLanguageEncoder, make_crops
-from core.frames import RGBDFrame
-from .proposals import ProposalConfig, ProposalSet, propose_objects
-from .query import QueryError, parse_query
-from .spatial import Region, resolve
+from core import vocabulary as vocab
 from core.detection import Detection, DetectionResult, ObjectProposal, QueryParse, Relation
+from core.frames import RGBDFrame
+from perception.models.base import (
+    CalibratedScorer,
+    ClassBankPosterior,
+    CountsForwardPasses,
+    DefaultThreshold,
+    FrameLevelDetector,
+    PreferredCropSize,
+    ProposalCrop,
+    ScaledSimilarity,
+    VisionLanguageEncoder,
+    make_crops,
+)
+from perception.proposals import ProposalConfig, ProposalSet, RayCache, propose_objects
+from perception.query import QueryError, parse_query
+from perception.spatial import Region, resolve
 
 GENERIC_PHRASES = frozenset({"object", "objects", "thing", "things", "item", "items", "one"})
 """Target phrases that name no kind: every proposal matches them."""
 
-DEFAULT_BACKGROUND_PROMPTS: tuple[str, ...] = (
-    "table",
-    "background",
-    "an empty table surface",
-    "robot arm",
-    "a tray",
-)
+DEFAULT_BACKGROUND_PROMPTS: tuple[str, ...] = vocab.BACKGROUND_PROMPTS
+"""The alternatives a query competes with in the background softmax ("table", "robot arm", ...)."""
+
+DEFAULT_LOGIT_SCALE = 10.0
+"""Inverse temperature for an encoder that states none."""
+
+ReferenceLookup = Callable[[str], ObjectProposal | None]
 
 
 def clahe_rgb(rgb: npt.NDArray[np.uint8], clip_limit: float = 2.0, tile: int = 8) -> npt.NDArray[np.uint8]:
@@ -69,7 +88,7 @@ def clahe_rgb(rgb: npt.NDArray[np.uint8], clip_limit: float = 2.0, tile: int = 8
     lab = cv2.cvtColor(np.ascontiguousarray(rgb, dtype=np.uint8), cv2.COLOR_RGB2LAB)
     eq = cv2.createCLAHE(clipLimit=clip_limit, tileGridSize=(tile, tile))
     lab[..., 0] = eq.apply(lab[..., 0])
-    return cv2.cvtColor(lab, cv2.COLOR_LAB2RGB)
+    return np.asarray(cv2.cvtColor(lab, cv2.COLOR_LAB2RGB), dtype=np.uint8)
 
 
 def relation_pool(detections: list[Detection], pool: float, logit_scale: float, calibrated: bool) -> list[int]:
@@ -82,72 +101,46 @@ def relation_pool(detections: list[Detection], pool: float, logit_scale: float, 
     return [i for i, d in enumerate(detections) if np.exp(logit_scale * (d.similarity - best)) >= pool]
 
 
-def apply_relations(
-    detections: list[Detection],
-    relations: list[str] | list[Relation],
-    camera_position: npt.NDArray[np.float64] | None = None,
-    pool: float = 0.3,
-    logit_scale: float = 10.0,
-    cam_to_world: npt.NDArray[np.float64] | None = None,
-) -> list[Detection]:
-    """Re-rank score-sorted detections by superlative relations (compatibility helper).
-
-    ``relations``: names ("leftmost", ...) or :class:`Relation` values; binary relations need the
-    detector (they name a reference object) and are skipped here. With ``cam_to_world`` left/right
-    are resolved in 3D; without it (the old signature) from the image column of the mask centroid,
-    and near/far from ``camera_position``.
-    """
-    rels = [r if isinstance(r, Relation) else Relation(str(r)) for r in relations]
-    rels = [r for r in rels if r.kind in ("leftmost", "rightmost", "nearest", "farthest", "largest", "smallest")]
-    if not detections or not rels:
-        return detections
-    cand = relation_pool(detections, pool, logit_scale, calibrated=False)
-    if cam_to_world is not None:
-        res = resolve([detections[i].proposal for i in cand], rels, cam_to_world)
-        if res.failed or not res.order:
-            return detections
-        winner = cand[res.order[0]]
-    else:
-        cam = np.zeros(3) if camera_position is None else np.asarray(camera_position, dtype=np.float64)
-
-        def key(p: ObjectProposal) -> tuple[float, ...]:
-            out = []
-            for r in rels:
-                if r.kind in ("leftmost", "rightmost"):
-                    x = float(np.nonzero(p.mask)[1].mean()) if p.mask.any() else 0.5 * (p.box_xyxy[0] + p.box_xyxy[2])
-                    out.append(x if r.kind == "leftmost" else -x)
-                elif r.kind in ("nearest", "farthest"):
-                    d = float(np.linalg.norm(p.center - cam))
-                    out.append(d if r.kind == "nearest" else -d)
-                else:
-                    v = float(np.prod(p.extents))
-                    out.append(-v if r.kind == "largest" else v)
-            return tuple(out)
-
-        ordered = sorted(cand, key=lambda i: key(detections[i].proposal))
-        winner = ordered[min(rels[0].rank, len(ordered)) - 1]
-    return [detections[winner]] + [d for i, d in enumerate(detections) if i != winner]
-
-
-def count_passes(encoder: object) -> int | None:
+def forward_passes(encoder: object) -> int | None:
     """The encoder's image forward-pass counter, if it keeps one."""
-    n = getattr(encoder, "image_forward_calls", None)
-    return int(n) if isinstance(n, int) else None
+    return int(encoder.image_forward_calls) if isinstance(encoder, CountsForwardPasses) else None
+
+
+def logit_scale_of(encoder: object) -> float:
+    """The encoder's inverse temperature (:data:`DEFAULT_LOGIT_SCALE` if it states none)."""
+    return float(encoder.logit_scale) if isinstance(encoder, ScaledSimilarity) else DEFAULT_LOGIT_SCALE
+
+
+@dataclass
+class PreparedFrame:
+    """What every query on one frame shares: the proposals, their crops and the encoder's features.
+
+    features: the crop embeddings (N, D), or a frame-level backend's per-frame state (OWLv2; then
+    ``crops`` is empty). timings_ms: "proposals" and "encode". encoder_passes: image-encoder forward
+    passes this preparation cost.
+    """
+
+    proposals: ProposalSet
+    crops: list[ProposalCrop]
+    features: Any
+    timings_ms: dict[str, float]
+    encoder_passes: int
 
 
 class Detector:
     """Proposals + encoder + calibrated scores for text queries over one RGB-D frame.
 
-    clahe: equalise the image's contrast before encoding. overlap_text: in ``detect_many``, embed
-    the queries' phrases on a second thread while proposals and crops are computed. regions: named world-frame regions
-    ((lo, hi) corners) that "in the <name>" resolves against, e.g. ``{"tray": ((x0, y0, z0), (x1, y1, z1))}``.
+    clahe: equalise the image's contrast before encoding. overlap_text: in ``detect_many``, embed the
+    queries' phrases on the detector's worker thread while proposals and crops are computed. regions:
+    named world-frame regions ((lo, hi) corners) that "in the <name>" resolves against, e.g.
+    ``{"tray": ((x0, y0, z0), (x1, y1, z1))}``.
     """
 
     def __init__(
         self,
         encoder: VisionLanguageEncoder,
         threshold: float | None = None,
-        proposal_config: ProposalConfig = ProposalConfig(),
+        proposal_config: ProposalConfig | None = None,
         background_prompts: tuple[str, ...] = DEFAULT_BACKGROUND_PROMPTS,
         crop_context: float = 0.15,
         relation_pool: float = 0.3,
@@ -157,61 +150,98 @@ class Detector:
     ) -> None:
         self.encoder = encoder
         self.overlap_text = bool(overlap_text)
-        if threshold is None:
-            threshold = getattr(encoder, "default_threshold", None)
+        if threshold is None and isinstance(encoder, DefaultThreshold):
+            threshold = encoder.default_threshold
         self.threshold = float(threshold) if threshold is not None else 0.5
-        self.proposal_config = proposal_config
+        self.proposal_config = proposal_config if proposal_config is not None else ProposalConfig()
         self.background_prompts = tuple(background_prompts)
         self.crop_context = crop_context
         self.relation_pool = relation_pool
         self.clahe = bool(clahe)
         self.regions: dict[str, Region] = dict(regions or {})
+        self.rays = RayCache()
+        self._executor: ThreadPoolExecutor | None = None
+        self._executor_lock = threading.Lock()
+        self._closed = False
 
+    # ------------------------------------------------------------------ lifetime
+    def close(self) -> None:
+        """Shut the text worker down (waits for a prefetch in flight). Idempotent; detection still
+        works afterwards, with the text embedded on the caller's thread."""
+        with self._executor_lock:
+            self._closed = True
+            executor, self._executor = self._executor, None
+        if executor is not None:
+            executor.shutdown(wait=True)
+
+    def __enter__(self) -> Detector:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    def _submit_prefetch(self, parses: list[QueryParse]) -> Future[None] | None:
+        """The text prefetch on the worker thread (started on first use), or None once closed."""
+        with self._executor_lock:
+            if self._closed:
+                return None
+            if self._executor is None:
+                self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="detector-text")
+            return self._executor.submit(self.prefetch_texts, parses)
+
+    # ------------------------------------------------------------------ encoder facts
     @property
     def backend(self) -> str:
-        return str(getattr(self.encoder, "name", type(self.encoder).__name__))
+        return str(self.encoder.name)
 
     @property
     def calibrated(self) -> bool:
-        return callable(getattr(self.encoder, "calibrated_scores", None)) or callable(
-            getattr(self.encoder, "proposal_scores", None)
-        )
+        return isinstance(self.encoder, CalibratedScorer | FrameLevelDetector)
+
+    @property
+    def logit_scale(self) -> float:
+        return logit_scale_of(self.encoder)
 
     def _crop_size(self) -> int | None:
-        size = getattr(self.encoder, "image_size", None)
-        return int(size) if size else None
+        if isinstance(self.encoder, PreferredCropSize) and self.encoder.image_size:
+            return int(self.encoder.image_size)
+        return None
 
     def _encoder_frame(self, frame: RGBDFrame) -> RGBDFrame:
         """The frame the encoder sees (contrast-normalised when ``clahe``)."""
         return replace(frame, rgb=clahe_rgb(frame.rgb)) if self.clahe else frame
 
-    def prepare(
-        self, frame: RGBDFrame, proposal_config: ProposalConfig | None = None
-    ) -> tuple[ProposalSet, list[ProposalCrop], np.ndarray, dict[str, float]]:
+    # ------------------------------------------------------------------ per frame
+    def prepare(self, frame: RGBDFrame, proposal_config: ProposalConfig | None = None) -> PreparedFrame:
         """Proposals, crops and crop embeddings of a frame (shared by every query on it)."""
         t0 = time.perf_counter()
-        pset = propose_objects(frame, proposal_config or self.proposal_config)
+        pset = propose_objects(frame, proposal_config or self.proposal_config, self.rays)
         t1 = time.perf_counter()
-        before = count_passes(self.encoder)
-        frame_hook = getattr(self.encoder, "frame_features", None)
-        if callable(frame_hook):  # a detector-style backend (OWLv2): one image pass, boxes matched to proposals
-            crops = []
-            emb = frame_hook(self._encoder_frame(frame).rgb, pset.proposals)
+        before = forward_passes(self.encoder)
+        crops: list[ProposalCrop] = []
+        if isinstance(self.encoder, FrameLevelDetector):  # one image pass, boxes matched to proposals
+            features = self.encoder.frame_features(self._encoder_frame(frame).rgb, pset.proposals)
+            fallback_passes = 1
         else:
             crops = make_crops(self._encoder_frame(frame), pset.proposals, context=self.crop_context, size=self._crop_size())
-            emb = self.encoder.embed_crops(crops) if crops else np.zeros((0, 1), np.float32)
-        after = count_passes(self.encoder)
-        self._last_passes = (after - before) if (before is not None and after is not None) else int(bool(crops))
+            features = self.encoder.embed_crops(crops) if crops else np.zeros((0, 1), np.float32)
+            fallback_passes = int(bool(crops))
+        after = forward_passes(self.encoder)
+        passes = after - before if before is not None and after is not None else fallback_passes
         t2 = time.perf_counter()
-        return pset, crops, emb, {"proposals": (t1 - t0) * 1e3, "encode": (t2 - t1) * 1e3}
+        timings = {"proposals": (t1 - t0) * 1e3, "encode": (t2 - t1) * 1e3}
+        return PreparedFrame(pset, crops, features, timings, passes)
 
-    def score(self, crop_emb: np.ndarray, parse: QueryParse) -> tuple[np.ndarray, np.ndarray]:
+    def score(self, crop_emb: Any, parse: QueryParse) -> tuple[np.ndarray, np.ndarray]:
         """(calibrated scores, raw cosines) of every crop for the parsed query."""
         return self.score_phrase(crop_emb, parse.target_phrase)
 
-    def score_phrase(self, crop_emb: np.ndarray, phrase: str) -> tuple[np.ndarray, np.ndarray]:
+    def score_phrase(self, crop_emb: Any, phrase: str) -> tuple[np.ndarray, np.ndarray]:
         """(calibrated scores, raw cosines) of every crop for one target phrase.
 
+        ``crop_emb``: the crop embeddings, or a frame-level backend's state (:attr:`PreparedFrame.features`).
         A generic noun alone ("object", "thing", "item": what the parser leaves of "the leftmost
         one") names no kind of object: every proposal is one (geometry found it standing on the
         table), so every proposal scores 1 and the relations alone choose.
@@ -224,20 +254,18 @@ class Detector:
             generic = self._generic_head_scores(crop_emb, words[:-1])
             if generic is not None:
                 return generic, generic
-        frame_scores = getattr(self.encoder, "proposal_scores", None)
-        if callable(frame_scores) and not isinstance(crop_emb, np.ndarray):
-            scores, _iou = frame_scores(crop_emb, phrase)  # OWL: box scores matched to proposals
+        if isinstance(self.encoder, FrameLevelDetector) and not isinstance(crop_emb, np.ndarray):
+            scores, _iou = self.encoder.proposal_scores(crop_emb, phrase)  # OWL: box scores matched to proposals
             return np.asarray(scores, np.float64), np.asarray(scores, np.float64)
         texts = [phrase, *self.background_prompts]
         text_emb = self.encoder.embed_texts(texts)
         if len(crop_emb) == 0:
             return np.zeros(0), np.zeros(0)
         cos = crop_emb @ text_emb.T  # (N, 1 + B)
-        calibrated = getattr(self.encoder, "calibrated_scores", None)
-        if callable(calibrated):
-            scores = np.asarray(calibrated(crop_emb, phrase), dtype=np.float64).reshape(-1)
+        if isinstance(self.encoder, CalibratedScorer):
+            scores = np.asarray(self.encoder.calibrated_scores(crop_emb, phrase), dtype=np.float64).reshape(-1)
             return scores, cos[:, 0].astype(np.float64)
-        logits = float(getattr(self.encoder, "logit_scale", 10.0)) * cos
+        logits = self.logit_scale * cos
         logits -= logits.max(axis=1, keepdims=True)
         prob = np.exp(logits)
         prob /= prob.sum(axis=1, keepdims=True)
@@ -247,11 +275,10 @@ class Detector:
         """"red object" with an encoder that scores against a class bank (the embedded model): the
         posterior mass of the object classes whose prompt contains every modifier word. None when the
         encoder has no bank (CLIP and the attribute encoder read "red object" directly)."""
-        posterior = getattr(self.encoder, "class_posterior", None)
-        bank = getattr(self.encoder, "bank", None)
-        if not callable(posterior) or not isinstance(bank, dict) or len(crop_emb) == 0:
+        encoder = self.encoder
+        if not isinstance(encoder, ClassBankPosterior) or not isinstance(encoder.bank, dict) or len(crop_emb) == 0:
             return None
-        classes = bank.get("classes") or []
+        classes = encoder.bank.get("classes") or []
         truth = np.array(
             [
                 1.0 if c.get("kind") == "object" and all(m in str(c.get("prompt", "")).split() for m in modifiers) else 0.0
@@ -260,12 +287,37 @@ class Detector:
         )
         if not truth.any():
             return None  # the modifiers name nothing the bank knows: let the encoder read the phrase
-        p = np.asarray(posterior(crop_emb), dtype=np.float64)
+        p = np.asarray(encoder.class_posterior(crop_emb), dtype=np.float64)
         if p.shape[1] != len(truth):
             return None
         return np.clip(p @ truth, 0.0, 1.0)
 
     # ------------------------------------------------------------------ ranking + relations
+    def resolve_relations(
+        self,
+        kept: list[Detection],
+        relations: list[Relation],
+        cam_to_world: np.ndarray,
+        reference: ReferenceLookup | None = None,
+        regions: Mapping[str, Region] | None = None,
+        calibrated: bool | None = None,
+    ) -> tuple[list[Detection], list[str]]:
+        """``kept`` (above threshold, best first) re-ordered by ``relations``: the relation's winner
+        first, then the rest in their order; no detection when a relation fails. Also the notes.
+
+        The candidates are the :func:`relation_pool` of ``kept`` (``calibrated`` defaults to this
+        detector's encoder's). regions: named regions (default the detector's own).
+        """
+        is_calibrated = self.calibrated if calibrated is None else calibrated
+        pool = relation_pool(kept, self.relation_pool, self.logit_scale, is_calibrated)
+        res = resolve([kept[i].proposal for i in pool], relations, cam_to_world, reference,
+                      dict(self.regions if regions is None else regions))
+        if res.failed:
+            return [], res.notes
+        ordered = [pool[i] for i in res.order]
+        rest = [i for i in range(len(kept)) if i not in ordered]
+        return [kept[i] for i in ordered + rest], res.notes
+
     def rank(
         self,
         parse: QueryParse,
@@ -273,13 +325,13 @@ class Detector:
         scores: np.ndarray,
         sims: np.ndarray,
         cam_to_world: np.ndarray,
-        reference: "Callable[[str], ObjectProposal | None] | None" = None,
+        reference: ReferenceLookup | None = None,
         regions: Mapping[str, Region] | None = None,
     ) -> tuple[list[Detection], list[Detection], list[str]]:
         """(detections above threshold with relations applied, all scored proposals, relation notes)."""
         all_scores = [
             Detection(proposal=p, query=parse.text, score=float(s), similarity=float(c))
-            for p, s, c in zip(proposals, scores, sims)
+            for p, s, c in zip(proposals, scores, sims, strict=True)
         ]
         all_scores.sort(key=lambda d: (d.score, d.similarity), reverse=True)
         kept = [d for d in all_scores if d.score >= self.threshold]
@@ -287,23 +339,23 @@ class Detector:
         if not relations or not kept:
             notes = [f"{r.describe()}: no candidate above threshold" for r in relations] if relations else []
             return kept, all_scores, notes
-        pool = relation_pool(kept, self.relation_pool, float(getattr(self.encoder, "logit_scale", 10.0)), self.calibrated)
-        res = resolve([kept[i].proposal for i in pool], relations, cam_to_world, reference,
-                      dict(self.regions if regions is None else regions))
-        if res.failed:
-            return [], all_scores, res.notes
-        ordered = [pool[i] for i in res.order]
-        rest = [i for i in range(len(kept)) if i not in ordered]
-        return [kept[i] for i in ordered + rest], all_scores, res.notes
+        ordered, notes = self.resolve_relations(kept, relations, cam_to_world, reference, regions)
+        return ordered, all_scores, notes
 
-    def _reference_lookup(self, frame: RGBDFrame, proposals: list[ObjectProposal], crop_emb: np.ndarray, depth: int = 1,
-                          regions: Mapping[str, Region] | None = None):
+    def _reference_lookup(
+        self,
+        frame: RGBDFrame,
+        proposals: list[ObjectProposal],
+        crop_emb: Any,
+        depth: int = 1,
+        regions: Mapping[str, Region] | None = None,
+    ) -> ReferenceLookup:
         """phrase -> the best proposal for it (its own relations applied), or None below threshold."""
 
         def lookup(phrase: str) -> ObjectProposal | None:
             try:
                 parse = parse_query(phrase)
-            except Exception:  # noqa: BLE001 - an unparsable reference just is not found
+            except QueryError:  # an unparsable reference just is not found
                 return None
             scores, sims = self.score_phrase(crop_emb, parse.target_phrase)
             ref = self._reference_lookup(frame, proposals, crop_emb, depth - 1, regions) if depth > 0 else None
@@ -316,22 +368,21 @@ class Detector:
         self,
         frame: RGBDFrame,
         query: str,
-        pset: ProposalSet,
-        crop_emb: np.ndarray,
-        timings: dict[str, float],
+        prepared: PreparedFrame,
         t_start: float,
         regions: Mapping[str, Region] | None = None,
     ) -> DetectionResult:
         parse = parse_query(query)
+        pset = prepared.proposals
         t0 = time.perf_counter()
-        scores, sims = self.score(crop_emb, parse)
+        scores, sims = self.score(prepared.features, parse)
         text_ms = (time.perf_counter() - t0) * 1e3
         kept, all_scores, notes = self.rank(
             parse, pset.proposals, scores, sims, frame.cam_to_world,
-            self._reference_lookup(frame, pset.proposals, crop_emb, regions=regions),
+            self._reference_lookup(frame, pset.proposals, prepared.features, regions=regions),
             regions,
         )
-        t = dict(timings)
+        t = dict(prepared.timings_ms)
         t["encode"] = t.get("encode", 0.0) + text_ms
         t["text"] = text_ms
         t["total"] = (time.perf_counter() - t_start) * 1e3
@@ -347,7 +398,7 @@ class Detector:
             timings_ms=t,
             all_scores=all_scores,
             relation_notes=notes,
-            encoder_passes=getattr(self, "_last_passes", 0),
+            encoder_passes=prepared.encoder_passes,
         )
 
     def prefetch_texts(self, parses: list[QueryParse]) -> None:
@@ -363,6 +414,7 @@ class Detector:
                         continue  # reported in the relation notes when the relation is resolved
         self.encoder.embed_texts(list(dict.fromkeys(texts)))
 
+    # ------------------------------------------------------------------ entry points
     def detect(
         self,
         frame: RGBDFrame,
@@ -378,8 +430,8 @@ class Detector:
         """
         t_start = time.perf_counter()
         parse_query(query)  # fail fast, before any compute
-        pset, _crops, emb, timings = self.prepare(frame, proposal_config)
-        return self._result(frame, query, pset, emb, timings, t_start, regions)
+        prepared = self.prepare(frame, proposal_config)
+        return self._result(frame, query, prepared, t_start, regions)
 
     def detect_many(
         self,
@@ -389,34 +441,22 @@ class Detector:
         proposal_config: ProposalConfig | None = None,
         regions: Mapping[str, Region] | None = None,
     ) -> list[DetectionResult]:
-        """Several queries on one frame: proposals and crop embeddings computed once."""
+        """Several queries on one frame: proposals and crop embeddings computed once.
+
+        With ``overlap_text`` the phrases are embedded on the detector's worker thread while the
+        geometry runs (text does not depend on the image; torch and most numpy / open3d work release
+        the GIL); a failure there is raised here.
+        """
         t_start = time.perf_counter()
         parses = [parse_query(q) for q in queries]
-        if self.overlap_text:
-            # Text does not depend on the image: embed the phrases on a second thread while the
-            # geometry runs (torch and most numpy / open3d work release the GIL).
-            import threading
-
-            errors: list[BaseException] = []
-
-            def _texts() -> None:
-                try:
-                    self.prefetch_texts(parses)
-                except BaseException as exc:  # noqa: BLE001 - re-raised on the caller's thread
-                    errors.append(exc)
-
-            worker = threading.Thread(target=_texts, name="detector-text", daemon=True)
-            worker.start()
+        prefetch = self._submit_prefetch(parses) if self.overlap_text else None
+        if prefetch is not None:
             try:
-                pset, _crops, emb, timings = self.prepare(frame, proposal_config)
+                prepared = self.prepare(frame, proposal_config)
             finally:
-                worker.join()
-            if errors:
-                raise errors[0]
+                wait_futures([prefetch])
+            prefetch.result()
         else:
-            pset, _crops, emb, timings = self.prepare(frame, proposal_config)
+            prepared = self.prepare(frame, proposal_config)
             self.prefetch_texts(parses)
-        out = []
-        for q in queries:
-            out.append(self._result(frame, q, pset, emb, timings, t_start, regions))
-        return out
+        return [self._result(frame, q, prepared, t_start, regions) for q in queries]

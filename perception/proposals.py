@@ -1,6 +1,7 @@
 """Class-agnostic object proposals from one RGB-D frame (geometry only, no naming).
 
-Method: back-project the depth image to world points, find the table with RANSAC (the plane whose
+Method: back-project the depth image to world points (:func:`core.pointcloud.depth_to_points`'s
+camera model, through per-pixel rays a :class:`RayCache` keeps per camera), find the table with RANSAC (the plane whose
 normal is near world +Z), keep the points above it by a margin, cluster a voxel-downsampled copy with
 DBSCAN, then give every valid full-resolution pixel above the table the label of its nearest clustered
 voxel (KD-tree) so each proposal's mask follows the object's true pixels. From each mask: the 2D box,
@@ -10,17 +11,21 @@ footprint in the horizontal plane, z from the table up to the top point).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 import numpy.typing as npt
 import open3d as o3d
-from scipy.spatial import cKDTree
+from scipy.spatial import KDTree
 
+from core.detection import ObjectProposal
 from core.frames import RGBDFrame
 from core.geometry import rotation_about_z
-from core.detection import ObjectProposal
+from core.pointcloud import depth_to_points
 
 
 @dataclass(frozen=True)
@@ -118,13 +123,13 @@ def _empty_set(plane: tuple[float, float, float, float] | None = None) -> Propos
 
 
 def _rows(a: npt.NDArray, idx: npt.NDArray[np.int64]) -> npt.NDArray:
-    """``a[idx]`` for integer row indices, as a new array. np.take along axis 0 gathers (N, 3) rows
-    about 6x faster than fancy indexing here (0.9 against 5 ms for a 640x480 frame's colours)."""
+    """``a[idx]`` for integer row indices, as a new array (np.take along axis 0 gathers (N, 3) rows
+    faster than fancy indexing)."""
     return np.take(a, idx, axis=0)
 
 
 def _present(labels: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
-    """The sorted non-negative labels that occur (np.unique hashes here, ~10x slower for this)."""
+    """The sorted non-negative labels that occur (a bincount: faster than np.unique for this)."""
     valid = labels[labels >= 0]
     return np.flatnonzero(np.bincount(valid)) if len(valid) else np.zeros(0, np.int64)
 
@@ -135,51 +140,68 @@ def _to_o3d(points: npt.NDArray[np.float64]) -> o3d.geometry.PointCloud:
     return pcd
 
 
-_RAY_CACHE: dict[tuple, npt.NDArray[np.float64]] = {}
+def pixel_rays(frame: RGBDFrame) -> npt.NDArray[np.float64]:
+    """(H*W, 3) world-frame ray per pixel, scaled so that point = ray * depth + camera centre: the
+    back-projection (:func:`core.pointcloud.depth_to_points`) of unit depth from the camera's pose
+    with its centre moved to the origin."""
+    h, w = np.asarray(frame.depth).shape[:2]
+    at_origin = np.array(frame.cam_to_world, dtype=np.float64)
+    at_origin[:3, 3] = 0.0
+    unit = replace(frame, depth=np.ones((h, w), np.float32), cam_to_world=at_origin, segmentation=None)
+    return depth_to_points(unit)[0].reshape(-1, 3)
 
 
-def _world_rays(frame: RGBDFrame) -> npt.NDArray[np.float64]:
-    """(H*W, 3) world-frame ray per pixel scaled so that point = ray * depth + camera centre.
+class RayCache:
+    """Per-pixel rays (:func:`pixel_rays`) kept per camera (intrinsics and pose): a fixed camera (the
+    sim's, a mounted one) computes them once. Holds at most ``max_cameras``, oldest dropped first;
+    thread-safe. Whoever proposes on many frames owns one (the :class:`~perception.detector.Detector`
+    does) and passes it to :func:`propose_objects`."""
 
-    Cached per (intrinsics, pose): a fixed camera (the sim's, a mounted one) computes them once.
-    """
-    intr = frame.intrinsics
-    t = np.asarray(frame.cam_to_world, dtype=np.float64)
-    key = (intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy, t.tobytes())
-    rays = _RAY_CACHE.get(key)
-    if rays is None:
-        u = (np.arange(intr.width, dtype=np.float64) - intr.cx) / intr.fx
-        v = (np.arange(intr.height, dtype=np.float64) - intr.cy) / intr.fy
-        uu, vv = np.meshgrid(u, v)
-        cam = np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)], axis=1)
-        rays = np.empty_like(cam)
-        for k in range(3):  # elementwise (no BLAS, see valid_points)
-            rays[:, k] = t[k, 0] * cam[:, 0] + t[k, 1] * cam[:, 1] + t[k, 2]
-        if len(_RAY_CACHE) > 8:
-            _RAY_CACHE.clear()
-        _RAY_CACHE[key] = rays
-    return rays
+    def __init__(self, max_cameras: int = 8) -> None:
+        self.max_cameras = int(max_cameras)
+        self._rays: OrderedDict[tuple[object, ...], npt.NDArray[np.float64]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self._rays)
+
+    def rays(self, frame: RGBDFrame) -> npt.NDArray[np.float64]:
+        intr = frame.intrinsics
+        pose = np.ascontiguousarray(frame.cam_to_world, dtype=np.float64)
+        key = (intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy, pose.tobytes())
+        with self._lock:
+            rays = self._rays.get(key)
+        if rays is None:
+            rays = pixel_rays(frame)
+            rays.flags.writeable = False
+            with self._lock:
+                self._rays[key] = rays
+                while len(self._rays) > self.max_cameras:
+                    self._rays.popitem(last=False)
+        return rays
 
 
-def valid_points(frame: RGBDFrame) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+def valid_points(frame: RGBDFrame, rays: RayCache | None = None) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
     """(flat pixel indices, (N, 3) world points) of the pixels with valid depth (finite, > 0).
 
-    Same result as :func:`core.pointcloud.depth_to_points` restricted to valid pixels, computed
-    on those pixels only, from cached per-pixel rays, and without BLAS: a (N, 3) x (3, 3) product goes
-    through multithreaded OpenBLAS, which on a loaded 2-core machine took ~0.25 s per frame.
+    The points of :func:`core.pointcloud.depth_to_points` at the valid pixels, computed on those
+    pixels only from per-pixel rays (``rays`` caches them per camera) and without BLAS: a (N, 3) x
+    (3, 3) product goes through multithreaded OpenBLAS, which is slow on a loaded 2-core machine.
     """
     depth = np.asarray(frame.depth)
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(depth) & (depth > 0)
     flat_idx = np.flatnonzero(valid.ravel())
     z = depth.ravel()[flat_idx].astype(np.float64)
-    pts = _rows(_world_rays(frame), flat_idx)
+    pts = _rows(rays.rays(frame) if rays is not None else pixel_rays(frame), flat_idx)
     pts *= z[:, None]
     pts += np.asarray(frame.cam_to_world, dtype=np.float64)[:3, 3]
     return flat_idx, pts
 
 
-def _plane_height(points: npt.NDArray[np.float64], plane: npt.ArrayLike) -> npt.NDArray[np.float64]:
+def _plane_height(
+    points: npt.NDArray[np.float64], plane: npt.NDArray[np.float64] | tuple[float, float, float, float]
+) -> npt.NDArray[np.float64]:
     """Signed distance a*x + b*y + c*z + d of each point (elementwise: no BLAS, see valid_points)."""
     a, b, c, d = (float(v) for v in plane)
     return points[:, 0] * a + points[:, 1] * b + points[:, 2] * c + d
@@ -210,7 +232,7 @@ def find_table_plane(
     rng = np.random.default_rng(config.seed)
     sample = points
     if len(points) > config.plane_sample_points:
-        # With replacement: a draw without it permutes all ~300k points (2.5 ms); RANSAC does not mind repeats.
+        # With replacement: a draw without it permutes every point; RANSAC does not mind repeats.
         sample = _rows(points, rng.integers(0, len(points), config.plane_sample_points))
     o3d.utility.random.seed(config.seed)
     remaining = sample
@@ -232,7 +254,7 @@ def find_table_plane(
         norm = np.linalg.norm(n) + 1e-12
         if abs(n[2]) / norm >= cos_tilt:
             sign = 1.0 if n[2] > 0 else -1.0
-            candidates.append(np.append(sign * n / norm, sign * float(model[3]) / norm))
+            candidates.append(np.asarray(np.append(sign * n / norm, sign * float(model[3]) / norm), dtype=np.float64))
         keep = np.ones(len(remaining), bool)
         keep[inliers] = False
         remaining = remaining[keep]
@@ -248,7 +270,8 @@ def find_table_plane(
         refined = _refine_plane(inl)
         if refined[2] >= cos_tilt:
             best = refined
-    return tuple(float(x) for x in best)  # type: ignore[return-value]
+    a, b, c, d = (float(x) for x in best)
+    return a, b, c, d
 
 
 def _oriented_box(
@@ -278,15 +301,18 @@ def _oriented_box(
     return center, extents, rotation_about_z(float(yaw))
 
 
-def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig()) -> ProposalSet:
-    """Find the objects standing on the table in ``frame``. Never raises on empty/invalid depth."""
-    import time
+def propose_objects(frame: RGBDFrame, config: ProposalConfig | None = None, rays: RayCache | None = None) -> ProposalSet:
+    """Find the objects standing on the table in ``frame``. Never raises on empty/invalid depth.
 
+    config: the knobs (default ``ProposalConfig()``). rays: a :class:`RayCache` to reuse the camera's
+    per-pixel rays across calls (without one they are computed for this call).
+    """
+    config = ProposalConfig() if config is None else config
     t0 = time.perf_counter()
     h, w = np.asarray(frame.depth).shape[:2]
-    flat_idx, pts = valid_points(frame)
+    flat_idx, pts = valid_points(frame, rays)
     # Workspace bounds and fixture boxes, on the valid points only, one coordinate column at a time
-    # (a per-box np.all over the whole (H, W, 3) image cost ~0.2 s per frame with the robot's links).
+    # (not a per-box test over the whole (H, W, 3) image: the robot's links are many boxes).
     keep = np.ones(len(pts), dtype=bool)
     x, y, z = (np.ascontiguousarray(pts[:, k]) for k in range(3))
     if config.workspace_min is not None:
@@ -361,14 +387,14 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig = ProposalConfig())
         if keep.any():
             t3 = time.perf_counter()
             # A point takes its voxel's cluster; points of unclustered voxels take the nearest
-            # clustered voxel's within assign_max_distance (a KD-tree over every point cost ~15 ms).
+            # clustered voxel's within assign_max_distance (cheaper than a KD-tree query per point).
             point_labels = vlabels[voxel_of]
             loose = np.flatnonzero(point_labels < 0)
             if len(loose):
-                tree = cKDTree(down_obj[keep])
+                tree = KDTree(down_obj[keep])
                 dist, nn = tree.query(above_pts[loose], k=1, distance_upper_bound=config.assign_max_distance)
                 ok = np.isfinite(dist)
-                point_labels[loose[ok]] = vlabels[keep][nn[ok]]
+                point_labels[loose[ok]] = vlabels[keep][np.asarray(nn)[ok]]
             labels_full[above_idx] = point_labels
             if config.grow_xy_radius > 0:
                 _grow_into_band(pts, height, flat_idx, labels_full, (h, w), config)
@@ -447,10 +473,10 @@ def _grow_into_band(
     low = height[lab_sel] < config.above_plane_margin + config.grow_max_dz
     if not low.any():
         return
-    tree = cKDTree(pts[lab_sel[low], :2])
+    tree = KDTree(pts[lab_sel[low], :2])
     dist, nn = tree.query(pts[band_sel, :2], k=1, distance_upper_bound=config.grow_xy_radius)
     ok = np.isfinite(dist)
-    labels_full[band_sel[ok]] = labs[low][nn[ok]]
+    labels_full[band_sel[ok]] = labs[low][np.asarray(nn)[ok]]
 
 
 def _chroma_of(cols: npt.NDArray[np.uint8]) -> npt.NDArray[np.float64] | None:
@@ -471,27 +497,27 @@ def _merge_fragments(
         return
     members = {int(lab): np.flatnonzero(labels_full == lab) for lab in labs}
     chroma = {lab: _chroma_of(_rows(cols, idx)) for lab, idx in members.items()}
-    trees: dict[int, cKDTree] = {}
+    trees: dict[int, KDTree] = {}
 
-    def tree_of(lab: int) -> cKDTree:
+    def tree_of(lab: int) -> KDTree:
         # Built only for pairs that pass the size and colour tests (most frames have none).
         if lab not in trees:
             idx = members[lab]
             sample = idx[np.linspace(0, len(idx) - 1, min(len(idx), 1500)).astype(np.int64)]
-            trees[lab] = cKDTree(_rows(pts, sample))
+            trees[lab] = KDTree(_rows(pts, sample))
         return trees[lab]
 
-    size = dict(zip((int(v) for v in labs), (int(c) for c in counts)))
-    for small in sorted(size, key=size.get):
+    size = dict(zip((int(v) for v in labs), (int(c) for c in counts), strict=True))
+    for small in sorted(size, key=lambda lab: size[lab]):
         chroma_s = chroma[small]
         best = None
-        for big in sorted(size, key=size.get, reverse=True):
+        for big in sorted(size, key=lambda lab: size[lab], reverse=True):
             if big == small or size[small] >= config.merge_max_fraction * size[big]:
                 continue
             chroma_b = chroma[big]
             if (chroma_s is None) != (chroma_b is None):
                 continue
-            if chroma_s is not None and np.linalg.norm(chroma_s - chroma_b) >= config.split_chroma_jump:
+            if chroma_s is not None and chroma_b is not None and np.linalg.norm(chroma_s - chroma_b) >= config.split_chroma_jump:
                 continue
             if tree_of(small).sparse_distance_matrix(tree_of(big), config.merge_distance, output_type="ndarray").size:
                 best = big
@@ -523,7 +549,7 @@ def _split_touching(
     too dark to have a colour join the largest part. Limitation: touching objects of the same colour
     (or black ones) stay one proposal.
     """
-    h, w = shape
+    _, w = shape
     next_label = int(labels_full.max()) + 1
     depth_full = np.asarray(frame.depth)
     rgb_full = np.asarray(frame.rgb)
@@ -600,7 +626,7 @@ def _split_touching(
                 idx = idx[np.linspace(0, len(idx) - 1, 3000).astype(np.int64)]
             seed_pts.append(pts[sel[idx]])
             seed_lab.append(np.full(len(idx), group_of[c]))
-        tree = cKDTree(np.concatenate(seed_pts))
+        tree = KDTree(np.concatenate(seed_pts))
         _, nn = tree.query(pts[sel], k=1)
         part = np.concatenate(seed_lab)[nn]
         for k in range(1, len(groups)):

@@ -30,25 +30,10 @@ from __future__ import annotations
 
 import re
 
-from core.detection import QueryParse, Relation
+from core.detection import BinaryRelationKind, QueryParse, Relation
+from core.vocabulary import SUPERLATIVE_WORDS, SuperlativeKind
 
 MAX_QUERY_CHARS = 200
-
-RELATION_WORDS: dict[str, str] = {
-    "leftmost": "leftmost",
-    "left": "leftmost",
-    "rightmost": "rightmost",
-    "right": "rightmost",
-    "nearest": "nearest",
-    "closest": "nearest",
-    "farthest": "farthest",
-    "furthest": "farthest",
-    "largest": "largest",
-    "biggest": "largest",
-    "smallest": "smallest",
-    "tiniest": "smallest",
-}
-RELATIONS: tuple[str, ...] = ("leftmost", "rightmost", "nearest", "farthest", "largest", "smallest")
 
 _ARTICLES = {"the", "a", "an"}
 _COMMAND = re.compile(
@@ -89,8 +74,8 @@ _ORDINAL = re.compile(r"\b(first|second|third|fourth|fifth|1st|2nd|3rd|4th|5th)\
 _ORDINAL_RANK = {"first": 1, "second": 2, "third": 3, "fourth": 4, "fifth": 5,
                  "1st": 1, "2nd": 2, "3rd": 3, "4th": 4, "5th": 5}
 _FROM_SIDE = re.compile(r"\bfrom\s+the\s+(left|right|front|back|camera|near\s+side|far\s+side)\b", re.IGNORECASE)
-_FROM_KIND = {"left": "leftmost", "right": "rightmost", "front": "nearest", "camera": "nearest",
-              "near side": "nearest", "back": "farthest", "far side": "farthest"}
+_FROM_KIND: dict[str, SuperlativeKind] = {"left": "leftmost", "right": "rightmost", "front": "nearest", "camera": "nearest",
+                                          "near side": "nearest", "back": "farthest", "far side": "farthest"}
 
 
 def parse_query(text: str) -> QueryParse:
@@ -99,10 +84,10 @@ def parse_query(text: str) -> QueryParse:
     work = cleaned.lower()
     work = re.sub(r"[^\w\s'-]", " ", work)  # punctuation -> space (keeps "teddy-bear", "o'clock")
     work = " ".join(_COMMAND.sub("", work.strip()).split())
-    superlatives: list[tuple[int, str]] = []  # (position in the text, kind)
+    superlatives: list[tuple[int, SuperlativeKind]] = []  # (position in the text, kind)
     others: list[Relation] = []
 
-    def _add(pos: int, kind: str) -> None:
+    def _add(pos: int, kind: SuperlativeKind) -> None:
         if kind not in [k for _, k in superlatives]:
             superlatives.append((pos, kind))
 
@@ -122,6 +107,7 @@ def parse_query(text: str) -> QueryParse:
     if m is not None:
         ref = " ".join(m.group("ref").split())
         ref = re.sub(r"^(the|a|an)\s+", "", ref) or "object"
+        kind: BinaryRelationKind
         if m.group("side"):
             kind = "left_of" if m.group("side").lower() == "left" else "right_of"
         elif m.group("next"):
@@ -144,7 +130,7 @@ def parse_query(text: str) -> QueryParse:
         return " "
 
     def _side(mm: re.Match[str]) -> str:
-        _add(mm.start(), RELATION_WORDS[mm.group(2).lower()])
+        _add(mm.start(), SUPERLATIVE_WORDS[mm.group(2).lower()])
         return " "
 
     work = _FROM_SIDE.sub(_from, work)
@@ -153,8 +139,8 @@ def parse_query(text: str) -> QueryParse:
     kept: list[str] = []
     for i, word in enumerate(words):
         nxt = words[i + 1] if i + 1 < len(words) else ""
-        if word in RELATION_WORDS and nxt not in ("of", "to", "from"):
-            _add(10_000 + i, RELATION_WORDS[word])  # after the phrase-level ones found above
+        if word in SUPERLATIVE_WORDS and nxt not in ("of", "to", "from"):
+            _add(10_000 + i, SUPERLATIVE_WORDS[word])  # after the phrase-level ones found above
             continue
         kept.append(word)
     kept = [w for w in kept if w not in _ARTICLES]
@@ -165,7 +151,7 @@ def parse_query(text: str) -> QueryParse:
         kept = ["object"]
     elif kept[-1] == "one":
         kept[-1] = "object"
-    kinds = [k for _, k in superlatives]
+    kinds: list[SuperlativeKind] = [k for _, k in superlatives]
     if om is not None and not kinds:
         kinds = ["leftmost"]  # "the second mug": read left to right
     spatial = [Relation(k, rank=rank if i == 0 else 1) for i, k in enumerate(kinds)] + others

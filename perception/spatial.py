@@ -27,10 +27,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from core.detection import ObjectProposal, Relation
-
-SUPERLATIVES = ("leftmost", "rightmost", "nearest", "farthest", "largest", "smallest")
-BINARY = ("left_of", "right_of", "next_to", "behind", "in_front_of")
+from core.detection import BINARY_RELATIONS, ObjectProposal, Relation
+from core.vocabulary import SUPERLATIVES, SuperlativeKind, is_superlative
 
 Region = tuple[tuple[float, float, float], tuple[float, float, float]]
 
@@ -48,7 +46,7 @@ def volume(p: ObjectProposal) -> float:
     return float(np.prod(np.asarray(p.extents, dtype=np.float64)))
 
 
-def superlative_key(kind: str, p: ObjectProposal, cam_to_world: npt.NDArray[np.float64]) -> float:
+def superlative_key(kind: SuperlativeKind, p: ObjectProposal, cam_to_world: npt.NDArray[np.float64]) -> float:
     """Sort key of a superlative (smaller = better)."""
     if kind == "leftmost":
         return lateral(p, cam_to_world)
@@ -114,7 +112,7 @@ def resolve(
             notes.append(f"in: {rel.region} -> {len(idx)} candidate(s) inside")
             if not idx:
                 return Resolution([], notes, failed=True)
-        elif rel.kind in BINARY:
+        elif rel.kind in BINARY_RELATIONS:
             ref = reference(rel.reference or "object") if reference is not None else None
             if ref is None:
                 notes.append(f"{rel.describe()}: reference '{rel.reference}' not found")
@@ -136,7 +134,8 @@ def resolve(
             notes.append(f"unknown relation {rel.kind!r} ignored")
     sups = [r for r in relations if r.kind in SUPERLATIVES]
     if sups:
-        idx.sort(key=lambda i: tuple(superlative_key(r.kind, candidates[i], cam) for r in sups))
+        kinds: list[SuperlativeKind] = [k for k in (r.kind for r in sups) if is_superlative(k)]
+        idx.sort(key=lambda i: tuple(superlative_key(k, candidates[i], cam) for k in kinds))
         rank = sups[0].rank
         if rank > len(idx):
             notes.append(f"{sups[0].describe()}: only {len(idx)} candidate(s)")

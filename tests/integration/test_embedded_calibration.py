@@ -9,7 +9,7 @@ os.environ["HF_HUB_OFFLINE"] = "1"
 import numpy as np
 import pytest
 
-from perception.embedded import expected_truth, query_truth, softmax
+from perception.models.embedded import expected_truth, query_truth, softmax
 
 
 def test_expected_truth_math():
@@ -22,7 +22,7 @@ def test_expected_truth_math():
     s = expected_truth(crops, class_emb, t, scale=30.0)
     assert s.shape == (2,)
     assert s[0] > 0.99 and s[1] < 0.01
-    assert np.all((0 <= s) & (s <= 1))
+    assert np.all((s >= 0) & (s <= 1))
     assert expected_truth(np.zeros((0, 4), np.float32), class_emb, t, 30.0).shape == (0,)
     np.testing.assert_allclose(softmax(np.array([[0.0, 0.0]])), [[0.5, 0.5]])
 
@@ -46,12 +46,13 @@ def sim_scene():
 @pytest.fixture(scope="module")
 def scored(sim_scene):
     from perception import Detector
-    from perception.embedded import EmbeddedEncoder
+    from perception.models.embedded import EmbeddedEncoder
 
     frame, objects = sim_scene
     enc = EmbeddedEncoder()
     det = Detector(enc)
-    pset, _crops, emb, _ = det.prepare(frame)
+    prepared = det.prepare(frame)
+    pset, emb = prepared.proposals, prepared.features
     seg = frame.segmentation
     # Proposal index of each catalog entry (mask IoU >= 0.5 with its ground truth).
     where = {}
@@ -126,12 +127,12 @@ def test_red_cube_query_beats_alternatives_on_the_red_cube(mode_scored):
         assert enc.calibrated_scores(emb, absent).max() < th, absent
     # The detector uses the calibrated score and the encoder's threshold.
     best = det.detect(frame, "the red cube").best
-    assert best is not None and best.proposal.proposal_id == det.prepare(frame)[0].proposals[red].proposal_id
+    assert best is not None and best.proposal.proposal_id == det.prepare(frame).proposals.proposals[red].proposal_id
     assert det.detect(frame, "yellow duck").best is None
 
 
 def test_neutral_view_repaints_inside_the_mask_with_the_crops_own_shading():
-    from perception.embedded import neutral_view
+    from perception.models.embedded import neutral_view
 
     rgb = np.zeros((2, 8, 8, 3), np.uint8)
     rgb[...] = (30, 40, 50)  # background
@@ -150,7 +151,7 @@ def test_neutral_view_repaints_inside_the_mask_with_the_crops_own_shading():
 
 
 def test_factorised_posterior_takes_colour_from_the_crop_and_category_from_its_neutral_view():
-    from perception.embedded import factorised_posterior
+    from perception.models.embedded import factorised_posterior
 
     colors = ["yellow", "yellow", "white", "white", None]
     cats = ["domino", "jenga block", "domino", "jenga block", None]

@@ -65,6 +65,9 @@ def test_queries_from_ground_truth_and_phrasings():
     kinds = {c.kind for c in cases}
     assert {"category", "color+category", "absent"} <= kinds
     for c in cases:
+        if c.kind == "absent":
+            continue
+        assert c.target_id is not None
         if c.kind == "color+category" and cats[c.target_id].category == "mug":
             assert c.text == f"{cats[c.target_id].color} cup"
         if c.kind == "category" and cats[c.target_id].category == "mug":

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from perception import Detector, ModelLoadError, make_crops, make_encoder, propose_objects
-from perception.embedded import DEFAULT_WEIGHTS, EmbeddedEncoder
-from perception.testing import SyntheticObject as Obj
-from perception.testing import render_scene
+from perception.models.embedded import DEFAULT_WEIGHTS, EmbeddedEncoder
+from tests.support.synthetic import SyntheticObject as Obj
+from tests.support.synthetic import render_scene
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -75,6 +75,36 @@ def test_embed_texts_shapes_and_cache(encoder):
     assert encoder.name == "embedded" and encoder.logit_scale > 1.0
 
 
+def test_embedded_encoder_has_the_capabilities_the_detector_uses(encoder: EmbeddedEncoder):
+    from perception.models.base import (
+        CachesTextEmbeddings,
+        CalibratedScorer,
+        ClassBankPosterior,
+        CountsForwardPasses,
+        DefaultThreshold,
+        FrameLevelDetector,
+        PreferredCropSize,
+        ScaledSimilarity,
+    )
+
+    protocols = (CalibratedScorer, DefaultThreshold, ClassBankPosterior, CountsForwardPasses, PreferredCropSize,
+                 ScaledSimilarity, CachesTextEmbeddings)
+    assert [p for p in protocols if not isinstance(encoder, p)] == []
+    assert not isinstance(encoder, FrameLevelDetector)
+    assert Detector(encoder).calibrated
+
+
+def test_posterior_caches_are_bounded(encoder, frame):
+    from perception.models.embedded.encoder import NEUTRAL_POSTERIOR_ENTRIES, POSTERIOR_ENTRIES
+
+    crops = make_crops(frame, propose_objects(frame).proposals, size=encoder.image_size)
+    emb = encoder.embed_crops(crops)
+    for k in range(POSTERIOR_ENTRIES + 3):
+        encoder.class_posterior(emb + np.float32(k) * 1e-3)
+    assert len(encoder._posterior_cache) == POSTERIOR_ENTRIES
+    assert 0 < len(encoder._neutral_posterior) <= NEUTRAL_POSTERIOR_ENTRIES
+
+
 def test_make_encoder_registers_embedded():
     enc = make_encoder("embedded")
     assert isinstance(enc, EmbeddedEncoder)
@@ -106,11 +136,17 @@ def test_corrupt_weights_raise_model_load_error_naming_the_path(tmp_path):
     lone = tmp_path / "lone" / "embedded.safetensors"
     lone.parent.mkdir()
     shutil.copy(DEFAULT_WEIGHTS, lone)
-    with pytest.raises(ModelLoadError, match="embedded.json"):
+    with pytest.raises(ModelLoadError, match=r"embedded\.json"):
         EmbeddedEncoder(lone)
     # A corrupt config.
     lone.with_suffix(".json").write_text("{not json")
     with pytest.raises(ModelLoadError, match="lone"):
+        EmbeddedEncoder(lone)
+    # A calibration mode this version does not know.
+    config = json.loads(DEFAULT_WEIGHTS.with_suffix(".json").read_text())
+    config["calibration"]["mode"] = "telepathic"
+    lone.with_suffix(".json").write_text(json.dumps(config))
+    with pytest.raises(ModelLoadError, match=r"lone.*'telepathic' is not one of \['joint', 'factorised'\]"):
         EmbeddedEncoder(lone)
 
 
@@ -132,7 +168,7 @@ def test_loads_offline_without_network_and_keeps_perception_pybullet_free():
         "socket.socket.connect = _no\nsocket.create_connection = _no\n"
         "import sys, perception\n"
         "assert 'pybullet' not in sys.modules and 'torch' not in sys.modules\n"
-        "import perception.embedded, core.vocabulary, training.embedded.train\n"
+        "import perception.models.embedded, core.vocabulary, training.embedded.train\n"
         "assert 'pybullet' not in sys.modules, 'perception imported pybullet'\n"
         "e = perception.make_encoder('embedded')\n"
         "print(e.embed_texts(['red mug']).shape)\n"

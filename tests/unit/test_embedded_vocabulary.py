@@ -16,9 +16,9 @@ def _all_held_synonyms() -> list[str]:
 def test_palette_and_categories_mirror_the_sim_catalog():
     from sim.catalog import CATALOG, CATEGORIES, COLORS, SIZE_CLASSES
 
-    assert vocab.COLORS == tuple(COLORS)
-    assert vocab.CATEGORIES == tuple(CATEGORIES)
-    assert vocab.SIZES == tuple(SIZE_CLASSES)
+    assert tuple(COLORS) == vocab.COLORS
+    assert tuple(CATEGORIES) == vocab.CATEGORIES
+    assert tuple(SIZE_CLASSES) == vocab.SIZES
     pairs = {(e.color, e.category) for e in CATALOG}
     for combo in vocab.UNTRAINED_COMBOS:
         assert combo in pairs, f"untrained combo {combo} is not in the catalog"

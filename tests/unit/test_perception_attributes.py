@@ -22,8 +22,8 @@ from perception import (
     name_color,
     propose_objects,
 )
-from perception.testing import SyntheticObject as Obj
-from perception.testing import render_scene
+from tests.support.synthetic import SyntheticObject as Obj
+from tests.support.synthetic import render_scene
 
 SCENE = [
     Obj.on_table("box", (-0.15, 0.0), (0.05, 0.05, 0.05), (220, 30, 30), yaw=0.3),
@@ -58,6 +58,15 @@ def test_name_color_under_flat_shading(name, rgb):
     shades = np.repeat(np.array([0.45, 0.6, 0.8, 0.92, 0.97]), 40)
     px = np.clip(np.asarray(rgb, float)[None] * shades[:, None], 0, 255).astype(np.uint8)
     assert name_color(px) == name
+
+
+def test_name_color_only_names_palette_colours():
+    from core.vocabulary import COLORS
+
+    levels = range(0, 256, 17)
+    names = {name_color(np.tile([r, g, b], (20, 1)).astype(np.uint8)) for r in levels for g in levels for b in levels}
+    names.add(name_color(np.zeros((0, 3), np.uint8)))
+    assert names == set(COLORS)
 
 
 def test_descriptions_from_measured_facts(scene):
@@ -140,8 +149,9 @@ def test_make_encoder_attributes():
 
 def test_perception_never_imports_pybullet_or_viser():
     code = (
-        "import sys, perception, perception.testing; "
-        "import perception.detector, perception.encoders, perception.proposals; "
+        "import sys, perception; "
+        "import perception.detector, perception.models, perception.models.attributes, perception.models.clip, "
+        "perception.models.owl, perception.proposals; "
         "bad = [m for m in ('pybullet', 'viser') if m in sys.modules]; "
         "assert not bad, bad"
     )

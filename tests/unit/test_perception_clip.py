@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from perception import ClipEncoder, Detector, ModelLoadError, make_crops, make_encoder, propose_objects
-from perception.testing import SyntheticObject as Obj
-from perception.testing import build_tiny_clip, render_scene
+from tests.support.models import build_tiny_clip
+from tests.support.synthetic import SyntheticObject as Obj
+from tests.support.synthetic import render_scene
 
 SCENE = [
     Obj.on_table("box", (-0.12, 0.0), (0.05, 0.05, 0.05), (220, 30, 30)),
@@ -50,6 +51,23 @@ def test_crops_batch_in_one_forward_and_normalised(tiny_dir, frame):
     np.testing.assert_allclose(np.linalg.norm(emb, axis=1), 1.0, atol=1e-5)
 
 
+def test_clip_capabilities(tiny_dir):
+    from perception.models.base import (
+        Autocasting,
+        CachesTextEmbeddings,
+        CalibratedScorer,
+        FrameLevelDetector,
+        PreferredCropSize,
+        ScaledSimilarity,
+    )
+
+    enc = ClipEncoder(str(tiny_dir), local_files_only=True)
+    for proto in (Autocasting, CachesTextEmbeddings, PreferredCropSize, ScaledSimilarity):
+        assert isinstance(enc, proto), proto
+    assert not isinstance(enc, CalibratedScorer) and not isinstance(enc, FrameLevelDetector)
+    assert not Detector(enc).calibrated and Detector(enc).threshold == 0.5
+
+
 def test_text_embeddings_cached(tiny_dir):
     enc = ClipEncoder(str(tiny_dir), local_files_only=True)
     a = enc.embed_texts(["the red mug", "a blue cube"])
@@ -81,7 +99,7 @@ def test_detector_with_clip_backend(tiny_dir, frame):
         assert {"proposals", "encode", "total"} <= set(r.timings_ms)
     left = results[2]
     xs = [d.proposal.box_xyxy[0] for d in left.detections]
-    assert left.best.proposal.box_xyxy[0] == min(xs)
+    assert left.best is not None and left.best.proposal.box_xyxy[0] == min(xs)
 
 
 def test_missing_model_dir_is_a_clear_error(tmp_path):

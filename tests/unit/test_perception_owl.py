@@ -9,11 +9,13 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 import numpy as np
 import pytest
 
-from perception import Detector, ModelLoadError, make_encoder
-from perception.owl import OwlEncoder, box_iou_matrix
 from baselines.sliding_window import SlidingWindowDetector
-from perception.testing import SyntheticObject as Obj
-from perception.testing import build_tiny_owl, render_scene
+from perception import Detector, ModelLoadError, make_encoder
+from perception.models.base import CalibratedScorer, DefaultThreshold, FrameLevelDetector
+from perception.models.owl import OwlEncoder, box_iou_matrix
+from tests.support.models import build_tiny_owl
+from tests.support.synthetic import SyntheticObject as Obj
+from tests.support.synthetic import render_scene
 
 SCENE = [
     Obj.on_table("box", (-0.1, 0.0), (0.05, 0.05, 0.05), (220, 30, 30)),
@@ -36,6 +38,8 @@ def test_checkpoint_has_all_parts_and_loads_offline(owl_dir):
         assert (owl_dir / name).is_file(), name
     enc = make_encoder(str(owl_dir))  # recognised as OWLv2 from its config
     assert isinstance(enc, OwlEncoder) and enc.name.startswith("owlv2:")
+    assert isinstance(enc, FrameLevelDetector) and isinstance(enc, DefaultThreshold)
+    assert not isinstance(enc, CalibratedScorer) and Detector(enc).calibrated
     assert isinstance(make_encoder(f"owl:{owl_dir}"), OwlEncoder)
 
 
@@ -43,7 +47,7 @@ def test_missing_owl_dir_is_a_clear_error(tmp_path):
     with pytest.raises(ModelLoadError, match="does not exist"):
         OwlEncoder(str(tmp_path / "nope"), local_files_only=True)
     (tmp_path / "empty").mkdir()
-    with pytest.raises(ModelLoadError, match="config.json"):
+    with pytest.raises(ModelLoadError, match=r"config\.json"):
         OwlEncoder(str(tmp_path / "empty"), local_files_only=True)
 
 
@@ -54,7 +58,7 @@ def test_one_image_pass_per_frame_boxes_in_pixels_and_cached_text(owl_dir, frame
     results = det.detect_many(frame, ["red cube", "blue cylinder", "the leftmost cube"])
     assert enc.image_forward_calls == 1 and results[0].encoder_passes == 1
     assert len(results[0].all_scores) == len(results[0].proposals) == len(SCENE)
-    state = det.prepare(frame)[2]
+    state = det.prepare(frame).features
     n_patches = (enc.image_size // 8) ** 2
     assert state.boxes_xyxy.shape == (n_patches, 4) and state.objectness.shape == (n_patches,)
     h, w = frame.rgb.shape[:2]
@@ -69,7 +73,8 @@ def test_one_image_pass_per_frame_boxes_in_pixels_and_cached_text(owl_dir, frame
 def test_proposals_take_the_score_of_matching_owl_boxes(owl_dir, frame):
     enc = OwlEncoder(str(owl_dir), local_files_only=True)
     det = Detector(enc, threshold=0.0)
-    pset, _, state, _ = det.prepare(frame)
+    prepared = det.prepare(frame)
+    pset, state = prepared.proposals, prepared.features
     box_scores = enc.box_scores(state, "red cube")
     # put OWL box 3 exactly on proposal 0's box and every other box far away
     state.boxes_xyxy[:] = [0, 0, 1, 1]

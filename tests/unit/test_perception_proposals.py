@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from perception import ProposalConfig, RGBDFrame, depth_to_points, propose_objects
-from perception.testing import SyntheticObject as Obj
-from perception.testing import mask_iou, render_scene
+from tests.support.synthetic import SyntheticObject as Obj
+from tests.support.synthetic import mask_iou, render_scene
 
 SCENE = [
     Obj.on_table("box", (-0.15, 0.0), (0.05, 0.05, 0.05), (220, 30, 30), yaw=0.3),
@@ -49,7 +49,7 @@ def test_depth_to_points_recovers_table_plane_and_flags_invalid():
 def test_depth_to_points_matches_known_geometry():
     # Camera straight down from 1 m over the origin: the centre pixel maps to (0, 0, 0).
     from core.frames import CameraIntrinsics
-    from perception.testing import look_at_cam_to_world
+    from tests.support.synthetic import look_at_cam_to_world
 
     intr = CameraIntrinsics(5, 5, 10.0, 10.0, 2.0, 2.0)
     c2w = look_at_cam_to_world((0, 0, 1.0), (0, 0, 0))
@@ -192,7 +192,7 @@ def test_split_leaves_single_shaded_objects_whole():
 
 
 def test_zero_and_inf_depth_are_invalid_not_objects():
-    frame, gt = render_scene(SCENE, width=320, height=240)
+    frame, _ = render_scene(SCENE, width=320, height=240)
     zero = RGBDFrame(frame.rgb, np.zeros_like(frame.depth), frame.intrinsics, frame.cam_to_world)
     assert propose_objects(zero).proposals == []
     depth = frame.depth.copy()

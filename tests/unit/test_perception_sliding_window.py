@@ -9,8 +9,6 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 import numpy as np
 import pytest
 
-from perception import ClipEncoder, Detector
-from perception.detector import clahe_rgb
 from baselines.sliding_window import (
     SEED_COSINE_THRESHOLD,
     SlidingWindowDetector,
@@ -18,9 +16,12 @@ from baselines.sliding_window import (
     nms_per_label,
     window_boxes,
 )
-from perception.testing import SyntheticObject as Obj
-from perception.testing import build_tiny_clip, render_scene
 from core.detection import DetectionResult
+from perception import ClipEncoder, Detector
+from perception.detector import clahe_rgb
+from tests.support.models import build_tiny_clip
+from tests.support.synthetic import SyntheticObject as Obj
+from tests.support.synthetic import render_scene
 
 SCENE = [
     Obj.on_table("box", (-0.1, 0.0), (0.05, 0.05, 0.05), (220, 30, 30)),
@@ -160,8 +161,12 @@ def test_clahe_changes_what_the_encoder_sees_not_the_geometry(frame):
     assert eq.shape == dark.shape and eq.dtype == np.uint8
     import cv2
 
-    lum = lambda x: cv2.cvtColor(x, cv2.COLOR_RGB2LAB)[..., 0].astype(np.float64)  # noqa: E731
-    spread = lambda x: np.subtract(*np.percentile(lum(x), [95, 5]))  # noqa: E731
+    def lum(x):
+        return cv2.cvtColor(x, cv2.COLOR_RGB2LAB)[..., 0].astype(np.float64)
+
+    def spread(x):
+        return np.subtract(*np.percentile(lum(x), [95, 5]))
+
     assert lum(eq).mean() > lum(dark).mean() and spread(eq) > spread(dark)
     from dataclasses import replace
 

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from perception import Detector
-from perception.encoders import name_color
-from perception.spatial import lateral, resolve
-from perception.testing import SyntheticObject as Obj
-from perception.testing import mask_iou, render_scene
 from core.detection import Relation
+from perception import Detector
+from perception.models.attributes import name_color
+from perception.spatial import lateral, resolve
+from tests.support.synthetic import SyntheticObject as Obj
+from tests.support.synthetic import mask_iou, render_scene
 
 COLORS = ("red", "green", "blue", "yellow")
 
@@ -165,7 +165,9 @@ def test_a_generic_noun_lets_geometry_alone_choose(scene):
 
 def test_colour_plus_generic_noun_uses_a_class_bank_when_the_encoder_has_one(scene):
     class Banked(ColourStub):
-        bank = {"classes": [{"prompt": f"{c} cube", "kind": "object"} for c in COLORS] + [{"prompt": "table", "kind": "background"}]}
+        def __init__(self):
+            objects = [{"prompt": f"{c} cube", "kind": "object"} for c in COLORS]
+            self.bank = {"classes": [*objects, {"prompt": "table", "kind": "background"}]}
 
         def calibrated_scores(self, crop_emb, query):
             return np.zeros(len(crop_emb))  # cannot read "red object" itself

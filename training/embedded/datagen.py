@@ -27,11 +27,12 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 DATAGEN_VERSION = 2  # 2: duck and jenga rendered without their mesh textures
-DEFAULT_CACHE_DIR = Path(__file__).resolve().parents[1] / "runs" / "embedded_data"
+DEFAULT_CACHE_DIR = Path(__file__).resolve().parents[2] / "runs" / "embedded_data"
 
 
 @dataclass(frozen=True)
@@ -61,7 +62,7 @@ class DatagenConfig:
 ARRAY_KEYS = ("rgb", "mask", "extents", "entry", "color", "category", "size", "scene", "view", "iou")
 
 
-def _camera_for_view(view: int, rng: np.random.Generator, cfg: DatagenConfig):  # noqa: ANN202
+def _camera_for_view(view: int, rng: np.random.Generator, cfg: DatagenConfig):
     from sim.camera import CameraConfig
 
     base = CameraConfig()
@@ -71,11 +72,15 @@ def _camera_for_view(view: int, rng: np.random.Generator, cfg: DatagenConfig):  
     target = np.asarray(base.target) + rng.uniform(-1, 1, 3) * np.array([cfg.target_jitter_m, cfg.target_jitter_m, 0.3 * cfg.target_jitter_m])
     light = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.4, 1.5)])
     return CameraConfig(
-        eye=tuple(float(x) for x in eye),
-        target=tuple(float(x) for x in target),
+        eye=_xyz(eye),
+        target=_xyz(target),
         fov_deg=float(rng.uniform(*cfg.fov_range_deg)),
-        light_direction=tuple(float(x) for x in light),
+        light_direction=_xyz(light),
     )
+
+
+def _xyz(v: np.ndarray) -> tuple[float, float, float]:
+    return float(v[0]), float(v[1]), float(v[2])
 
 
 def label_proposals(
@@ -104,9 +109,9 @@ def label_proposals(
 
 def render_scene_crops(scene_seed: int, cfg: DatagenConfig) -> dict[str, np.ndarray]:
     """All labelled crops of one scene over ``cfg.views_per_scene`` views."""
-    from perception.encoders import make_crops
-    from perception.proposals import propose_objects
     from core.vocabulary import CATEGORIES, COLORS, SIZES
+    from perception.models.base import make_crops
+    from perception.proposals import propose_objects
     from sim.catalog import CATALOG
     from sim.scene import SceneSpec
     from sim.world import SimWorld
@@ -137,7 +142,7 @@ def render_scene_crops(scene_seed: int, cfg: DatagenConfig) -> dict[str, np.ndar
                 frame.segmentation, [p.mask for p in pset.proposals], len(objs), cfg.assign_iou, cfg.background_iou
             )
             crops = make_crops(frame, pset.proposals, context=cfg.crop_context, size=cfg.crop_size)
-            for crop, (oid, iou) in zip(crops, labels):
+            for crop, (oid, iou) in zip(crops, labels, strict=True):
                 if oid == -2:
                     continue
                 if oid >= 0:
@@ -201,7 +206,7 @@ def generate_crops(
     workers: int | None = None,
     cache_dir: str | Path | None = DEFAULT_CACHE_DIR,
     progress: bool = True,
-    **overrides: object,
+    **overrides: Any,
 ) -> dict[str, np.ndarray]:
     """Render (or load from cache) the labelled crops of scenes ``seed .. seed + num_scenes - 1``.
 
@@ -209,7 +214,7 @@ def generate_crops(
     client and EGL context. cache_dir: None disables the cache; otherwise an .npz keyed by the
     arguments is written there and reused. Progress goes to stderr.
     """
-    cfg = DatagenConfig(num_scenes=num_scenes, seed=seed, views_per_scene=views_per_scene, **overrides)  # type: ignore[arg-type]
+    cfg = DatagenConfig(num_scenes=num_scenes, seed=seed, views_per_scene=views_per_scene, **overrides)
     path = None
     if cache_dir is not None:
         path = Path(cache_dir) / f"crops-{cfg.key()}.npz"
@@ -220,7 +225,7 @@ def generate_crops(
                 if progress:
                     print(f"[datagen] loaded {len(data['rgb'])} crops from {path}", file=sys.stderr, flush=True)
                 return data
-            except Exception as exc:  # noqa: BLE001 - a broken cache is re-rendered
+            except Exception as exc:
                 print(f"[datagen] cache {path} unreadable ({exc}); re-rendering", file=sys.stderr)
     workers = max(1, min(workers if workers is not None else 2, os.cpu_count() or 1, num_scenes or 1))
     seeds = [seed + i for i in range(num_scenes)]
@@ -249,12 +254,13 @@ def generate_crops(
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp.npz")
-        np.savez_compressed(tmp, **data)
+        arrays: dict[str, Any] = dict(data)
+        np.savez_compressed(tmp, **arrays)
         tmp.replace(path)
     return data
 
 
-def _progress(total: int, enabled: bool):  # noqa: ANN202
+def _progress(total: int, enabled: bool):
     """A callable(done, crops) that draws a progress bar on stderr (tqdm when installed)."""
     if not enabled:
         return lambda done, crops: None

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import itertools
 import json
 import math
 import sys
@@ -32,7 +33,7 @@ import torch
 from torch.nn import functional as F
 
 from core import vocabulary as vocab
-from perception.embedded import (
+from perception.models.embedded import (
     EMBED_DIM,
     IMAGE_SIZE,
     LUMA,
@@ -44,8 +45,9 @@ from perception.embedded import (
     load_model,
     to_input,
 )
+from perception.models.embedded.calibration import CALIBRATION_MODES, POSTERIOR_MODES, CalibrationMode, PosteriorMode
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 CACHE_DIR = REPO_ROOT / "runs" / "embedded_data"
 RGB_PAD = RGB_MEAN / RGB_STD  # a black (padding) pixel normalises to -RGB_PAD
 
@@ -70,7 +72,7 @@ def embed_descriptions(texts: list[str], text_encoder: Any = None, batch: int = 
         arr = np.load(path)
         if arr.shape == (len(texts), EMBED_DIM):
             return arr
-    from perception.encoders import MiniLMTextEncoder
+    from perception.models.minilm import MiniLMTextEncoder
 
     enc = text_encoder or MiniLMTextEncoder()
     out = []
@@ -85,7 +87,7 @@ def embed_descriptions(texts: list[str], text_encoder: Any = None, batch: int = 
 
 def _combo_mask(color: np.ndarray, category: np.ndarray, combos: tuple[tuple[str, str], ...]) -> np.ndarray:
     pairs = {(vocab.COLORS.index(k), vocab.CATEGORIES.index(c)) for k, c in combos}
-    return np.array([(int(k), int(c)) in pairs for k, c in zip(color, category)], dtype=bool)
+    return np.array([(int(k), int(c)) in pairs for k, c in zip(color, category, strict=True)], dtype=bool)
 
 
 def heldout_combo_mask(color: np.ndarray, category: np.ndarray) -> np.ndarray:
@@ -255,7 +257,7 @@ def train_model(
     rng = np.random.default_rng(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
     model = EmbeddedModel(widths=cfg.widths)
-    model.image.to(memory_format=torch.channels_last)
+    model.image.to(memory_format=torch.channels_last)  # pyright: ignore[reportCallIssue] - torch's stubs omit memory_format
 
     # Truth rows for every (colour, category, size) key of the grid, then one for background, so a
     # recoloured crop finds its row too.
@@ -287,7 +289,7 @@ def train_model(
 
     is_bg = data["category"][train_idx] < 0
     obj_idx, bg_idx = train_idx[~is_bg], train_idx[is_bg]
-    n_bg = min(len(bg_idx), int(round(cfg.background_fraction / (1 - cfg.background_fraction) * len(obj_idx))))
+    n_bg = min(len(bg_idx), round(cfg.background_fraction / (1 - cfg.background_fraction) * len(obj_idx)))
     steps_per_epoch = max(1, (len(obj_idx) + n_bg) // cfg.batch)
     total_steps = steps_per_epoch * cfg.epochs
     if cfg.max_steps is not None:
@@ -321,7 +323,7 @@ def train_model(
             if step >= total_steps:
                 break
             lr_f = min(1.0, (step + 1) / warmup) * 0.5 * (1 + math.cos(math.pi * step / total_steps))
-            for g, base in zip(opt.param_groups, base_lrs):
+            for g, base in zip(opt.param_groups, base_lrs, strict=True):
                 g["lr"] = base * lr_f
             idx = torch.from_numpy(epoch_idx[bi * cfg.batch : (bi + 1) * cfg.batch])
             rgb_b, color_b = recolour(
@@ -544,6 +546,7 @@ def collect_scenes(
             continue
         try:
             frame = world.render()
+            assert frame.segmentation is not None  # the sim always renders it
             cases = build_cases(world.objects, rng, extra_rng, mode, pairs, absent_per_scene)
             if i == 0:
                 detector.detect(frame, "warm up")  # bank embedding, first kernels
@@ -553,9 +556,16 @@ def collect_scenes(
                     t = time.perf_counter()
                     detector.detect(frame, c.text)
                     latencies.append((time.perf_counter() - t) * 1e3)
-            pset, _crops, emb, _ = detector.prepare(frame)
+            prepared = detector.prepare(frame)
             records.append(
-                SceneRecord(seed, emb, [p.mask for p in pset.proposals], frame.segmentation.copy(), cases, latencies)
+                SceneRecord(
+                    seed,
+                    prepared.features,
+                    [p.mask for p in prepared.proposals.proposals],
+                    frame.segmentation.copy(),
+                    cases,
+                    latencies,
+                )
             )
         finally:
             world.close()
@@ -564,10 +574,10 @@ def collect_scenes(
 
 
 def score_cases(
-    encoder: EmbeddedEncoder, records: list[SceneRecord], tau: float, mode: str | None = None, posterior: str | None = None
+    encoder: EmbeddedEncoder, records: list[SceneRecord], tau: float, mode: CalibrationMode | None = None, posterior: PosteriorMode | None = None
 ) -> list[dict[str, Any]]:
     """Per case: top crop correct?, its score, and for absent cases the max score."""
-    encoder._prepare_bank()
+    encoder.warmup()
     out = []
     for r in records:
         for c in r.cases:
@@ -621,18 +631,18 @@ def fit_calibration(
     records: list[SceneRecord],
     taus: tuple[float, ...] = (5, 10, 15, 20, 30, 40, 60),
     max_fp: float = 0.02,
-    modes: tuple[str, ...] = ("joint", "factorised"),
-    posteriors: tuple[str, ...] = ("joint", "neutral-category"),
+    modes: tuple[CalibrationMode, ...] = CALIBRATION_MODES,
+    posteriors: tuple[PosteriorMode, ...] = POSTERIOR_MODES,
 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """Choose the query-truth mode, the posterior mode, tau and the threshold on validation scenes:
     maximise the mean grounding rate of known phrasings, validation synonyms and validation combos
     subject to a false-positive rate <= max_fp on absent queries."""
     thresholds = np.round(np.arange(0.05, 0.951, 0.01), 3)
     table = []
-    best: tuple[float, tuple[str, str, float], float] | None = None
+    best: tuple[float, tuple[CalibrationMode, PosteriorMode, float], float] | None = None
     if encoder.neutral_reference is None:
-        posteriors = ("joint",)
-    for mode, post, tau in ((m, q, t) for m in modes for q in posteriors for t in taus):
+        posteriors = tuple(p for p in POSTERIOR_MODES if p == "joint")
+    for mode, post, tau in itertools.product(modes, posteriors, taus):
         res = score_cases(encoder, records, tau, mode, post)
         known = [r for r in res if r["kind"] in ("category", "color+category")]
         syn = [r for r in res if r["kind"].startswith("val-synonym")]
@@ -657,7 +667,7 @@ def fit_calibration(
                 }
             )
             if fp <= max_fp and (best is None or obj > best[0] + 1e-9):
-                best = (obj, (mode, post, tau), float(th))
+                best = (float(obj), (mode, post, tau), float(th))
     if best is None:  # nothing meets the FP target: take the lowest FP
         row = min(table, key=lambda r: (r["fp"], -r["known"]))
         best = (0.0, (row["mode"], row["posterior"], row["tau"]), row["threshold"])
@@ -684,12 +694,12 @@ def crop_level_eval(encoder: EmbeddedEncoder, data: dict[str, np.ndarray]) -> di
     included), split seen / held-out combos; and zero-shot category from held-out synonyms alone."""
     obj = data["category"] >= 0
     emb = encoder.embed_arrays(data["rgb"][obj], data["mask"][obj], data["extents"][obj])
-    encoder._prepare_bank()
+    encoder.warmup()
     kinds = np.array(encoder.class_kinds)
     post = encoder.class_posterior(emb)
     labels = np.array(encoder.class_labels)
     pred = labels[np.argmax(post, axis=1)]
-    truth = np.array([f"{vocab.COLORS[k]} {vocab.CATEGORIES[c]}" for k, c in zip(data["color"][obj], data["category"][obj])])
+    truth = np.array([f"{vocab.COLORS[k]} {vocab.CATEGORIES[c]}" for k, c in zip(data["color"][obj], data["category"][obj], strict=True)])
     held = heldout_combo_mask(data["color"][obj], data["category"][obj])
     correct = pred == truth
     syn_texts = [vocab.HELDOUT_SYNONYMS[c][0] for c in vocab.CATEGORIES]
@@ -835,7 +845,7 @@ Time on this machine (2 CPU cores): {data_line}, {tr.get('train_seconds', 0) / 6
 ## Calibration
 
 Score = expected truth of the query under the crop's class posterior over a bank of {len(config['bank']['classes'])} classes
-(every palette colour x category, the background prompts, distractor nouns), see `perception/embedded.py`.
+(every palette colour x category, the background prompts, distractor nouns), see `perception/models/embedded/calibration.py`.
 The query's truth per class comes in one of two modes, chosen on validation: "joint" compares the whole
 query with each class's phrasings; "factorised" reads colour words exactly (another colour's class gets
 truth 0) and compares only the rest of the query with category names, because MiniLM blurs colour and
@@ -890,8 +900,7 @@ held-out synonyms):
 - Category words that several categories share ("block") are genuinely ambiguous.
 - Proposals merging two touching objects, or splitting one, cannot be named correctly.
 - The neutral-category posterior costs a second image pass per crop (the gray repaint, batched with the
-  crop itself): the encode stage went from 17 to 30 ms per frame here (benchmark, 5-8 objects, one
-  thread, before the tower was traced and frozen).
+  crop itself): the image tower runs on twice the crops.
 - Words MiniLM places between categories stay hard: "dice" sits about as close to "dominoes" and "round
   ball" as to "cube".
 """
@@ -941,7 +950,7 @@ def _train(args: argparse.Namespace, text_encoder: Any, command: str) -> tuple[E
         "epochs": args.epochs,
         "recolour_fraction": args.recolour,
         "seed": args.seed,
-        "train_crops": int(len(train_idx)),
+        "train_crops": len(train_idx),
         "train_background_crops": int((data["category"][train_idx] < 0).sum()),
         "descriptions": len(texts),
         "parameters": int(n_params),
@@ -956,7 +965,7 @@ def _train(args: argparse.Namespace, text_encoder: Any, command: str) -> tuple[E
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m training.embedded.train", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m training.embedded.train", description=__doc__.splitlines()[0] if __doc__ else None)
     p.add_argument("--out", type=Path, default=Path("perception/weights"))
     p.add_argument("--scenes", type=int, default=200, help="training scenes")
     p.add_argument("--views", type=int, default=8, help="camera views per training scene")
@@ -991,7 +1000,7 @@ def main(argv: list[str] | None = None) -> int:
     t_start = time.perf_counter()
     command = "python -m training.embedded.train " + " ".join(argv if argv is not None else sys.argv[1:])
 
-    from perception.encoders import MiniLMTextEncoder
+    from perception.models.minilm import MiniLMTextEncoder
 
     text_encoder = MiniLMTextEncoder()
     out_dir = args.out

@@ -6,8 +6,8 @@ per frame (:meth:`OwlEncoder.frame_features`), caches text embeddings per string
 :meth:`OwlEncoder.proposal_scores` scores the *proposals*: each proposal takes the best sigmoid score
 of the OWL boxes that overlap its 2D box with IoU >= ``match_iou`` (0 when none does), so masks, clouds
 and 3D boxes still come from geometry while the naming comes from OWL's own localisation.
-:class:`~perception.detector.Detector` recognises the encoder by its ``frame_features`` hook and calls
-it instead of cutting crops; the sliding-window baseline can use it too (``embed_crops`` embeds crops
+:class:`~perception.detector.Detector` recognises it as a
+:class:`~perception.models.base.FrameLevelDetector` and calls it instead of cutting crops; the sliding-window baseline can use it too (``embed_crops`` embeds crops
 with OWLv2's CLIP image tower, pooled and projected).
 
 Preprocessing follows ``Owlv2ImageProcessor``: the RGB image is padded to a square at the bottom and
@@ -16,7 +16,7 @@ boxes come back as (cx, cy, w, h) in [0, 1] of the padded square.
 
 ``OwlEncoder(id_or_dir)`` loads any checkpoint (``google/owlv2-base-patch16-ensemble`` where the hub
 is reachable, or a local directory); tests use a tiny random config written by
-:func:`perception.testing.build_tiny_owl`. The score is OWL's per-query sigmoid, calibrated by OWL's
+``tests.support.models.build_tiny_owl``. The score is OWL's per-query sigmoid, calibrated by OWL's
 own training (the ``default_threshold`` 0.1 is the value OWL-ViT's examples use).
 """
 
@@ -26,14 +26,12 @@ import contextlib
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 
-from .encoders import ProposalCrop, _l2n, load_checkpoint, load_image_normalisation
 from core.detection import ObjectProposal
-
-FloatArray = npt.NDArray[np.float32]
+from perception.models.base import FloatArray, ProposalCrop, TextEmbeddingCache, l2_normalize, resize_square
+from perception.models.checkpoint import load_checkpoint, load_image_normalisation, pooled
 
 
 @dataclass
@@ -96,14 +94,21 @@ class OwlEncoder:
         mean, std = load_image_normalisation(source, local_files_only)
         self.mean = np.asarray(mean, dtype=np.float32)
         self.std = np.asarray(std, dtype=np.float32)
-        self._text_cache: dict[str, FloatArray] = {}
+        self.text_cache = TextEmbeddingCache(self._embed_text_batch, self.embedding_dim)
         self.image_forward_calls = 0
-        self.text_forward_calls = 0
-        self.text_cache_hits = 0
+
+    @property
+    def text_forward_calls(self) -> int:
+        return self.text_cache.batches
+
+    @property
+    def text_cache_hits(self) -> int:
+        return self.text_cache.hits
 
     @property
     def embedding_dim(self) -> int:
-        return int(self.model.config.projection_dim if hasattr(self.model.config, "projection_dim") else self.model.config.text_config.hidden_size)
+        cfg = self.model.config
+        return int(cfg.projection_dim if hasattr(cfg, "projection_dim") else cfg.text_config.hidden_size)
 
     def _autocast(self) -> Any:
         if self.autocast_dtype is None:
@@ -121,9 +126,7 @@ class OwlEncoder:
                 padded = np.full((side, side, 3), 0.5, dtype=np.float32)
                 padded[:h, :w] = img
                 img = padded
-            if img.shape[:2] != (s, s):
-                interp = cv2.INTER_AREA if max(img.shape[:2]) > s else cv2.INTER_LINEAR
-                img = cv2.resize(img, (s, s), interpolation=interp)
+            img = resize_square(img, s)
             out.append((img - self.mean) / self.std)
         arr = np.stack(out).transpose(0, 3, 1, 2)
         return self.torch.from_numpy(np.ascontiguousarray(arr)).to(self.device)
@@ -131,20 +134,14 @@ class OwlEncoder:
     # ---------------------------------------------------------------- text
     def embed_texts(self, texts: list[str]) -> FloatArray:
         """Projected, L2-normalised text embeddings (the OWL query embeddings); cached per string."""
-        missing = list(dict.fromkeys(t for t in texts if t not in self._text_cache))
-        self.text_cache_hits += sum(1 for t in texts if t in self._text_cache)
-        if missing:
-            tok = self.tokenizer(missing, padding="max_length", truncation=True, max_length=self.max_text_len, return_tensors="pt")
-            tok = {k: v.to(self.device) for k, v in tok.items() if k in ("input_ids", "attention_mask")}
-            with self.torch.inference_mode(), self._autocast():
-                out = self.model.owlv2.get_text_features(**tok)
-            feats = out.pooler_output if hasattr(out, "pooler_output") else out
-            self.text_forward_calls += 1
-            for t, e in zip(missing, _l2n(feats.float().cpu().numpy())):
-                self._text_cache[t] = e
-        if not texts:
-            return np.zeros((0, self.embedding_dim), dtype=np.float32)
-        return np.stack([self._text_cache[t] for t in texts]).astype(np.float32)
+        return self.text_cache.embed(texts)
+
+    def _embed_text_batch(self, texts: list[str]) -> FloatArray:
+        tok = self.tokenizer(texts, padding="max_length", truncation=True, max_length=self.max_text_len, return_tensors="pt")
+        tok = {k: v.to(self.device) for k, v in tok.items() if k in ("input_ids", "attention_mask")}
+        with self.torch.inference_mode(), self._autocast():
+            feats = pooled(self.model.owlv2.get_text_features(**tok))
+        return l2_normalize(feats.float().cpu().numpy())
 
     # ---------------------------------------------------------------- crops (sliding window)
     def embed_crops(self, crops: list[ProposalCrop]) -> FloatArray:
@@ -153,10 +150,9 @@ class OwlEncoder:
             return np.zeros((0, self.embedding_dim), dtype=np.float32)
         pixels = self._pixels([c.rgb for c in crops], pad_square=False)
         with self.torch.inference_mode(), self._autocast():
-            out = self.model.owlv2.get_image_features(pixel_values=pixels)
-        feats = out.pooler_output if hasattr(out, "pooler_output") else out
+            feats = pooled(self.model.owlv2.get_image_features(pixel_values=pixels))
         self.image_forward_calls += 1
-        return _l2n(feats.float().cpu().numpy())
+        return l2_normalize(feats.float().cpu().numpy())
 
     # ---------------------------------------------------------------- frame-level hook
     def frame_features(self, rgb: npt.NDArray[np.uint8], proposals: list[ObjectProposal]) -> OwlFrame:
