@@ -4,7 +4,9 @@ The package (a PyTorch port of NVlabs' Contact-GraspNet, MIT licence, checkpoint
 pins torch 2.1.1 and imports ``torch_geometric`` for four point-cloud ops, plus ``meshcat`` and
 ``importlib_resources`` for its viewer and data tools. It is an optional extra installed with
 ``pip install --no-deps cgn-pytorch==0.4.3`` (``pip install -e .[cgn] --no-deps`` does the same). What
-it lacks is given here, only when the real module is not installed:
+it lacks is given here, only when the real module is not installed, and only while
+:meth:`ContactGraspNetPlanner.load` imports the package (the stand-ins are put into ``sys.modules`` for
+that import and taken out again, so nothing else in the process sees them):
 
 - ``torch_geometric.nn``: ``fps`` (farthest-point sampling, deterministic start at index 0 where
   torch_cluster starts at random), ``radius`` (the nearest ``max_num_neighbors`` within ``r``),
@@ -26,21 +28,28 @@ package's own Panda model has its fingertips 0.1122 m ahead of the hand base; py
 CGN's 0.1034 m point onto ``panda_grasptarget`` puts pybullet's fingertips about 2 mm deeper than
 CGN's model would have them. The candidates carry no checks of
 ours (``refusal`` is None), as the model has none; ``benchmarks.pick --planner cgn_checked`` runs
-them through :func:`manipulation.rescore` instead.
+them through the pick pipeline's checks (``PickPipeline.rescore``) instead.
+
+:class:`ContactGraspNetPlanner` loads the network once, on first use, and keeps it: whoever holds the
+planner holds the model (the benchmark holds one per process).
 """
 
 from __future__ import annotations
 
-import importlib
+import contextlib
 import importlib.resources
+import importlib.util
 import math
 import sys
 import threading
 import types
+from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from scipy.spatial import KDTree
 
 from core.grasp import GraspCandidate
 
@@ -71,7 +80,7 @@ def _fps(pos, batch=None, ratio=0.5, random_start=False):
         idx = torch.nonzero(batch == b).flatten()
         pts = pos[idx]
         n = pts.shape[0]
-        k = min(n, max(1, int(math.ceil(float(ratio) * n))))
+        k = min(n, max(1, math.ceil(float(ratio) * n)))
         chosen = torch.empty(k, dtype=torch.long)
         dist = torch.full((n,), float("inf"), dtype=pts.dtype)
         cur = 0
@@ -166,109 +175,189 @@ def _point_net_conv_class():
     return PointNetConv
 
 
-def _install_shims() -> list[str]:
-    """Put stand-ins for the missing imports into sys.modules; returns what was shimmed."""
-    shimmed = []
+_STAND_INS = ("torch_geometric", "meshcat", "importlib_resources")
+"""What cgn-pytorch imports that it does not declare or that this project does not install."""
 
-    def missing(name: str) -> bool:
-        if name in sys.modules:
-            return False
+
+def missing_dependencies() -> list[str]:
+    """The modules of ``_STAND_INS`` that are not installed (the loader brings stand-ins for them)."""
+    out = []
+    for name in _STAND_INS:
         try:
-            importlib.import_module(name)
-            return False
-        except ImportError:
-            return True
+            found = importlib.util.find_spec(name) is not None
+        except ValueError:  # a module already in sys.modules without a spec
+            found = True
+        if not found:
+            out.append(name)
+    return out
 
-    if missing("torch_geometric"):
+
+def _stand_in_modules(missing: list[str]) -> tuple[dict[str, types.ModuleType], list[str]]:
+    """(module name -> stand-in, one note per stand-in) for the missing imports."""
+    modules: dict[str, types.ModuleType] = {}
+    notes: list[str] = []
+    if "torch_geometric" in missing:
         tg = types.ModuleType("torch_geometric")
         nn = types.ModuleType("torch_geometric.nn")
         conv = types.ModuleType("torch_geometric.nn.conv")
-        nn.fps, nn.radius, nn.knn_interpolate, nn.global_max_pool = _fps, _radius, _knn_interpolate, _global_max_pool
-        conv.PointNetConv = _point_net_conv_class()
-        nn.conv = conv
-        nn.PointNetConv = conv.PointNetConv
-        tg.nn = nn
-        tg.__file__ = __file__
-        sys.modules.update({"torch_geometric": tg, "torch_geometric.nn": nn, "torch_geometric.nn.conv": conv})
-        shimmed.append("torch_geometric (fps, radius, knn_interpolate, global_max_pool, PointNetConv)")
-    if missing("meshcat"):
+        point_net_conv = _point_net_conv_class()
+        for module, attrs in (
+            (nn, {"fps": _fps, "radius": _radius, "knn_interpolate": _knn_interpolate,
+                  "global_max_pool": _global_max_pool, "conv": conv, "PointNetConv": point_net_conv}),
+            (conv, {"PointNetConv": point_net_conv}),
+            (tg, {"nn": nn, "__file__": __file__}),
+        ):
+            for attr, value in attrs.items():
+                setattr(module, attr, value)
+        modules.update({"torch_geometric": tg, "torch_geometric.nn": nn, "torch_geometric.nn.conv": conv})
+        notes.append("torch_geometric (fps, radius, knn_interpolate, global_max_pool, PointNetConv)")
+    if "meshcat" in missing:
         mc = types.ModuleType("meshcat")
         geom = types.ModuleType("meshcat.geometry")
         tf = types.ModuleType("meshcat.transformations")
-        mc.geometry, mc.transformations = geom, tf
-        mc.Visualizer = None
-        sys.modules.update({"meshcat": mc, "meshcat.geometry": geom, "meshcat.transformations": tf})
-        shimmed.append("meshcat (viewer, unused)")
-    if missing("importlib_resources"):
-        sys.modules["importlib_resources"] = importlib.resources
-        shimmed.append("importlib_resources (= importlib.resources)")
-    return shimmed
+        for attr, value in (("geometry", geom), ("transformations", tf), ("Visualizer", None)):
+            setattr(mc, attr, value)
+        modules.update({"meshcat": mc, "meshcat.geometry": geom, "meshcat.transformations": tf})
+        notes.append("meshcat (viewer, unused)")
+    if "importlib_resources" in missing:
+        modules["importlib_resources"] = importlib.resources
+        notes.append("importlib_resources (= importlib.resources)")
+    return modules, notes
 
 
-_MODEL_LOCK = threading.Lock()
-_MODEL: object | None = None
-_SHIMS: list[str] = []
+@contextlib.contextmanager
+def _stand_ins_while_importing() -> Iterator[list[str]]:
+    """Stand-ins for cgn-pytorch's missing imports, in ``sys.modules`` only while the block runs.
 
-
-def cgn_available() -> tuple[bool, str]:
-    """(True, what was shimmed) when the model can be loaded, else (False, why not)."""
+    cgn-pytorch imports them at module level only (checked for 0.4.3), so its modules keep the
+    references they took and work after the stand-ins are gone; the rest of the process never sees
+    a fake ``torch_geometric`` or ``meshcat``. Yields one note per stand-in.
+    """
+    modules, notes = _stand_in_modules(missing_dependencies())
+    added = {name: module for name, module in modules.items() if name not in sys.modules}
+    sys.modules.update(added)
     try:
-        load_model()
-    except Exception as exc:  # noqa: BLE001 - the reason is the answer
-        return False, f"{type(exc).__name__}: {exc}"
-    return True, "; ".join(_SHIMS) or "all dependencies present"
+        yield notes
+    finally:
+        for name, module in added.items():
+            if sys.modules.get(name) is module:
+                del sys.modules[name]
 
 
-def load_model():
-    """The pretrained CGN (CPU, eval mode), loaded once per process."""
-    global _MODEL, _SHIMS
-    with _MODEL_LOCK:
-        if _MODEL is not None:
-            return _MODEL
+class ContactGraspNetPlanner:
+    """Contact-GraspNet as a grasp planner: loads the pretrained network once (on first use, CPU,
+    eval mode) and owns it. Methods may be called from any thread."""
+
+    def __init__(self, config: CgnConfig | None = None) -> None:
+        self.config = config if config is not None else CgnConfig()
+        self._lock = threading.Lock()
+        self._model: Any = None
+
+    def available(self) -> tuple[bool, str]:
+        """(True, the stand-ins it runs with) when the model loads, else (False, why not)."""
         try:
+            self.load()
+        except Exception as exc:  # the reason is the answer, whatever the package raised
+            return False, f"{type(exc).__name__}: {exc}"
+        return True, "; ".join(_stand_in_modules(missing_dependencies())[1]) or "all dependencies present"
+
+    def load(self) -> Any:
+        """The network (loaded on the first call, then kept); RuntimeError when cgn-pytorch is missing."""
+        with self._lock:
+            if self._model is not None:
+                return self._model
             import torch
-        except ImportError as exc:  # pragma: no cover - torch is a core dependency
-            raise RuntimeError("torch is not installed") from exc
-        if importlib.util.find_spec("cgn_pytorch") is None:
-            raise RuntimeError(
-                f"cgn-pytorch is not installed: pip install --no-deps cgn-pytorch=={CGN_VERSION} "
-                "(the optional extra 'cgn')"
+
+            if importlib.util.find_spec("cgn_pytorch") is None:
+                raise RuntimeError(
+                    f"cgn-pytorch is not installed: pip install --no-deps cgn-pytorch=={CGN_VERSION} "
+                    "(the optional extra 'cgn')"
+                )
+            with _stand_ins_while_importing():  # the import, and unpickling the checkpoint
+                from cgn_pytorch.contact_graspnet import CGN
+                from cgn_pytorch.util import config_utils
+
+                model = CGN(config_utils.load_config(), torch.device("cpu"))
+                path = importlib.resources.files("cgn_pytorch").joinpath("checkpoints/current.pth")
+                checkpoint = torch.load(str(path), map_location="cpu", weights_only=False)
+            model.load_state_dict(checkpoint["state_dict"])
+            model.eval()
+            self._model = model
+            return model
+
+    def predict(self, points: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Raw network output on a world-frame, mean-centred cloud (N, 3): (grasps (M, 4, 4) in the
+        centred frame, confidence (M,), widths (M,), contact points (M, 3))."""
+        import torch
+
+        model = self.load()
+        pts = torch.as_tensor(np.asarray(points, dtype=np.float32))
+        batch = torch.zeros(pts.shape[0], dtype=torch.long)
+        with torch.no_grad():
+            idx = _fps(pts, batch, min(1.0, 2048 / pts.shape[0]))
+            contacts, grasps, conf, widths, _, _ = model(
+                pts[:, 3:], pcd_poses=pts[:, :3], batch=batch, idxs=idx, gripper_depth=CGN_GRIPPER_DEPTH_M,
+                gripper_width=0.08,
             )
-        _SHIMS = _install_shims()
-        from cgn_pytorch.contact_graspnet import CGN  # noqa: PLC0415
-        from cgn_pytorch.util import config_utils  # noqa: PLC0415
-
-        config = config_utils.load_config()
-        model = CGN(config, torch.device("cpu"))
-        path = importlib.resources.files("cgn_pytorch").joinpath("checkpoints/current.pth")
-        checkpoint = torch.load(str(path), map_location="cpu", weights_only=False)
-        model.load_state_dict(checkpoint["state_dict"])
-        model.eval()
-        _MODEL = model
-        return model
-
-
-def predict(points: FloatArray, seed: int = 0):
-    """Raw network output on a world-frame, mean-centred cloud (N, 3):
-    (grasps (M, 4, 4) in the centred frame, confidence (M,), widths (M,), contact points (M, 3))."""
-    import torch
-
-    model = load_model()
-    pts = torch.as_tensor(np.asarray(points, dtype=np.float32))
-    batch = torch.zeros(pts.shape[0], dtype=torch.long)
-    with torch.no_grad():
-        idx = _fps(pts, batch, min(1.0, 2048 / pts.shape[0]))
-        contacts, grasps, conf, widths, _, _ = model(
-            pts[:, 3:], pcd_poses=pts[:, :3], batch=batch, idxs=idx, gripper_depth=CGN_GRIPPER_DEPTH_M,
-            gripper_width=0.08,
+        conf = torch.sigmoid(conf).reshape(-1).numpy().astype(np.float64)
+        return (
+            grasps.reshape(-1, 4, 4).numpy().astype(np.float64),
+            conf,
+            widths.reshape(-1).numpy().astype(np.float64),
+            contacts.reshape(-1, 3).numpy().astype(np.float64),
         )
-    conf = torch.sigmoid(conf).reshape(-1).numpy().astype(np.float64)
-    return (
-        grasps.reshape(-1, 4, 4).numpy().astype(np.float64),
-        conf,
-        widths.reshape(-1).numpy().astype(np.float64),
-        contacts.reshape(-1, 3).numpy().astype(np.float64),
-    )
+
+    def plan(
+        self,
+        object_points: npt.ArrayLike,
+        scene_points: npt.ArrayLike | None = None,
+        *,
+        object_id: int | None = None,
+    ) -> list[GraspCandidate]:
+        """Contact-GraspNet's grasps on the target, best confidence first (see the module docstring)."""
+        cfg = self.config
+        obj = np.asarray(object_points, dtype=np.float64).reshape(-1, 3)
+        obj = obj[np.isfinite(obj).all(axis=1)]
+        if len(obj) == 0:
+            raise ValueError("object_points is empty: there is nothing to grasp")
+        scene = np.zeros((0, 3)) if scene_points is None else np.asarray(scene_points, dtype=np.float64).reshape(-1, 3)
+        centre = obj.mean(axis=0)
+        if len(scene):
+            d = scene - centre
+            scene = scene[np.einsum("ij,ij->i", d, d) <= cfg.crop_radius**2]
+        rng = np.random.default_rng(cfg.seed)
+        budget = cfg.max_points
+        if len(obj) + len(scene) > budget:
+            n_obj = min(len(obj), budget // 2)
+            obj_in = obj[np.sort(rng.choice(len(obj), n_obj, replace=False))] if n_obj < len(obj) else obj
+            n_scene = min(len(scene), budget - len(obj_in))
+            scene_in = scene[np.sort(rng.choice(len(scene), n_scene, replace=False))]
+        else:
+            obj_in, scene_in = obj, scene
+        cloud = np.vstack([obj_in, scene_in])
+        mean = cloud.mean(axis=0)
+        grasps, conf, widths, contacts = self.predict(cloud - mean)
+        contacts = contacts + mean
+        dist, _ = KDTree(obj).query(contacts, k=1)
+        keep = np.flatnonzero((dist <= cfg.on_object_m) & (conf >= cfg.min_confidence))
+        keep = keep[np.argsort(-conf[keep], kind="stable")][: cfg.max_grasps]
+        out = []
+        for i in keep:
+            g = grasps[i].copy()
+            g[:3, 3] += mean
+            pose = to_gripper_frame(g)
+            out.append(
+                GraspCandidate(
+                    pose=pose,
+                    width=float(np.clip(widths[i], 0.0, 0.08)),
+                    approach="top" if -pose[2, 2] >= 0.7 else "side",
+                    score=float(conf[i]),
+                    score_parts={"confidence": float(conf[i])},
+                    refusal=None,
+                    object_id=object_id,
+                )
+            )
+        return out
 
 
 def to_gripper_frame(cgn_pose: FloatArray) -> FloatArray:
@@ -280,61 +369,3 @@ def to_gripper_frame(cgn_pose: FloatArray) -> FloatArray:
     pose[:3, :3] = np.column_stack([np.cross(y, z), y, z])
     pose[:3, 3] = cgn_pose[:3, 3] + CGN_GRIPPER_DEPTH_M * z
     return pose
-
-
-def plan_cgn_grasps(
-    object_points: npt.ArrayLike,
-    scene_points: npt.ArrayLike | None = None,
-    table_height: float = 0.0,
-    *,
-    object_id: int | None = None,
-    config: CgnConfig | None = None,
-    **_: object,
-) -> list[GraspCandidate]:
-    """Contact-GraspNet's grasps on the target, best confidence first (see the module docstring)."""
-    from scipy.spatial import cKDTree
-
-    cfg = config or CgnConfig()
-    obj = np.asarray(object_points, dtype=np.float64).reshape(-1, 3)
-    obj = obj[np.isfinite(obj).all(axis=1)]
-    if len(obj) == 0:
-        raise ValueError("object_points is empty: there is nothing to grasp")
-    scene = np.zeros((0, 3)) if scene_points is None else np.asarray(scene_points, dtype=np.float64).reshape(-1, 3)
-    centre = obj.mean(axis=0)
-    if len(scene):
-        d = scene - centre
-        scene = scene[np.einsum("ij,ij->i", d, d) <= cfg.crop_radius**2]
-    rng = np.random.default_rng(cfg.seed)
-    budget = cfg.max_points
-    if len(obj) + len(scene) > budget:
-        n_obj = min(len(obj), budget // 2)
-        obj_in = obj[np.sort(rng.choice(len(obj), n_obj, replace=False))] if n_obj < len(obj) else obj
-        n_scene = min(len(scene), budget - len(obj_in))
-        scene_in = scene[np.sort(rng.choice(len(scene), n_scene, replace=False))]
-    else:
-        obj_in, scene_in = obj, scene
-    cloud = np.vstack([obj_in, scene_in])
-    mean = cloud.mean(axis=0)
-    grasps, conf, widths, contacts = predict(cloud - mean, cfg.seed)
-    contacts = contacts + mean
-    dist, _ = cKDTree(obj).query(contacts, k=1)
-    keep = np.flatnonzero((dist <= cfg.on_object_m) & (conf >= cfg.min_confidence))
-    keep = keep[np.argsort(-conf[keep], kind="stable")][: cfg.max_grasps]
-    out = []
-    for i in keep:
-        g = grasps[i].copy()
-        g[:3, 3] += mean
-        pose = to_gripper_frame(g)
-        label = "top" if -pose[2, 2] >= 0.7 else "side"
-        out.append(
-            GraspCandidate(
-                pose=pose,
-                width=float(np.clip(widths[i], 0.0, 0.08)),
-                approach=label,
-                score=float(conf[i]),
-                score_parts={"confidence": float(conf[i])},
-                refusal=None,
-                object_id=object_id,
-            )
-        )
-    return out

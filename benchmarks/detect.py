@@ -9,7 +9,9 @@ ground truth (its category when unique in the scene, its colour + category when 
 spatial queries whose answer is unambiguous in the scene (superlatives, ordinals, left of / right of /
 next to a uniquely named object), and one query per scene naming an absent object. Every detector
 answers the same queries on the same frames, all queries of a frame in one ``detect_many`` call
-(rendering excluded from latency, one untimed warm-up call first).
+(rendering excluded from latency, one untimed warm-up call first). Ours runs through the console's
+pick pipeline over the scene's ``SimWorld`` (``PickPipeline.detect_many``: the cell's fixtures masked
+out of the proposals, its named regions for "in the tray"), so the numbers are the console's.
 
 Rules. A hit: the top detection clears the detector's default threshold and its mask has IoU >= 0.5
 with the sim's segmentation of the target. A false positive: an absent object's query whose top
@@ -35,8 +37,10 @@ import os
 import platform
 import sys
 import time
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Literal, cast, get_args
 
 
 def _thread_env_from_argv(argv: list[str]) -> None:
@@ -54,16 +58,20 @@ if __name__ == "__main__":
 
 import numpy as np  # noqa: E402
 
+from baselines.sliding_window import SlidingWindowDetector  # noqa: E402
+from benchmarks._report import write_report  # noqa: E402
+from core import vocabulary as vocab  # noqa: E402
+from core.detection import DetectionResult, ObjectProposal  # noqa: E402
+from core.frames import RGBDFrame  # noqa: E402
 from perception import Detector, make_encoder  # noqa: E402
 from perception.query import parse_query  # noqa: E402
-from core import vocabulary as vocab  # noqa: E402
-from baselines.sliding_window import SlidingWindowDetector  # noqa: E402
 from perception.spatial import resolve  # noqa: E402
+from pipeline import PickPipeline  # noqa: E402
 from sim import CATALOG, SceneSpec, SimWorld  # noqa: E402
 
-from benchmarks._report import write_report  # noqa: E402
-
-DETECTORS = ("proposals", "sliding-window")
+DetectorName = Literal["proposals", "sliding-window"]
+DETECTORS: tuple[DetectorName, ...] = get_args(DetectorName)
+AnyDetector = Detector | SlidingWindowDetector
 POS_MARGIN_M = 0.02
 SIZE_RATIO = 1.6
 SPATIAL_PER_SCENE = 4
@@ -96,6 +104,12 @@ class Tally:
     def add(self, kind: str, hit: bool, center_hit: bool) -> None:
         self.hits.setdefault(kind, []).append(hit)
         self.box_hits.setdefault(kind, []).append(center_hit)
+
+
+def _num(value: object) -> float:
+    """A number from a summary dict (typed ``object`` there)."""
+    assert isinstance(value, int | float), value
+    return float(value)
 
 
 def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -137,7 +151,7 @@ class GT:
     volume: float
 
 
-def ground_truth(world: SimWorld, frame) -> dict[int, GT]:  # noqa: ANN001
+def ground_truth(world: SimWorld, frame: RGBDFrame) -> dict[int, GT]:
     """Every object visible in the frame (>= 20 pixels) with its true centre (the sim's AABB centre)
     and its catalog volume. (The median of the visible surface is not the centre: a tall cylinder's
     visible face sits centimetres nearer the camera than its middle.)"""
@@ -217,7 +231,7 @@ def _spatial_cases(gts: dict[int, GT], cam: np.ndarray, rng: np.random.Generator
     return cases
 
 
-def build_cases(world: SimWorld, frame, rng: np.random.Generator,  # noqa: ANN001
+def build_cases(world: SimWorld, frame: RGBDFrame, rng: np.random.Generator,
                 phrasings: dict[str, list[str]] | None = None) -> list[QueryCase]:
     objects = world.objects
     cases: list[QueryCase] = []
@@ -252,16 +266,17 @@ def build_cases(world: SimWorld, frame, rng: np.random.Generator,  # noqa: ANN00
 # ------------------------------------------------------------------------------------------------
 
 
-def relation_case_correct(case: QueryCase, result, frame) -> bool | None:  # noqa: ANN001
+def relation_case_correct(case: QueryCase, result: DetectionResult, frame: RGBDFrame) -> bool | None:
     """The relation alone, with ground-truth naming (None: a named object has no matching proposal)."""
-    def match(object_id: int):  # noqa: ANN202
+    def match(object_id: int) -> ObjectProposal | None:
         truth = frame.segmentation == object_id
         best = max(result.proposals, key=lambda p: mask_iou(p.mask, truth), default=None)
         return best if best is not None and mask_iou(best.mask, truth) >= 0.5 else None
 
-    cands = [match(i) for i in case.group]
+    matched = [match(i) for i in case.group]
+    cands = [c for c in matched if c is not None]
     ref = match(case.reference_id) if case.reference_id is not None else None
-    if any(c is None for c in cands) or (case.reference_id is not None and ref is None):
+    if len(cands) < len(matched) or (case.reference_id is not None and ref is None):
         return None
     parse = parse_query(case.text)
     res = resolve(cands, parse.structured(), frame.cam_to_world, (lambda _phrase: ref) if ref is not None else None)
@@ -279,8 +294,8 @@ def pair_split(color: str, category: str) -> str:
     return "trained"
 
 
-def score_frame(tally: Tally, cases: list[QueryCase], results, frame) -> None:  # noqa: ANN001
-    for case, result in zip(cases, results):
+def score_frame(tally: Tally, cases: list[QueryCase], results: list[DetectionResult], frame: RGBDFrame) -> None:
+    for case, result in zip(cases, results, strict=True):
         top = result.best
         if case.target_id is None:
             tally.false_positives.append(top is not None)
@@ -302,7 +317,7 @@ def score_frame(tally: Tally, cases: list[QueryCase], results, frame) -> None:  
             tally.relation_hits.setdefault("resolved" if ok is not None else "unresolved", []).append(bool(ok))
 
 
-def summarise(name: str, detector, tally: Tally, model: str, scenes: int, seed: int) -> dict[str, object]:  # noqa: ANN001
+def summarise(name: str, detector: AnyDetector, tally: Tally, model: str, scenes: int, seed: int) -> dict[str, object]:
     all_hits = [h for hits in tally.hits.values() for h in hits]
     all_box = [h for hits in tally.box_hits.values() for h in hits]
     resolved = tally.relation_hits.get("resolved", [])
@@ -348,8 +363,8 @@ def summarise(name: str, detector, tally: Tally, model: str, scenes: int, seed: 
 def touching_iou_median() -> dict[str, object]:
     """Proposal mask IoU on crafted ray-cast scenes of touching objects (not rendered by the sim)."""
     from perception.proposals import propose_objects
-    from perception.testing import SyntheticObject as S
-    from perception.testing import render_scene
+    from tests.support.synthetic import SyntheticObject as S
+    from tests.support.synthetic import render_scene
 
     scenes = [
         [S.on_table("box", (0.0, 0.0), (0.05, 0.05, 0.05), (200, 30, 30)), S.on_table("box", (0.05, 0.0), (0.05, 0.05, 0.05), (30, 30, 200))],
@@ -373,7 +388,7 @@ def touching_iou_median() -> dict[str, object]:
 # ------------------------------------------------------------------------------------------------
 
 
-def _autocast(precision: str, model: str):  # noqa: ANN202
+def _autocast(precision: str, model: str) -> Any:
     import torch
 
     if precision == "fp32":
@@ -384,19 +399,41 @@ def _autocast(precision: str, model: str):  # noqa: ANN202
     return torch.bfloat16 if ("amx_bf16" in flags or "avx512_bf16" in flags or torch.cuda.is_available()) else None
 
 
-def build_detector(name: str, encoder, args: argparse.Namespace, regions):  # noqa: ANN001, ANN201
+def build_detector(name: DetectorName, encoder: Any, args: argparse.Namespace) -> AnyDetector:
+    """Our detector (regions and fixture masking come per frame from the pick pipeline), or the
+    seed's sliding window (regions set per frame, see ``run``)."""
     if name == "proposals":
-        return Detector(encoder, threshold=args.threshold, clahe=args.clahe, regions=regions)
+        return Detector(encoder, threshold=args.threshold, clahe=args.clahe)
     if name == "sliding-window":
-        return SlidingWindowDetector(encoder, threshold=args.threshold, mode=args.sw_mode, clahe=args.clahe, regions=regions)
+        return SlidingWindowDetector(encoder, threshold=args.threshold, mode=args.sw_mode, clahe=args.clahe)
     raise SystemExit(f"error: unknown detector {name!r} (available: {', '.join(DETECTORS)})")
 
 
-def run(args: argparse.Namespace) -> dict[str, object]:
-    names = [n.strip() for n in args.detector.split(",") if n.strip()]
+def frame_detection(
+    detector: AnyDetector, world: SimWorld, frame: RGBDFrame, queries: list[str]
+) -> Callable[[], list[DetectionResult]]:
+    """One call that answers all of a frame's queries. Ours runs through the console's pick
+    pipeline over the scene's cell (``PickPipeline.detect_many``: fixtures masked out of the
+    proposals, the cell's named regions), so the benchmark measures what the operator runs. The
+    seed's sliding window has no proposals to mask; it gets the cell's regions the same way."""
+    if isinstance(detector, Detector):
+        pipeline = PickPipeline(world, detector)
+        return lambda: pipeline.detect_many(frame, queries)
+    detector.regions.update(world.named_regions())
+    return lambda: detector.detect_many(frame, queries)
+
+
+def parse_detectors(text: str) -> list[DetectorName]:
+    """'proposals,sliding-window' -> the detector names, in order; SystemExit naming the available ones otherwise."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
     for n in names:
         if n not in DETECTORS:
             raise SystemExit(f"error: unknown detector {n!r} (available: {', '.join(DETECTORS)})")
+    return cast("list[DetectorName]", names)
+
+
+def run(args: argparse.Namespace) -> dict[str, object]:
+    names = parse_detectors(args.detector)
     phrasings = load_phrasings(args.phrasings)
     if args.threads > 0:
         import torch
@@ -406,7 +443,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     # Two streams: the scenes depend on the seed only, never on how the queries were worded.
     rng_scenes = np.random.default_rng(args.seed)
     rng = np.random.default_rng([args.seed, 1])
-    detectors: dict[str, object] = {}
+    detectors: dict[str, AnyDetector] = {}
     tallies = {n: Tally() for n in names}
     for index in range(args.scenes):
         n_obj = args.objects if args.objects is not None else int(rng_scenes.integers(5, 9))
@@ -414,34 +451,29 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         try:
             frame = world.render()
             assert frame.segmentation is not None
-            regions = world.named_regions()
-            fixtures = world.fixture_boxes()
             cases = build_cases(world, frame, rng, phrasings)
+            queries = [c.text for c in cases]
+            for name in names:
+                fresh = name not in detectors
+                if fresh:
+                    detectors[name] = build_detector(name, encoder, args)
+                detect = frame_detection(detectors[name], world, frame, queries)
+                if fresh:
+                    detect()  # warm-up (lazy init, text cache of the prompts)
+                started = time.perf_counter()
+                results = detect()
+                tallies[name].latencies_ms.append((time.perf_counter() - started) * 1000.0)
+                tallies[name].passes.append(results[0].encoder_passes if results else 0)
+                tallies[name].queries_per_frame.append(len(queries))
+                if results:
+                    for stage, ms in results[0].timings_ms.items():
+                        if stage in ("proposals", "windows", "encode"):
+                            tallies[name].stages_ms.setdefault(stage, []).append(float(ms))
+                score_frame(tallies[name], cases, results, frame)
         finally:
             world.close()
-        queries = [c.text for c in cases]
-        for name in names:
-            fresh = name not in detectors
-            if fresh:
-                detectors[name] = build_detector(name, encoder, args, regions)
-            det = detectors[name]
-            det.regions.update(regions)
-            if isinstance(det, Detector):
-                det.proposal_config = replace(det.proposal_config, exclude_boxes=fixtures)
-            if fresh:
-                det.detect_many(frame, queries)  # warm-up (lazy init, text cache of the prompts)
-            started = time.perf_counter()
-            results = det.detect_many(frame, queries)
-            tallies[name].latencies_ms.append((time.perf_counter() - started) * 1000.0)
-            tallies[name].passes.append(results[0].encoder_passes if results else 0)
-            tallies[name].queries_per_frame.append(len(queries))
-            if results:
-                for stage, ms in results[0].timings_ms.items():
-                    if stage in ("proposals", "windows", "encode"):
-                        tallies[name].stages_ms.setdefault(stage, []).append(float(ms))
-            score_frame(tallies[name], cases, results, frame)
-        print(f"[{','.join(names)}/{args.model}] scene {index + 1}/{args.scenes}: {len(queries)} queries, "
-              + ", ".join(f"{n} {tallies[n].latencies_ms[-1]:.0f} ms" for n in names), file=sys.stderr, flush=True)
+        print(f"[{','.join(names)}/{args.model}] scene {index + 1}/{args.scenes}: {tallies[names[0]].queries_per_frame[-1]} "
+              "queries, " + ", ".join(f"{n} {tallies[n].latencies_ms[-1]:.0f} ms" for n in names), file=sys.stderr, flush=True)
     results_out = [summarise(n, detectors[n], tallies[n], args.model, args.scenes, args.seed) for n in names]
     payload: dict[str, object] = {
         "command": "python -m benchmarks.detect " + " ".join(sys.argv[1:] if args.argv is None else args.argv),
@@ -459,17 +491,17 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     if "proposals" in names and "sliding-window" in names:
         ours = next(r for r in results_out if r["detector"] == "proposals")
         base = next(r for r in results_out if r["detector"] == "sliding-window")
-        payload["speedup"] = float(base["latency_ms_median"]) / max(float(ours["latency_ms_median"]), 1e-9)
-        payload["speedup_p90"] = float(base["latency_ms_p90"]) / max(float(ours["latency_ms_p90"]), 1e-9)
+        payload["speedup"] = _num(base["latency_ms_median"]) / max(_num(ours["latency_ms_median"]), 1e-9)
+        payload["speedup_p90"] = _num(base["latency_ms_p90"]) / max(_num(ours["latency_ms_p90"]), 1e-9)
         if ours["grounding_top1"] is not None and base["grounding_top1"] is not None:
-            payload["grounding_top1_gain"] = float(ours["grounding_top1"]) - float(base["grounding_top1"])
+            payload["grounding_top1_gain"] = _num(ours["grounding_top1"]) - _num(base["grounding_top1"])
     if "proposals" in names and not args.no_touching:
         payload["proposals_touching"] = touching_iou_median()
     return payload
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.detect", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.detect", description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--scenes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=1000, help="first scene seed (scenes use seed, seed+1, ...)")
     parser.add_argument("--objects", type=int, default=None, help="objects per scene (default: 5-8 at random)")

@@ -3,14 +3,19 @@
     python -m benchmarks.pick --scenes 110 --seed 5000 --objects 1 --planner ours,heuristic,cgn \\
         --json benchmarks/results/pick-k1.json
 
-For each of N seeded scenes with K graspable objects, every object is the target in turn. The
-target's cloud is the ground-truth segmentation mask back-projected from the one RGB-D frame of the
-scene (so only grasping is tested, not detection); the scene cloud is every other valid point of the
-frame (the table and the other objects) with the fixtures (robot links, tray) masked out as the
-console does (``SimWorld.fixture_boxes``). Each planner plans on the same clouds; its top-ranked
-valid grasp becomes a plan (``make_pick_plan``, place point from ``SimWorld.place_position``) that
-``SimWorld.execute`` runs in physics. The scene is rebuilt (``SimWorld.reset``, same seed, so the
-same state) before every execution, so an earlier pick never changes a later one.
+For each of N seeded scenes with K graspable objects, every object is the target in turn, through
+the console's pick pipeline (``pipeline.PickPipeline`` over the ``SimWorld`` cell, no detector).
+The target is the object's ground-truth segmentation mask in the one RGB-D frame of the scene (so
+only grasping is tested, not detection): ``PickPipeline.target_from_mask`` back-projects it, and the
+scene cloud is every other valid point of the frame (the table and the other objects) with the
+fixtures (robot links, tray) masked out as the console does, thinned to ``MAX_SCENE_POINTS``. Every
+planner gets those same clouds: ours through ``PickPipeline.plan`` (the camera as viewpoint, the
+cell's reachability), the baselines directly, their ``_checked`` variants through
+``PickPipeline.rescore``. The top-ranked valid grasp becomes a plan (``PickPipeline.make_plan``:
+``make_pick_plan`` with the cell's next place position) that ``PickPipeline.execute`` runs on the
+target's mask (``SimWorld.execute`` judges, in physics, the object under it). The scene is rebuilt
+(``SimWorld.reset``, same seed, so the same state) before every execution but the first, so an
+earlier pick never changes a later one; every target's clouds come from the first frame.
 
 Scenes: with ``--objects 1`` scene i holds graspable catalog entry ``perm[i mod 110]`` (a seeded
 permutation), so 110 scenes cover every graspable entry once; with K > 1 the scene builder draws K
@@ -19,11 +24,14 @@ Scene i uses seed ``S + i``.
 
 Reported per planner: ``pick_success_rate`` (lifted, held through the carry, resting in the tray),
 ``grasp_success_rate`` (lifted and held after the lift), per-category rates, failures counted by
-kind (``no_grasp``: the planner offered no valid grasp; ``plan_refused``: make_pick_plan refused it;
-then the executor's ``FAILURE_KINDS``) and by phase, ``plan_ms_median`` / p90 (planner wall time per
+kind (``TrialFailure``: ``no_grasp``, the planner offered no valid grasp; ``plan_refused``,
+make_pick_plan refused it; then the cell's ``FAILURE_KINDS``) and by phase, ``plan_ms_median`` / p90 (planner wall time per
 object, reachability callbacks included), sim-seconds per pick. A planner that cannot run here (cgn
 without ``cgn-pytorch`` installed) is reported as ``{"available": false, "reason": ...}``, never
 with numbers.
+
+The planners and what they cache belong to one ``Planners`` object per process (with ``--workers``,
+one per scene).
 
 ``--plan-only`` times the planners alone (every target, 3 runs each, caches cleared, no physics)
 and records the machine's load average with the medians: on a shared machine the load inflates
@@ -33,7 +41,6 @@ every wall time.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -42,94 +49,88 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal, cast, get_args
 
 import numpy as np
 
-from manipulation import GraspCandidate, PlanError, make_pick_plan
+from baselines.contact_graspnet import CGN_VERSION, ContactGraspNetPlanner
+from baselines.heuristic_grasps import plan_heuristic_grasps
+from benchmarks._report import write_report
+from core.cell import FailureKind
 from core.frames import RGBDFrame
-from core.pointcloud import depth_to_points
+from manipulation import DEFAULT_MIN_SCORE, GraspCandidate, GraspPlanner, PlanError
+from pipeline import GraspSet, GraspTarget, PickPipeline
 from sim import CATALOG, SceneSpec, SimWorld
 
-from benchmarks._report import write_report
-
-PLANNERS = ("ours", "heuristic", "cgn", "heuristic_checked", "cgn_checked")
-MAX_SCENE_POINTS = 60_000
+PlannerName = Literal["ours", "heuristic", "cgn", "heuristic_checked", "cgn_checked"]
+PLANNERS: tuple[PlannerName, ...] = get_args(PlannerName)
+TrialFailure = Literal["no_grasp", "plan_refused", "unknown"] | FailureKind
+"""Why a trial failed: the planner offered no executable grasp, make_pick_plan refused it, or the
+cell's failure kind (``unknown``: the cell reported a failed pick without one)."""
 
 
 @dataclass
-class PlanInput:
-    """What every planner gets for one target (world frame unless stated)."""
+class Planners:
+    """The planners one benchmark process holds, and with them every cache and model they keep:
+    our :class:`GraspPlanner` (every scene's pipeline plans with it) and Contact-GraspNet (its network
+    loads on first use)."""
 
-    object_points: np.ndarray
-    scene_points: np.ndarray  # everything else: table and other objects (no fixtures)
-    table_height: float
-    reachability: Callable[[np.ndarray], tuple[bool, str]]
-    camera_position: np.ndarray
-    cam_to_world: np.ndarray
+    grasp_planner: GraspPlanner = field(default_factory=GraspPlanner)
+    cgn: ContactGraspNetPlanner = field(default_factory=ContactGraspNetPlanner)
+
+    def pipeline(self, world: SimWorld) -> PickPipeline:
+        """The console's pick pipeline over this scene's cell (no detector: targets come from masks)."""
+        return PickPipeline(world, planner=self.grasp_planner)
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """What every planner gets for one target: the same frame and clouds (``GraspTarget``: the
+    ground-truth mask back-projected, the rest of the frame with the fixtures masked out and thinned
+    by the pipeline), through the same pipeline and cell."""
+
+    planners: Planners
+    pipeline: PickPipeline
+    frame: RGBDFrame
+    target: GraspTarget
     object_id: int
 
 
-def frame_clouds(frame: RGBDFrame, fixture_boxes, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """(points (N,3), segment id per point (-1 for table)) of the valid, non-fixture pixels."""
-    pts, valid = depth_to_points(frame)
-    for lo, hi in fixture_boxes:
-        lo_b, hi_b = np.asarray(lo), np.asarray(hi)
-        with np.errstate(invalid="ignore"):
-            valid &= ~(np.all(pts >= lo_b, axis=-1) & np.all(pts <= hi_b, axis=-1))
-    seg = frame.segmentation if frame.segmentation is not None else np.full(valid.shape, -1, np.int32)
-    return pts[valid], seg[valid].astype(np.int64)
-
-
-def plan_input(world: SimWorld, frame: RGBDFrame, points: np.ndarray, seg: np.ndarray, target: int,
-               seed: int) -> PlanInput:
-    obj = points[seg == target]
-    rest = points[seg != target]
-    if len(rest) > MAX_SCENE_POINTS:
-        rng = np.random.default_rng(seed)
-        rest = rest[np.sort(rng.choice(len(rest), MAX_SCENE_POINTS, replace=False))]
-    return PlanInput(
-        object_points=obj,
-        scene_points=rest,
-        table_height=world.table_height,
-        reachability=world.reachability_check,
-        camera_position=frame.cam_to_world[:3, 3].copy(),
-        cam_to_world=frame.cam_to_world.copy(),
-        object_id=target,
-    )
+def ground_truth_targets(pipeline: PickPipeline, world: SimWorld, frame: RGBDFrame, seed: int) -> dict[int, GraspTarget]:
+    """Every graspable object of the world's scene as a target, from its ground-truth mask in
+    ``frame`` (built before anything moves, so every target sees the scene as rendered)."""
+    assert frame.segmentation is not None, "the sim's frames carry the ground-truth segmentation"
+    return {
+        obj.object_id: pipeline.target_from_mask(frame, frame.segmentation == obj.object_id, seed=seed,
+                                                 label=obj.entry.name)
+        for obj in world.objects
+        if obj.entry.graspable
+    }
 
 
 # ----------------------------------------------------------------------------------------- planners
-def _ours(inp: PlanInput) -> list[GraspCandidate]:
-    from manipulation import plan_grasps
-
-    return plan_grasps(inp.object_points, inp.scene_points, inp.table_height, reachability=inp.reachability,
-                       object_id=inp.object_id, viewpoint=inp.camera_position)
+def _ours(req: PlanRequest) -> list[GraspCandidate]:
+    return req.pipeline.plan(req.frame, req.target, object_id=req.object_id).candidates
 
 
-def _heuristic(inp: PlanInput) -> list[GraspCandidate]:
-    from baselines.heuristic_grasps import plan_heuristic_grasps
-
-    return plan_heuristic_grasps(inp.object_points, inp.scene_points, inp.table_height, object_id=inp.object_id)
-
-
-def _cgn(inp: PlanInput) -> list[GraspCandidate]:
-    from baselines.contact_graspnet import plan_cgn_grasps
-
-    return plan_cgn_grasps(inp.object_points, inp.scene_points, inp.table_height, cam_to_world=inp.cam_to_world,
-                           object_id=inp.object_id)
+def _heuristic(req: PlanRequest) -> list[GraspCandidate]:
+    return plan_heuristic_grasps(req.target.object_points, req.target.scene_points, req.pipeline.cell.table_height,
+                                 object_id=req.object_id)
 
 
-def _checked(base: Callable[[PlanInput], list[GraspCandidate]]) -> Callable[[PlanInput], list[GraspCandidate]]:
-    """A baseline's candidates, in the baseline's order, through our checks (refused ones dropped)."""
+def _cgn(req: PlanRequest) -> list[GraspCandidate]:
+    return req.planners.cgn.plan(req.target.object_points, req.target.scene_points, object_id=req.object_id)
 
-    def run(inp: PlanInput) -> list[GraspCandidate]:
-        from manipulation import rescore
 
+def _checked(base: Callable[[PlanRequest], list[GraspCandidate]]) -> Callable[[PlanRequest], list[GraspCandidate]]:
+    """A baseline's candidates, in the baseline's order, through our checks (the pipeline's rescore,
+    same viewpoint and reachability as ours); refused ones dropped."""
+
+    def run(req: PlanRequest) -> list[GraspCandidate]:
+        proposed = GraspSet(req.target, base(req), req.pipeline.viewpoint(req.frame), 0.0)
         out = []
-        for g in base(inp):
-            r = rescore(g.pose, inp.object_points, inp.scene_points, inp.table_height,
-                        reachability=inp.reachability, object_id=inp.object_id, viewpoint=inp.camera_position)
-            if r.valid:
+        for g in proposed.candidates:
+            if req.pipeline.rescore(proposed, g.pose, object_id=req.object_id).valid:
                 out.append(GraspCandidate(pose=g.pose, width=g.width, approach=g.approach, score=g.score,
                                           score_parts=g.score_parts, refusal=None, object_id=g.object_id))
         return out
@@ -137,7 +138,7 @@ def _checked(base: Callable[[PlanInput], list[GraspCandidate]]) -> Callable[[Pla
     return run
 
 
-PLANNER_FNS: dict[str, Callable[[PlanInput], list[GraspCandidate]]] = {
+PLANNER_FNS: dict[PlannerName, Callable[[PlanRequest], list[GraspCandidate]]] = {
     "ours": _ours,
     "heuristic": _heuristic,
     "cgn": _cgn,
@@ -169,42 +170,41 @@ class Trial:
     target: int
     entry: str
     category: str
-    planner: str
+    planner: PlannerName
     plan_ms: float
     n_candidates: int
     n_valid: int
     success: bool = False
     grasped: bool = False
-    failure: str | None = None
+    failure: TrialFailure | None = None
     failed_phase: str | None = None
     reason: str = ""
     sim_seconds: float = 0.0
     wall_seconds: float = 0.0
     grasp: str = ""
-    extra: dict[str, float] = field(default_factory=dict)
 
 
-def time_scene(spec: SceneSpec, planners: list[str], repeats: int = 3) -> list[dict]:
-    """``--plan-only``: planner wall time per target (best of nothing: every repeat is kept, the
-    planner's caches cleared before each), no execution."""
-    from manipulation import grasps as _grasps
-
+def time_scene(spec: SceneSpec, planners: list[PlannerName], kit: Planners | None = None,
+               repeats: int = 3) -> list[dict]:
+    """``--plan-only``: planner wall time per target (every repeat kept, our planner's context cache
+    cleared before each), no execution."""
+    kit = kit if kit is not None else Planners()
     rows: list[dict] = []
     world = SimWorld(spec, use_egl=False)
     try:
+        pipeline = kit.pipeline(world)
         frame = world.render()
-        points, seg = frame_clouds(frame, world.fixture_boxes(), seed=spec.seed)
+        targets = ground_truth_targets(pipeline, world, frame, spec.seed)
         for obj in list(world.objects):
-            if not obj.entry.graspable:
+            target = targets.get(obj.object_id)
+            if target is None or len(target.object_points) == 0:
                 continue
-            inp = plan_input(world, frame, points, seg, obj.object_id, spec.seed)
-            if len(inp.object_points) == 0:
-                continue
+            req = PlanRequest(kit, pipeline, frame, target, obj.object_id)
             for name in planners:
                 for _ in range(repeats):
-                    _grasps._CACHE.clear()
+                    kit.grasp_planner.clear_cache()
                     started = time.perf_counter()
-                    grasps = PLANNER_FNS[name](inp)
+                    grasps = PLANNER_FNS[name](req)
                     rows.append({"planner": name, "entry": obj.entry.name, "category": obj.entry.category,
                                  "plan_ms": (time.perf_counter() - started) * 1000.0,
                                  "n_valid": sum(g.valid for g in grasps)})
@@ -213,29 +213,38 @@ def time_scene(spec: SceneSpec, planners: list[str], repeats: int = 3) -> list[d
     return rows
 
 
-def run_scene(spec: SceneSpec, planners: list[str], min_score: float) -> list[dict]:
-    """Every target x planner of one scene; returns Trial dicts."""
+def run_scene(spec: SceneSpec, planners: list[PlannerName], min_score: float, kit: Planners | None = None) -> list[dict]:
+    """Every target x planner of one scene; returns Trial dicts.
+
+    Every target's clouds come from the first frame, before anything moves. Before each execution
+    but the first the scene is rebuilt (``SimWorld.reset``: same seed, same state), then the plan is
+    made (place position from the cell) and run through the pipeline on the target's mask
+    (``SimWorld.execute`` judges the object under it).
+    """
+    kit = kit if kit is not None else Planners()
     trials: list[dict] = []
     world = SimWorld(spec, use_egl=False)
     try:
+        pipeline = kit.pipeline(world)
         frame = world.render()
-        points, seg = frame_clouds(frame, world.fixture_boxes(), seed=spec.seed)
+        targets = ground_truth_targets(pipeline, world, frame, spec.seed)
         fresh = True
         for obj in list(world.objects):
-            if not obj.entry.graspable:
+            target = targets.get(obj.object_id)
+            if target is None:
                 continue
-            inp = plan_input(world, frame, points, seg, obj.object_id, spec.seed)
+            req = PlanRequest(kit, pipeline, frame, target, obj.object_id)
             for name in planners:
                 trial = Trial(spec.seed, obj.object_id, obj.entry.name, obj.entry.category, name, 0.0, 0, 0)
-                if len(inp.object_points) == 0:
+                if len(target.object_points) == 0:
                     trial.failure, trial.reason = "no_grasp", "target not visible"
                     trials.append(trial.__dict__)
                     continue
                 started = time.perf_counter()
                 try:
-                    grasps = PLANNER_FNS[name](inp)
+                    grasps = PLANNER_FNS[name](req)
                     error = None
-                except Exception as exc:  # noqa: BLE001 - a planner crash is a failed pick, reported
+                except Exception as exc:  # a planner crash is a failed pick, reported with its reason
                     grasps, error = [], f"{type(exc).__name__}: {exc}"
                 trial.plan_ms = (time.perf_counter() - started) * 1000.0
                 trial.n_candidates = len(grasps)
@@ -251,13 +260,13 @@ def run_scene(spec: SceneSpec, planners: list[str], min_score: float) -> list[di
                     world.reset()
                 fresh = False
                 try:
-                    plan = make_pick_plan(best, world.place_position(), min_score=min_score)
+                    plan = pipeline.make_plan(best, min_score=min_score)
                 except PlanError as exc:
                     trial.failure, trial.reason = "plan_refused", str(exc)
                     trials.append(trial.__dict__)
                     continue
                 t0 = time.perf_counter()
-                out = world.execute_on_object(plan, obj.object_id)
+                out = pipeline.execute(plan, target)
                 trial.wall_seconds = time.perf_counter() - t0
                 trial.success, trial.grasped = bool(out.success), bool(out.grasped)
                 trial.failure = None if out.success else (out.failure or "unknown")
@@ -273,7 +282,7 @@ def _rate(xs: list[bool]) -> float | None:
     return float(np.mean(xs)) if xs else None
 
 
-def summarize(trials: list[dict], planner: str) -> dict[str, object]:
+def summarize(trials: list[dict], planner: PlannerName) -> dict[str, object]:
     ts = [t for t in trials if t["planner"] == planner]
     by_cat: dict[str, list[dict]] = defaultdict(list)
     for t in ts:
@@ -299,30 +308,40 @@ def summarize(trials: list[dict], planner: str) -> dict[str, object]:
     }
 
 
+def parse_planners(text: str) -> list[PlannerName]:
+    """'ours,heuristic' -> the planner names, in order; SystemExit naming the available ones otherwise."""
+    names = [p.strip() for p in text.split(",") if p.strip()]
+    for name in names:
+        if name not in PLANNERS:
+            raise SystemExit(f"error: unknown planner {name!r} (available: {', '.join(PLANNERS)})")
+    return cast("list[PlannerName]", names)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.pick", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.pick", description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--scenes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=5000, help="first scene seed (scenes use seed, seed+1, ...)")
     parser.add_argument("--objects", type=int, default=1, help="objects per scene (K)")
     parser.add_argument("--planner", default="ours,heuristic,cgn", help=f"comma-separated: {', '.join(PLANNERS)}")
-    parser.add_argument("--min-score", type=float, default=0.3, help="score threshold for 'ours' style grasps")
-    parser.add_argument("--workers", type=int, default=1, help="scenes run in this many processes")
+    parser.add_argument("--min-score", type=float, default=DEFAULT_MIN_SCORE,
+                        help="score threshold for 'ours' style grasps")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="scenes run in this many processes (each scene then holds planners of its own)")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     parser.add_argument("--trials", action="store_true", help="include every trial in the JSON")
     parser.add_argument("--plan-only", action="store_true",
                         help="only time the planners (3 runs per target, caches cleared), no physics")
     args = parser.parse_args(argv)
-    planners = [p.strip() for p in args.planner.split(",") if p.strip()]
-    for p in planners:
-        if p not in PLANNER_FNS:
-            raise SystemExit(f"error: unknown planner {p!r} (available: {', '.join(PLANNERS)})")
+    command = "python -m benchmarks.pick " + " ".join(argv if argv is not None else sys.argv[1:])
+    planners = parse_planners(args.planner)
+    kit = Planners()
     if args.plan_only:
         rows: list[dict] = []
         started = time.perf_counter()
         for s in scene_specs(args.scenes, args.seed, args.objects):
-            rows.extend(time_scene(s, planners))
-        out = {
-            "command": "python -m benchmarks.pick " + " ".join(argv if argv is not None else sys.argv[1:]),
+            rows.extend(time_scene(s, planners, kit))
+        timing = {
+            "command": command,
             "wall_seconds": round(time.perf_counter() - started, 1),
             "cpu_count": os.cpu_count(),
             "load_average_1min": os.getloadavg()[0],
@@ -333,27 +352,21 @@ def main(argv: list[str] | None = None) -> int:
                 for ms in [[r["plan_ms"] for r in rows if r["planner"] == p]] if ms
             ],
         }
-        print(json.dumps(out, indent=2))
-        if args.json is not None:
-            args.json.parent.mkdir(parents=True, exist_ok=True)
-            args.json.write_text(json.dumps(out, indent=2) + "\n")
+        write_report(timing, args.json)
         return 0
-    unavailable: dict[str, str] = {}
-    notes: dict[str, str] = {}
+    unavailable: dict[PlannerName, str] = {}
+    notes: dict[PlannerName, str] = {}
     if any(p.startswith("cgn") for p in planners):
-        from baselines.contact_graspnet import CGN_VERSION, cgn_available
-
-        ok, why = cgn_available()
-        if ok:
-            for p in planners:
-                if p.startswith("cgn"):
-                    notes[p] = f"cgn-pytorch {CGN_VERSION}, pure-torch stand-ins: {why}"
-        else:
+        ok, why = kit.cgn.available()
+        if not ok:
             print(f"[pick] cgn unavailable: {why}", file=sys.stderr, flush=True)
-            for p in planners:
-                if p.startswith("cgn"):
+        for p in planners:
+            if p.startswith("cgn"):
+                if ok:
+                    notes[p] = f"cgn-pytorch {CGN_VERSION}, pure-torch stand-ins: {why}"
+                else:
                     unavailable[p] = why
-    runnable = [p for p in planners if p not in unavailable]
+    runnable: list[PlannerName] = [p for p in planners if p not in unavailable]
     specs = scene_specs(args.scenes, args.seed, args.objects)
     trials: list[dict] = []
     started = time.perf_counter()
@@ -365,28 +378,29 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"[pick] scene {i + 1}/{len(specs)}", file=sys.stderr, flush=True)
     else:
         for i, s in enumerate(specs):
-            trials.extend(run_scene(s, runnable, args.min_score))
+            trials.extend(run_scene(s, runnable, args.min_score, kit))
             print(f"[pick] scene {i + 1}/{len(specs)}", file=sys.stderr, flush=True)
+    results: list[dict[str, object]] = [
+        {"planner": p, "available": False, "reason": unavailable[p]} if p in unavailable
+        else {**summarize(trials, p), "available": True, **({"notes": notes[p]} if p in notes else {})}
+        for p in planners
+    ]
     payload: dict[str, object] = {
-        "command": "python -m benchmarks.pick " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "command": command,
         "scenes": args.scenes,
         "seed": args.seed,
         "objects": args.objects,
         "min_score": args.min_score,
         "wall_seconds": round(time.perf_counter() - started, 1),
         "cpu_count": os.cpu_count(),
-        "results": [
-            {"planner": p, "available": False, "reason": unavailable[p]} if p in unavailable
-            else {**summarize(trials, p), "available": True, **({"notes": notes[p]} if p in notes else {})}
-            for p in planners
-        ],
+        "results": results,
     }
     if args.trials:
         payload["trials"] = trials
     keys = ("planner", "available", "reason", "picks", "pick_success_rate", "grasp_success_rate", "plan_ms_median",
             "failures_by_kind")
     # stdout gets the headline numbers; the file gets everything (trials included).
-    write_report({"results": [{k: r[k] for k in keys if k in r} for r in payload["results"]]}, None)  # type: ignore[index]
+    write_report({"results": [{k: r[k] for k in keys if k in r} for r in results]}, None)
     write_report(payload, args.json, echo=False)
     return 0
 

@@ -8,10 +8,13 @@ object still on the table ("red cube"), Detect, the best valid grasp, Execute; w
 its grasps give nothing to execute, the next object is tried (listed under ``skipped``). The session records to
 one ``.rrd`` as usual; at the end the file is read back with ``recordings.read_episodes``.
 
-Reported: resident memory (RSS, from /proc) after every episode, ``rss_growth_mb`` = last minus
+Reported: ``pick_success_rate`` (episodes whose pick succeeded, judged from physics, over episodes
+executed: the console path's pick rate, detection and the console's grasp choice included),
+resident memory (RSS, from /proc) after every episode, ``rss_growth_mb`` = last minus
 the RSS after the first episode (which includes one-off warm-up: model weights, kernels, the EGL
 context), the least-squares slope per episode, episodes executed / succeeded / found in the
-recording, and per-episode wall time. Nothing is asserted here; the numbers are printed as JSON.
+recording, and per episode the query, the chosen grasp, the outcome and the wall time. Nothing is
+asserted here; the numbers are printed as JSON.
 """
 
 from __future__ import annotations
@@ -22,10 +25,15 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from benchmarks._report import write_report
+from sim import SimWorld
+
+if TYPE_CHECKING:
+    from console.session import Session
 
 
 def rss_mb() -> float:
@@ -36,10 +44,13 @@ def rss_mb() -> float:
     return float("nan")
 
 
-def target_queries(session: object, rng: np.random.Generator) -> list[str]:
+def target_queries(session: Session, rng: np.random.Generator) -> list[str]:
     """'colour category' of each graspable object still on the table (not in the tray), shuffled:
-    the script tries them in turn, as an operator picks another object when one has no valid grasp."""
-    world = session.cell  # type: ignore[attr-defined]
+    the script tries them in turn, as an operator picks another object when one has no valid grasp.
+    (The ground truth comes from the sim: this script runs on a ``SimWorld`` cell.)"""
+    world = session.cell
+    if not isinstance(world, SimWorld):
+        raise TypeError(f"the soak script reads the sim's ground truth: its cell must be a SimWorld, not {type(world).__name__}")
     tray = world.tray
     on_table = [
         f"{o.entry.color} {o.entry.category}"
@@ -50,7 +61,8 @@ def target_queries(session: object, rng: np.random.Generator) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.session_soak", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.session_soak",
+                                     description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--episodes", type=int, default=20, help="picks to execute (default 20)")
     parser.add_argument("--seed", type=int, default=0, help="first scene seed; scene k uses seed + k")
     parser.add_argument("--objects", type=int, default=6, help="objects per scene")
@@ -100,9 +112,10 @@ def main(argv: list[str] | None = None) -> int:
                 except SessionError as exc:
                     skipped.append(f"{query}: {exc}")
                     continue
-                session.select_grasp(valid[0])
+                grasp = session.select_grasp(valid[0])
                 outcome = session.execute()
-                record |= {"query": query, "executed": True, "success": bool(outcome.success), "reason": outcome.reason}
+                record |= {"query": query, "executed": True, "success": bool(outcome.success), "reason": outcome.reason,
+                           "grasp": grasp.summary(), "valid_grasps": len(valid)}
                 break
             else:
                 record |= {"query": None, "executed": False, "success": False, "reason": "no object with a valid grasp"}
@@ -118,12 +131,14 @@ def main(argv: list[str] | None = None) -> int:
 
     recorded = [] if args.no_record else read_episodes(args.record)
     executed = sum(bool(o["executed"]) for o in outcomes)
+    succeeded = sum(bool(o["success"]) for o in outcomes)
     slope = float(np.polyfit(np.arange(len(rss)), rss, 1)[0]) if len(rss) > 1 else 0.0
     report = {
         "benchmark": "session_soak",
         "episodes_requested": args.episodes,
         "episodes_executed": executed,
-        "episodes_succeeded": sum(bool(o["success"]) for o in outcomes),
+        "episodes_succeeded": succeeded,
+        "pick_success_rate": round(succeeded / executed, 4) if executed else None,
         "episodes_in_recording": len(recorded),
         "recording_matches": [e.query for e in recorded] == [o["query"] for o in outcomes if o["executed"]],
         "rss_mb_after_first": round(rss[0], 1),

@@ -5,8 +5,11 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from manipulation.gripper import PandaGripper
 from core.grasp import GraspCandidate, PickPlan
+from manipulation.gripper import PandaGripper
+
+DEFAULT_MIN_SCORE = 0.3
+"""A valid grasp that scores below this is refused a plan unless the operator overrides the low score."""
 
 
 class PlanError(ValueError):
@@ -22,7 +25,7 @@ def make_pick_plan(
     place_yaw: float = 0.0,
     post_place_retreat: float = 0.15,
     open_width: float | None = None,
-    min_score: float = 0.3,
+    min_score: float = DEFAULT_MIN_SCORE,
     override_refusal: bool = False,
     gripper: PandaGripper | None = None,
 ) -> PickPlan:

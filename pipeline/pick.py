@@ -8,6 +8,9 @@ Typical use, as the console's session does it::
     grasps = pipeline.plan(frame, pipeline.target_from_detection(frame, result, result.detections[0]))
     plan = pipeline.make_plan(grasps.valid()[0])
     outcome = pipeline.execute(plan, grasps.target)
+
+A pipeline without a detector plans on targets given by masks (``target_from_mask``), as the pick
+benchmark does with the sim's ground-truth segmentation.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from core.detection import Detection, DetectionResult, QueryParse
 from core.frames import RGBDFrame
 from core.grasp import GraspCandidate, PickPlan
 from core.pointcloud import depth_to_points
-from manipulation import make_pick_plan, plan_grasps, rescore
+from manipulation import DEFAULT_MIN_SCORE, GraspPlanner, make_pick_plan
 from perception import Detector, ProposalConfig, ProposalSet, QueryError, propose_objects, validate_query
 
 FloatArray = npt.NDArray[np.float64]
@@ -91,13 +94,30 @@ class PickPipeline:
     """Frame -> proposals -> grounding -> grasp candidates -> pick plan, over one work cell.
 
     Holds no per-request state: every method takes what it needs and returns a value, so one
-    pipeline serves the console, a benchmark loop or a ROS node from any thread.
+    pipeline serves the console, a benchmark loop or a ROS node from any thread. What it caches
+    lives in the objects it owns: the grasp planner's planning contexts (``planner``; pass one to
+    share it between pipelines, e.g. across a benchmark's scenes).
     """
 
-    def __init__(self, cell: WorkCell, detector: Detector, *, max_scene_points: int = MAX_SCENE_POINTS) -> None:
+    def __init__(
+        self,
+        cell: WorkCell,
+        detector: Detector | None = None,
+        *,
+        planner: GraspPlanner | None = None,
+        max_scene_points: int = MAX_SCENE_POINTS,
+    ) -> None:
         self.cell = cell
-        self.detector = detector
+        self._detector = detector
+        self.planner = planner if planner is not None else GraspPlanner()
         self.max_scene_points = int(max_scene_points)
+
+    @property
+    def detector(self) -> Detector:
+        """The detector that grounds queries; RuntimeError for a pipeline built without one."""
+        if self._detector is None:
+            raise RuntimeError("this pick pipeline has no detector: it plans on targets given by masks only")
+        return self._detector
 
     # ------------------------------------------------------------------ observe + propose
     def observe(self) -> RGBDFrame:
@@ -132,13 +152,22 @@ class PickPipeline:
         return queries
 
     def detect(self, frame: RGBDFrame, text: str) -> DetectionResult:
-        """Ground the text's queries in the frame; several queries share one proposal + encoder pass."""
+        """Ground the operator's text (validated by :meth:`parse_queries`) in the frame; several
+        queries share one proposal + encoder pass and come back merged into one result."""
         queries = self.parse_queries(text)
-        config = self.proposal_config()
-        regions = self.cell.named_regions()
         if len(queries) == 1:
-            return self.detector.detect(frame, queries[0], proposal_config=config, regions=regions)
-        return merge_results(text, self.detector.detect_many(frame, queries, proposal_config=config, regions=regions))
+            return self.detector.detect(
+                frame, queries[0], proposal_config=self.proposal_config(), regions=self.cell.named_regions()
+            )
+        return merge_results(text, self.detect_many(frame, queries))
+
+    def detect_many(self, frame: RGBDFrame, queries: Sequence[str]) -> list[DetectionResult]:
+        """One result per query, all from one proposal + encoder pass, with the same fixture
+        masking and regions as :meth:`detect`. The queries are taken as given (a program's, e.g.
+        a benchmark's): operator text goes through :meth:`parse_queries` first."""
+        return self.detector.detect_many(
+            frame, list(queries), proposal_config=self.proposal_config(), regions=self.cell.named_regions()
+        )
 
     # ------------------------------------------------------------------ grasp targets
     def target_from_detection(self, frame: RGBDFrame, result: DetectionResult, detection: Detection) -> GraspTarget:
@@ -184,7 +213,7 @@ class PickPipeline:
         """Ranked grasp candidates for the target, reachability checked by the cell."""
         started = time.perf_counter()
         viewpoint = self.viewpoint(frame)
-        candidates = plan_grasps(
+        candidates = self.planner.plan(
             target.object_points,
             target.scene_points,
             self.cell.table_height,
@@ -197,7 +226,7 @@ class PickPipeline:
     def rescore(self, grasps: GraspSet, pose: npt.ArrayLike, *, object_id: int | None = None) -> GraspCandidate:
         """Check and score any pose for the grasp set's target exactly as :meth:`plan` does."""
         target = grasps.target
-        return rescore(
+        return self.planner.rescore(
             pose,
             target.object_points,
             target.scene_points,
@@ -207,12 +236,13 @@ class PickPipeline:
             viewpoint=grasps.viewpoint,
         )
 
-    def make_plan(self, grasp: GraspCandidate) -> PickPlan:
+    def make_plan(self, grasp: GraspCandidate, *, min_score: float = DEFAULT_MIN_SCORE) -> PickPlan:
         """The pick/place plan for a grasp, releasing at the cell's next place position.
 
-        Raises ``manipulation.PlanError`` when the grasp may not be executed.
+        Raises ``manipulation.PlanError`` when the grasp may not be executed (refused, or scored
+        below ``min_score``).
         """
-        return make_pick_plan(grasp, self.cell.place_position())
+        return make_pick_plan(grasp, self.cell.place_position(), min_score=min_score)
 
     # ------------------------------------------------------------------ execute
     def execute(

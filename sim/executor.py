@@ -13,16 +13,15 @@ contacts, the object's height and its final resting place against the tray's foo
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
-from core.cell import FAILURE_KINDS, ExecutionStep, PickOutcome
-from core.grasp import PICK_PHASES, PickPlan
+from core.cell import ExecutionStep, FailureKind, PhaseCallback, PickOutcome, StepCallback
 from core.geometry import matrix_to_quat_xyzw, quat_xyzw_to_matrix, rotation_about_z
+from core.grasp import PICK_PHASES, PickPhase, PickPlan
 from sim.robot import FINGER_JOINTS, SIM_HZ, PandaArm
 from sim.scene import TrayRegion, body_pose
 
@@ -62,11 +61,11 @@ class _Stopped(Exception):
 
 
 class _PhaseFailure(Exception):
-    def __init__(self, phase: str, reason: str, kind: str) -> None:
+    def __init__(self, phase: PickPhase, reason: str, kind: FailureKind) -> None:
         super().__init__(reason)
-        self.phase = phase
+        self.phase: PickPhase = phase
         self.reason = reason
-        self.kind = kind
+        self.kind: FailureKind = kind
 
 
 def _with_rotation(position: npt.ArrayLike, rotation: FloatArray) -> FloatArray:
@@ -84,8 +83,8 @@ class _Run:
         arm: PandaArm,
         target_body: int,
         tray: TrayRegion,
-        on_step: Callable[[ExecutionStep], None] | None,
-        on_phase: Callable[[str], None] | None,
+        on_step: StepCallback | None,
+        on_phase: PhaseCallback | None,
         stop: threading.Event | None,
     ) -> None:
         self.arm = arm
@@ -95,10 +94,10 @@ class _Run:
         self.on_step = on_step
         self.on_phase = on_phase
         self.stop = stop
-        self.phase = APPROACH
+        self.phase: PickPhase = APPROACH
         self._steps = 0
-        self._every = max(1, int(round(STEP_REPORT_PERIOD_S * SIM_HZ)))
-        self.completed: list[str] = []
+        self._every = max(1, round(STEP_REPORT_PERIOD_S * SIM_HZ))
+        self.completed: list[PickPhase] = []
         n_bodies = p.getNumBodies(physicsClientId=self.client)
         ids = [p.getBodyUniqueId(i, physicsClientId=self.client) for i in range(n_bodies)]
         self.obstacles = [b for b in ids if b not in (arm.body_id, target_body)]
@@ -141,12 +140,12 @@ class _Run:
             )
         return not (self.stop is not None and self.stop.is_set())
 
-    def enter(self, phase: str) -> None:
+    def enter(self, phase: PickPhase) -> None:
         self.phase = phase
         if self.on_phase is not None:
             self.on_phase(phase)
 
-    def done(self, phase: str) -> None:
+    def done(self, phase: PickPhase) -> None:
         self.completed.append(phase)
 
     def check(self, ok: bool) -> None:
@@ -173,7 +172,7 @@ class _Run:
             out.append(len(pts) > 0)
         return out[0], out[1]
 
-    def ik_path(self, phase: str, poses: list[FloatArray], seed: FloatArray) -> list[FloatArray]:
+    def ik_path(self, phase: PickPhase, poses: list[FloatArray], seed: FloatArray) -> list[FloatArray]:
         """IK for each pose (seeded by the previous answer); _PhaseFailure on the first miss."""
         qs: list[FloatArray] = []
         q = seed
@@ -282,8 +281,8 @@ def execute_pick(
     tray: TrayRegion,
     plan: PickPlan,
     target_object_id: int,
-    on_step: Callable[[ExecutionStep], None] | None = None,
-    on_phase: Callable[[str], None] | None = None,
+    on_step: StepCallback | None = None,
+    on_phase: PhaseCallback | None = None,
     stop: threading.Event | None = None,
 ) -> PickOutcome:
     """Execute ``plan`` on pybullet body ``target_body`` (the world maps ``target_object_id`` to
@@ -294,7 +293,7 @@ def execute_pick(
     grasped = held = in_tray = False
     start_z = float(run.object_position()[2])
 
-    def outcome(failed: str | None, reason: str, kind: str | None = None) -> PickOutcome:
+    def outcome(failed: PickPhase | None, reason: str, kind: FailureKind | None = None) -> PickOutcome:
         return PickOutcome(
             success=bool(failed is None and grasped and held and in_tray),
             grasped=grasped,
@@ -404,6 +403,6 @@ def execute_pick(
             if res.ok:
                 arm.follow([res.joint_positions], tick=run.tick)
             arm.follow([arm.home], tick=run.tick)
-        except Exception:  # noqa: BLE001 - recovery is best effort
+        except Exception:  # recovery is best effort: the failure being reported is the one that counts
             pass
         return outcome(f.phase, f.reason, f.kind)

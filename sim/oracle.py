@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from core.grasp import GraspCandidate, PickPlan
 from core.geometry import quat_xyzw_to_matrix
+from core.grasp import GraspCandidate, PickPlan
 from sim.world import SimWorld
 
 FloatArray = npt.NDArray[np.float64]

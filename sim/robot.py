@@ -130,8 +130,8 @@ class PandaArm:
         self._command_arm(self.home)
         self._command_fingers(MAX_FINGER_WIDTH_M, self._finger_force)
 
-    def _reset_arm(self, q: Sequence[float]) -> None:
-        for j, v in zip(ARM_JOINTS, q):
+    def _reset_arm(self, q: npt.ArrayLike) -> None:
+        for j, v in zip(ARM_JOINTS, np.asarray(q, dtype=np.float64)[:7], strict=False):
             p.resetJointState(self.body_id, j, float(v), 0.0, physicsClientId=self.client)
 
     def _save(self) -> list[tuple[float, float]]:
@@ -139,11 +139,11 @@ class PandaArm:
         return [(s[0], s[1]) for s in states]
 
     def _restore(self, saved: list[tuple[float, float]]) -> None:
-        for j, (q, v) in zip(self._movable, saved):
+        for j, (q, v) in zip(self._movable, saved, strict=True):
             p.resetJointState(self.body_id, j, q, v, physicsClientId=self.client)
 
     # ----------------------------------------------------------------------------- IK
-    def solve_ik(self, pose: npt.ArrayLike, seed: Sequence[float] | None = None, iterations: int = 6) -> IKResult:
+    def solve_ik(self, pose: npt.ArrayLike, seed: npt.ArrayLike | None = None, iterations: int = 6) -> IKResult:
         """IK for link 11 to reach ``pose`` (4x4 world), verified by FK; the sim state is untouched.
 
         Uses pybullet's null-space IK (limits, rest pose = seed or home), refined by re-seeding
@@ -153,7 +153,7 @@ class PandaArm:
         pos, quat = pose_to_xyzw(pose)
         saved = self._save()
         rest = np.array(seed if seed is not None else self.home, dtype=np.float64)
-        rest_full = list(rest) + [0.02, 0.02]
+        rest_full = [*rest, 0.02, 0.02]
         ranges = list(self.upper - self.lower)
         best: IKResult | None = None
         try:
@@ -225,7 +225,7 @@ class PandaArm:
         top = p.getAABB(body, -1, physicsClientId=self.client)[1][2]
         return "table" if top <= base_z + 0.005 else "tray"
 
-    def arm_clearance(self, q: Sequence[float], margin: float = ARM_CLEARANCE_M) -> str | None:
+    def arm_clearance(self, q: npt.ArrayLike, margin: float = ARM_CLEARANCE_M) -> str | None:
         """At arm configuration ``q``, the first link (from the upper arm on) closer than ``margin``
         to a fixed body (table, tray), as a sentence; None when clear. The sim state is untouched."""
         saved = self._save()
@@ -272,12 +272,12 @@ class PandaArm:
         return False, first or "unreachable"
 
     # ----------------------------------------------------------------------------- motion
-    def _command_arm(self, q: Sequence[float]) -> None:
+    def _command_arm(self, q: npt.ArrayLike) -> None:
         p.setJointMotorControlArray(
             self.body_id,
             list(ARM_JOINTS),
             p.POSITION_CONTROL,
-            targetPositions=[float(v) for v in q],
+            targetPositions=[float(v) for v in np.asarray(q, dtype=np.float64)],
             forces=list(self.max_force * 2.0),
             positionGains=[0.3] * 7,
             velocityGains=[1.0] * 7,
@@ -302,7 +302,7 @@ class PandaArm:
         self.sim_time_s += DT
         return True if tick is None else bool(tick())
 
-    def follow(self, waypoints: Sequence[Sequence[float]], duration_s: float | None = None,
+    def follow(self, waypoints: Sequence[npt.ArrayLike], duration_s: float | None = None,
                max_joint_speed: float = 1.5, tick: Tick | None = None, settle_s: float = 0.25) -> bool:
         """Move the arm through joint-space ``waypoints`` (from the current state) with a min-jerk
         profile along the piecewise-linear path, then settle. False if aborted by ``tick``."""
@@ -313,7 +313,7 @@ class PandaArm:
         if duration_s is None:
             duration_s = max(0.3, 1.875 * total / max_joint_speed)  # min-jerk peak speed = 1.875x mean
         cum = np.concatenate([[0.0], np.cumsum(seg)])
-        n = max(1, int(round(duration_s * SIM_HZ)))
+        n = max(1, round(duration_s * SIM_HZ))
         for i in range(1, n + 1):
             s = min_jerk(i / n) * total
             if total <= 0.0:
@@ -333,10 +333,8 @@ class PandaArm:
         return True
 
     def hold(self, duration_s: float, tick: Tick | None = None) -> bool:
-        for _ in range(int(duration_s * SIM_HZ)):
-            if not self.step(tick):
-                return False
-        return True
+        """Step for ``duration_s`` with the current commands; False if aborted by ``tick``."""
+        return all(self.step(tick) for _ in range(int(duration_s * SIM_HZ)))
 
     def open_gripper(self, width: float = MAX_FINGER_WIDTH_M, tick: Tick | None = None, max_s: float = 0.8) -> bool:
         """Open to ``width`` (m); returns False if aborted."""

@@ -12,17 +12,17 @@ from __future__ import annotations
 
 import functools
 import threading
-from dataclasses import replace
 from collections.abc import Callable
-from pathlib import Path
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any, TypeVar
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, TypeVar, cast
 
 import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
-from core.cell import Box, ExecutionStep, PhaseCallback, PickOutcome, PickTarget, StepCallback, TargetError
+from core.cell import Box, PhaseCallback, PickOutcome, PickTarget, StepCallback, TargetError
 from core.frames import RGBDFrame
 from core.grasp import PickPlan
 from sim.camera import EGL_GUARD, CameraConfig, quiet_native_stdout, render, try_load_egl
@@ -51,14 +51,14 @@ def _on_sim_thread(method: _Method) -> _Method:
     """Run the method on the world's own thread (directly when already there)."""
 
     @functools.wraps(method)
-    def wrapper(self: "SimWorld", *args: Any, **kwargs: Any) -> Any:
+    def wrapper(self: SimWorld, *args: Any, **kwargs: Any) -> Any:
         if threading.get_ident() == self._thread_ident:
             return method(self, *args, **kwargs)
         if self._executor is None:
             raise RuntimeError("SimWorld is closed")
         return self._executor.submit(method, self, *args, **kwargs).result()
 
-    return wrapper  # type: ignore[return-value]
+    return cast("_Method", wrapper)  # functools.wraps keeps the signature; the type checker cannot see it
 
 
 PLACE_DROP_HEIGHT_M = 0.10
@@ -151,7 +151,7 @@ class SimWorld:
         executor.submit(self._disconnect).result()
         executor.shutdown(wait=True)
 
-    def __enter__(self) -> "SimWorld":
+    def __enter__(self) -> SimWorld:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -184,9 +184,8 @@ class SimWorld:
         """World-frame boxes (lo, hi) that queries can name ("in the tray"), for the detector."""
         tray = self.tray
         half = np.asarray(tray.outer_half_extents, dtype=np.float64)
-        lo = (*(float(v) for v in tray.center[:2] - half), 0.0)
-        hi = (*(float(v) for v in tray.center[:2] + half), float(tray.top_z))
-        return {"tray": (lo, hi)}
+        (x0, y0), (x1, y1) = (float(v) for v in tray.center[:2] - half), (float(v) for v in tray.center[:2] + half)
+        return {"tray": ((x0, y0, 0.0), (x1, y1, float(tray.top_z)))}
 
     @property
     def tray_center(self) -> FloatArray:
@@ -237,9 +236,9 @@ class SimWorld:
         boxes: list[Box] = []
         robot = scene.robot_body
         for link in range(-1, p.getNumJoints(robot, physicsClientId=self._client)):
-            lo, hi = p.getAABB(robot, link, physicsClientId=self._client)
+            (lx, ly, lz), (hx, hy, hz) = p.getAABB(robot, link, physicsClientId=self._client)
             boxes.append(
-                (tuple(float(v) - margin for v in lo), tuple(float(v) + margin for v in hi))  # type: ignore[arg-type]
+                ((lx - margin, ly - margin, lz - margin), (hx + margin, hy + margin, hz + margin))
             )
         tray = scene.tray
         cx, cy = float(tray.center[0]), float(tray.center[1])

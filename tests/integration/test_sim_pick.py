@@ -7,6 +7,7 @@ import threading
 import numpy as np
 import pytest
 
+from core.cell import PickOutcome
 from core.grasp import PICK_PHASES, PickPlan
 from sim import ExecutionStep, SceneSpec, SimWorld
 from sim.oracle import oracle_plan, oracle_top_down_grasp
@@ -94,11 +95,11 @@ def test_stop_event_stops_the_pick() -> None:
 def test_pick_from_worker_thread() -> None:
     w = _world("orange_cube_medium")
     try:
-        result: list[object] = []
+        result: list[PickOutcome] = []
         t = threading.Thread(target=lambda: result.append(w.execute_on_object(oracle_plan(w, 0), 0)))
         t.start()
         t.join(60)
-        assert result and result[0].success  # type: ignore[attr-defined]
+        assert result and result[0].success
     finally:
         w.close()
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from sim.oracle import top_down_rotation
 
 
 @pytest.fixture(scope="module")
-def world() -> SimWorld:
+def world() -> Iterator[SimWorld]:
     w = SimWorld(SceneSpec(seed=0, num_objects=3), use_egl=False)
     yield w
     w.close()
@@ -71,7 +72,7 @@ def test_gripper_frame_convention(world: SimWorld) -> None:
 
 
 def test_world_usable_from_worker_thread(world: SimWorld) -> None:
-    out: list[object] = []
+    out: list[tuple[bool, str]] = []
     t = threading.Thread(target=lambda: out.append(world.reachability_check(_pose((0.5, 0.0, 0.15)))))
     t.start()
     t.join(10)

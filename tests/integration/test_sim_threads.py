@@ -51,6 +51,7 @@ def test_fixture_boxes_cover_robot_and_tray_but_not_objects() -> None:
     world = SimWorld(SceneSpec(seed=3, num_objects=4))
     try:
         frame = world.render()
+        assert frame.segmentation is not None
         boxes = world.fixture_boxes()
         plain = propose_objects(frame)
         masked = propose_objects(frame, ProposalConfig(exclude_boxes=boxes))

@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 
 import manipulation
-from manipulation import PandaGripper
 from core.geometry import pose_matrix, rotation_about_z
+from manipulation import PandaGripper
 
 
 def test_boxes_in_gripper_frame():
     g = PandaGripper()
     boxes = g.finger_boxes(np.eye(4), 0.06)
     assert len(boxes) == 3
-    (cl, rl, el), (cr, rr_, er), (cp, rp, ep) = boxes
+    (cl, rl, el), (cr, _, _), (cp, _, ep) = boxes
     # fingers either side of the closing axis, pads ending at the fingertips, tip_offset past z=0
     assert cl[1] == pytest.approx(-(0.03 + g.finger_thickness / 2))
     assert cr[1] == pytest.approx(0.03 + g.finger_thickness / 2)
@@ -43,7 +43,7 @@ def test_sweep_extends_backwards():
     g = PandaGripper()
     plain = g.local_boxes(0.05)
     swept = g.local_boxes(0.05, sweep=0.1)
-    for (c0, e0), (c1, e1) in zip(plain, swept):
+    for (c0, e0), (c1, e1) in zip(plain, swept, strict=True):
         assert c1[2] + e1[2] / 2 == pytest.approx(c0[2] + e0[2] / 2)
         assert c1[2] - e1[2] / 2 == pytest.approx(c0[2] - e0[2] / 2 - 0.1)
 
@@ -60,8 +60,8 @@ def test_glyph_lines():
 
 
 def test_package_exports_and_no_sim_imports():
-    for name in ("PandaGripper", "plan_grasps", "rescore", "GraspPlannerConfig", "make_pick_plan", "PlanError",
-                 "GraspCandidate", "PickPlan", "PICK_PHASES"):
+    for name in ("PandaGripper", "GraspPlanner", "plan_grasps", "rescore", "GraspPlannerConfig", "make_pick_plan",
+                 "PlanError", "GraspCandidate", "PickPlan", "PICK_PHASES", "SCORE_PARTS", "DEFAULT_MIN_SCORE"):
         assert hasattr(manipulation, name)
     import subprocess
     import sys
