@@ -130,7 +130,7 @@ class PickPipeline:
 
     def propose(self, frame: RGBDFrame) -> ProposalSet:
         """Objects found by geometry alone (no query), fixtures masked: what the scene view shows."""
-        return propose_objects(frame, self.proposal_config())
+        return propose_objects(frame, self.proposal_config(), self.detector.rays)
 
     # ------------------------------------------------------------------ ground
     def parse_queries(self, text: str) -> list[str]:

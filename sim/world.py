@@ -82,6 +82,7 @@ class SimWorld:
         self._scene: BuiltScene | None = None
         self._arm: PandaArm | None = None
         self.objects: list[SceneObject] = []
+        self._captures = 0
         self.use_egl = False
         self._executor: ThreadPoolExecutor | None = ThreadPoolExecutor(1, thread_name_prefix="sim-world")
         self._thread_ident = self._executor.submit(threading.get_ident).result()
@@ -111,6 +112,7 @@ class SimWorld:
             self._arm.step()
         self._arm.sim_time_s = 0.0
         self.objects = snapshot_objects(scene)
+        self._captures = 0
         if self.use_egl:
             # Measured: the EGL plugin's first two frames differ from every later one in a few
             # hundred pixels (the robot's materials land a frame late). Warm it up so that
@@ -265,7 +267,11 @@ class SimWorld:
     def render(self) -> RGBDFrame:
         with self._lock:
             scene, arm = self._require()
-            return render(self._client, self.camera, scene.body_to_object, self.use_egl, arm.sim_time_s)
+            # Noise is keyed on the capture count, so every capture of a round draws new noise and the
+            # same seed replays the same sequence.
+            self._captures += 1
+            return render(self._client, self.camera, scene.body_to_object, self.use_egl, arm.sim_time_s,
+                          capture_index=self._captures)
 
     # ------------------------------------------------------------------ tray
     @_on_sim_thread
