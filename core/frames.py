@@ -24,7 +24,7 @@ class CameraIntrinsics:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
     @staticmethod
-    def from_fov(width: int, height: int, vertical_fov_deg: float) -> "CameraIntrinsics":
+    def from_fov(width: int, height: int, vertical_fov_deg: float) -> CameraIntrinsics:
         fy = 0.5 * height / np.tan(np.deg2rad(vertical_fov_deg) / 2.0)
         return CameraIntrinsics(width, height, float(fy), float(fy), width / 2.0, height / 2.0)
 
