@@ -31,12 +31,13 @@ PACKAGES = (
     "sim",
     "recordings",
     "console",
+    "ros",
     "training",
     "baselines",
     "benchmarks",
     "examples",
 )
-RUNTIME = ("core", "perception", "manipulation", "pipeline", "sim", "recordings", "console")
+RUNTIME = ("core", "perception", "manipulation", "pipeline", "sim", "recordings", "console", "ros")
 OFF_RUNTIME = ("training", "baselines", "tests", "benchmarks", "examples")
 NO_SIM_OR_GUI = ("sim", "console", "viser", "pybullet", "pybullet_data", "pybullet_utils")
 

@@ -1,0 +1,3 @@
+# An oriented 3D box: centre pose and full side lengths, metres.
+geometry_msgs/Pose center
+geometry_msgs/Vector3 size

@@ -1,0 +1,3 @@
+# All 2D detections of one image.
+std_msgs/Header header
+Detection2D[] detections

@@ -1,0 +1,325 @@
+"""Run the ROS 2 side as processes: the sim (camera, arm, pick action), the detection node, a pick client.
+
+``console.ros_cli`` parses the command lines and calls these; tests and benchmarks call them through
+that CLI in subprocesses. Each function owns one rclpy context, spins until Ctrl+C / SIGTERM (rclpy's
+signal handlers shut the context down) or ``duration_s``, and cleans up.
+
+Discovery stays on this machine unless the environment says otherwise: when neither
+``ROS_AUTOMATIC_DISCOVERY_RANGE`` nor ``ROS_LOCALHOST_ONLY`` is set, :func:`default_discovery` sets the
+range to LOCALHOST (the console binds 127.0.0.1 by default for the same reason); set
+``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` to reach other machines.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from ros._require import require_ros
+
+
+def default_discovery() -> None:
+    """Keep DDS discovery on localhost unless the user chose otherwise (before rclpy.init)."""
+    if "ROS_AUTOMATIC_DISCOVERY_RANGE" not in os.environ and "ROS_LOCALHOST_ONLY" not in os.environ:
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+
+def _spin(executor: Any, context: Any, duration_s: float | None, until: Callable[[], bool] | None = None) -> None:
+    from rclpy.executors import ExternalShutdownException
+
+    deadline = None if duration_s is None else time.monotonic() + duration_s
+    while context.ok():
+        if deadline is not None and time.monotonic() >= deadline:
+            break
+        if until is not None and until():
+            break
+        try:
+            executor.spin_once(timeout_sec=0.1)
+        except (KeyboardInterrupt, ExternalShutdownException):
+            break
+        except RuntimeError:
+            # Measured: a SIGINT that lands while rclpy converts a taken message surfaces as pybind11's
+            # "Unable to convert call argument" RuntimeError; after a shutdown signal it is the shutdown.
+            if context.ok() and not _signalled():
+                raise
+            break
+
+
+_SIGNALLED = [False]
+
+
+def _note_signals() -> None:
+    """Remember a SIGINT / SIGTERM (chained before rclpy's own handlers, which rclpy.init installs)."""
+    import signal
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        previous = signal.getsignal(signum)
+
+        def handler(num: int, frame: Any, previous: Any = previous) -> None:
+            _SIGNALLED[0] = True
+            if callable(previous):
+                previous(num, frame)
+            elif num == signal.SIGINT:
+                raise KeyboardInterrupt
+
+        signal.signal(signum, handler)
+
+
+def _signalled() -> bool:
+    return _SIGNALLED[0]
+
+
+def _threads(threads: int | None) -> None:
+    if threads:
+        import torch
+
+        torch.set_num_threads(int(threads))
+
+
+@dataclass
+class SimOptions:
+    seed: int = 0
+    objects: int = 6
+    graspable_only: bool = False
+    rate_hz: float = 15.0
+    joint_rate_hz: float = 30.0
+    always_render: bool = False
+    pick: bool = True
+    model: str = "embedded"
+    threshold: float | None = None
+    threads: int | None = None
+    duration_s: float | None = None
+    use_egl: bool | None = None
+
+
+def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) -> int:
+    """``pick-console ros-sim``: a seeded SimWorld published as topics, with the pick action served on it."""
+    require_ros()
+    default_discovery()
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import MultiThreadedExecutor
+
+    from perception import Detector, make_encoder
+    from pipeline import PickPipeline
+    from ros.pick_action import PickActionServer
+    from ros.sim_publisher import SimPublisher
+    from sim import SceneSpec, SimWorld
+
+    _threads(options.threads)
+    spec = SceneSpec(seed=options.seed, num_objects=options.objects, graspable_only=options.graspable_only)
+    world = SimWorld(spec, use_egl=options.use_egl)
+    context = Context()
+    _note_signals()
+    rclpy.init(context=context)
+    detector = None
+    try:
+        node = rclpy.create_node("pick_console_sim", context=context)
+        scene = {"seed": options.seed, "objects": options.objects, "graspable_only": options.graspable_only,
+                 "names": [o.entry.name for o in world.objects]}
+        publisher = SimPublisher(
+            node, world, rate_hz=options.rate_hz, joint_rate_hz=options.joint_rate_hz,
+            always_render=options.always_render, scene=scene,
+        )
+        if options.pick:
+            encoder = make_encoder(options.model)
+            detector = Detector(encoder) if options.threshold is None else Detector(encoder, threshold=options.threshold)
+            PickActionServer(
+                node, PickPipeline(world, detector),
+                on_begin=publisher.begin_pick, on_end=publisher.end_pick, on_step=publisher.on_step,
+            )
+        executor = MultiThreadedExecutor(num_threads=3, context=context)
+        executor.add_node(node)
+        message = (
+            f"ros-sim ready: seed {options.seed}, {len(world.objects)} objects "
+            f"({', '.join(scene['names'])}), camera at {options.rate_hz:g} Hz on /camera/color/image_raw"
+            + (", pick action on /pick" if options.pick else "")
+            + f" (ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})"
+        )
+        node.get_logger().info(message)
+        if ready is not None:
+            ready(message)
+        _spin(executor, context, options.duration_s)
+        node.get_logger().info(f"ros-sim: {publisher.frames_published} frames published, {publisher.renders} renders")
+        executor.shutdown(timeout_sec=2.0)
+        node.destroy_node()
+    finally:
+        context.try_shutdown()
+        if detector is not None:
+            detector.close()
+        world.close()
+    return 0
+
+
+@dataclass
+class DetectOptions:
+    query: str = ""
+    model: str = "embedded"
+    threshold: float | None = None
+    threads: int | None = None
+    stats_period_s: float = 1.0
+    slop_s: float = 0.0
+    duration_s: float | None = None
+    stats_json: str | None = None
+    best_effort: bool = False
+
+
+def run_detect(options: DetectOptions, *, ready: Callable[[str], None] | None = None) -> int:
+    """``pick-console ros-detect``: the detection node until Ctrl+C (or ``duration_s``)."""
+    require_ros()
+    default_discovery()
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    from perception import Detector, make_encoder
+    from ros.detect_node import DetectNode
+
+    _threads(options.threads)
+    encoder = make_encoder(options.model)
+    detector = Detector(encoder)
+    context = Context()
+    _note_signals()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("pick_console_detect", context=context)
+        logic = DetectNode(
+            node, detector, query=options.query, threshold=options.threshold,
+            stats_period_s=options.stats_period_s, slop_s=options.slop_s,
+            best_effort=options.best_effort,
+        )
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        message = f"ros-detect ready: model '{options.model}', query '{logic.query}', threshold {detector.threshold:.2f}"
+        node.get_logger().info(message)
+        if ready is not None:
+            ready(message)
+        _spin(executor, context, options.duration_s)
+        logic.close()
+        summary = logic.stats_summary()
+        node.get_logger().info("ros-detect totals: " + json.dumps(_json_safe(summary), sort_keys=True))
+        if options.stats_json:
+            with open(options.stats_json, "w") as f:
+                json.dump(_json_safe(summary), f, indent=2, sort_keys=True)
+        executor.shutdown(timeout_sec=2.0)
+        node.destroy_node()
+    finally:
+        context.try_shutdown()
+        detector.close()
+    return 0
+
+
+@dataclass
+class PickOptions:
+    query: str
+    timeout_s: float = 180.0
+    server_timeout_s: float = 30.0
+    cancel_after_phase: str | None = None
+    grasp_pose: tuple[float, ...] | None = None
+    """x y z qx qy qz qw (world frame) to override the grasp."""
+
+
+def run_pick(options: PickOptions, *, out: Callable[[str], None] = print) -> int:
+    """``pick-console ros-pick QUERY``: send one Pick goal, print each phase and the result (JSON).
+
+    Exit status: 0 when the pick succeeded, 1 when it failed or was canceled, 2 when no server answered.
+    """
+    require_ros()
+    default_discovery()
+    import rclpy
+    from pick_console_interfaces.action import Pick
+    from rclpy.action.client import ActionClient
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    from ros import conversions as cv
+    from ros.names import PICK_ACTION
+
+    context = Context()
+    _note_signals()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("pick_console_pick_client", context=context)
+        client = ActionClient(node, Pick, PICK_ACTION)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        if not client.wait_for_server(timeout_sec=options.server_timeout_s):
+            out(f"error: no pick action server on /{PICK_ACTION} within {options.server_timeout_s:.0f} s "
+                "(start `pick-console ros-sim`)")
+            return 2
+        goal = Pick.Goal(query=options.query)
+        if options.grasp_pose is not None:
+            x, y, z, qx, qy, qz, qw = (float(v) for v in options.grasp_pose)
+            from core.geometry import pose_from_xyzw
+
+            goal.use_grasp_override = True
+            goal.grasp_pose = cv.pose_msg(pose_from_xyzw([x, y, z], [qx, qy, qz, qw]))
+        phases: list[str] = []
+        cancel_sent = threading.Event()
+        handle_holder: list[Any] = []
+
+        def on_feedback(feedback_msg: Any) -> None:
+            phase = str(feedback_msg.feedback.phase)
+            phases.append(phase)
+            out(f"phase {feedback_msg.feedback.phase_index + 1}/{feedback_msg.feedback.phase_count}: {phase} "
+                f"(sim {feedback_msg.feedback.sim_time_s:.2f} s)")
+            if options.cancel_after_phase == phase and handle_holder and not cancel_sent.is_set():
+                cancel_sent.set()
+                out("canceling")
+                handle_holder[0].cancel_goal_async()
+
+        send = client.send_goal_async(goal, feedback_callback=on_feedback)
+        executor.spin_until_future_complete(send, timeout_sec=options.server_timeout_s)
+        handle = send.result()
+        if handle is None or not handle.accepted:
+            out(f"error: the pick goal '{options.query}' was rejected (another pick running?)")
+            return 2
+        handle_holder.append(handle)
+        result_future = handle.get_result_async()
+        executor.spin_until_future_complete(result_future, timeout_sec=options.timeout_s)
+        response = result_future.result()
+        if response is None:
+            out(f"error: no result within {options.timeout_s:.0f} s")
+            return 2
+        result = response.result
+        status = {4: "succeeded", 5: "canceled", 6: "aborted"}.get(int(response.status), str(response.status))
+        out(json.dumps(result_to_dict(result) | {"status": status, "feedback": phases}, sort_keys=True))
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        return 0 if result.success else 1
+    finally:
+        context.try_shutdown()
+
+
+def result_to_dict(result: Any) -> dict[str, Any]:
+    p = result.object_final_position
+    return {
+        "success": bool(result.success),
+        "grasped": bool(result.grasped),
+        "held_after_carry": bool(result.held_after_carry),
+        "in_tray": bool(result.in_tray),
+        "failed_phase": str(result.failed_phase) or None,
+        "failure": str(result.failure) or None,
+        "reason": str(result.reason),
+        "target_label": str(result.target_label),
+        "detection_score": float(result.detection_score),
+        "sim_seconds": float(result.sim_seconds),
+        "phases_completed": [str(v) for v in result.phases_completed],
+        "object_final_position": [float(p.x), float(p.y), float(p.z)],
+    }
+
+
+def _json_safe(values: dict[str, Any]) -> dict[str, Any]:
+    """NaN -> None, so the file is strict JSON."""
+    return {k: (None if isinstance(v, float) and v != v else v) for k, v in values.items()}
+
+
+def print_ready(message: str) -> None:
+    print(message, flush=True)
+    sys.stdout.flush()
