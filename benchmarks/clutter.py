@@ -1,0 +1,891 @@
+"""Clutter-removal benchmark: the VGN / GIGA protocol on our pick pipeline, in pybullet.
+
+    python -m benchmarks.clutter --scenario pile --object-set random --objects 5 --rounds 20 --seed 0 \\
+        --depth-noise dex --targets proposals --planner ours,heuristic --hand floating --workers 2 \\
+        --json benchmarks/results/clutter-pile-random-dex-floating.json
+
+**A round** (one seeded scene, ``seed + round``; every planner gets the same scenes): ``objects`` objects
+are heaped (``pile``: dropped into a box that is then removed) or stood apart (``packed``) by
+``sim.scene`` as the protocol builds them; the camera's depth carries ``--depth-noise`` (seeded by the
+round). Then, until the round ends: observe (one fresh frame), choose a grasp, execute it, remove what
+was grasped, let the scene settle and remove what left the workspace (the protocol's ``remove_and_wait``).
+A round ends when the table is clear, when no grasp is proposed, or after 2 consecutive failures
+(``--max-failures``). After a failure the next attempt never repeats a grasp that failed in this round
+(same place within 1 cm and the same orientation within 15 degrees, either way round about the approach
+axis): it takes another grasp or another object. ``GSR`` = successes / executed attempts, ``DR`` =
+successes / objects placed (both summed over rounds, as VGN's report does).
+
+**Targets** (``--targets``):
+
+- ``proposals``: no ground truth. The pipeline's object proposals (geometry only, fixtures masked), each
+  cut to the workspace volume (the 30 cm square, up to 30 cm high: all that VGN / GIGA ever see), are
+  every target; each attempt takes the best-scored executable grasp over all of them.
+- ``gt``: the same, with the sim's ground-truth masks of the objects still on the table
+  (``PickPipeline.target_from_mask``).
+- ``query``: a generated query names one object (random objects: colour, size and position words: "the
+  blue object", "the biggest object", "the leftmost object", "the object nearest the tray", "the topmost
+  object"; catalog objects: "the red mug" ...); only queries that name exactly one object by ground truth
+  (with a margin) are asked. The detector (``--model``) grounds it through ``PickPipeline.detect``; its top
+  detection is planned on. A success counts only when THAT object is lifted; each target gets up to 2
+  attempts (``query_lifted_within_2`` is the share of targets lifted within them). A missed detection or
+  a detection with no grasp is a failed attempt that was not executed.
+
+**Hands** (``--hand``): ``floating`` is the protocol's free Panda hand (``sim.floating_hand``: pre-grasp
+5 cm back, move in, close, retreat 10 cm; success = a finger on an object with the opening above 10%);
+the planners then plan with no arm limits (a cell whose reachability check accepts every pose).
+``arm`` is our full Panda through ``PickPipeline.make_plan`` and ``PickPipeline.execute``: success = the
+object lifted, carried and resting in the tray (it is then removed, as the protocol removes a grasped
+object).
+
+**Planners** (``--planner``): ``ours`` (``PickPipeline.plan``: valid grasps scoring at least
+``--min-score``), ``heuristic`` (the seed's rules, ``baselines.heuristic_grasps``, no checks of ours) and
+``cgn`` (Contact-GraspNet, ``baselines.contact_graspnet``; run once per attempt on every target's points
+together, as the network is meant to run on a scene; each grasp goes to the target its position is
+nearest). A planner that cannot run here is reported as ``{"available": false, "reason": ...}``.
+
+**Random objects**: ``--object-set random`` uses the held-out ids 900-999 unless ``--split dev`` is given
+(for tuning only; never for a reported number).
+
+**Scale**: rounds run through ``benchmarks.runner.map_items``: ``--workers 1`` in this process,
+``--workers K`` over a local Ray cluster (loopback only), ``--address`` to join one. Every round depends
+on its seed only, so the results (timings aside) are the same with 1 and K workers.
+
+Reported (JSON): per planner GSR, DR, rounds cleared, why rounds ended, failures by kind and by phase,
+plan ms per attempt (all targets' planning; median / p90) and perception ms, the per-round logs; for
+the run: rounds per minute, the load average at start and end, the runner, and
+``protocol_differences`` (how this protocol differs from the published one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import re
+import sys
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal, cast, get_args
+
+import numpy as np
+import numpy.typing as npt
+
+from benchmarks._report import write_report
+from benchmarks.runner import map_items
+from core.cell import Box, PickTarget, TargetError
+from core.frames import RGBDFrame
+from core.grasp import GraspCandidate
+from manipulation import DEFAULT_MIN_SCORE, GraspPlanner, PlanError
+from perception import Detector, ProposalConfig, make_encoder, propose_objects
+from pipeline import GraspTarget, PickPipeline
+from sim import CameraConfig, SceneSpec, SimWorld
+from sim.floating_hand import (
+    execute_floating,
+    objects_outside_workspace,
+    remove_object,
+    wait_for_rest,
+)
+from sim.random_objects import random_object_info
+from sim.scene import CLUTTER_CENTER_XY, CLUTTER_WORKSPACE_M, TABLE_HEIGHT
+
+FloatArray = npt.NDArray[np.float64]
+
+Scenario = Literal["pile", "packed"]
+ObjectSetName = Literal["catalog", "random"]
+TargetMode = Literal["proposals", "gt", "query"]
+Hand = Literal["arm", "floating"]
+PlannerName = Literal["ours", "heuristic", "cgn"]
+PLANNERS: tuple[PlannerName, ...] = get_args(PlannerName)
+QueryKind = Literal["color", "category", "largest", "smallest", "leftmost", "rightmost", "nearest_tray", "topmost"]
+QUERY_KINDS: tuple[QueryKind, ...] = get_args(QueryKind)
+
+MAX_CONSECUTIVE_FAILURES = 2
+QUERY_ATTEMPTS = 2
+SAME_GRASP_M = 0.01
+SAME_GRASP_DEG = 15.0
+MIN_TARGET_PIXELS = 40
+MIN_TARGET_POINTS = 20
+WORKSPACE_TOP_M = 0.30
+SETTLE_MAX_STEPS = 240  # the protocol waits for rest up to 1 s after each grasp
+# Query margins: a query is asked only when its winner leads the runner-up by this much.
+COLOR_MIN_MARGIN_DE = 8.0
+SIZE_MIN_RATIO = 1.5
+POSITION_MIN_MARGIN_M = 0.03
+TOP_MIN_MARGIN_M = 0.02
+
+PROTOCOL_DIFFERENCES = (
+    "objects: pybullet_data random_urdfs (held-out ids 900-999) or our catalog, not YCB / KIT; scaled into "
+    "the gripper (6.5 cm grasp width) by sim.random_objects, then the protocol's random factor",
+    "camera: our fixed console camera (640x480, 55 deg vertical FOV, about 1.1 m from the workspace, "
+    "looking down at ~45 deg), one view, no TSDF fusion; VGN / GIGA use a side view ~0.5-0.6 m away and "
+    "fuse it into a 40^3 TSDF",
+    "dex noise: the same model (Gamma(1000, 0.001) factor, then p=0.5 a 5 mm field at 1/4 resolution); at "
+    "our ~1.1 m range the 3% gamma factor moves depth by ~3 cm, about twice what it does at theirs",
+    "workspace: 30 cm square on our table in front of the arm; the parked full Panda (home pose) and the "
+    "tray stay in the scene (fixtures masked out of perception)",
+    "free hand: pybullet_data's own Panda hand (same model as the arm), pre-grasp collision by an overlap "
+    "query; success needs a finger (not any part of the hand) touching an object",
+    "removed objects are parked out of view (static, far away) instead of deleted",
+    "planners: ours / seed heuristic / Contact-GraspNet on one view's point cloud, no VGN / GIGA networks",
+    "after a failure the next attempt may not repeat a grasp that failed in the round (VGN does not "
+    "exclude repeats; it re-plans on a new view)",
+)
+
+
+# ----------------------------------------------------------------------------------------- config
+@dataclass(frozen=True)
+class ClutterConfig:
+    """Everything a round depends on besides its seed and planner."""
+
+    scenario: Scenario = "pile"
+    object_set: ObjectSetName = "random"
+    split: Literal["dev", "heldout"] = "heldout"
+    objects: int = 5
+    depth_noise: Literal["none", "dex", "sensor"] = "dex"
+    targets: TargetMode = "proposals"
+    hand: Hand = "floating"
+    min_score: float = DEFAULT_MIN_SCORE
+    max_failures: int = MAX_CONSECUTIVE_FAILURES
+    model: str = "embedded"
+    query_kinds: tuple[str, ...] = QUERY_KINDS
+    egl: bool = False
+
+    def scene_spec(self, seed: int) -> SceneSpec:
+        if self.object_set == "random":
+            return SceneSpec(seed=seed, num_objects=self.objects, kind=self.scenario, object_set="random",
+                             random_ids=self.split)
+        return SceneSpec(seed=seed, num_objects=self.objects, kind=self.scenario, graspable_only=True)
+
+    def camera(self, seed: int) -> CameraConfig:
+        return CameraConfig(depth_noise=self.depth_noise, noise_seed=seed)
+
+    def max_attempts(self) -> int:
+        """A safety cap far above what the rules allow (each success removes an object)."""
+        return 3 * self.objects + 2 * self.max_failures + 2
+
+
+@dataclass(frozen=True)
+class RoundItem:
+    """One unit of work for the runner: this planner on the scene of this seed."""
+
+    config: ClutterConfig
+    planner: str
+    round_index: int
+    seed: int
+
+
+# ----------------------------------------------------------------------------------------- per process
+@dataclass
+class Kit:
+    """What one process holds across rounds: our grasp planner (content-keyed cache), Contact-GraspNet
+    (loaded on first use) and the detectors by model name. None of it changes a result."""
+
+    grasp_planner: GraspPlanner = field(default_factory=GraspPlanner)
+    cgn: Any = None
+    detectors: dict[str, Detector] = field(default_factory=dict)
+
+    def contact_graspnet(self) -> Any:
+        if self.cgn is None:
+            import torch
+
+            from baselines.contact_graspnet import ContactGraspNetPlanner
+
+            torch.set_num_threads(1)  # the same float results in every process, whatever its core count
+            self.cgn = ContactGraspNetPlanner()
+        return self.cgn
+
+    def detector(self, model: str) -> Detector:
+        if model not in self.detectors:
+            self.detectors[model] = Detector(make_encoder(model))
+        return self.detectors[model]
+
+
+_KIT: Kit | None = None
+
+
+def kit() -> Kit:
+    global _KIT
+    if _KIT is None:
+        _KIT = Kit()
+    return _KIT
+
+
+class FreeHandCell:
+    """The sim world as the free hand's planners see it: the same camera, fixtures, regions and table,
+    and no arm, so every pose is reachable. Only planning goes through it; the hand executes itself."""
+
+    def __init__(self, world: SimWorld) -> None:
+        self.world = world
+
+    @property
+    def table_height(self) -> float:
+        return self.world.table_height
+
+    def capture(self) -> RGBDFrame:
+        return self.world.capture()
+
+    def fixture_boxes(self) -> tuple[Box, ...]:
+        return self.world.fixture_boxes()
+
+    def named_regions(self) -> dict[str, Box]:
+        return self.world.named_regions()
+
+    def reachability_check(self, pose: npt.ArrayLike) -> tuple[bool, str]:
+        return True, "free-floating hand: no arm"
+
+    def place_position(self) -> FloatArray:
+        return self.world.place_position()
+
+    def joint_names(self) -> list[str]:
+        return self.world.joint_names()
+
+    def joint_positions(self) -> FloatArray:
+        return self.world.joint_positions()
+
+    def robot_description(self) -> Path:
+        return self.world.robot_description()
+
+    def execute(self, plan: Any, target: PickTarget, **_: Any) -> Any:
+        raise RuntimeError("the free hand executes grasps itself (sim.floating_hand); this cell only plans")
+
+    def close(self) -> None:
+        self.world.close()
+
+
+# ----------------------------------------------------------------------------------------- planners
+@dataclass
+class PlanContext:
+    kit: Kit
+    pipeline: PickPipeline
+    frame: RGBDFrame
+    config: ClutterConfig
+    planner: str = "ours"
+    refusals: Counter[str] = field(default_factory=Counter)
+    """Why candidates were refused (first reason of each, numbers stripped), for the attempt's log."""
+
+
+@dataclass(frozen=True)
+class Offer:
+    """An executable grasp and the target (index into the attempt's targets) it is for."""
+
+    grasp: GraspCandidate
+    target: int
+
+
+PlanFn = Callable[[PlanContext, list[GraspTarget]], list[Offer]]
+
+
+def _plan_ours(ctx: PlanContext, targets: list[GraspTarget]) -> list[Offer]:
+    offers: list[Offer] = []
+    for k, target in enumerate(targets):
+        grasps = ctx.pipeline.plan(ctx.frame, target, object_id=k)
+        offers += [Offer(g, k) for g in grasps.candidates if g.valid and g.score >= ctx.config.min_score]
+        for g in grasps.candidates:
+            if g.refusal is not None:
+                ctx.refusals[_reason_kind(g.refusal)] += 1
+            elif g.score < ctx.config.min_score:
+                ctx.refusals["score below --min-score"] += 1
+    return offers
+
+
+def _reason_kind(refusal: str) -> str:
+    """A refusal's first reason without its numbers ('left finger hits the table (reaches -9.9 cm ...)' ->
+    'left finger hits the table')."""
+    first = refusal.split(";")[0].strip()
+    return re.sub(r"\s*\(.*", "", first)
+
+
+def _plan_heuristic(ctx: PlanContext, targets: list[GraspTarget]) -> list[Offer]:
+    from baselines.heuristic_grasps import plan_heuristic_grasps
+
+    offers: list[Offer] = []
+    for k, target in enumerate(targets):
+        if len(target.object_points) == 0:
+            continue
+        grasps = plan_heuristic_grasps(target.object_points, target.scene_points, ctx.pipeline.cell.table_height,
+                                       object_id=k)
+        offers += [Offer(g, k) for g in grasps if g.valid]
+    return offers
+
+
+def _plan_cgn(ctx: PlanContext, targets: list[GraspTarget]) -> list[Offer]:
+    from scipy.spatial import KDTree
+
+    clouds = [t.object_points for t in targets if len(t.object_points)]
+    if not clouds:
+        return []
+    owners = np.concatenate([np.full(len(t.object_points), k) for k, t in enumerate(targets) if len(t.object_points)])
+    union = np.vstack(clouds)
+    tree = KDTree(union)
+    scene = targets[0].scene_points  # every point but target 0's: drop the other targets' points from it
+    if len(scene):
+        d, _ = tree.query(scene, k=1, distance_upper_bound=0.003)
+        scene = scene[~np.isfinite(d)]
+    grasps = ctx.kit.contact_graspnet().plan(union, scene, object_id=None)
+    if not grasps:
+        return []
+    _, nearest = tree.query(np.array([g.position for g in grasps]), k=1)
+    owner_of = [int(owners[int(i)]) for i in np.atleast_1d(nearest)]
+    return [Offer(replace(g, object_id=o), o) for g, o in zip(grasps, owner_of, strict=True)]
+
+
+PLANNER_FNS: dict[str, PlanFn] = {"ours": _plan_ours, "heuristic": _plan_heuristic, "cgn": _plan_cgn}
+"""Planner name -> how it offers grasps for an attempt's targets (tests may add their own)."""
+
+
+def planner_available(name: str) -> tuple[bool, str]:
+    if name == "cgn":
+        return kit().contact_graspnet().available()
+    return (True, "") if name in PLANNER_FNS else (False, f"unknown planner {name!r}")
+
+
+# ----------------------------------------------------------------------------------------- grasps
+def _rotation_deg(a: FloatArray, b: FloatArray) -> float:
+    c = (np.trace(a.T @ b) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def same_grasp(a: npt.ArrayLike, b: npt.ArrayLike) -> bool:
+    """Is grasp pose ``a`` a repeat of ``b``: within SAME_GRASP_M and SAME_GRASP_DEG (a parallel gripper
+    turned 180 degrees about its approach is the same grasp)?"""
+    pa, pb = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if float(np.linalg.norm(pa[:3, 3] - pb[:3, 3])) > SAME_GRASP_M:
+        return False
+    flip = np.diag([-1.0, -1.0, 1.0])
+    return min(_rotation_deg(pa[:3, :3], pb[:3, :3]), _rotation_deg(pa[:3, :3] @ flip, pb[:3, :3])) <= SAME_GRASP_DEG
+
+
+def best_offer(offers: Sequence[Offer], failed: Sequence[FloatArray]) -> Offer | None:
+    """The best-scored offer that repeats no failed grasp (ties: the first offered)."""
+    fresh = [o for o in offers if not any(same_grasp(o.grasp.pose, f) for f in failed)]
+    if not fresh:
+        return None
+    return sorted(fresh, key=lambda o: -o.grasp.score)[0]
+
+
+# ----------------------------------------------------------------------------------------- targets
+def _majority_object(frame: RGBDFrame, mask: npt.NDArray[np.bool_]) -> int | None:
+    seg = frame.segmentation
+    if seg is None or seg.shape != mask.shape:
+        return None
+    ids = seg[mask]
+    ids = ids[ids >= 0]
+    return int(np.bincount(ids).argmax()) if ids.size else None
+
+
+def in_workspace(points: npt.ArrayLike) -> npt.NDArray[np.bool_]:
+    """Which points lie inside the protocol's workspace volume (the 30 cm square, from just below the
+    table up to WORKSPACE_TOP_M above it): VGN / GIGA only ever see this volume (their TSDF is it)."""
+    c = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    half = CLUTTER_WORKSPACE_M / 2.0
+    return ((np.abs(c[:, 0] - CLUTTER_CENTER_XY[0]) <= half) & (np.abs(c[:, 1] - CLUTTER_CENTER_XY[1]) <= half)
+            & (c[:, 2] >= TABLE_HEIGHT - 0.05) & (c[:, 2] <= TABLE_HEIGHT + WORKSPACE_TOP_M))
+
+
+def proposal_targets(pipeline: PickPipeline, frame: RGBDFrame) -> list[GraspTarget]:
+    """The frame's object proposals (geometry only, the cell's fixtures masked), each cut to the
+    workspace volume (dropped when fewer than MIN_TARGET_POINTS points remain), as targets."""
+    pset = propose_objects(frame, replace(ProposalConfig(), exclude_boxes=pipeline.cell.fixture_boxes()))
+    out = []
+    for prop in pset.proposals:
+        keep = in_workspace(prop.points)
+        if int(keep.sum()) < MIN_TARGET_POINTS:
+            continue
+        out.append(GraspTarget(
+            object_points=prop.points[keep],
+            scene_points=pset.scene_points[pset.scene_segment != prop.proposal_id],
+            pick_target=PickTarget(frame=frame, mask=prop.mask, label=f"proposal {prop.proposal_id}"),
+            proposal_id=prop.proposal_id,
+        ))
+    return out
+
+
+def gt_targets(pipeline: PickPipeline, frame: RGBDFrame, present: Sequence[int], seed: int,
+               names: Sequence[str]) -> list[GraspTarget]:
+    """The ground-truth mask of every object still on the table that the camera sees."""
+    assert frame.segmentation is not None
+    out = []
+    for oid in present:
+        mask = frame.segmentation == oid
+        if int(mask.sum()) >= MIN_TARGET_PIXELS:
+            out.append(pipeline.target_from_mask(frame, mask, seed=seed + oid, label=names[oid]))
+    return out
+
+
+def unique_best(values: dict[int, float], margin: float, *, ratio: bool = False) -> int | None:
+    """The key of the largest value when it leads the runner-up by ``margin`` (``ratio``: is at least
+    ``margin`` times it); a single key wins alone; None when the lead is too small."""
+    if not values:
+        return None
+    order = sorted(values, key=lambda i: (-values[i], i))
+    if len(order) == 1:
+        return order[0]
+    a, b = values[order[0]], values[order[1]]
+    lead = a >= margin * b if ratio else a - b >= margin
+    return order[0] if lead else None
+
+
+@dataclass(frozen=True)
+class NamedQuery:
+    object_id: int
+    kind: str
+    text: str
+
+
+def query_options(world: SimWorld, present: Sequence[int], frame: RGBDFrame,
+                  kinds: Sequence[str]) -> list[NamedQuery]:
+    """Every (object, query) where the query names exactly that object among those present, by ground
+    truth with a margin (see the module constants), in a fixed order."""
+    objs = [world.objects[i] for i in present]
+    if not objs:
+        return []
+    aabbs = {o.object_id: world.object_aabb(o.object_id) for o in objs}
+    centres = {i: (lo + hi) / 2.0 for i, (lo, hi) in aabbs.items()}
+    cam = np.asarray(frame.cam_to_world, dtype=np.float64)
+    tray = world.tray_center
+    out: list[NamedQuery] = []
+
+    def noun(i: int) -> str:
+        e = world.objects[i].entry
+        return "object" if e.random_id is not None else e.category
+
+    def add(kind: str, text: str, values: dict[int, float], margin: float, ratio: bool = False) -> None:
+        if kind in kinds:
+            winner = unique_best(values, margin, ratio=ratio)
+            if winner is not None:
+                out.append(NamedQuery(winner, kind, text))
+
+    if "color" in kinds:
+        colors = Counter(o.entry.color for o in objs)
+        for o in objs:
+            e = o.entry
+            if colors[e.color] != 1:
+                continue
+            if e.random_id is not None and random_object_info(e.random_id).color_margin < COLOR_MIN_MARGIN_DE:
+                continue
+            out.append(NamedQuery(o.object_id, "color", f"the {e.color} {noun(o.object_id)}"))
+    if "category" in kinds:
+        cats = Counter(o.entry.category for o in objs)
+        for o in objs:
+            if o.entry.random_id is None and cats[o.entry.category] == 1:
+                out.append(NamedQuery(o.object_id, "category", f"the {o.entry.category}"))
+    vol = {o.object_id: float(np.prod(o.entry.dims_m)) for o in objs}
+    add("largest", "the biggest object", vol, SIZE_MIN_RATIO, ratio=True)
+    add("smallest", "the smallest object", {i: 1.0 / max(v, 1e-12) for i, v in vol.items()}, SIZE_MIN_RATIO, ratio=True)
+    lateral = {i: float((c - cam[:3, 3]) @ cam[:3, 0]) for i, c in centres.items()}
+    add("leftmost", "the leftmost object", {i: -v for i, v in lateral.items()}, POSITION_MIN_MARGIN_M)
+    add("rightmost", "the rightmost object", lateral, POSITION_MIN_MARGIN_M)
+    to_tray = {i: -float(np.linalg.norm(c[:2] - tray[:2])) for i, c in centres.items()}
+    add("nearest_tray", "the object nearest the tray", to_tray, POSITION_MIN_MARGIN_M)
+    add("topmost", "the topmost object", {i: float(hi[2]) for i, (_, hi) in aabbs.items()}, TOP_MIN_MARGIN_M)
+    return out
+
+
+# ----------------------------------------------------------------------------------------- a round
+@dataclass
+class Attempt:
+    """One attempt's log. ``ms`` holds its timings (left out when comparing runs)."""
+
+    index: int
+    executed: bool = False
+    success: bool = False
+    failure: str | None = None
+    phase: str | None = None
+    reason: str = ""
+    target_object: str | None = None
+    """Ground truth under the target (log only; proposals are chosen without it)."""
+    lifted_object: str | None = None
+    query: str | None = None
+    query_kind: str | None = None
+    named_object: str | None = None
+    targets: int = 0
+    offers: int = 0
+    grasp: str = ""
+    grasp_position: list[float] = field(default_factory=list)
+    approach_deg: float | None = None
+    refusals: dict[str, int] = field(default_factory=dict)
+    """Our planner's refused candidates by reason (the 4 commonest), when the attempt found no grasp."""
+    ms: dict[str, float] = field(default_factory=dict)
+
+
+def _settle_and_clear(world: SimWorld, present: list[int]) -> list[int]:
+    """The protocol's remove_and_wait: wait for rest, remove objects outside the workspace, repeat."""
+    removed: list[int] = []
+    for _ in range(3):
+        wait_for_rest(world, present, SETTLE_MAX_STEPS)
+        gone = objects_outside_workspace(world, present)
+        if not gone:
+            break
+        for oid in gone:
+            remove_object(world, oid)
+            present.remove(oid)
+            removed.append(oid)
+    return removed
+
+
+def _execute(ctx: PlanContext, world: SimWorld, offer: Offer, target: GraspTarget, present: list[int],
+             att: Attempt) -> int | None:
+    """Run the offer with the configured hand; fills ``att``; returns the object id lifted (None: none)."""
+    names = [o.entry.name for o in world.objects]
+    t0 = time.perf_counter()
+    try:
+        if ctx.config.hand == "floating":
+            out, held = execute_floating(world, offer.grasp.pose, present)
+            att.executed = True
+            att.success, att.failure, att.phase, att.reason = out.success, out.failure, out.failed_phase, out.reason
+            return held if out.success else None
+        try:
+            # our planner's offers already meet --min-score; a baseline's grasps carry its own scores
+            min_score = ctx.config.min_score if ctx.planner == "ours" else 0.0
+            plan = ctx.pipeline.make_plan(offer.grasp, min_score=min_score)
+        except PlanError as exc:
+            att.failure, att.phase, att.reason = "plan_refused", "planning", str(exc)
+            return None
+        try:
+            judged = world.target_object(target.pick_target)
+        except TargetError as exc:
+            att.failure, att.phase, att.reason = "target_not_object", "planning", str(exc)
+            return None
+        outcome = ctx.pipeline.execute(plan, target)
+        att.executed = True
+        att.success = bool(outcome.success)
+        att.failure = None if outcome.success else (outcome.failure or "unknown")
+        att.phase = outcome.failed_phase
+        att.reason = outcome.reason
+        att.target_object = names[judged]
+        return judged if outcome.success else None
+    finally:
+        att.ms["execute"] = (time.perf_counter() - t0) * 1000.0
+
+
+def run_round(item: RoundItem) -> dict[str, Any]:
+    """One round of the protocol (see the module docstring); returns its log as a dict."""
+    cfg, seed = item.config, item.seed
+    plan_fn = PLANNER_FNS[item.planner]
+    k = kit()
+    t_round = time.perf_counter()
+    world = SimWorld(cfg.scene_spec(seed), camera=cfg.camera(seed), use_egl=None if cfg.egl else False)
+    try:
+        names = [o.entry.name for o in world.objects]
+        cell = FreeHandCell(world) if cfg.hand == "floating" else world
+        detector = k.detector(cfg.model) if cfg.targets == "query" else None
+        pipeline = PickPipeline(cell, detector, planner=k.grasp_planner)
+        present = [o.object_id for o in world.objects]
+        placed = len(present)
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 11]))
+        attempts: list[Attempt] = []
+        failed_poses: list[FloatArray] = []
+        consecutive = 0
+        removed_outside: list[int] = []
+        named: NamedQuery | None = None
+        named_tries = 0
+        query_log: list[dict[str, Any]] = []
+        end = "attempt_limit"
+        end_detail: dict[str, Any] = {}
+        while len(attempts) < cfg.max_attempts():
+            if not present:
+                end = "table_clear"
+                break
+            att = Attempt(index=len(attempts))
+            t0 = time.perf_counter()
+            frame = pipeline.observe()
+            ctx = PlanContext(k, pipeline, frame, cfg, item.planner)
+            if cfg.targets == "query":
+                if named is None or named_tries >= QUERY_ATTEMPTS or named.object_id not in present:
+                    options = query_options(world, present, frame, cfg.query_kinds)
+                    if not options:
+                        end = "no_query"
+                        break
+                    named = options[int(rng.integers(len(options)))]
+                    named_tries = 0
+                    query_log.append({"object": names[named.object_id], "kind": named.kind, "query": named.text,
+                                      "lifted_within": None})
+                named_tries += 1
+                att.query, att.query_kind, att.named_object = named.text, named.kind, names[named.object_id]
+                try:
+                    result = pipeline.detect(frame, named.text)
+                    refused = None
+                except ValueError as exc:  # perception's QueryError: the query was not accepted
+                    result, refused = None, str(exc)
+                att.ms["perceive"] = (time.perf_counter() - t0) * 1000.0
+                targets = ([pipeline.target_from_detection(frame, result, result.detections[0])]
+                           if result is not None and result.detections else [])
+                if targets:
+                    truth = _majority_object(frame, targets[0].pick_target.mask)
+                    att.target_object = names[truth] if truth is not None else None
+                if refused is not None:
+                    att.failure, att.phase, att.reason = "query_refused", "detect", refused
+                elif not targets:
+                    att.failure, att.phase, att.reason = "not_detected", "detect", "no detection above threshold"
+            elif cfg.targets == "gt":
+                targets = gt_targets(pipeline, frame, present, seed * 1000 + len(attempts), names)
+                att.ms["perceive"] = (time.perf_counter() - t0) * 1000.0
+            else:
+                targets = proposal_targets(pipeline, frame)
+                att.ms["perceive"] = (time.perf_counter() - t0) * 1000.0
+            att.targets = len(targets)
+            offer: Offer | None = None
+            if targets:
+                t1 = time.perf_counter()
+                try:
+                    offers = plan_fn(ctx, targets)
+                    error = None
+                except Exception as exc:  # a planner crash is no grasp, reported with its reason
+                    offers, error = [], f"{type(exc).__name__}: {exc}"
+                att.ms["plan"] = (time.perf_counter() - t1) * 1000.0
+                att.offers = len(offers)
+                offer = best_offer(offers, failed_poses)
+                if offer is None:
+                    att.refusals = dict(ctx.refusals.most_common(4))
+                    att.failure, att.phase = "no_grasp", "planning"
+                    att.reason = error or ("every offered grasp failed before in this round" if offers
+                                           else "no executable grasp offered")
+            if offer is None:
+                if cfg.targets != "query":
+                    end = "no_grasp"  # the protocol: a round ends when no grasp is proposed
+                    if not targets:
+                        end = "no_target"
+                    end_detail = {"targets": att.targets, "offers": att.offers, "reason": att.reason,
+                                  "refusals": att.refusals}
+                    break
+                attempts.append(att)
+                consecutive += 1
+                if consecutive >= cfg.max_failures:
+                    end = "consecutive_failures"
+                    break
+                continue
+            target = targets[offer.target]
+            g = offer.grasp
+            att.grasp = g.summary()
+            att.grasp_position = [round(float(v), 4) for v in g.position]
+            att.approach_deg = round(float(np.degrees(np.arccos(np.clip(-g.pose[2, 2], -1.0, 1.0)))), 1)
+            truth = _majority_object(frame, target.pick_target.mask)
+            att.target_object = names[truth] if truth is not None else None
+            lifted = _execute(ctx, world, offer, target, present, att)
+            if lifted is not None:
+                att.lifted_object = names[lifted]
+                remove_object(world, lifted)
+                present.remove(lifted)
+            if cfg.targets == "query" and named is not None:
+                ok = lifted is not None and lifted == named.object_id
+                if att.success and not ok:
+                    att.success, att.failure, att.phase = False, "wrong_object", "grasp"
+                    att.reason = f"lifted {att.lifted_object}, not the named {names[named.object_id]}"
+                if ok:
+                    query_log[-1]["lifted_within"] = named_tries
+            if not att.success:
+                failed_poses.append(np.asarray(g.pose, dtype=np.float64).copy())
+            removed_outside += _settle_and_clear(world, present)
+            attempts.append(att)
+            consecutive = 0 if att.success else consecutive + 1
+            if consecutive >= cfg.max_failures:
+                end = "consecutive_failures"
+                break
+        if not present:
+            end = "table_clear"
+        successes = sum(a.success for a in attempts)
+        return {
+            "round": item.round_index,
+            "seed": seed,
+            "planner": item.planner,
+            "objects": placed,
+            "object_names": names,
+            "attempts": [asdict(a) for a in attempts],
+            "executed": sum(a.executed for a in attempts),
+            "successes": successes,
+            "removed_outside_workspace": [names[i] for i in removed_outside],
+            "left_on_table": [names[i] for i in present],
+            "end": end,
+            "end_detail": end_detail,
+            "queries": query_log,
+            "wall_s": round(time.perf_counter() - t_round, 3),
+        }
+    finally:
+        world.close()
+
+
+# ----------------------------------------------------------------------------------------- summary
+def _pct(values: list[float], q: float) -> float | None:
+    return float(np.percentile(values, q)) if values else None
+
+
+def summarize(rounds: list[dict[str, Any]], planner: str) -> dict[str, Any]:
+    rs = [r for r in rounds if r["planner"] == planner]
+    atts = [a for r in rs for a in r["attempts"]]
+    executed = sum(r["executed"] for r in rs)
+    successes = sum(r["successes"] for r in rs)
+    objects = sum(r["objects"] for r in rs)
+    plan_ms = [a["ms"]["plan"] for a in atts if "plan" in a["ms"]]
+    perceive_ms = [a["ms"]["perceive"] for a in atts if "perceive" in a["ms"]]
+    queries = [q for r in rs for q in r["queries"]]
+    out: dict[str, Any] = {
+        "planner": planner,
+        "available": True,
+        "rounds": len(rs),
+        "objects": objects,
+        "attempts": len(atts),
+        "executed": executed,
+        "successes": successes,
+        "gsr": successes / executed if executed else None,
+        "dr": successes / objects if objects else None,
+        "rounds_cleared": sum(not r["left_on_table"] for r in rs),
+        "removed_outside_workspace": sum(len(r["removed_outside_workspace"]) for r in rs),
+        "end_reasons": dict(Counter(r["end"] for r in rs)),
+        "failures_by_kind": dict(Counter(a["failure"] for a in atts if a["failure"])),
+        "failures_by_phase": dict(Counter(a["phase"] or "unknown" for a in atts if not a["success"])),
+        "plan_ms_median": _pct(plan_ms, 50),
+        "plan_ms_p90": _pct(plan_ms, 90),
+        "perceive_ms_median": _pct(perceive_ms, 50),
+        "round_wall_s_mean": float(np.mean([r["wall_s"] for r in rs])) if rs else None,
+    }
+    if queries:
+        asked = [a for a in atts if a["query"] is not None]
+        by_kind: dict[str, list[bool]] = {}
+        for q in queries:
+            by_kind.setdefault(q["kind"], []).append(q["lifted_within"] is not None)
+        out["query"] = {
+            "targets": len(queries),
+            "lifted_within_2": sum(q["lifted_within"] is not None for q in queries) / len(queries),
+            "lifted_first_try": sum(q["lifted_within"] == 1 for q in queries) / len(queries),
+            "attempts": len(asked),
+            "top_detection_is_named": (sum(a["target_object"] == a["named_object"] for a in asked) / len(asked)
+                                       if asked else None),
+            "not_detected": sum(a["failure"] == "not_detected" for a in asked),
+            "by_kind": {k: {"targets": len(v), "lifted_within_2": sum(v) / len(v)} for k, v in sorted(by_kind.items())},
+        }
+    return out
+
+
+TIMING_KEYS = frozenset({"ms", "wall_s", "plan_ms_median", "plan_ms_p90", "perceive_ms_median", "round_wall_s_mean"})
+
+
+def strip_timings(value: Any) -> Any:
+    """``value`` without its timing fields (:data:`TIMING_KEYS`): what must agree between runs."""
+    if isinstance(value, dict):
+        return {k: strip_timings(v) for k, v in value.items() if k not in TIMING_KEYS}
+    if isinstance(value, list):
+        return [strip_timings(v) for v in value]
+    return value
+
+
+def run_benchmark(config: ClutterConfig, planners: Sequence[str], rounds: int, seed: int, *, workers: int = 1,
+                  address: str | None = None, progress: bool = True) -> dict[str, Any]:
+    """Every planner on the same ``rounds`` seeded scenes; the report (see the module docstring)."""
+    load_start = os.getloadavg()
+    unavailable: dict[str, str] = {}
+    for name in planners:
+        ok, why = planner_available(name)
+        if not ok:
+            unavailable[name] = why
+            if progress:
+                print(f"[clutter] {name} unavailable: {why}", file=sys.stderr, flush=True)
+    runnable = [p for p in planners if p not in unavailable]
+    items = [RoundItem(config, p, r, seed + r) for p in runnable for r in range(rounds)]
+    started = time.perf_counter()
+
+    def report(i: int, result: dict[str, Any]) -> None:
+        if progress:
+            print(f"[clutter] {i + 1}/{len(items)} {result['planner']} round {result['round']}: "
+                  f"{result['successes']}/{result['objects']} in {result['executed']} attempts, {result['end']} "
+                  f"({result['wall_s']:.1f} s)", file=sys.stderr, flush=True)
+
+    # by its importable name: under `python -m benchmarks.clutter` this module is __main__, which Ray
+    # would pickle by value (with its process-local planners)
+    fn = importlib.import_module("benchmarks.clutter").run_round
+    results, info = map_items(fn, items, workers=workers, address=address, on_result=report)
+    wall = time.perf_counter() - started
+    summaries: list[dict[str, Any]] = [
+        {"planner": p, "available": False, "reason": unavailable[p]} if p in unavailable else summarize(results, p)
+        for p in planners
+    ]
+    return {
+        "config": {**asdict(config), "query_kinds": list(config.query_kinds)},
+        "rounds": rounds,
+        "seed": seed,
+        "seeds": [seed, seed + rounds - 1],
+        "planners": list(planners),
+        "results": summaries,
+        "wall_seconds": round(wall, 1),
+        "rounds_per_minute": round(len(items) / (wall / 60.0), 2) if wall > 0 and items else None,
+        "load_average_start": [round(v, 2) for v in load_start],
+        "load_average_end": [round(v, 2) for v in os.getloadavg()],
+        "cpu_count": os.cpu_count(),
+        "runner": info.as_dict(),
+        "renderer": "egl" if config.egl else "tiny",
+        "protocol_differences": list(PROTOCOL_DIFFERENCES),
+        "round_logs": results,
+    }
+
+
+# ----------------------------------------------------------------------------------------- CLI
+def parse_planners(text: str) -> list[str]:
+    names = [p.strip() for p in text.split(",") if p.strip()]
+    for name in names:
+        if name not in PLANNERS:
+            raise SystemExit(f"error: unknown planner {name!r} (available: {', '.join(PLANNERS)})")
+    return names
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.clutter", description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--scenario", choices=get_args(Scenario), default="pile")
+    parser.add_argument("--object-set", choices=get_args(ObjectSetName), default="random")
+    parser.add_argument("--split", choices=("dev", "heldout"), default=None,
+                        help="random ids: heldout (900-999, the default, every reported number) or dev (0-899, tuning)")
+    parser.add_argument("--objects", type=int, default=5)
+    parser.add_argument("--rounds", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=0, help="round r uses scene seed S + r")
+    parser.add_argument("--depth-noise", choices=("none", "dex", "sensor"), default="dex")
+    parser.add_argument("--targets", choices=get_args(TargetMode), default="proposals")
+    parser.add_argument("--planner", default="ours,heuristic", help=f"comma-separated: {', '.join(PLANNERS)}")
+    parser.add_argument("--hand", choices=get_args(Hand), default="floating")
+    parser.add_argument("--min-score", type=float, default=DEFAULT_MIN_SCORE, help="our planner's score threshold")
+    parser.add_argument("--max-failures", type=int, default=MAX_CONSECUTIVE_FAILURES,
+                        help="consecutive failures that end a round (the protocol: 2)")
+    parser.add_argument("--model", default="embedded", help="detector backend for --targets query")
+    parser.add_argument("--query-kinds", default=",".join(QUERY_KINDS), help="query kinds to generate")
+    parser.add_argument("--egl", action="store_true", help="render with EGL where available (default: tiny renderer)")
+    parser.add_argument("--workers", type=int, default=1, help="1: in this process; K: a local Ray cluster of K")
+    parser.add_argument("--address", default=None, help="join this Ray cluster instead of starting one")
+    parser.add_argument("--json", type=Path, default=None, help="write the report here")
+    args = parser.parse_args(argv)
+    if args.split is not None and args.object_set != "random":
+        parser.error("--split applies to --object-set random only")
+    kinds = tuple(k.strip() for k in args.query_kinds.split(",") if k.strip())
+    for kind in kinds:
+        if kind not in QUERY_KINDS:
+            parser.error(f"unknown query kind {kind!r} (available: {', '.join(QUERY_KINDS)})")
+    config = ClutterConfig(
+        scenario=args.scenario,
+        object_set=args.object_set,
+        split=cast("Literal['dev', 'heldout']", args.split or "heldout"),
+        objects=args.objects,
+        depth_noise=args.depth_noise,
+        targets=args.targets,
+        hand=args.hand,
+        min_score=args.min_score,
+        max_failures=args.max_failures,
+        model=args.model,
+        query_kinds=kinds,
+        egl=args.egl,
+    )
+    if config.object_set == "random" and config.split == "dev":
+        print("[clutter] dev ids 0-899: for tuning only, never a reported number", file=sys.stderr, flush=True)
+    payload = run_benchmark(config, parse_planners(args.planner), args.rounds, args.seed, workers=args.workers,
+                            address=args.address)
+    payload = {"command": "python -m benchmarks.clutter " + " ".join(argv if argv is not None else sys.argv[1:]),
+               **payload}
+    keys = ("planner", "available", "reason", "rounds", "objects", "executed", "successes", "gsr", "dr",
+            "plan_ms_median", "plan_ms_p90", "end_reasons", "failures_by_kind", "query")
+    write_report({"results": [{k: r[k] for k in keys if k in r} for r in payload["results"]],
+                  "rounds_per_minute": payload["rounds_per_minute"],
+                  "load_average_end": payload["load_average_end"]}, None)
+    write_report(payload, args.json, echo=False)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
