@@ -14,6 +14,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from core.vocabulary import CATEGORIES as CATEGORIES  # the catalog's categories are the vocabulary's
+
 # Palette: RGB in 0..1. Names are the words a user would type.
 COLORS: dict[str, tuple[float, float, float]] = {
     "red": (0.85, 0.10, 0.10),
@@ -29,18 +31,6 @@ COLORS: dict[str, tuple[float, float, float]] = {
     "pink": (1.00, 0.50, 0.70),
 }
 
-CATEGORIES: tuple[str, ...] = (
-    "mug",
-    "duck",
-    "teddy bear",
-    "cube",
-    "lego brick",
-    "jenga block",
-    "domino",
-    "ball",
-    "cylinder",
-    "box",
-)
 
 SIZE_CLASSES: tuple[str, ...] = ("small", "medium", "large")
 
