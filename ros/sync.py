@@ -148,6 +148,12 @@ class LatestSlot(Generic[T]):
             self._item = item
             self._cond.notify_all()
 
+    @property
+    def pending(self) -> bool:
+        """Whether an item waits to be taken."""
+        with self._cond:
+            return self._item is not None
+
     def take(self, timeout: float | None = None) -> T | None:
         """The pending item (waiting up to ``timeout``), or None on timeout or once closed."""
         with self._cond:

@@ -210,6 +210,7 @@ def test_latest_frame_wins_and_drops_are_counted(graph: Graph) -> None:
         release.wait(30)
         return original(frame, text)
 
+    _settle(graph)  # frames from earlier tests must be through the node before we count
     logic.pipeline.detect = held  # type: ignore[method-assign]
     try:
         dropped0, published0 = logic.slot.dropped, logic.frames_published
@@ -234,6 +235,21 @@ def test_latest_frame_wins_and_drops_are_counted(graph: Graph) -> None:
     assert last.frames_processed >= 3 and last.query == QUERY
     summary = logic.stats_summary()
     assert int(summary["frames_dropped"]) >= 3 and float(summary["latency_ms_median"]) > 0
+
+
+def _settle(graph: Graph, quiet_s: float = 1.0) -> None:
+    """Wait until the node has nothing pending and has published nothing new for ``quiet_s``."""
+    logic = graph.logic
+    deadline = time.monotonic() + 30.0
+    last, since = (logic.frames_published, logic.frames_rejected), time.monotonic()
+    while time.monotonic() < deadline:
+        now = (logic.frames_published, logic.frames_rejected)
+        if now != last or logic.slot.pending:
+            last, since = now, time.monotonic()
+        elif time.monotonic() - since >= quiet_s:
+            return
+        time.sleep(0.05)
+    raise AssertionError("the detection node never went quiet")
 
 
 def _iou(a: tuple[float, ...], b: tuple[float, ...]) -> float:

@@ -175,20 +175,23 @@ def test_noisy_camera_is_repeatable_and_leaves_rgb_alone() -> None:
     clean_w = SimWorld(spec, use_egl=False)
     dex_w = SimWorld(spec, camera=CameraConfig(depth_noise="dex", noise_seed=9), use_egl=False)
     sensor_w = SimWorld(spec, camera=CameraConfig(depth_noise="sensor", noise_seed=9), use_egl=False)
+    replay_w = SimWorld(spec, camera=CameraConfig(depth_noise="dex", noise_seed=9), use_egl=False)
     try:
         clean = clean_w.render()
         dex_a, dex_b = dex_w.render(), dex_w.render()
         sensor = sensor_w.render()
         assert clean.meta["depth_noise"] == "none" and dex_a.meta["depth_noise"] == "dex"
         assert sensor.meta["depth_noise"] == "sensor"
-        assert dex_a.depth.tobytes() == dex_b.depth.tobytes()  # same sim time: same capture key
-        dex_w.step(10)
-        assert dex_w.render().depth.tobytes() != dex_a.depth.tobytes()  # a later capture draws anew
+        # noise is keyed on the capture count: each capture draws anew, the same seed replays the sequence
+        assert not np.array_equal(dex_a.depth, dex_b.depth, equal_nan=True)
+        replay_a, replay_b = replay_w.render(), replay_w.render()
+        assert np.array_equal(replay_a.depth, dex_a.depth, equal_nan=True)
+        assert np.array_equal(replay_b.depth, dex_b.depth, equal_nan=True)
         for f in (dex_a, sensor):
-            assert f.rgb.tobytes() == clean.rgb.tobytes()
+            assert np.array_equal(f.rgb, clean.rgb)
             assert f.segmentation is not None and clean.segmentation is not None
-            assert f.segmentation.tobytes() == clean.segmentation.tobytes()
-            assert f.depth.tobytes() != clean.depth.tobytes()
+            assert np.array_equal(f.segmentation, clean.segmentation)
+            assert not np.array_equal(f.depth, clean.depth, equal_nan=True)
         ratio = dex_a.depth / clean.depth
         assert np.nanmax(np.abs(ratio - 1.0)) < 0.2  # a few percent, and nothing wild
         # sensor: missing pixels sit at depth discontinuities (object outlines, the tray's walls, the robot)
@@ -210,10 +213,11 @@ def test_noisy_camera_is_repeatable_and_leaves_rgb_alone() -> None:
         assert missing[~grown].mean() < 0.004  # away from edges, only the 0.2 % random dropout
         twin = SimWorld(spec, camera=CameraConfig(depth_noise="sensor", noise_seed=9), use_egl=False)
         try:
-            assert twin.render().depth.tobytes() == sensor.depth.tobytes()  # same seed, same capture
+            assert np.array_equal(twin.render().depth, sensor.depth, equal_nan=True)  # same seed, same capture
         finally:
             twin.close()
     finally:
         clean_w.close()
         dex_w.close()
         sensor_w.close()
+        replay_w.close()
