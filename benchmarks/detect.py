@@ -27,6 +27,14 @@ must pick the target; cases where a named object has no matching proposal are co
 ``touching_mask_iou_median``: proposal masks on crafted ray-cast scenes of touching objects (the sim's
 scenes keep objects 2 cm apart). With two detectors in one call, ``speedup`` = the sliding window's
 median latency / the proposals detector's, measured in the same run (scenes interleaved).
+
+Depth noise (``--depth-noise none|dex|sensor``, ``sim.noise``): the sim camera's, seeded per scene by the
+scene's seed, so a run replays the same noise. Several kinds (``--depth-noise none,dex``) render each
+scene once per kind, right after one another, and answer the same queries (the ground truth does not
+change with the depth); each result names its ``depth_noise`` and ``latency_vs_noise_free`` compares
+latencies measured back to back (median over scenes of the per-scene ratio, and the ratio of medians),
+the fairest comparison on a loaded machine. The cell's table height reaches the proposals through the
+detector's settings, so a depth scale error (dex's Gamma factor) is measured and undone.
 """
 
 from __future__ import annotations
@@ -38,7 +46,7 @@ import platform
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, cast, get_args
 
@@ -67,7 +75,8 @@ from perception import Detector, make_encoder  # noqa: E402
 from perception.query import parse_query  # noqa: E402
 from perception.spatial import resolve  # noqa: E402
 from pipeline import PickPipeline  # noqa: E402
-from sim import CATALOG, SceneSpec, SimWorld  # noqa: E402
+from sim import CATALOG, CameraConfig, SceneSpec, SimWorld  # noqa: E402
+from sim.noise import DEPTH_NOISE_KINDS, DepthNoise, check_kind  # noqa: E402
 
 DetectorName = Literal["proposals", "sliding-window"]
 DETECTORS: tuple[DetectorName, ...] = get_args(DetectorName)
@@ -417,10 +426,25 @@ def frame_detection(
     proposals, the cell's named regions), so the benchmark measures what the operator runs. The
     seed's sliding window has no proposals to mask; it gets the cell's regions the same way."""
     if isinstance(detector, Detector):
+        # The cell's table height lets the proposals measure and undo a depth scale error (dex noise's
+        # Gamma factor); the pipeline passes the detector's proposal settings through.
+        if detector.proposal_config.table_height != world.table_height:
+            detector.proposal_config = replace(detector.proposal_config, table_height=world.table_height)
         pipeline = PickPipeline(world, detector)
         return lambda: pipeline.detect_many(frame, queries)
     detector.regions.update(world.named_regions())
     return lambda: detector.detect_many(frame, queries)
+
+
+def parse_noises(text: str) -> list[DepthNoise]:
+    """'none,dex' -> the depth noise kinds, in order; SystemExit naming the available ones otherwise."""
+    kinds = [k.strip() for k in text.split(",") if k.strip()]
+    for k in kinds:
+        if k not in DEPTH_NOISE_KINDS:
+            raise SystemExit(f"error: unknown depth noise {k!r} (available: {', '.join(DEPTH_NOISE_KINDS)})")
+    if not kinds or len(set(kinds)) != len(kinds):
+        raise SystemExit(f"error: --depth-noise needs distinct kinds from {', '.join(DEPTH_NOISE_KINDS)}")
+    return [check_kind(k) for k in kinds]
 
 
 def parse_detectors(text: str) -> list[DetectorName]:
@@ -444,37 +468,51 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     rng_scenes = np.random.default_rng(args.seed)
     rng = np.random.default_rng([args.seed, 1])
     detectors: dict[str, AnyDetector] = {}
-    tallies = {n: Tally() for n in names}
+    noises = parse_noises(args.depth_noise)
+    runs = [(n, k) for n in names for k in noises]
+    tallies = {run: Tally() for run in runs}
     for index in range(args.scenes):
         n_obj = args.objects if args.objects is not None else int(rng_scenes.integers(5, 9))
-        world = SimWorld(SceneSpec(seed=args.seed + index, num_objects=n_obj))
-        try:
-            frame = world.render()
-            assert frame.segmentation is not None
-            cases = build_cases(world, frame, rng, phrasings)
-            queries = [c.text for c in cases]
-            for name in names:
-                fresh = name not in detectors
-                if fresh:
-                    detectors[name] = build_detector(name, encoder, args)
-                detect = frame_detection(detectors[name], world, frame, queries)
-                if fresh:
-                    detect()  # warm-up (lazy init, text cache of the prompts)
-                started = time.perf_counter()
-                results = detect()
-                tallies[name].latencies_ms.append((time.perf_counter() - started) * 1000.0)
-                tallies[name].passes.append(results[0].encoder_passes if results else 0)
-                tallies[name].queries_per_frame.append(len(queries))
-                if results:
-                    for stage, ms in results[0].timings_ms.items():
-                        if stage in ("proposals", "windows", "encode"):
-                            tallies[name].stages_ms.setdefault(stage, []).append(float(ms))
-                score_frame(tallies[name], cases, results, frame)
-        finally:
-            world.close()
-        print(f"[{','.join(names)}/{args.model}] scene {index + 1}/{args.scenes}: {tallies[names[0]].queries_per_frame[-1]} "
-              "queries, " + ", ".join(f"{n} {tallies[n].latencies_ms[-1]:.0f} ms" for n in names), file=sys.stderr, flush=True)
-    results_out = [summarise(n, detectors[n], tallies[n], args.model, args.scenes, args.seed) for n in names]
+        cases: list[QueryCase] | None = None
+        for noise in noises:
+            # Depth noise seeded per scene (the scene's seed), so a run replays the same noise; with
+            # several kinds, each renders the same scene and answers the same queries, back to back.
+            camera = CameraConfig(depth_noise=noise, noise_seed=args.seed + index)
+            world = SimWorld(SceneSpec(seed=args.seed + index, num_objects=n_obj), camera=camera)
+            try:
+                frame = world.render()
+                assert frame.segmentation is not None
+                if cases is None:  # noise changes the depth only: the ground truth is the scene's
+                    cases = build_cases(world, frame, rng, phrasings)
+                queries = [c.text for c in cases]
+                for name in names:
+                    tally = tallies[(name, noise)]
+                    fresh = name not in detectors
+                    if fresh:
+                        detectors[name] = build_detector(name, encoder, args)
+                    detect = frame_detection(detectors[name], world, frame, queries)
+                    if fresh:
+                        detect()  # warm-up (lazy init, text cache of the prompts)
+                    started = time.perf_counter()
+                    results = detect()
+                    tally.latencies_ms.append((time.perf_counter() - started) * 1000.0)
+                    tally.passes.append(results[0].encoder_passes if results else 0)
+                    tally.queries_per_frame.append(len(queries))
+                    if results:
+                        for stage, ms in results[0].timings_ms.items():
+                            if stage in ("proposals", "windows", "encode"):
+                                tally.stages_ms.setdefault(stage, []).append(float(ms))
+                    score_frame(tally, cases, results, frame)
+            finally:
+                world.close()
+        print(f"[{','.join(names)}/{args.model}] scene {index + 1}/{args.scenes}: {len(cases or [])} queries, "
+              + ", ".join(f"{n}{'' if len(noises) == 1 else '/' + k} {tallies[(n, k)].latencies_ms[-1]:.0f} ms" for n, k in runs),
+              file=sys.stderr, flush=True)
+    results_out = []
+    for n, k in runs:
+        summary = summarise(n, detectors[n], tallies[(n, k)], args.model, args.scenes, args.seed)
+        summary["depth_noise"] = k
+        results_out.append(summary)
     payload: dict[str, object] = {
         "command": "python -m benchmarks.detect " + " ".join(sys.argv[1:] if args.argv is None else args.argv),
         "machine": {
@@ -486,11 +524,27 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         },
         "precision_ours": str(getattr(encoder, "autocast_dtype", None)),
         "clahe": bool(args.clahe),
+        "depth_noise": args.depth_noise,
         "results": results_out,
     }
+    if len(noises) > 1 and "none" in noises:
+        # Same scenes and queries, each noisy frame answered right after the noise-free one: the
+        # per-scene ratio is the least load-sensitive latency comparison on a shared machine.
+        ratios: dict[str, dict[str, float]] = {}
+        for n in names:
+            base = tallies[(n, "none")].latencies_ms
+            for k in noises:
+                if k == "none":
+                    continue
+                lat = tallies[(n, k)].latencies_ms
+                ratios[f"{n}/{k}"] = {
+                    "latency_median_ratio": float(np.median(lat) / max(np.median(base), 1e-9)),
+                    "latency_paired_ratio_median": float(np.median(np.asarray(lat) / np.maximum(np.asarray(base), 1e-9))),
+                }
+        payload["latency_vs_noise_free"] = ratios
     if "proposals" in names and "sliding-window" in names:
-        ours = next(r for r in results_out if r["detector"] == "proposals")
-        base = next(r for r in results_out if r["detector"] == "sliding-window")
+        ours = next(r for r in results_out if r["detector"] == "proposals" and r["depth_noise"] == noises[0])
+        base = next(r for r in results_out if r["detector"] == "sliding-window" and r["depth_noise"] == noises[0])
         payload["speedup"] = _num(base["latency_ms_median"]) / max(_num(ours["latency_ms_median"]), 1e-9)
         payload["speedup_p90"] = _num(base["latency_ms_p90"]) / max(_num(ours["latency_ms_p90"]), 1e-9)
         if ours["grounding_top1"] is not None and base["grounding_top1"] is not None:
@@ -517,6 +571,10 @@ def main(argv: list[str] | None = None) -> int:
                              "the seed-mode sliding window always runs fp32")
     parser.add_argument("--threads", type=int, default=0,
                         help="torch intra-op threads for both detectors (0: torch's default, one per core)")
+    parser.add_argument("--depth-noise", default="none",
+                        help="the sim camera's depth noise, comma-separated for several in one run: "
+                             f"{', '.join(DEPTH_NOISE_KINDS)} (sim.noise; seeded per scene by the scene's seed; "
+                             "several kinds render each scene once per kind and answer the same queries)")
     parser.add_argument("--no-touching", action="store_true", help="skip the crafted touching-objects proposal check")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     args = parser.parse_args(argv)

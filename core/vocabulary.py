@@ -63,8 +63,9 @@ CATEGORIES: tuple[str, ...] = (
 
 SIZES: tuple[str, ...] = ("small", "medium", "large")
 
-SuperlativeKind = Literal["leftmost", "rightmost", "nearest", "farthest", "largest", "smallest"]
-"""A relation that ranks the candidates by one geometric quantity ("the leftmost cube")."""
+SuperlativeKind = Literal["leftmost", "rightmost", "nearest", "farthest", "largest", "smallest", "topmost", "bottommost"]
+"""A relation that ranks the candidates by one geometric quantity ("the leftmost cube", "the topmost
+object" of a pile: the highest top)."""
 SUPERLATIVES: tuple[SuperlativeKind, ...] = get_args(SuperlativeKind)
 
 SUPERLATIVE_WORDS: dict[str, SuperlativeKind] = {
@@ -80,6 +81,12 @@ SUPERLATIVE_WORDS: dict[str, SuperlativeKind] = {
     "biggest": "largest",
     "smallest": "smallest",
     "tiniest": "smallest",
+    "topmost": "topmost",
+    "highest": "topmost",
+    "uppermost": "topmost",
+    "top": "topmost",
+    "bottommost": "bottommost",
+    "lowest": "bottommost",
 }
 """Query words that name a superlative, and the superlative each names."""
 
@@ -87,6 +94,17 @@ SUPERLATIVE_WORDS: dict[str, SuperlativeKind] = {
 def is_superlative(kind: str) -> TypeGuard[SuperlativeKind]:
     """Whether ``kind`` is one of :data:`SUPERLATIVES`."""
     return kind in SUPERLATIVES
+
+REGION_ALIASES: dict[str, str] = {"tray": "tray", "bin": "tray", "basket": "tray"}
+"""Words that name a work cell region (``WorkCell.named_regions``), and the region each names: "in the
+tray", "the object nearest the bin"."""
+
+
+def region_named(phrase: str | None) -> str | None:
+    """The region a reference phrase names ("the tray", "bin" -> "tray"), or None."""
+    words = [w for w in re.findall(r"[\w-]+", (phrase or "").lower()) if w not in ("the", "a", "an")]
+    return REGION_ALIASES.get(words[0]) if len(words) == 1 else None
+
 
 COLOR_SYNONYMS: dict[str, tuple[str, ...]] = {"gray": ("grey",), "purple": ("violet",)}
 """Extra colour words (trained)."""
@@ -400,6 +418,69 @@ GENERIC_WORDS: frozenset[str] = frozenset(
     {"the", "a", "an", "one", "ones", "object", "objects", "thing", "things", "something", "item", "it", "that", "this"}
 )
 """Words that name no category: a query made only of these and colour words ("the red one") names a colour."""
+
+
+SIZE_WORDS: frozenset[str] = frozenset(
+    {"small", "medium", "large", "big", "little", "tiny", "huge", "giant", "smaller", "larger", "bigger", "mini"}
+)
+"""Size adjectives: they name no category ("the big red one")."""
+
+HEAD_GENERIC_WORDS: frozenset[str] = GENERIC_WORDS | {"toy", "toys", "piece", "pieces", "stuff"}
+"""What :func:`category_head` drops besides colour and size words: words that name no category of their
+own ("the blue toy" names a colour)."""
+
+
+def category_head(phrase: str) -> str:
+    """The words of a target phrase that name a kind of object: colour words, size words and generic
+    words removed. "" when the phrase names only colour, size or nothing ("the big blue thing").
+
+    "purple elephant" -> "elephant"; "red coffee cup" -> "coffee cup"; "small toy duck" -> "duck"."""
+    _, rest = split_colour_words(phrase)
+    words = [w for w in re.findall(r"[\w'-]+", rest.lower()) if w not in SIZE_WORDS and w not in HEAD_GENERIC_WORDS]
+    return " ".join(words)
+
+
+NON_CATALOG_NOUNS: tuple[str, ...] = (
+    "person", "bicycle", "car", "motorcycle", "airplane", "bus", "train", "truck", "boat", "traffic light",
+    "fire hydrant", "stop sign", "parking meter", "bench", "bird", "cat", "dog", "horse", "sheep", "cow",
+    "elephant", "zebra", "giraffe", "backpack", "umbrella", "handbag", "tie", "suitcase", "frisbee", "skis",
+    "snowboard", "kite", "baseball bat", "baseball glove", "skateboard", "surfboard", "tennis racket",
+    "bottle", "wine glass", "fork", "knife", "spoon", "bowl", "banana", "apple", "sandwich", "orange",
+    "broccoli", "carrot", "hot dog", "pizza", "donut", "cake", "chair", "couch", "potted plant", "bed",
+    "dining table", "toilet", "tv", "laptop", "computer mouse", "remote", "keyboard", "cell phone",
+    "microwave", "oven", "toaster", "sink", "refrigerator", "book", "clock", "vase", "scissors",
+    "hair drier", "toothbrush",
+)
+"""The COCO detection classes less those the catalog has (cup, teddy bear, sports ball): everyday
+things the embedded model was never trained to see. With :data:`DISTRACTOR_NOUNS` and the background
+phrases they are the "known unknowns" a query's head noun is compared with: a head nearer one of them
+than every catalog name is a category the model does not know (``perception.detector``). A fixed public
+list, not chosen by looking at any query."""
+
+VALIDATION_UNKNOWN_NOUNS: tuple[str, ...] = (
+    "tomato", "candle", "wrench", "spider", "toothpaste", "lemon", "cookie", "stone", "coin", "battery",
+    "nut", "tape", "cup holder", "pillow", "paper", "card", "coffee maker", "paper clip", "light bulb",
+)
+"""Nouns in no list above and no catalog category: with :data:`VALIDATION_SYNONYMS` they chose
+:data:`UNKNOWN_MARGIN` (``tests/unit/test_perception_query.py`` re-measures it)."""
+
+HELDOUT_UNKNOWN_NOUNS: tuple[str, ...] = (
+    "guitar", "towel", "teapot", "plate", "soap", "egg", "rock", "shell", "ring", "bolt", "screw", "glove",
+    "doll", "blanket", "envelope", "salt shaker", "rubber band", "tea bag",
+)
+"""Evaluation only (never used to choose anything), like :data:`HELDOUT_SYNONYMS`."""
+
+UNKNOWN_MARGIN: float = 0.0
+"""A head noun is unknown when its best MiniLM cosine with a catalog name (category or trained synonym)
+falls more than this below its best cosine with a known unknown (:data:`NON_CATALOG_NOUNS`, the
+distractor nouns, the background phrases), in the frozen MiniLM space (where held-out synonyms fared
+better than in the embedded model's adapted one). Chosen on validation (the margin that accepts at least
+90% of :data:`VALIDATION_SYNONYMS` and rejects the most :data:`VALIDATION_UNKNOWN_NOUNS`): 29 of 30
+validation synonyms accepted ("marble" is not), 16 of 19 validation unknowns refused ("stone", "cup
+holder", "coffee maker" pass); held out: 10 of 10 :data:`HELDOUT_SYNONYMS` accepted, 12 of 18
+:data:`HELDOUT_UNKNOWN_NOUNS` refused ("teapot", "egg", "doll", "envelope", "rubber band", "tea bag"
+pass and are then scored by the model as usual). A check on words, not on images: what it cannot tell
+apart from a catalog name (a teapot from a mug) the model may still pick."""
 
 
 def split_colour_words(query: str) -> tuple[frozenset[str], str]:

@@ -28,6 +28,18 @@ explicit ``threshold`` argument always wins (without either, 0.5). A
 frame, its own boxes matched to the proposals, its own sigmoid score. A
 :class:`~perception.models.base.ClassBankPosterior` reads "red object" as the bank's red classes.
 
+Unknown categories. An encoder with a closed vocabulary (a class bank: the embedded model) cannot name
+what it was never trained on, and its calibrated score is relative to its bank, so a query for an
+unknown kind ("banana", "the purple elephant") could land on the nearest known class and pick it
+confidently. :class:`VocabularyCheck` reads the query's head noun (:func:`core.vocabulary.category_head`:
+colour, size and generic words removed) and compares it in MiniLM space with the bank's catalog names and
+with known unknowns (:data:`core.vocabulary.NON_CATALOG_NOUNS`, the bank's distractor and background
+names); nearer a known unknown (by :data:`core.vocabulary.UNKNOWN_MARGIN`) it is unknown: ``detect``
+raises :class:`~perception.query.UnknownCategoryError` with a message for the operator, and
+``detect_many`` answers that query with no detection and the message in ``relation_notes``. Synonyms
+("coffee cup") pass; a query that names only colour, size or position ("the blue object", "the biggest
+thing") has no head and always passes.
+
 Contrast normalisation (``clahe=True``): the RGB image is equalised (CLAHE on the L channel of Lab)
 before crops are cut, for the low-light limits the seed lists; geometry and masks are unaffected.
 
@@ -46,7 +58,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from concurrent.futures import wait as wait_futures
 from dataclasses import dataclass, replace
 from types import TracebackType
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -67,8 +79,9 @@ from perception.models.base import (
     VisionLanguageEncoder,
     make_crops,
 )
+from perception.models.minilm import MiniLMTextEncoder
 from perception.proposals import ProposalConfig, ProposalSet, RayCache, propose_objects
-from perception.query import QueryError, parse_query
+from perception.query import QueryError, UnknownCategoryError, parse_query
 from perception.spatial import Region, resolve
 
 GENERIC_PHRASES = frozenset({"object", "objects", "thing", "things", "item", "items", "one"})
@@ -91,6 +104,52 @@ def clahe_rgb(rgb: npt.NDArray[np.uint8], clip_limit: float = 2.0, tile: int = 8
     return np.asarray(cv2.cvtColor(lab, cv2.COLOR_LAB2RGB), dtype=np.uint8)
 
 
+COLOUR_DELTA_E = 10.0
+"""Spread (CIELAB delta E) of the measured-colour posterior: chosen on development scenes (random object
+ids 0-899, seeds 4000-4009): the median pixel's nearest rendered palette colour names 92% of unseen
+objects and 100% of catalog ones as the sim's ground truth does."""
+
+
+def srgb_to_lab(rgb: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """CIELAB (D65) of sRGB colours in [0, 1], shape (..., 3) (the conversion the sim names colours with)."""
+    c = np.clip(np.asarray(rgb, dtype=np.float64), 0.0, 1.0)
+    linear = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    m = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]])
+    xyz = linear @ m.T / np.array([0.95047, 1.0, 1.08883])
+    d = 6.0 / 29.0
+    f = np.where(xyz > d**3, np.cbrt(xyz), xyz / (3 * d * d) + 4.0 / 29.0)
+    return np.stack([116.0 * f[..., 1] - 16.0, 500.0 * (f[..., 0] - f[..., 1]), 200.0 * (f[..., 1] - f[..., 2])], axis=-1)
+
+
+def rendered_palette(encoder: object) -> dict[str, tuple[float, float, float]] | None:
+    """The palette as rendered (colour name -> rgb in [0, 1]) that an encoder's config stores (the
+    embedded model's, measured on its training renders), or None."""
+    config = getattr(encoder, "config", None)
+    palette = config.get("palette") if isinstance(config, dict) else None
+    if not isinstance(palette, dict) or not palette:
+        return None
+    out = {str(k): (float(v[0]), float(v[1]), float(v[2])) for k, v in palette.items() if k in vocab.COLORS and len(v) == 3}
+    return out or None
+
+
+def measured_colour_posterior(
+    pixels: list[npt.NDArray[np.uint8]], palette: dict[str, tuple[float, float, float]], delta_e: float = COLOUR_DELTA_E
+) -> npt.NDArray[np.float64]:
+    """(N, len(palette)) p(colour) per proposal from its pixels ((M, 3) uint8 each): a Gaussian over the
+    CIELAB distances of the median pixel to each rendered palette colour, in the palette's order."""
+    lab = srgb_to_lab(np.array(list(palette.values()), dtype=np.float64))
+    out = np.full((len(pixels), len(palette)), 1.0 / max(len(palette), 1))
+    for i, px in enumerate(pixels):
+        px = np.asarray(px, dtype=np.float64).reshape(-1, 3)
+        if len(px) == 0:
+            continue
+        d = np.linalg.norm(lab - srgb_to_lab(np.median(px, axis=0) / 255.0), axis=1)
+        logit = -0.5 * (d / delta_e) ** 2
+        e = np.exp(logit - logit.max())
+        out[i] = e / e.sum()
+    return out
+
+
 def relation_pool(detections: list[Detection], pool: float, logit_scale: float, calibrated: bool) -> list[int]:
     """Indices of the detections that plausibly are the target (see the module doc)."""
     if not detections:
@@ -109,6 +168,85 @@ def forward_passes(encoder: object) -> int | None:
 def logit_scale_of(encoder: object) -> float:
     """The encoder's inverse temperature (:data:`DEFAULT_LOGIT_SCALE` if it states none)."""
     return float(encoder.logit_scale) if isinstance(encoder, ScaledSimilarity) else DEFAULT_LOGIT_SCALE
+
+
+class VocabularyCheck:
+    """Whether a query's head noun names a kind of object a class-bank encoder knows (see the module).
+
+    known: the catalog names (categories and trained synonyms) of the bank's object classes; rejects:
+    its distractor and background names plus :data:`core.vocabulary.NON_CATALOG_NOUNS`. Heads are
+    compared in the frozen MiniLM space (the encoder's ``text`` tower when it has one, else its own
+    text embedding), where the margin was chosen. Thread-safe; the names are embedded on first use.
+    """
+
+    def __init__(self, categories: list[str], known: list[str], rejects: list[str], background: list[str],
+                 embed: Callable[[list[str]], npt.NDArray[np.float32]], margin: float = vocab.UNKNOWN_MARGIN) -> None:
+        self.categories = list(dict.fromkeys(categories))
+        self.known = list(dict.fromkeys(known))
+        self.rejects = [r for r in dict.fromkeys(rejects) if r not in set(self.known)]
+        self.background = set(background)
+        self.margin = float(margin)
+        self._embed = embed
+        self._lock = threading.Lock()
+        self._known_emb: npt.NDArray[np.float64] | None = None
+        self._reject_emb: npt.NDArray[np.float64] | None = None
+
+    @classmethod
+    def for_encoder(cls, encoder: object) -> VocabularyCheck | None:
+        """The check for an encoder with a class bank of named object classes, else None (an open
+        vocabulary such as CLIP's has no list of what it knows)."""
+        if not isinstance(encoder, ClassBankPosterior) or not isinstance(encoder.bank, dict):
+            return None
+        classes = [c for c in encoder.bank.get("classes") or [] if isinstance(c, dict)]
+        objects = [c for c in classes if c.get("kind") == "object" and c.get("category")]
+        if not objects:
+            return None
+        known = [str(n) for c in objects for n in (c.get("names") or [c["category"]])]
+        others = [c for c in classes if c.get("kind") != "object"]
+        background = [str(n) for c in others if c.get("kind") == "background" for n in (c.get("names") or [c.get("prompt", "")])]
+        rejects = [str(n) for c in others for n in (c.get("names") or [c.get("prompt", "")])] + list(vocab.NON_CATALOG_NOUNS)
+        tower = getattr(encoder, "text", None)
+        embed = tower.embed_texts if isinstance(tower, MiniLMTextEncoder) else cast("VisionLanguageEncoder", encoder).embed_texts
+        return cls([str(c["category"]) for c in objects], known, [r for r in rejects if r], background, embed)
+
+    def _unit(self, texts: list[str]) -> npt.NDArray[np.float64]:
+        e = np.asarray(self._embed(texts), dtype=np.float64)
+        return e / np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-12)
+
+    def _tables(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        with self._lock:
+            if self._known_emb is None or self._reject_emb is None:
+                self._known_emb = self._unit(self.known)
+                self._reject_emb = self._unit(self.rejects)
+            return self._known_emb, self._reject_emb
+
+    def nearest(self, head: str) -> tuple[float, float, str, str]:
+        """(best cosine with a catalog name, best with a known unknown, those two names)."""
+        known, rejects = self._tables()
+        q = self._unit([head])[0]
+        ck, cr = known @ q, rejects @ q
+        i, j = int(np.argmax(ck)), int(np.argmax(cr))
+        return float(ck[i]), float(cr[j]), self.known[i], self.rejects[j]
+
+    def unknown(self, phrase: str) -> str | None:
+        """The operator message when ``phrase`` (a target phrase) names a kind the model does not
+        know, else None."""
+        head = vocab.category_head(phrase)
+        if not head:
+            return None
+        best_known, best_reject, _, reject_name = self.nearest(head)
+        if best_known >= best_reject - self.margin:
+            return None
+        names = ", ".join(self.categories[:-1]) + f" and {self.categories[-1]}" if len(self.categories) > 1 else self.categories[0]
+        if reject_name in self.background:
+            lead = f"'{head}' is not an object I can pick"
+        else:
+            article = vocab.with_article(head).split(" ", 1)[0]
+            lead = f"I don't know what {article} '{head}' looks like"
+        return (
+            f"{lead}: I know {names} by name, and any object by its colour, size or position "
+            "('the blue object', 'the biggest thing', 'the one nearest the tray')."
+        )
 
 
 @dataclass
@@ -133,7 +271,8 @@ class Detector:
     clahe: equalise the image's contrast before encoding. overlap_text: in ``detect_many``, embed the
     queries' phrases on the detector's worker thread while proposals and crops are computed. regions:
     named world-frame regions ((lo, hi) corners) that "in the <name>" resolves against, e.g.
-    ``{"tray": ((x0, y0, z0), (x1, y1, z1))}``.
+    ``{"tray": ((x0, y0, z0), (x1, y1, z1))}``. check_vocabulary: refuse queries for kinds of object a
+    class-bank encoder does not know (:class:`VocabularyCheck`; ``vocabulary`` is None without one).
     """
 
     def __init__(
@@ -147,8 +286,10 @@ class Detector:
         clahe: bool = False,
         regions: dict[str, Region] | None = None,
         overlap_text: bool = True,
+        check_vocabulary: bool = True,
     ) -> None:
         self.encoder = encoder
+        self.vocabulary = VocabularyCheck.for_encoder(encoder) if check_vocabulary else None
         self.overlap_text = bool(overlap_text)
         if threshold is None and isinstance(encoder, DefaultThreshold):
             threshold = encoder.default_threshold
@@ -213,6 +354,14 @@ class Detector:
         """The frame the encoder sees (contrast-normalised when ``clahe``)."""
         return replace(frame, rgb=clahe_rgb(frame.rgb)) if self.clahe else frame
 
+    def unknown_category(self, query: str | QueryParse) -> str | None:
+        """The operator message when the query's target names a kind of object this detector's model
+        does not know (see the module), else None. Raises QueryError on an invalid query."""
+        if self.vocabulary is None:
+            return None
+        parse = parse_query(query) if isinstance(query, str) else query
+        return self.vocabulary.unknown(parse.target_phrase)
+
     # ------------------------------------------------------------------ per frame
     def prepare(self, frame: RGBDFrame, proposal_config: ProposalConfig | None = None) -> PreparedFrame:
         """Proposals, crops and crop embeddings of a frame (shared by every query on it)."""
@@ -234,23 +383,32 @@ class Detector:
         timings = {"proposals": (t1 - t0) * 1e3, "encode": (t2 - t1) * 1e3}
         return PreparedFrame(pset, crops, features, timings, passes)
 
-    def score(self, crop_emb: Any, parse: QueryParse) -> tuple[np.ndarray, np.ndarray]:
+    def score(
+        self, crop_emb: Any, parse: QueryParse, proposals: list[ObjectProposal] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(calibrated scores, raw cosines) of every crop for the parsed query."""
-        return self.score_phrase(crop_emb, parse.target_phrase)
+        return self.score_phrase(crop_emb, parse.target_phrase, proposals)
 
-    def score_phrase(self, crop_emb: Any, phrase: str) -> tuple[np.ndarray, np.ndarray]:
+    def score_phrase(
+        self, crop_emb: Any, phrase: str, proposals: list[ObjectProposal] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(calibrated scores, raw cosines) of every crop for one target phrase.
 
         ``crop_emb``: the crop embeddings, or a frame-level backend's state (:attr:`PreparedFrame.features`).
         A generic noun alone ("object", "thing", "item": what the parser leaves of "the leftmost
         one") names no kind of object: every proposal is one (geometry found it standing on the
-        table), so every proposal scores 1 and the relations alone choose.
+        table), so every proposal scores 1 and the relations alone choose. A generic noun with colour
+        words ("the blue object") and the crops' ``proposals`` at hand, with an encoder that knows its
+        rendered palette: see :meth:`_measured_colour_scores`.
         """
         if phrase.strip().lower() in GENERIC_PHRASES:
             n = len(crop_emb)
             return np.ones(n), np.ones(n)
         words = phrase.strip().lower().split()
         if len(words) >= 2 and words[-1] in GENERIC_PHRASES and isinstance(crop_emb, np.ndarray):
+            measured = self._measured_colour_scores(crop_emb, words[:-1], proposals)
+            if measured is not None:
+                return measured, measured
             generic = self._generic_head_scores(crop_emb, words[:-1])
             if generic is not None:
                 return generic, generic
@@ -270,6 +428,40 @@ class Detector:
         prob = np.exp(logits)
         prob /= prob.sum(axis=1, keepdims=True)
         return prob[:, 0].astype(np.float64), cos[:, 0].astype(np.float64)
+
+    def _measured_colour_scores(
+        self, crop_emb: np.ndarray, modifiers: list[str], proposals: list[ObjectProposal] | None
+    ) -> np.ndarray | None:
+        """"the blue object": the probability that each proposal's measured colour is one the query
+        names, times the encoder's probability that it is not background. None when the modifiers are
+        not all colour words, the proposals are not given or the encoder has no rendered palette.
+
+        The embedded model reads colour well on the catalog's objects but was trained on the palette's
+        exact colours only; an unseen object's colour lies anywhere between them, and its name is the
+        nearest palette colour. So the colour is measured: the median of the proposal's pixels, compared
+        in CIELAB with the palette as the sim renders it (stored with the weights), a Gaussian over the
+        distances (:data:`COLOUR_DELTA_E`) as the posterior (:func:`measured_colour_posterior`)."""
+        encoder = self.encoder
+        if proposals is None or len(proposals) != len(crop_emb) or not isinstance(encoder, ClassBankPosterior):
+            return None
+        palette = rendered_palette(encoder)
+        if palette is None:
+            return None
+        colours, rest = vocab.split_colour_words(" ".join(modifiers))
+        if not colours or rest.strip():
+            return None
+        names = list(palette)
+        post = measured_colour_posterior([p.colors for p in proposals], palette)
+        wanted = np.array([n in colours for n in names], dtype=np.float64)
+        colour_p = post @ wanted
+        not_background = np.ones(len(proposals))
+        bank = encoder.bank if isinstance(encoder.bank, dict) else {}
+        kinds = [c.get("kind") for c in bank.get("classes") or []]
+        if kinds and len(crop_emb):
+            p = np.asarray(encoder.class_posterior(crop_emb), dtype=np.float64)
+            if p.shape[1] == len(kinds):
+                not_background = 1.0 - p[:, [k == "background" for k in kinds]].sum(axis=1)
+        return np.clip(colour_p * not_background, 0.0, 1.0)
 
     def _generic_head_scores(self, crop_emb: np.ndarray, modifiers: list[str]) -> np.ndarray | None:
         """"red object" with an encoder that scores against a class bank (the embedded model): the
@@ -357,7 +549,9 @@ class Detector:
                 parse = parse_query(phrase)
             except QueryError:  # an unparsable reference just is not found
                 return None
-            scores, sims = self.score_phrase(crop_emb, parse.target_phrase)
+            if self.unknown_category(parse) is not None:  # nor is one the model cannot know
+                return None
+            scores, sims = self.score_phrase(crop_emb, parse.target_phrase, proposals)
             ref = self._reference_lookup(frame, proposals, crop_emb, depth - 1, regions) if depth > 0 else None
             kept, _, _ = self.rank(parse, proposals, scores, sims, frame.cam_to_world, ref, regions)
             return kept[0].proposal if kept else None
@@ -374,8 +568,17 @@ class Detector:
     ) -> DetectionResult:
         parse = parse_query(query)
         pset = prepared.proposals
+        unknown = self.unknown_category(parse)
+        if unknown is not None:
+            t = dict(prepared.timings_ms)
+            t["total"] = (time.perf_counter() - t_start) * 1e3
+            return DetectionResult(
+                parse=parse, detections=[], proposals=pset.proposals, scene_points=pset.scene_points,
+                scene_colors=pset.scene_colors, scene_segment=pset.scene_segment, threshold=self.threshold,
+                backend=self.backend, timings_ms=t, relation_notes=[unknown], encoder_passes=prepared.encoder_passes,
+            )
         t0 = time.perf_counter()
-        scores, sims = self.score(prepared.features, parse)
+        scores, sims = self.score(prepared.features, parse, pset.proposals)
         text_ms = (time.perf_counter() - t0) * 1e3
         kept, all_scores, notes = self.rank(
             parse, pset.proposals, scores, sims, frame.cam_to_world,
@@ -423,13 +626,17 @@ class Detector:
         proposal_config: ProposalConfig | None = None,
         regions: Mapping[str, Region] | None = None,
     ) -> DetectionResult:
-        """Validate + parse the query, propose, embed, score; raises QueryError on a bad query.
+        """Validate + parse the query, propose, embed, score; raises QueryError on a bad query and
+        its subclass UnknownCategoryError on a query for a kind of object the model does not know.
 
         proposal_config / regions: this call's proposal settings (e.g. the work cell's fixtures
         masked out) and named regions, instead of the detector's own.
         """
         t_start = time.perf_counter()
-        parse_query(query)  # fail fast, before any compute
+        parse = parse_query(query)  # fail fast, before any compute
+        unknown = self.unknown_category(parse)
+        if unknown is not None:
+            raise UnknownCategoryError(unknown, vocab.category_head(parse.target_phrase))
         prepared = self.prepare(frame, proposal_config)
         return self._result(frame, query, prepared, t_start, regions)
 
@@ -441,7 +648,9 @@ class Detector:
         proposal_config: ProposalConfig | None = None,
         regions: Mapping[str, Region] | None = None,
     ) -> list[DetectionResult]:
-        """Several queries on one frame: proposals and crop embeddings computed once.
+        """Several queries on one frame: proposals and crop embeddings computed once. A query for a
+        kind of object the model does not know gets a result with no detection and the reason in its
+        ``relation_notes`` (the other queries are answered as usual).
 
         With ``overlap_text`` the phrases are embedded on the detector's worker thread while the
         geometry runs (text does not depend on the image; torch and most numpy / open3d work release

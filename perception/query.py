@@ -13,12 +13,17 @@ values (``QueryParse.spatial``; their display names in ``QueryParse.relations``)
     farthest      farthest, furthest, "from the back"
     largest       largest, biggest
     smallest      smallest, tiniest
+    topmost       topmost, highest, uppermost, top, "on top" (the highest top: "the topmost object" of a pile)
+    bottommost    bottommost, lowest
     left_of X     "(to/on the) left of X"
     right_of X    "(to/on the) right of X"
-    next_to X     "next to X", "beside X", "near X", "by X", "closest/nearest to X"
+    next_to X     "next to X", "beside X", "near X", "by X", "closest/nearest (to) the X"
     behind X      "behind X" (farther from the camera than X)
     in_front_of X "in front of X"
     in tray       "in/inside the tray|bin|basket"
+
+A reference X that names a region ("the one nearest the tray") is resolved against the region itself
+(:mod:`perception.spatial`), not looked up as an object.
 
 Ordinals (first .. fifth, 1st .. 5th) set the rank of the superlative they go with: "the second mug
 from the left" -> leftmost rank 2, "the 2nd largest cube" -> largest rank 2; an ordinal with no
@@ -31,7 +36,7 @@ from __future__ import annotations
 import re
 
 from core.detection import BinaryRelationKind, QueryParse, Relation
-from core.vocabulary import SUPERLATIVE_WORDS, SuperlativeKind
+from core.vocabulary import REGION_ALIASES, SUPERLATIVE_WORDS, SuperlativeKind
 
 MAX_QUERY_CHARS = 200
 
@@ -45,6 +50,15 @@ _TO_ME = re.compile(r"\b(nearest|closest)\s+to\s+(me|the\s+camera|the\s+robot)\b
 
 class QueryError(ValueError):
     """A query the detector cannot run; the message is meant for the operator."""
+
+
+class UnknownCategoryError(QueryError):
+    """The query names a kind of object the model does not know ("banana"); the message says so and
+    lists what it knows. Raised by :meth:`perception.detector.Detector.detect` before any compute."""
+
+    def __init__(self, message: str, head: str) -> None:
+        super().__init__(message)
+        self.head = head
 
 
 def validate_query(text: str) -> str:
@@ -61,8 +75,13 @@ def validate_query(text: str) -> str:
     return cleaned
 
 
-_REGION = re.compile(r"\b(?:in|inside|within|into)\s+(?:the\s+|a\s+)?(tray|bin|basket)\b", re.IGNORECASE)
-_REGION_NAMES = {"tray": "tray", "bin": "tray", "basket": "tray"}
+_REGION = re.compile(
+    r"\b(?:in|inside|within|into)\s+(?:the\s+|a\s+)?(" + "|".join(sorted(REGION_ALIASES)) + r")\b", re.IGNORECASE
+)
+_NEAREST_THE = re.compile(r"\b(nearest|closest)\s+(?=(?:the|a|an)\s)", re.IGNORECASE)
+""""the one nearest the tray": "nearest" + an article reads as "nearest to" (a superlative followed by a
+noun, "the nearest mug", stays a superlative)."""
+_ON_TOP = re.compile(r"\bon\s+top\b(?!\s+of\b)", re.IGNORECASE)
 _BINARY = re.compile(
     r"\b(?:(?:(?:on|to|at)\s+the\s+)?(?P<side>left|right)\s+of"
     r"|(?P<next>next\s+to|beside|near|by|(?:nearest|closest)\s+to)"
@@ -92,7 +111,7 @@ def parse_query(text: str) -> QueryParse:
             superlatives.append((pos, kind))
 
     def _region(m: re.Match[str]) -> str:
-        region = _REGION_NAMES[m.group(1).lower()]
+        region = REGION_ALIASES[m.group(1).lower()]
         if not any(r.kind == "in" for r in others):
             others.append(Relation("in", region=region))
         return " "
@@ -101,8 +120,14 @@ def parse_query(text: str) -> QueryParse:
         _add(mm.start(), "nearest")
         return " "
 
+    def _top(mm: re.Match[str]) -> str:
+        _add(mm.start(), "topmost")
+        return " "
+
     work = _REGION.sub(_region, work)
+    work = _NEAREST_THE.sub(lambda mm: f"{mm.group(1)} to ", work)
     work = _TO_ME.sub(_me, work)
+    work = _ON_TOP.sub(_top, work)
     m = _BINARY.search(work)
     if m is not None:
         ref = " ".join(m.group("ref").split())

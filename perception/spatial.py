@@ -8,9 +8,12 @@ Conventions (world frame, metres; the camera pose comes with the frame):
 - distance: Euclidean distance from the camera centre to the box centre ("nearest", "farthest",
   "behind", "in front of");
 - size: the volume of the oriented 3D box;
+- height: the object's highest point ("topmost": the one on top of a pile; "bottommost": the lowest top);
 - "next to X": the smallest horizontal (xy) distance between box centres, X itself excluded;
 - "in the tray": the box centre's xy inside a named world-frame region (``regions["tray"]`` as
-  (lo, hi) corners); without a known region the relation is reported unresolved and not applied.
+  (lo, hi) corners); without a known region the relation is reported unresolved and not applied;
+- a binary relation whose reference names a known region ("the one nearest the tray", "left of the
+  bin") takes the region's box as its reference object (the tray is a fixture, never a proposal).
 
 Resolution order: region and binary filters first (left of / right of / behind / in front of X keep
 the candidates on that side of X), then the superlatives rank what is left (the first superlative is
@@ -28,7 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from core.detection import BINARY_RELATIONS, ObjectProposal, Relation
-from core.vocabulary import SUPERLATIVES, SuperlativeKind, is_superlative
+from core.vocabulary import SUPERLATIVES, SuperlativeKind, is_superlative, region_named
 
 Region = tuple[tuple[float, float, float], tuple[float, float, float]]
 
@@ -60,6 +63,10 @@ def superlative_key(kind: SuperlativeKind, p: ObjectProposal, cam_to_world: npt.
         return -volume(p)
     if kind == "smallest":
         return volume(p)
+    if kind == "topmost":
+        return -p.top_z
+    if kind == "bottommost":
+        return p.top_z
     raise ValueError(f"not a superlative: {kind!r}")
 
 
@@ -71,6 +78,22 @@ def _same(a: ObjectProposal, b: ObjectProposal) -> bool:
         union = np.logical_or(a.mask, b.mask).sum()
         return bool(union and inter / union > 0.5)
     return bool(np.allclose(a.center, b.center))
+
+
+def region_proposal(region: Region) -> ObjectProposal:
+    """A stand-in proposal for a named region's box (lo, hi): its centre and extents, no pixels or
+    points; what a binary relation measures against when its reference is the region."""
+    lo, hi = np.asarray(region[0], dtype=np.float64), np.asarray(region[1], dtype=np.float64)
+    return ObjectProposal(
+        proposal_id=-1,
+        mask=np.zeros((0, 0), dtype=bool),
+        box_xyxy=(0, 0, 0, 0),
+        points=np.zeros((0, 3), dtype=np.float64),
+        colors=np.zeros((0, 3), dtype=np.uint8),
+        center=(lo + hi) / 2.0,
+        extents=np.abs(hi - lo),
+        rotation=np.eye(3),
+    )
 
 
 def _xy_gap(a: ObjectProposal, b: ObjectProposal) -> float:
@@ -113,7 +136,14 @@ def resolve(
             if not idx:
                 return Resolution([], notes, failed=True)
         elif rel.kind in BINARY_RELATIONS:
-            ref = reference(rel.reference or "object") if reference is not None else None
+            region_name = region_named(rel.reference)
+            if region_name is not None:  # a region word never names an object
+                if region_name not in (regions or {}):
+                    notes.append(f"{rel.describe()}: no '{region_name}' region known to the detector")
+                    return Resolution([], notes, failed=True)
+                ref = region_proposal((regions or {})[region_name])
+            else:
+                ref = reference(rel.reference or "object") if reference is not None else None
             if ref is None:
                 notes.append(f"{rel.describe()}: reference '{rel.reference}' not found")
                 return Resolution([], notes, failed=True)

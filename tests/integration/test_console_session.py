@@ -84,11 +84,12 @@ def test_empty_and_huge_queries_are_refused_and_session_keeps_working(session: S
     assert result.detections
 
 
-def test_query_matching_nothing_says_so(session: Session) -> None:
-    result = session.detect("a purple giraffe wearing a hat")
-    if result.detections:
-        pytest.skip("backend matched something; covered by the threshold test below")
-    assert "Nothing matches" in session.status
+def test_a_query_naming_an_unknown_kind_of_object_says_what_is_known(session: Session) -> None:
+    with pytest.raises(SessionError, match="don't know what a 'giraffe") as refused:
+        session.detect("a purple giraffe wearing a hat")
+    assert "mug" in str(refused.value) and "by its colour" in str(refused.value)
+    assert "giraffe" in session.status
+    assert session.detect("red cube").detections, "the session keeps working after the refusal"
 
 
 def test_threshold_one_matches_nothing_with_clear_status(tmp_path: Path) -> None:

@@ -103,7 +103,9 @@ def test_bad_goals_fail_without_moving_the_arm(sim: RosProcess, tmp_path: Path) 
     code, result, _ = _pick(tmp_path, "empty", "   ")
     assert code == 1 and result["status"] == "aborted"
     assert (result["failed_phase"], result["failure"]) == ("detect", "bad_goal")
-    code, result, _ = _pick(tmp_path, "absent", "purple elephant")
+    code, result, _ = _pick(tmp_path, "unknown", "purple elephant")
+    assert code == 1 and result["failure"] == "bad_goal" and "elephant" in result["reason"]
+    code, result, _ = _pick(tmp_path, "absent", "purple mug")
     assert code == 1 and result["failure"] == "no_detection" and result["feedback"] == []
     # a grasp override is checked like any candidate: one out of reach is refused before the arm moves
     code, result, _ = _pick(tmp_path, "override", "red mug", "--grasp-pose", "3", "3", "1", "0", "0", "0", "1")

@@ -237,3 +237,35 @@ def test_a_detached_fragment_of_the_same_colour_joins_its_object():
     assert len(propose_objects(render_scene([body, other])[0]).proposals) == 2
     far = Obj.on_table("box", (0.072, 0.0), (0.012, 0.012, 0.03), (30, 160, 40))
     assert len(propose_objects(render_scene([body, far])[0]).proposals) == 2
+
+
+RED = (200, 30, 30)
+
+
+@pytest.mark.parametrize(
+    "objs, config",
+    [
+        # two red boxes 6 mm apart, the right one taller: a depth jump between them, one colour
+        ([Obj.on_table("box", (-0.028, 0.0), (0.05, 0.05, 0.05), RED), Obj.on_table("box", (0.028, 0.0), (0.05, 0.05, 0.08), RED)],
+         ProposalConfig(split_same_colour=True)),
+        # a red cube pushed against a taller red box behind it: no depth jump, a concave crease
+        ([Obj.on_table("box", (0.0, -0.03), (0.05, 0.05, 0.05), RED), Obj.on_table("box", (0.0, 0.025), (0.06, 0.06, 0.09), RED)],
+         ProposalConfig(split_same_colour=True, split_concave_deg=40.0)),
+        ([Obj.on_table("box", (0.0, -0.03), (0.05, 0.05, 0.04), RED), Obj.on_table("cylinder", (0.0, 0.025), (0.06, 0.06, 0.10), RED)],
+         ProposalConfig(split_same_colour=True, split_concave_deg=40.0)),
+    ],
+)
+def test_touching_objects_of_one_colour_split_when_asked(objs, config):
+    frame, masks = render_scene(objs)
+    merged = propose_objects(frame).proposals  # the default: one colour, one proposal (catalog objects
+    assert len(merged) == 1  # such as mugs and ducks split wrongly with these on; see ProposalConfig)
+    split = propose_objects(frame, config).proposals
+    assert len(split) == 2
+    assert min(_match(split, masks)) > 0.9
+
+
+def test_one_object_stays_whole_with_same_colour_splitting_on():
+    objs = [Obj.on_table("cylinder", (0.0, 0.0), (0.07, 0.07, 0.08), RED), Obj.on_table("sphere", (0.12, 0.0), (0.05, 0.05, 0.05), RED)]
+    frame, masks = render_scene(objs)
+    props = propose_objects(frame, ProposalConfig(split_same_colour=True, split_concave_deg=40.0)).proposals
+    assert len(props) == 2 and min(_match(props, masks)) > 0.9

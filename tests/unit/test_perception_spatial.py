@@ -180,3 +180,64 @@ def test_colour_plus_generic_noun_uses_a_class_bank_when_the_encoder_has_one(sce
     assert _which(det.detect(frame, "the leftmost red object"), masks) == 0
     assert _which(det.detect(frame, "the blue thing"), masks) == 4
     assert det.detect(frame, "the shiny object").detections == []  # modifiers the bank does not know
+
+
+def test_topmost_and_lowest_read_the_objects_tops():
+    pile = [
+        Obj.on_table("box", (0.0, 0.1), (0.08, 0.08, 0.04), (30, 180, 40)),       # 0 green, top 4 cm
+        Obj("box", (0.0, 0.1, 0.06), (0.04, 0.04, 0.04), (230, 220, 40)),          # 1 yellow, on it: top 8 cm
+        Obj.on_table("box", (-0.15, 0.0), (0.05, 0.05, 0.06), (220, 30, 30)),     # 2 red, top 6 cm
+    ]
+    frame, masks = render_scene(pile)
+    det = Detector(ColourStub())
+    assert _which(det.detect(frame, "the topmost object"), masks) == 1
+    assert _which(det.detect(frame, "the highest one"), masks) == 1
+    assert _which(det.detect(frame, "the lowest object"), masks) == 0
+    assert _which(det.detect(frame, "the second highest object"), masks) == 2
+
+
+def test_a_reference_that_names_a_region_is_the_region(scene):
+    frame, masks = scene
+    det = Detector(ColourStub())
+    r = det.detect(frame, "the object nearest the tray")
+    assert r.detections == [] and "no 'tray' region" in " ".join(r.relation_notes)  # said, not guessed
+    det.regions["tray"] = ((0.25, -0.05, 0.0), (0.35, 0.05, 0.1))  # right of the scene
+    assert _which(det.detect(frame, "the object nearest the tray"), masks) == 2
+    assert _which(det.detect(frame, "the one closest to the bin"), masks) == 2
+    assert _which(det.detect(frame, "the red object left of the tray"), masks) == 2  # all are; nearest it
+    det.regions["tray"] = ((-0.35, -0.05, 0.0), (-0.25, 0.05, 0.1))  # left of the scene
+    assert _which(det.detect(frame, "the object nearest the tray"), masks) == 0
+
+
+def test_colour_of_an_unseen_object_is_measured_against_the_rendered_palette():
+    from perception.detector import measured_colour_posterior
+
+    palette = {"red": (0.75, 0.09, 0.09), "green": (0.09, 0.56, 0.13), "blue": (0.09, 0.22, 0.75),
+               "purple": (0.44, 0.13, 0.62), "gray": (0.43, 0.43, 0.43)}
+
+    class PaletteStub(ColourStub):
+        """A class-bank encoder that reads no colour the stub palette lacks (no purple, no gray)."""
+
+        def __init__(self):
+            self.config = {"palette": palette}
+            objects = [{"prompt": f"{c} cube", "kind": "object"} for c in COLORS]
+            self.bank = {"classes": [*objects, {"prompt": "table", "kind": "background"}]}
+
+        def class_posterior(self, crop_emb):
+            return np.c_[crop_emb[:, : len(COLORS)], crop_emb[:, -1:] * 0.0]
+
+    # Object colours between the palette's: a purple nobody trained on, a bluish gray.
+    objs = [
+        Obj.on_table("box", (-0.12, 0.0), (0.05, 0.05, 0.05), (120, 40, 175)),   # 0 purple-ish
+        Obj.on_table("box", (0.0, 0.0), (0.05, 0.05, 0.05), (120, 125, 135)),    # 1 gray-ish
+        Obj.on_table("box", (0.12, 0.0), (0.05, 0.05, 0.05), (30, 70, 210)),     # 2 blue
+    ]
+    frame, masks = render_scene(objs)
+    det = Detector(PaletteStub())
+    assert _which(det.detect(frame, "the purple object"), masks) == 0
+    assert _which(det.detect(frame, "the grey thing"), masks) == 1
+    assert _which(det.detect(frame, "the blue one"), masks) == 2
+    assert det.detect(frame, "the green object").detections == []
+    post = measured_colour_posterior([np.array([[190, 23, 23]] * 10, np.uint8), np.zeros((0, 3), np.uint8)], palette)
+    assert post.shape == (2, len(palette)) and np.allclose(post.sum(axis=1), 1.0)
+    assert list(palette)[int(np.argmax(post[0]))] == "red" and np.allclose(post[1], 1 / len(palette))
