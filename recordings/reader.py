@@ -6,16 +6,21 @@ Bad input â€” a missing file, a file that is not an ``.rrd``, a truncated one â€
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import shutil
-import subprocess
-import sys
 import warnings
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from recordings.recovery import (
+    RecordingScan,
+    RecoveryError,
+    complete_prefix_copy,
+    rrd_verify,
+    scan_recording,
+)
+from recordings.recovery import rerun_cli_path as _rerun_cli_path
 
 #: Components whose text values :func:`read_recording` collects, per entity, in logging order.
 TEXT_COMPONENTS: frozenset[str] = frozenset({"TextDocument:text", "TextLog:text"})
@@ -47,6 +52,8 @@ class Recording:
     num_blueprints: int = 0
     complete: bool = True
     properties: dict[str, Any] = field(default_factory=dict)
+    torn_bytes: int = 0
+    """For an incomplete file: bytes at its end that were a message cut short (left out)."""
 
     @property
     def query_texts(self) -> list[str]:
@@ -97,10 +104,36 @@ def _explain(path: Path, exc: BaseException) -> RecordingError:
 def read_recording(path: str | Path, *, allow_incomplete: bool = False) -> Recording:
     """Load the first recording store of an ``.rrd`` file.
 
-    A file without the footer that ``SessionRecorder.close()`` writes (cut short, or still being
-    written) raises RecordingError unless ``allow_incomplete=True``, which reads what decodes.
+    A file without the footer that ``SessionRecorder.close()`` writes (the console was killed, or it
+    is still being written) raises RecordingError unless ``allow_incomplete=True``, which reads every
+    whole message it holds: a last message cut short by the crash is left out
+    (:mod:`recordings.recovery`). ``Recording.complete`` says which it was.
     """
     path = _check_path(path)
+    try:
+        scan: RecordingScan | None = scan_recording(path)
+    except RecoveryError:
+        scan = None  # not our framing: let rerun's reader say what is wrong with it
+    if scan is not None and not scan.complete:
+        if not allow_incomplete:
+            raise RecordingError(
+                f"{path} is truncated or was not closed: it has no RRD footer (the console was stopped "
+                "abruptly?). `pick-console replay --summary` reads what is there, `pick-console recover` "
+                "writes a complete copy; from Python pass allow_incomplete=True"
+            )
+        try:
+            with complete_prefix_copy(scan) as prefix:
+                recording = _read_store(prefix, shown_as=path)
+        except RecoveryError as exc:
+            raise RecordingError(str(exc)) from exc
+        recording.complete = False
+        recording.torn_bytes = scan.torn_bytes
+        return recording
+    return _read_store(path, shown_as=path, allow_incomplete=allow_incomplete)
+
+
+def _read_store(path: Path, *, shown_as: Path, allow_incomplete: bool = True) -> Recording:
+    """Read the first recording store of ``path``; errors and ``Recording.path`` name ``shown_as``."""
     try:
         import rerun.chunk as rrc
     except ImportError as exc:  # pragma: no cover - rerun-sdk is a dependency
@@ -117,18 +150,18 @@ def read_recording(path: str | Path, *, allow_incomplete: bool = False) -> Recor
                 complete = False
         if not complete and not allow_incomplete:
             raise RecordingError(
-                f"{path} is truncated or was not closed: it has no RRD footer "
+                f"{shown_as} is truncated or was not closed: it has no RRD footer "
                 "(pass allow_incomplete=True to read what is there)"
             )
         if not stores:
-            raise RecordingError(f"{path} holds no recording (only {len(reader.blueprints())} blueprint stores)")
+            raise RecordingError(f"{shown_as} holds no recording (only {len(reader.blueprints())} blueprint stores)")
         store = stores[0]
         chunks = list(reader.stream(store=store).to_chunks())
         num_blueprints = len(reader.blueprints())
     except RecordingError:
         raise
     except Exception as exc:  # the reader raises ValueError / RuntimeError / OSError
-        raise _explain(path, exc) from exc
+        raise _explain(shown_as, exc) from exc
 
     rows: dict[str, int] = defaultdict(int)
     text_rows: dict[str, list[tuple[bytes, int, list[str]]]] = defaultdict(list)
@@ -162,7 +195,7 @@ def read_recording(path: str | Path, *, allow_incomplete: bool = False) -> Recor
                         values = [values]
                     text_rows[entity].append((row_id or b"", index, [str(v) for v in values]))
     except Exception as exc:
-        raise _explain(path, exc) from exc
+        raise _explain(shown_as, exc) from exc
 
     texts: dict[str, list[str]] = {}
     for entity, entries in text_rows.items():
@@ -171,7 +204,7 @@ def read_recording(path: str | Path, *, allow_incomplete: bool = False) -> Recor
         texts[entity] = [value for _, _, values in entries for value in values]
 
     return Recording(
-        path=path,
+        path=shown_as,
         application_id=store.application_id,
         recording_id=store.recording_id,
         entity_paths=set(rows),
@@ -188,31 +221,19 @@ def read_recording(path: str | Path, *, allow_incomplete: bool = False) -> Recor
 
 def rerun_cli_path() -> Path:
     """The real ``rerun`` binary (not the Python wrapper in the venv's bin, which spawns it)."""
-    spec = importlib.util.find_spec("rerun_cli")
-    if spec is not None and spec.origin:
-        binary = Path(spec.origin).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
-        if binary.is_file():
-            return binary
-    for candidate in (Path(sys.executable).parent / "rerun", shutil.which("rerun")):
-        if candidate and Path(candidate).is_file():
-            return Path(candidate)
-    raise RecordingError("the 'rerun' command-line tool was not found (it ships with rerun-sdk)")
+    try:
+        return _rerun_cli_path()
+    except RecoveryError as exc:
+        raise RecordingError(str(exc)) from None
 
 
 def verify_recording(path: str | Path, *, timeout_s: float = 120.0) -> None:
     """Run ``rerun rrd verify`` on the file; raise RecordingError with its complaint on failure."""
     path = _check_path(path)
-    command = [str(rerun_cli_path()), "rrd", "verify", str(path)]
     try:
-        proc = subprocess.run(command, capture_output=True, text=True, timeout=timeout_s, stdin=subprocess.DEVNULL)
-    except subprocess.TimeoutExpired as exc:
-        raise RecordingError(f"rerun rrd verify took longer than {timeout_s:.0f} s on {path}") from exc
-    except OSError as exc:
-        raise RecordingError(f"could not run {command[0]}: {exc}") from exc
-    if proc.returncode != 0:
-        lines = [line for line in (proc.stderr + "\n" + proc.stdout).splitlines() if line.strip()]
-        detail = " | ".join(line.strip() for line in lines if "Welcome" not in line)[-600:]
-        raise RecordingError(f"rerun rrd verify failed on {path} (exit {proc.returncode}): {detail}")
+        rrd_verify(path, timeout_s=timeout_s)
+    except RecoveryError as exc:
+        raise RecordingError(str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -281,7 +302,13 @@ def summarize_recording(recording: Recording, *, verbose: bool = False) -> str:
     also the entities, every query and every operator event."""
     episodes = read_episodes(recording)
     header = [
-        f"recording {recording.path}" + ("" if recording.complete else "  (incomplete: no footer)"),
+        f"recording {recording.path}"
+        + (
+            ""
+            if recording.complete
+            else f"  (incomplete: no footer, read up to its last whole message; `pick-console recover {recording.path}` "
+            "writes a complete copy)"
+        ),
         f"  {len(episodes)} episode(s), {len(recording.query_texts)} quer(ies), {len(recording.events)} event(s)",
     ]
     header += [f"  {episode.line()}" for episode in episodes]

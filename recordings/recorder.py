@@ -7,9 +7,14 @@ Timelines
     ``step`` (sequence): advanced by one for every logged operator step — each ``log_frame``,
     ``log_query``, ``log_detections``, ``log_grasps``, ``log_chosen_grasp``, ``log_event`` and
     ``log_outcome`` call gets its own step, so the file holds a total order of what happened.
-    ``sim_time`` (duration, seconds): joint states during execution carry the simulator's clock on
-    this second timeline; they share the current ``step`` value (the Execute step) rather than
-    advancing it. Plot them against ``sim_time``.
+    ``sim_time`` (duration, seconds): joint states, the arm's joint transforms and the live camera
+    frames during execution carry the simulator's clock on this second timeline; they share the
+    current ``step`` value (the Execute step) rather than advancing it. Play them back on ``sim_time``
+    to watch a pick (the arm moving, the object carried into the tray in the camera).
+
+Object ids and colours: boxes, 2D boxes and segments are keyed by the console's persistent object
+(track) id; their class id is ``track id + CLASS_ID_OFFSET`` (0 is the background) and one
+annotation context at ``world`` gives each class the console's colour and an ``object <id>`` label.
 
 Entity paths (following Rerun's example hierarchy)::
 
@@ -17,18 +22,24 @@ Entity paths (following Rerun's example hierarchy)::
     world/camera                            Transform3D (cam_to_world) + Pinhole (camera_xyz RDF)
     world/camera/image                      Image (rgb)
     world/camera/depth                      DepthImage (meter=1)
-    world/camera/image/detections           Boxes2D (labels, class ids = proposal ids)
-    world/scene/cloud                       Points3D coloured by segment
-    world/objects/<id>/cloud                Points3D (the object's own colours)
-    world/objects/<id>/box                  Boxes3D (oriented, labelled)
+    world/camera/image/detections           Boxes2D (labels, class ids = object ids + 1)
+    world/camera/image/objects              SegmentationImage of every object (class ids = object ids + 1)
+    world/camera/image/live                 EncodedImage (JPEG): live frames during a pick (sim_time)
+    world/scene/cloud                       Points3D in the camera's colours (class ids = object ids + 1)
+    world/objects/<id>/cloud                Points3D (the object's own colours); <id> = object (track) id
+    world/objects/<id>/box                  Boxes3D (oriented, labelled "#rank score")
     world/grasps/candidates                 LineStrips3D gripper glyphs coloured by score
-    world/grasps/chosen                     LineStrips3D of the chosen glyph (labelled with its summary)
+    world/grasps/chosen                     LineStrips3D of the chosen glyph (short label; summary in its details)
+    world/robot/panda/...                   the arm's visual meshes, from its URDF (static)
+    world/robot/transforms                  Transform3D per moving joint (parent/child frames; sim_time)
     world/robot/joints/<name>               Scalars (radians or metres)
     world/robot/gripper_width               Scalars (metres)
     world/robot/ee                          Points3D (end-effector position, when given)
     session/query                           TextDocument: the query text exactly
     session/query/parse                     TextDocument: the parse (target, relations)
-    session/events                          TextLog of operator actions
+    session/events                          TextLog of operator actions (a failed pick at level ERROR)
+    session/failures                        TextLog: only the failed picks, to find them in a replay
+    session/scores/pick_success             Scalars: 1 / 0 per executed pick
     session/outcome                         TextDocument: JSON of the outcome dict
 
 Segments, boxes and grasps take their colours from :mod:`core.palette`, as the console's GUI does.
@@ -37,11 +48,17 @@ Nothing here imports pybullet or viser; outcomes arrive as plain dicts.
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import dataclasses
+import hashlib
 import json
+import os
+import tempfile
 import threading
 import warnings
-from collections.abc import Sequence
+import xml.etree.ElementTree as ET
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +80,52 @@ from core.palette import (
     grasp_score_colour,
 )
 from manipulation.gripper import PandaGripper
+
+CLASS_ID_OFFSET = 1
+"""Rerun class id of an object = its track id + this (class 0 is the background)."""
+ANNOTATED_OBJECTS = 64
+"""Object ids the annotation context names and colours (more reuse the palette's colours anyway)."""
+LIVE_JPEG_QUALITY = 80
+ROBOT_ROOT_ENTITY = "world/robot"
+
+
+def robot_display_urdf(urdf_path: Path) -> Path:
+    """A copy of the arm's URDF that Rerun's URDF importer can draw: ``package://`` mesh paths made
+    absolute (the importer cannot resolve a package without a ROS environment) and the collision
+    geometry dropped (it would double the file for nothing shown). Cached by content."""
+    text = Path(urdf_path).read_text()
+    key = hashlib.sha1(f"{Path(urdf_path).resolve()}\n{text}".encode()).hexdigest()[:12]
+    out = Path(tempfile.gettempdir()) / "pick-console-urdf" / f"{Path(urdf_path).stem}-{key}.urdf"
+    if out.exists():
+        return out
+    root = ET.fromstring(text)
+    base = str(Path(urdf_path).resolve().parent)
+    for link in root.iter("link"):
+        for collision in list(link.findall("collision")):
+            link.remove(collision)
+    for mesh in root.iter("mesh"):
+        name = mesh.get("filename", "")
+        if name.startswith("package://"):
+            mesh.set("filename", os.path.join(base, name[len("package://"):]))
+        elif name and not os.path.isabs(name):
+            mesh.set("filename", os.path.join(base, name))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_suffix(f".{os.getpid()}.tmp")
+    partial.write_text(ET.tostring(root, encoding="unicode"))
+    partial.replace(out)
+    return out
+
+
+def object_class_ids(object_ids: npt.ArrayLike) -> npt.NDArray[np.uint16]:
+    """Track ids (-1: background) -> Rerun class ids (0: background)."""
+    ids = np.asarray(object_ids, dtype=np.int64)
+    return np.where(ids < 0, 0, ids + CLASS_ID_OFFSET).astype(np.uint16)
+
+FILE_FLUSH_TIMEOUT_S = 10.0
+"""A flush to the file that takes longer than this counts as a write failure (a dead file writer
+never answers; rerun's own default would wait forever)."""
+_ABANDONED_STREAMS: list[object] = []
+"""Streams whose file writer failed, kept referenced (see ``SessionRecorder._record_failure``)."""
 
 
 def _json_default(value: Any) -> Any:
@@ -89,6 +152,12 @@ class SessionRecorder:
     live=True also streams to a Rerun viewer listening on ``live_url`` (default: the viewer's default
     gRPC address; start ``rerun`` separately); the file is written either way. If no viewer answers,
     ``flush``/``close`` warn once (RuntimeWarning) after ``live_flush_timeout_s`` and carry on.
+
+    A write failure (disk full, file size limit, the disk gone) does not stop the caller: the
+    recorder notes it in ``failure``, drops everything logged from then on, and tells each
+    :meth:`on_failure` listener once (on a thread of its own, never under the recorder's lock).
+    A finished episode (:meth:`log_episode`) is flushed and synced to the disk at once, so a crash
+    right after it (kill -9, power cut) still keeps it.
     """
 
     def __init__(
@@ -113,6 +182,10 @@ class SessionRecorder:
         self._object_ids: set[int] = set()
         self._live_warned = False
         self.live_flush_timeout_s = float(live_flush_timeout_s)
+        self.file_flush_timeout_s = FILE_FLUSH_TIMEOUT_S
+        self.failure: str | None = None
+        """Why recording stopped (a write failure), or None while it works."""
+        self._failure_listeners: list[Callable[[str], None]] = []
         self.stream = rr.RecordingStream(application_id, recording_id=recording_id)
         if live:
             grpc = rr.GrpcSink(live_url) if live_url else rr.GrpcSink()
@@ -120,6 +193,10 @@ class SessionRecorder:
         else:
             self.stream.save(self.path)
         self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self.stream.log("world", self.annotation_context(), static=True)
+        self._robot_joints: dict[str, Any] = {}
+        """Joint name -> rerun.urdf.UrdfJoint for the moving joints of the logged arm (log_robot)."""
+        self._live_logged = False
 
     # -- bookkeeping ---------------------------------------------------------------------------
 
@@ -151,7 +228,9 @@ class SessionRecorder:
     def blueprint() -> rrb.Blueprint:
         return rrb.Blueprint(
             rrb.Horizontal(
-                rrb.Spatial3DView(origin="world", name="Scene"),
+                # The depth image would also be drawn in 3D (as a colour-mapped cloud) over the scene
+                # cloud in the camera's colours: the 3D view leaves it out.
+                rrb.Spatial3DView(origin="world", name="Scene", contents=["+ /world/**", "- /world/camera/depth"]),
                 rrb.Vertical(
                     rrb.Spatial2DView(origin="world/camera/image", name="Camera"),
                     rrb.TimeSeriesView(origin="world/robot/joints", name="Joints"),
@@ -162,6 +241,16 @@ class SessionRecorder:
             ),
             collapse_panels=False,
         )
+
+    @staticmethod
+    def annotation_context() -> rr.AnnotationContext:
+        """One colour and label per object id, the console's (:func:`core.palette.colour_for_object`)."""
+        infos = [rr.AnnotationInfo(id=0, label="background", color=(0, 0, 0, 0))]
+        infos += [
+            rr.AnnotationInfo(id=i + CLASS_ID_OFFSET, label=f"object {i}", color=colour_for_object(i))
+            for i in range(ANNOTATED_OBJECTS)
+        ]
+        return rr.AnnotationContext(infos)
 
     def send_blueprint(self) -> None:
         with self._lock:
@@ -185,6 +274,9 @@ class SessionRecorder:
                 ),
             )
             self.stream.log("world/camera/image", rr.Image(np.ascontiguousarray(frame.rgb)))
+            if self._live_logged:  # the pick's live feed ends where a new frame begins
+                self._live_logged = False
+                self.stream.log("world/camera/image/live", rr.Clear(recursive=False))
             depth = np.nan_to_num(np.asarray(frame.depth, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
             self.stream.log("world/camera/depth", rr.DepthImage(depth, meter=1.0))
 
@@ -195,38 +287,60 @@ class SessionRecorder:
             if parse is not None:
                 self.stream.log("session/query/parse", rr.TextDocument(parse.describe()))
 
-    def log_detections(self, result: DetectionResult) -> None:
+    def log_detections(self, result: DetectionResult, *, object_ids: dict[int, int] | None = None) -> None:
+        """One Detect's result. object_ids: proposal id -> persistent object (track) id, the id the
+        console colours each object by (default: the proposal ids)."""
+        ids_of = dict(object_ids or {})
+
+        def oid(proposal_id: int) -> int:
+            return int(ids_of.get(int(proposal_id), int(proposal_id)))
+
         with self._lock:
             self._next_step()
             detected = {d.proposal.proposal_id: d for d in result.detections}
             if result.detections:
                 boxes = np.array([d.proposal.box_xyxy for d in result.detections], dtype=np.float32)
-                ids = [d.proposal.proposal_id for d in result.detections]
+                ids = [oid(d.proposal.proposal_id) for d in result.detections]
                 self.stream.log(
                     "world/camera/image/detections",
                     rr.Boxes2D(
                         array=boxes,
                         array_format=rr.Box2DFormat.XYXY,
                         labels=[d.label for d in result.detections],
-                        class_ids=ids,
+                        class_ids=object_class_ids(ids),
                         colors=colours_for_objects(ids),
                     ),
                 )
             else:
                 self.stream.log("world/camera/image/detections", rr.Clear(recursive=False))
+            if result.proposals:
+                height, width = result.proposals[0].mask.shape
+                segmentation = np.zeros((height, width), np.uint16)
+                for proposal in result.proposals:
+                    segmentation[proposal.mask] = object_class_ids([oid(proposal.proposal_id)])[0]
+                self.stream.log("world/camera/image/objects", rr.SegmentationImage(segmentation, opacity=0.35))
+            else:
+                self.stream.log("world/camera/image/objects", rr.Clear(recursive=False))
             points = np.asarray(result.scene_points, dtype=np.float32).reshape(-1, 3)
             if len(points):
                 segment = np.asarray(result.scene_segment).reshape(-1)
-                colors = colours_for_objects(segment) if len(segment) == len(points) else np.array(BACKGROUND_COLOUR)
-                self.stream.log("world/scene/cloud", rr.Points3D(points, colors=colors, radii=0.002))
+                colours = np.asarray(result.scene_colors, dtype=np.uint8).reshape(-1, 3)
+                if len(segment) == len(points):
+                    tracks = np.array([oid(s) if s >= 0 else -1 for s in segment.tolist()], dtype=np.int64)
+                    class_ids: npt.NDArray[np.uint16] | None = object_class_ids(tracks)
+                else:
+                    class_ids = None
+                if len(colours) != len(points):  # no camera colours: the segment colours stand in
+                    colours = colours_for_objects(tracks) if class_ids is not None else np.array([BACKGROUND_COLOUR])
+                self.stream.log("world/scene/cloud", rr.Points3D(points, colors=colours, class_ids=class_ids, radii=0.002))
             # objects from an earlier Detect disappear from here on
             if self._object_ids:
                 self.stream.log("world/objects", rr.Clear(recursive=True))
             self._object_ids = set()
             for proposal in result.proposals:
-                pid = int(proposal.proposal_id)
+                pid = oid(proposal.proposal_id)
                 self._object_ids.add(pid)
-                detection = detected.get(pid)
+                detection = detected.get(proposal.proposal_id)
                 label = detection.label if detection else f"object {pid}"
                 color = colour_for_object(pid)
                 base = f"world/objects/{pid}"
@@ -243,7 +357,7 @@ class SessionRecorder:
                         quaternions=[_quaternion(proposal.rotation)],
                         labels=[label],
                         colors=[color],
-                        class_ids=[pid],
+                        class_ids=object_class_ids([pid]),
                     ),
                 )
 
@@ -271,10 +385,14 @@ class SessionRecorder:
         with self._lock:
             self._next_step()
             strips, _ = self._glyph_strips([candidate])
-            labels = [candidate.summary()] + [""] * (len(strips) - 1)
+            # A short label in the view; the full summary (score parts, verdict) shows on selection.
+            short = f"{candidate.approach} {candidate.score:.2f}" + ("" if candidate.valid else " refused")
+            labels = [short] + [""] * (len(strips) - 1)
             self.stream.log(
                 "world/grasps/chosen",
-                rr.LineStrips3D(strips, colors=[CHOSEN_GRASP_COLOUR] * len(strips), radii=0.003, labels=labels),
+                rr.LineStrips3D(strips, colors=[CHOSEN_GRASP_COLOUR] * len(strips), radii=0.003, labels=labels,
+                                show_labels=True),
+                rr.AnyValues(summary=candidate.summary()),
             )
 
     def log_joint_state(
@@ -301,11 +419,86 @@ class SessionRecorder:
                 self.stream.log(f"world/robot/joints/{name}", rr.Scalars(float(value)))
             if gripper_width is not None:
                 self.stream.log("world/robot/gripper_width", rr.Scalars(float(gripper_width)))
+            self._log_joint_transforms(names, positions)
             if ee_position is not None:
                 ee = np.asarray(ee_position, dtype=np.float64)
                 ee = ee[:3, 3] if ee.shape == (4, 4) else ee.reshape(3)
                 self.stream.log("world/robot/ee", rr.Points3D([ee], radii=0.01, colors=[CHOSEN_GRASP_COLOUR]))
             self.stream.disable_timeline("sim_time")
+
+    # -- the arm, the live camera, pick results ------------------------------------------------
+
+    def log_robot(self, urdf_path: str | Path, names: Sequence[str] = (), positions: npt.ArrayLike = ()) -> None:
+        """Draw the arm in the recording from its URDF (static meshes under ``world/robot/<robot>``,
+        placed at the world origin like the cell's base), then pose it at ``positions``; later
+        joint states move it. Best effort: a URDF that cannot be read leaves the arm out with a
+        warning, the recording goes on."""
+        try:
+            from rerun.urdf import UrdfTree
+
+            display = robot_display_urdf(Path(urdf_path))
+            tree = UrdfTree.from_file_path(display, entity_path_prefix=ROBOT_ROOT_ENTITY)
+        except Exception as exc:  # the recording works without the arm
+            warnings.warn(f"the arm is not drawn in the recording: {exc}", RuntimeWarning, stacklevel=2)
+            return
+        with self._lock:
+            if self._closed or self.failure is not None:
+                return
+            self.stream.log_file_from_path(display, entity_path_prefix=ROBOT_ROOT_ENTITY, static=True)
+            # The URDF's root link hangs off the entity tree at world/robot (the base is at the origin).
+            self.stream.log(
+                f"{ROBOT_ROOT_ENTITY}/base",
+                rr.Transform3D(parent_frame=f"tf#/{ROBOT_ROOT_ENTITY}", child_frame=tree.root_link().name),
+                static=True,
+            )
+            self._robot_joints = {j.name: j for j in tree.joints() if j.joint_type in ("revolute", "continuous", "prismatic")}
+            self.stream.set_time("step", sequence=max(self._step, 0))
+            self._log_joint_transforms(names, positions)
+
+    def log_robot_pose(self, names: Sequence[str], positions: npt.ArrayLike) -> None:
+        """Pose the recorded arm at the current step (e.g. back home after a new scene)."""
+        with self._lock:
+            if self._closed:
+                raise RuntimeError(f"recorder for {self.path} is closed")
+            self.stream.set_time("step", sequence=max(self._step, 0))
+            self._log_joint_transforms(names, positions)
+
+    def _log_joint_transforms(self, names: Sequence[str], positions: npt.ArrayLike) -> None:
+        values = np.asarray(positions, dtype=np.float64).reshape(-1)
+        for name, value in zip(names, values.tolist(), strict=False):
+            joint = self._robot_joints.get(name)
+            if joint is not None:
+                self.stream.log(f"{ROBOT_ROOT_ENTITY}/transforms", joint.compute_transform(float(value), clamp=False))
+
+    def log_live_image(self, rgb: npt.ArrayLike, sim_time_s: float) -> None:
+        """A live camera frame during a pick (JPEG) at ``sim_time_s``; the ``step`` stays put."""
+        import cv2
+
+        image = np.ascontiguousarray(np.asarray(rgb, dtype=np.uint8))
+        ok, jpeg = cv2.imencode(".jpg", image[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, LIVE_JPEG_QUALITY])
+        if not ok:
+            return
+        with self._lock:
+            if self._closed:
+                raise RuntimeError(f"recorder for {self.path} is closed")
+            self.stream.set_time("step", sequence=max(self._step, 0))
+            self.stream.set_time("sim_time", duration=float(sim_time_s))
+            self.stream.log(
+                "world/camera/image/live",
+                rr.EncodedImage(contents=jpeg.tobytes(), media_type="image/jpeg", draw_order=5.0),
+            )
+            self.stream.disable_timeline("sim_time")
+            self._live_logged = True
+
+    def log_pick_result(self, episode: int, success: bool, text: str) -> None:
+        """The end of a pick, marked so a replay finds it: an event (ERROR level when it failed), a
+        ``session/failures`` entry for a failed one, and ``session/scores/pick_success`` 1 / 0."""
+        with self._lock:
+            self._next_step()
+            self.stream.log("session/events", rr.TextLog(str(text), level="INFO" if success else "ERROR"))
+            if not success:
+                self.stream.log("session/failures", rr.TextLog(f"episode {episode}: {text}", level="ERROR"))
+            self.stream.log("session/scores/pick_success", rr.Scalars(1.0 if success else 0.0))
 
     def log_event(self, text: str, level: str = "INFO") -> None:
         with self._lock:
@@ -327,6 +520,7 @@ class SessionRecorder:
         with self._lock:
             self._next_step()
             self.stream.log("session/episode", rr.TextDocument(payload, media_type="text/plain"))
+            self._make_durable()
 
     def log_outcome(self, outcome: dict[str, Any]) -> None:
         """The outcome as JSON (numpy values and dataclasses converted) at ``session/outcome``."""
@@ -337,10 +531,59 @@ class SessionRecorder:
 
     # -- lifetime ------------------------------------------------------------------------------
 
-    def _flush_stream(self) -> None:
+    def on_failure(self, listener: Callable[[str], None]) -> None:
+        """Call ``listener(reason)`` once if writing the file fails (at once if it already has)."""
+        with self._lock:
+            failure = self.failure
+            if failure is None:
+                self._failure_listeners.append(listener)
+        if failure is not None:
+            listener(failure)
+
+    def _record_failure(self, reason: str) -> None:
+        """Writing failed: keep the caller running, log nowhere from now on, tell the listeners."""
+        if self.failure is not None:
+            return
+        self.failure = f"writing {self.path} failed: {reason}"
+        # The file writer is dead or stuck: anything that flushes its stream (set_sinks, disconnect,
+        # dropping the last reference, rerun's exit hook) would wait on it forever. Keep it alive and
+        # out of the way, and log to a null sink from now on.
+        dead = self.stream
+        _ABANDONED_STREAMS.append((dead, dead.to_native()))
+        atexit.unregister(rr.rerun_shutdown)
+        self.stream = rr.RecordingStream(self.application_id, recording_id=dead.get_recording_id())
+        with contextlib.suppress(Exception):
+            self.stream.save(os.devnull)
+        listeners, self._failure_listeners = self._failure_listeners, []
+        failure = self.failure
+        for listener in listeners:
+            threading.Thread(target=listener, args=(failure,), name="recorder-failure", daemon=True).start()
+
+    def _make_durable(self) -> None:
+        """Flush, then fsync the file: what was logged survives a crash or a power cut."""
+        if self.failure is not None or self.live:
+            return
+        self._flush_stream()
+        if self.failure is not None:
+            return
         try:
-            self.stream.flush(timeout_sec=self.live_flush_timeout_s if self.live else 1e38)
+            fd = os.open(self.path, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        except OSError as exc:
+            self._record_failure(f"cannot sync the file ({exc.strerror or exc})")
+
+    def _flush_stream(self) -> None:
+        if self.failure is not None:
+            return
+        try:
+            self.stream.flush(timeout_sec=self.live_flush_timeout_s if self.live else self.file_flush_timeout_s)
         except RuntimeError as exc:  # live viewer unreachable: the file sink is still written
+            if not self.live:  # file only: the file writer itself failed (disk full, size limit, ...)
+                self._record_failure(str(exc))
+                return
             if not self._live_warned:
                 self._live_warned = True
                 warnings.warn(f"live Rerun viewer unreachable, recording to file only: {exc}", RuntimeWarning,
@@ -358,4 +601,5 @@ class SessionRecorder:
                 return
             self._closed = True
             self._flush_stream()
-            self.stream.disconnect()
+            with contextlib.suppress(RuntimeError):  # a failed file: nothing left to finish
+                self.stream.disconnect()
