@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import http.cookiejar
 import re
 import signal
 import subprocess
@@ -89,8 +90,13 @@ def test_console_starts_serves_records_and_replays(tmp_path: Path) -> None:
         drain = threading.Thread(target=lambda: rest.extend(stdout), daemon=True)
         drain.start()
         assert url.startswith("http://127.0.0.1:"), "binds to localhost by default"
-        page = urllib.request.urlopen(url, timeout=10).read().decode()
-        assert "<html" in page.lower()
+        assert "?token=" in url, "the URL carries the session token, as Jupyter's does"
+        bare = urllib.request.urlopen(url.split("?")[0], timeout=10).read().decode()
+        assert 'name="token"' in bare and "viser" not in bare.lower(), "without the token: only the sign-in page"
+        # With it: the token is swapped for a cookie and the console's page is served.
+        opener = urllib.request.build_opener(urllib.request.HTTPCookieProcessor(http.cookiejar.CookieJar()))
+        page = opener.open(url, timeout=30).read().decode()
+        assert "<html" in page.lower() and len(page) > 100_000
     finally:
         # SIGTERM, not SIGINT: a test runner started in the background has SIGINT ignored, and its
         # children inherit that. The console treats both alike.

@@ -1,0 +1,121 @@
+"""The access rules without a server: who holds control, the failed-login limiter, the value checks."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from console.access import AccessDenied, ControlState, TokenBucket, gui_value_problem, pose_message_problem
+from console.auth_proxy import FailureLimiter, cookie_value
+from console.guards import acting_as, current_actor, rigid_transform_problem, text_problem, with_actor
+
+
+def test_first_comer_holds_control_and_others_observe() -> None:
+    control = ControlState()
+    changes = control.join(1, "client 1")
+    assert [c.kind for c in changes] == ["joined", "took"] and control.holder == 1
+    control.join(2)
+    assert control.holder == 1 and control.role(2) == "observer" and control.role(1) == "operator"
+    with pytest.raises(AccessDenied):
+        control.take(2)  # held: ask instead
+    with pytest.raises(AccessDenied):
+        control.release(2)  # only the holder releases
+    with pytest.raises(AccessDenied):
+        control.hand_over(2, 2)
+
+
+def test_control_passes_only_by_release_confirmation_or_disconnect() -> None:
+    control = ControlState()
+    for client in (1, 2, 3):
+        control.join(client)
+    control.request(2)
+    control.request(3)
+    assert control.holder == 1 and control.requests == (2, 3)
+    with pytest.raises(AccessDenied):
+        control.request(2)  # asked already
+    control.keep(1, 2)  # the holder says no to 2
+    assert control.holder == 1 and control.requests == (3,)
+    change = control.hand_over(1, 3)
+    assert change.kind == "handed over" and control.holder == 3 and control.requests == ()
+    control.request(1)
+    changes = control.leave(3)  # the holder goes away: the first who asked gets it
+    assert control.holder == 1 and any(c.kind == "handed over" for c in changes)
+    control.release(1)
+    assert control.holder is None  # nobody asked: free
+    control.take(2)
+    assert control.holder == 2
+    control.leave(2)
+    assert control.holder is None and control.clients == (1,)
+
+
+def test_limiter_locks_out_after_repeated_failures() -> None:
+    limiter = FailureLimiter(max_failures=3, failure_window_s=10, lockout_s=30, max_failures_total=100)
+    assert limiter.fail("a", now=0.0) == (1, False)
+    assert limiter.fail("a", now=1.0) == (2, False)
+    assert limiter.fail("a", now=2.0) == (3, True)
+    assert limiter.locked("a", now=3.0) == pytest.approx(29.0) and limiter.locked("b", now=3.0) == 0.0
+    assert limiter.locked("a", now=40.0) == 0.0
+    assert limiter.fail("a", now=100.0) == (1, False)  # old failures left the window
+    everyone = FailureLimiter(max_failures=100, max_failures_total=5, lockout_s=30)
+    for i in range(5):
+        everyone.fail(f"10.0.0.{i}", now=float(i))
+    assert everyone.locked("10.9.9.9", now=5.0) > 0  # many addresses guessing: everyone waits
+
+
+def test_token_bucket() -> None:
+    bucket = TokenBucket(rate=0.0, burst=3)
+    assert [bucket.allow() for _ in range(5)] == [True, True, True, False, False]
+
+
+def test_cookie_is_not_the_token() -> None:
+    token = "t" * 32
+    assert token not in cookie_value(token) and cookie_value(token) == cookie_value(token)
+    assert cookie_value(token) != cookie_value("u" * 32)
+
+
+class _Number:
+    def __init__(self, value: float, low: float | None, high: float | None) -> None:
+        self.value, self.min, self.max = value, low, high
+
+
+class _Text:
+    value = "red cube"
+
+
+def test_gui_value_checks() -> None:
+    slider = _Number(0.5, 0.0, 1.0)
+    assert gui_value_problem(slider, {"value": 0.7}) is None
+    for bad in (math.nan, math.inf, "0.5", None, [0.5], 2.0, True):
+        assert gui_value_problem(slider, {"value": bad}) is not None, bad
+    assert gui_value_problem(slider, {"value": 0.5, "label": "x"}) is not None
+    assert gui_value_problem(slider, ["value"]) is not None
+    seed = _Number(3, 0, None)
+    assert gui_value_problem(seed, {"value": 4}) is None
+    assert gui_value_problem(seed, {"value": 4.5}) is not None and gui_value_problem(seed, {"value": -1}) is not None
+    assert gui_value_problem(_Text(), {"value": "x" * 5000}) is not None
+    assert gui_value_problem(_Text(), {"value": 5}) is not None
+
+
+def test_pose_checks() -> None:
+    from viser import _messages as vm
+
+    assert pose_message_problem(vm.TransformControlsUpdateMessage("g", (1.0, 0, 0, 0), (0.4, 0, 0.1))) is None
+    assert pose_message_problem(vm.TransformControlsUpdateMessage("g", (0.0, 0, 0, 0), (0.4, 0, 0.1))) is not None
+    assert pose_message_problem(vm.TransformControlsUpdateMessage("g", (1.0, 0, 0, 0), (1e6, 0, 0))) is not None
+    assert rigid_transform_problem([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]) is None
+    assert "mirror" in (rigid_transform_problem([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, -1, 0], [0, 0, 0, 1]]) or "")
+
+
+def test_text_checks() -> None:
+    assert text_problem("the red mug") is None and text_problem("tasse à café ☕") is None
+    assert text_problem("multi\nline\ttext") is None
+    for bad in ("a\x00b", "\u202eabc", "zero\u200bwidth", "\x1b[31m", 7):
+        assert text_problem(bad) is not None, repr(bad)
+
+
+def test_actor_scopes() -> None:
+    assert current_actor() is None and with_actor("x") == "x"
+    with acting_as("client 3, operator"):
+        assert with_actor("execute") == "execute [client 3, operator]"
+    assert current_actor() is None
