@@ -29,6 +29,7 @@ EventKind = Literal[
     "adjusted",
     "phase",
     "joints",
+    "camera",
     "outcome",
 ]
 EVENT_KINDS: tuple[EventKind, ...] = get_args(EventKind)
@@ -154,6 +155,15 @@ class JointsMoved:
 
 
 @dataclass(frozen=True, kw_only=True)
+class CameraUpdated:
+    """A live camera frame during a pick (throttled; the image is in ``snapshot().camera``)."""
+
+    sim_time_s: float
+    message: str = ""
+    kind: Literal["camera"] = field(default="camera", init=False)
+
+
+@dataclass(frozen=True, kw_only=True)
 class PickFinished:
     """A pick ended; the outcome comes from physics. ``episode`` indexes ``snapshot().episodes``."""
 
@@ -178,6 +188,7 @@ SessionEvent = (
     | GraspAdjusted
     | PhaseStarted
     | JointsMoved
+    | CameraUpdated
     | PickFinished
 )
 """Any event the session publishes."""
@@ -194,6 +205,7 @@ EVENT_TYPES: tuple[type[SessionEvent], ...] = (
     GraspAdjusted,
     PhaseStarted,
     JointsMoved,
+    CameraUpdated,
     PickFinished,
 )
 

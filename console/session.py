@@ -31,6 +31,7 @@ from console._memory import release_free_memory
 from console.events import (
     Busy,
     BusyCommand,
+    CameraUpdated,
     DetectionsFound,
     GraspAdjusted,
     GraspSelected,
@@ -46,7 +47,16 @@ from console.events import (
     ThresholdChanged,
     readonly,
 )
+from console.guards import (
+    index_problem,
+    number_problem,
+    rigid_transform_problem,
+    seed_problem,
+    text_problem,
+    with_actor,
+)
 from console.snapshot import CameraView, EpisodeRecord, SessionSnapshot
+from console.tracking import ObjectTracker
 from core.cell import Box, ExecutionStep, PickOutcome, TargetError, WorkCell
 from core.detection import Detection, DetectionResult
 from core.frames import RGBDFrame
@@ -71,6 +81,9 @@ __all__ = [
 ]
 
 HISTORY_LENGTH = 20
+MAX_PIXEL = 1e5
+WARM_UP_QUERY = "object"
+"""What :meth:`Session.warm_up` detects (off the record) to warm the models up."""
 BUSY_MESSAGES: dict[BusyCommand, str] = {
     "detect": "Detecting...",
     "execute": "Executing: planning the pick...",
@@ -93,6 +106,15 @@ class SessionConfig:
     record_path: Path | None = None
     record: bool = True
     graspable_only: bool = False
+    live_camera_hz: float = 6.0
+    """Camera frames taken per second of wall time while the arm moves (0: none), for the page and
+    the recording. Rendering never steps the physics, so the pick's outcome does not depend on it.
+    (A 640x480 sim render takes ~60 ms here and holds Python's GIL meanwhile: six a second leave the
+    GUI's threads most of the time.)"""
+    pick_speed: float | None = None
+    """At most this many sim seconds per wall second while the arm moves, so that a pick can be
+    watched (the GUI sets it: ``set_pick_speed``); None: as fast as the cell runs (headless runs,
+    benchmarks). The cell just waits between control steps: the outcome does not depend on it."""
 
 
 def outcome_to_dict(outcome: PickOutcome) -> dict[str, object]:
@@ -146,6 +168,8 @@ class Session:
         self._busy: BusyCommand | None = None
         self._subscribers: list[Callable[[SessionEvent], None]] = []
         self._stop = threading.Event()
+        self._stop_generation = 0  # Stop bumps it: a detect or plan that started before is discarded
+        self._planning = 0  # grasp plans running (outside the busy slot)
 
         self._cell_factory = cell_factory or self._sim_cell
         self.cell: WorkCell = cell if cell is not None else self._cell_factory(self.config.seed)
@@ -163,6 +187,7 @@ class Session:
         self.recorder = recorder
         if self.recorder is not None:
             self.recorder.send_blueprint()
+            self.recorder.on_failure(self._recording_failed)
 
         self.seed = self.config.seed
         self.frame: RGBDFrame | None = None
@@ -178,7 +203,20 @@ class Session:
         self.last_outcome: PickOutcome | None = None
         self.episodes: list[EpisodeRecord] = []
         self.phase: PickPhase | None = None
-        self._scene_cloud: tuple[RGBDFrame, npt.NDArray[np.float64], npt.NDArray[np.int32]] | None = None
+        self._scene_cloud: (
+            tuple[RGBDFrame, npt.NDArray[np.float64], npt.NDArray[np.int32], npt.NDArray[np.uint8]] | None
+        ) = None
+        self._tracker = ObjectTracker()
+        self._object_ids: dict[int, int] = {}
+        """Proposal id -> track id for the current frame's proposals (the id objects are coloured by)."""
+        self._live_camera: CameraView | None = None
+        self._last_live_capture = 0.0
+        self._live_failed = False
+        self._pick_speed: float | None = self.config.pick_speed
+        self._pace_origin: tuple[float, float] | None = None
+        self._warm_lock = threading.Lock()
+        self._warm_seconds: float | None = None
+        self._table_height = 0.0
         self._status = "Ready. Type what to pick and press Detect."
         self._status_is_error = False
         self._regions: dict[str, Box] = {}
@@ -187,6 +225,8 @@ class Session:
         self._joint_positions: npt.NDArray[np.float64] = np.zeros(0)
         self._describe_cell()
         self._capture()
+        if self.recorder is not None:
+            self.recorder.log_robot(self._robot_description, self._joint_names, self._joint_positions)
 
     # ------------------------------------------------------------------ events and state
     @property
@@ -226,9 +266,25 @@ class Session:
         self._publish(Refused(message=message))
         return SessionError(message)
 
-    def _log_event(self, text: str) -> None:
+    def _log_event(self, text: str, level: str = "INFO") -> None:
+        """Record an operator action; the client and role it was for (``console.guards.acting_as``)
+        are appended."""
         if self.recorder is not None:
-            self.recorder.log_event(text)
+            self.recorder.log_event(with_actor(text), level=level)
+
+    def record_event(self, text: str, level: str = "INFO") -> None:
+        """Record something that is not a command (an access decision, a login failure) in the
+        session's event log."""
+        self._log_event(text, level)
+
+    def _recording_failed(self, reason: str) -> None:
+        """The recorder could not write (disk full, ...): say so; the session goes on."""
+        self._publish(Refused(message=f"Recording stopped: {reason}. The session goes on without recording."))
+
+    def _check_stop(self, generation: int, what: str) -> None:
+        """Raise (refused) when Stop was pressed since ``generation`` was taken."""
+        if self._stop_generation != generation:
+            raise self._fail(f"Stopped: {what} was cancelled by Stop; its result was discarded.")
 
     @contextmanager
     def _long_command(self, name: BusyCommand) -> Iterator[None]:
@@ -251,15 +307,17 @@ class Session:
 
     def snapshot(self) -> SessionSnapshot:
         """A read-only picture of the whole state, consistent at one moment: what the GUI draws."""
-        points, segments = self.scene_cloud()
+        points, segments, colors = self._display_cloud()
         with self._lock:
             result = self.result
             frame = self.frame
             if result is not None:
-                points, segments = result.scene_points, result.scene_segment
-            camera = None
-            if frame is not None:
-                camera = CameraView(readonly(frame.rgb), frame.intrinsics, readonly(frame.cam_to_world))
+                points, segments, colors = result.scene_points, result.scene_segment, result.scene_colors
+            camera = self._live_camera
+            if camera is None and frame is not None:
+                camera = CameraView(
+                    readonly(frame.rgb), frame.intrinsics, readonly(frame.cam_to_world), sim_time_s=frame.timestamp_s
+                )
             detections = tuple(result.detections) if result is not None else ()
             return SessionSnapshot(
                 status=self._status,
@@ -286,6 +344,11 @@ class Session:
                 joint_names=self._joint_names,
                 joint_positions=readonly(self._joint_positions),
                 last_outcome=self.last_outcome,
+                scene_colors=readonly(colors),
+                object_ids=MappingProxyType(dict(self._object_ids)),
+                table_height=self._table_height,
+                recording=self.recorder.path if self.recorder is not None else None,
+                pick_speed=self._pick_speed,
             )
 
     # ------------------------------------------------------------------ scene
@@ -298,33 +361,44 @@ class Session:
         regions = dict(self.cell.named_regions())
         description = self.cell.robot_description()
         names = tuple(self.cell.joint_names())
+        table_height = float(self.cell.table_height)
         with self._lock:
+            self._table_height = table_height
             self._regions = regions
             self._robot_description = description
             self._joint_names = names
 
     def scene_cloud(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int32]]:
         """The scene point cloud and its per-point segment ids (-1: table/background) for display."""
+        points, segments, _ = self._display_cloud()
+        return points, segments
+
+    def _display_cloud(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int32], npt.NDArray[np.uint8]]:
+        """The scene cloud, its segment ids and its camera colours; before the first Detect of a frame
+        the frame is proposed for display (and its objects tracked, so they keep their colours)."""
+        empty = (np.zeros((0, 3)), np.zeros(0, np.int32), np.zeros((0, 3), np.uint8))
         with self._lock:
             if self.result is not None:
-                return self.result.scene_points, self.result.scene_segment
+                return self.result.scene_points, self.result.scene_segment, self.result.scene_colors
             cached, frame, pipeline = self._scene_cloud, self.frame, self.pipeline
             if cached is not None and cached[0] is frame:
-                return cached[1], cached[2]
+                return cached[1], cached[2], cached[3]
         if frame is None:
-            return np.zeros((0, 3)), np.zeros(0, np.int32)
+            return empty
         # Proposed outside the lock: it asks the cell for its fixtures, and the cell may be busy.
         try:
             proposal_set = pipeline.propose(frame)
         except Exception:
             if self.frame is frame:
                 raise
-            return np.zeros((0, 3)), np.zeros(0, np.int32)  # the scene was replaced meanwhile
-        points, segments = proposal_set.scene_points, proposal_set.scene_segment
+            return empty  # the scene was replaced meanwhile
+        points, segments, colors = proposal_set.scene_points, proposal_set.scene_segment, proposal_set.scene_colors
         with self._lock:
             if self.frame is frame:
-                self._scene_cloud = (frame, points, segments)
-        return points, segments
+                self._scene_cloud = (frame, points, segments, colors)
+                if self.result is None:
+                    self._object_ids = self._tracker.update(proposal_set.proposals)
+        return points, segments, colors
 
     def _capture(self) -> RGBDFrame:
         frame = self.pipeline.observe()
@@ -332,6 +406,7 @@ class Session:
         with self._lock:
             self.frame = frame
             self._scene_cloud = None
+            self._live_camera = None
             self._joint_positions = positions
         if self.recorder is not None:
             self.recorder.log_frame(frame)
@@ -351,12 +426,16 @@ class Session:
         """Replace the work cell with a freshly seeded one (a random seed when None)."""
         if seed is None:
             seed = int(np.random.default_rng().integers(0, 2**31 - 1))
-        if seed < 0:
-            raise self._fail(f"Seed must be a non-negative integer, got {seed}.")
+        problem = seed_problem(seed)
+        if problem is not None:
+            raise self._fail(problem)
+        seed = int(seed)
         with self._long_command("new scene"):
-            with self._lock:  # the old cell's frame and selection go with it
+            with self._lock:  # the old cell's frame, selection and object tracks go with it
                 self.frame = None
                 self._clear_selection()
+                self._tracker.reset()
+                self._object_ids = {}
             # Close first: only one live sim world per process gets the (faster) EGL renderer.
             self.cell.close()
             try:
@@ -369,6 +448,8 @@ class Session:
                 self.seed = seed
             self._log_event(f"new scene seed={seed}")
             self._capture()
+            if self.recorder is not None:
+                self.recorder.log_robot_pose(self._joint_names, self._joint_positions)
         self._publish(SceneChanged(seed=seed, message=f"New scene (seed {seed})."))
 
     def _set_cell(self, cell: WorkCell) -> None:
@@ -387,13 +468,29 @@ class Session:
 
     def set_threshold(self, value: float) -> None:
         """Set the detection score threshold (calibrated score in [0, 1]); applies from the next Detect."""
-        if not np.isfinite(value) or not 0.0 <= value <= 1.0:
-            raise self._fail(f"Threshold must be between 0 and 1, got {value}.")
+        if number_problem(value, "Threshold", 0.0, 1.0) is not None:
+            raise self._fail(f"Threshold must be between 0 and 1, got {value!r}.")
         self.detector.threshold = float(value)
         self._log_event(f"threshold {value:.2f}")
         self._publish(
             ThresholdChanged(threshold=float(value), message=f"Threshold set to {value:.2f}; press Detect to apply.")
         )
+
+    @property
+    def pick_speed(self) -> float | None:
+        return self._pick_speed
+
+    def set_pick_speed(self, speed: float | None) -> None:
+        """How fast a pick runs: at most ``speed`` sim seconds per wall second (1: real time), or
+        None for as fast as the cell runs. Applies from the next control step, a running pick included."""
+        if speed is not None and number_problem(speed, "Pick speed", 0.1, 100.0) is not None:
+            raise self._fail(f"Pick speed must be between 0.1 and 100 (or as fast as possible), got {speed!r}.")
+        self._pick_speed = None if speed is None else float(speed)
+        with self._lock:
+            self._pace_origin = None  # pace from here on
+        label = "as fast as possible" if speed is None else f"x{float(speed):g} real time"
+        self._log_event(f"pick speed {label}")
+        self._publish(StatusChanged(message=""))  # the speed shows in the GUI; the status line stays
 
     def detect(self, query: str) -> DetectionResult:
         """Find the objects that match a plain-words query in a fresh camera frame.
@@ -401,11 +498,17 @@ class Session:
         Several queries at once are separated by ';' ("red cube; blue ball"): the frame's proposals
         and crop embeddings are computed once and the detections of all queries are merged.
         """
+        problem = text_problem(query)
+        if problem is not None:
+            raise self._fail(problem)
         try:
             queries = self.pipeline.parse_queries(query)
         except QueryError as exc:
             raise self._fail(str(exc)) from None
+        generation = self._stop_generation
         with self._long_command("detect"):
+            with self._warm_lock:  # a warm-up still running finishes first (it shares the models)
+                pass
             frame = self._capture()
             if self.recorder is not None:
                 self.recorder.log_query(query, parse_query(queries[0]) if len(queries) == 1 else None)
@@ -414,12 +517,15 @@ class Session:
                 result = self.pipeline.detect(frame, query)
             except QueryError as exc:
                 raise self._fail(str(exc)) from None
+            self._check_stop(generation, "the detection")
+            object_ids = self._tracker.update(result.proposals)
             with self._lock:
                 self._clear_selection()
                 self.result = result
+                self._object_ids = object_ids
                 self._remember(query)
             if self.recorder is not None:
-                self.recorder.log_detections(result)
+                self.recorder.log_detections(result, object_ids=object_ids)
                 self.recorder.log_scores(
                     {"top_detection": result.detections[0].score if result.detections else 0.0}
                 )
@@ -467,6 +573,11 @@ class Session:
 
     def select_detection_at_pixel(self, u: float, v: float) -> list[GraspCandidate]:
         """Select the detection under an image click (the operator clicked on the camera image)."""
+        problem = number_problem(u, "Pixel column", -MAX_PIXEL, MAX_PIXEL) or number_problem(
+            v, "Pixel row", -MAX_PIXEL, MAX_PIXEL
+        )
+        if problem is not None:
+            raise self._fail(problem)
         index = self.detection_at_pixel(u, v)
         if index is None:
             raise self._fail(f"No detection at pixel ({u:.0f}, {v:.0f}): click inside a highlighted object.")
@@ -474,6 +585,11 @@ class Session:
 
     def select_detection(self, index: int) -> list[GraspCandidate]:
         """Choose one of the current detections and plan grasp candidates for it."""
+        problem = index_problem(index, "Detection")
+        if problem is not None:
+            raise self._fail(problem)
+        index = int(index)
+        generation = self._stop_generation
         with self._lock:
             if self._busy == "execute":
                 raise self._fail("Busy: execute is running; selection is locked until it ends.")
@@ -487,7 +603,14 @@ class Session:
         if frame is None:
             raise self._fail("No camera frame yet: press Detect first.")
         target_id = detection.proposal.proposal_id
-        grasp_set = self.pipeline.plan(frame, self.pipeline.target_from_detection(frame, result, detection))
+        with self._lock:
+            self._planning += 1
+        try:
+            grasp_set = self.pipeline.plan(frame, self.pipeline.target_from_detection(frame, result, detection))
+        finally:
+            with self._lock:
+                self._planning -= 1
+        self._check_stop(generation, "grasp planning")
         grasps = list(grasp_set.candidates)
         plan_ms = grasp_set.plan_ms
         with self._lock:
@@ -513,6 +636,10 @@ class Session:
         return grasps
 
     def select_grasp(self, index: int) -> GraspCandidate:
+        problem = index_problem(index, "Grasp")
+        if problem is not None:
+            raise self._fail(problem)
+        index = int(index)
         with self._lock:
             if self._busy == "execute":
                 raise self._fail("Busy: execute is running; selection is locked until it ends.")
@@ -542,9 +669,10 @@ class Session:
         Execute refuses it until it is moved back to a valid pose. ``log=False`` skips the recording
         while dragging; the GUI logs the final pose when the drag ends (:meth:`log_adjustment`).
         """
+        problem = rigid_transform_problem(pose)
+        if problem is not None:
+            raise self._fail(f"The adjusted grasp pose is refused: {problem}")
         pose = np.asarray(pose, dtype=np.float64)
-        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-            raise self._fail("The adjusted grasp pose is not a finite 4x4 transform.")
         with self._lock:
             if self._busy == "execute":
                 raise self._fail("Busy: execute is running; the grasp cannot be adjusted now.")
@@ -586,14 +714,23 @@ class Session:
 
     # ------------------------------------------------------------------ execute
     def stop(self) -> None:
-        """Ask a running execution to stop at the next control step."""
-        if self._busy == "execute":
+        """Stop preempts: a running execution stops at the next control step; a detect or a grasp
+        plan that is running has its result discarded (and with it anything it would lead to)."""
+        with self._lock:
+            self._stop_generation += 1
+            busy, planning = self._busy, self._planning
+        if busy == "execute":
             self._stop.set()
             self._log_event("stop requested")
             self._publish(StatusChanged(message="Stopping..."))
+        elif busy == "detect" or planning:
+            what = "detection" if busy == "detect" else "grasp planning"
+            self._log_event(f"stop requested during {what}")
+            self._publish(StatusChanged(message=f"Stopping: the running {what} will be discarded..."))
 
     def execute(self) -> PickOutcome:
         """Run the pick/place plan for the selected grasp; the outcome comes from physics."""
+        generation = self._stop_generation
         with self._lock:
             grasp = self.selected_grasp
             detection = self.selected_detection
@@ -603,13 +740,25 @@ class Session:
             raise self._fail("Nothing selected: detect an object and select a grasp before Execute.")
         if not grasp.valid:
             raise self._fail(f"Grasp refused: {grasp.refusal}")
+        with self._lock:
+            self._planning += 1
         try:
             plan: PickPlan = self.pipeline.make_plan(grasp)
         except PlanError as exc:
             raise self._fail(f"Cannot plan this pick: {exc}") from None
+        finally:
+            with self._lock:
+                self._planning -= 1
+        self._check_stop(generation, "the pick (before the arm moved)")
         with self._long_command("execute"):
             self._stop.clear()
+            self._check_stop(generation, "the pick (before the arm moved)")
             self._log_event(f"execute grasp on proposal {detection.proposal.proposal_id}")
+            execute_step = self.recorder.step if self.recorder is not None else None
+            object_id = self._object_ids.get(detection.proposal.proposal_id)
+            self._last_live_capture = 0.0
+            self._live_failed = False
+            self._pace_origin = None
             started = time.perf_counter()
             try:
                 outcome = self.pipeline.execute(
@@ -639,6 +788,8 @@ class Session:
                     adjusted=self.grasp_adjusted,
                     detect_ms=detect_ms,
                     plan_ms=grasp_set.plan_ms,
+                    object_id=object_id,
+                    recording_step=execute_step,
                 )
                 self.last_outcome = outcome
                 self.phase = None
@@ -661,7 +812,10 @@ class Session:
                     }
                     | outcome_to_dict(outcome)
                 )
-            self._log_event(f"outcome: {describe_outcome(outcome)}")
+            if object_id is not None:  # the object keeps its id (and colour) wherever it went
+                self._tracker.relocate(object_id, outcome.object_final_position)
+            if self.recorder is not None:
+                self.recorder.log_pick_result(record.episode, outcome.success, f"outcome: {describe_outcome(outcome)}")
             self._capture()
         self._publish(
             PickFinished(
@@ -686,6 +840,11 @@ class Session:
             self._joint_positions = positions
         if self.recorder is not None:
             self.recorder.log_joint_state(step.joint_names, positions, step.sim_time_s, step.gripper_width)
+        hz = self.config.live_camera_hz
+        now = time.monotonic()
+        if hz > 0 and not self._live_failed and now - self._last_live_capture >= 1.0 / hz:
+            self._last_live_capture = now
+            self._capture_live(step.sim_time_s)
         self._publish(
             JointsMoved(
                 phase=step.phase,
@@ -695,6 +854,65 @@ class Session:
                 sim_time_s=float(step.sim_time_s),
             )
         )
+        self._pace(step.sim_time_s)
+
+    def _pace(self, sim_time_s: float) -> None:
+        """Hold the cell's thread until the wall clock catches up with ``pick_speed`` (Stop wakes it).
+        Waiting between control steps never changes the physics."""
+        speed = self._pick_speed
+        if speed is None:
+            return
+        now = time.monotonic()
+        with self._lock:
+            if self._pace_origin is None:
+                self._pace_origin = (now, sim_time_s)
+            wall0, sim0 = self._pace_origin
+        ahead = (sim_time_s - sim0) / speed - (now - wall0)
+        if ahead > 0:
+            self._stop.wait(ahead)
+
+    def _capture_live(self, sim_time_s: float) -> None:
+        """One live camera frame while the arm moves. Runs on the cell's thread (the pick's step
+        callback): a sim cell renders there directly; rendering reads the scene, it never steps it."""
+        try:
+            frame = self.cell.capture()
+        except Exception as exc:  # the pick goes on without live frames
+            self._live_failed = True
+            self._log_event(f"live camera stopped: {type(exc).__name__}: {exc}")
+            return
+        view = CameraView(readonly(frame.rgb), frame.intrinsics, readonly(frame.cam_to_world), live=True,
+                          sim_time_s=float(sim_time_s))
+        with self._lock:
+            self._live_camera = view
+        if self.recorder is not None:
+            self.recorder.log_live_image(frame.rgb, sim_time_s)
+        self._publish(CameraUpdated(sim_time_s=float(sim_time_s)))
+
+    # ------------------------------------------------------------------ warm-up
+    def warm_up(self) -> float:
+        """Run detection and grasp planning once on the current frame, off the record (nothing is
+        logged, published or kept), so that the operator's first Detect is as fast as the later
+        ones: model weights, traced graphs, text embeddings and allocator pools are ready. Returns
+        the seconds it took (0 when already warm). Any thread; a Detect that starts meanwhile waits
+        for it to finish."""
+        with self._warm_lock:
+            if self._warm_seconds is not None:
+                return 0.0
+            started = time.perf_counter()
+            try:
+                with self._lock:
+                    frame, pipeline = self.frame, self.pipeline
+                if frame is None:
+                    frame = pipeline.observe()
+                result = pipeline.detect(frame, WARM_UP_QUERY)
+                candidates = result.detections or result.all_scores
+                if candidates:
+                    pipeline.plan(frame, pipeline.target_from_detection(frame, result, candidates[0]))
+            except Exception:  # warming is an optimisation; Detect reports the real errors
+                pass
+            self._warm_seconds = time.perf_counter() - started
+            release_free_memory()
+            return self._warm_seconds
 
     # ------------------------------------------------------------------ shutdown
     def close(self) -> None:

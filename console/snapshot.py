@@ -8,8 +8,9 @@ read-only mappings, its arrays read-only views, and the session never mutates th
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 import numpy.typing as npt
@@ -36,15 +37,23 @@ class EpisodeRecord:
     adjusted: bool = False
     detect_ms: float = 0.0
     plan_ms: float = 0.0
+    object_id: int | None = None
+    """The picked object's track id (its colour), when known."""
+    recording_step: int | None = None
+    """The recording's ``step`` at this episode's Execute (None without a recording): where a
+    replay finds it."""
 
 
 @dataclass(frozen=True)
 class CameraView:
-    """The last camera frame as the GUI shows it (read-only arrays)."""
+    """The last camera frame as the GUI shows it (read-only arrays). live: a frame taken while the
+    arm moves (the detections' masks no longer fit it); sim_time_s: when it was taken."""
 
     rgb: npt.NDArray[np.uint8]
     intrinsics: CameraIntrinsics
     cam_to_world: npt.NDArray[np.float64]
+    live: bool = False
+    sim_time_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -57,6 +66,9 @@ class SessionSnapshot:
     selected). scene_points / scene_segments: the scene cloud and each point's segment (object) id,
     -1 for the table and background. regions: the cell's named regions (e.g. "tray") as world boxes.
     robot_description: the arm's URDF. joint_positions: the arm's last known joints.
+    scene_colors: each scene point's camera colour (the cloud in true colour). object_ids: proposal
+    id -> persistent track id, the id every view colours an object by (:meth:`object_id`).
+    table_height: the table top's world z. recording: the session's recording file, if any.
     """
 
     status: str
@@ -83,6 +95,18 @@ class SessionSnapshot:
     joint_names: tuple[str, ...]
     joint_positions: npt.NDArray[np.float64]
     last_outcome: PickOutcome | None
+    scene_colors: npt.NDArray[np.uint8] = field(default_factory=lambda: np.zeros((0, 3), np.uint8))
+    object_ids: Mapping[int, int] = field(default_factory=lambda: MappingProxyType({}))
+    table_height: float = 0.0
+    recording: Path | None = None
+    pick_speed: float | None = None
+    """Sim seconds per wall second a pick runs at, at most (None: as fast as the cell runs)."""
+
+    def object_id(self, detection: Detection) -> int:
+        """The persistent id (and so the colour) of a detection's object: its track id, or its
+        proposal id when it has none."""
+        pid = detection.proposal.proposal_id
+        return self.object_ids.get(pid, pid)
 
     @property
     def selected_detection(self) -> Detection | None:

@@ -1,8 +1,11 @@
 """The colours the console's GUI and its recordings share, so one object or grasp looks the same in both.
 
-Objects are coloured by id through :func:`colour_for_object` (today the id is the detection's
-proposal id, which is per frame; once object ids are tracked across frames the same call keeps an
-object's colour stable). Grasps are coloured by score through :func:`grasp_score_colour`.
+Objects are coloured by their *track* id through :func:`colour_for_object`: proposals are
+re-numbered in every frame, so the console's tracker (``console.tracking``) gives each object a
+persistent id that survives new frames and picks, and the overlay, the 3D boxes, the grasp list, the
+segment-coloured cloud and the Rerun recording (through one annotation context) all colour that
+object alike. Grasps are coloured by score through :func:`grasp_score_colour`. The fixtures (table,
+tray) are drawn in the colours the simulator renders them in, so the 3D view matches the camera.
 
 Colours are 8-bit RGB. Numpy only: every layer may import this.
 """
@@ -32,8 +35,13 @@ REFUSED_COLOUR: RGB = (220, 40, 40)
 CHOSEN_GRASP_COLOUR: RGB = (255, 220, 0)
 """The grasp the operator chose, drawn over the candidates in the recording."""
 SELECTED_OBJECT_COLOUR: RGB = (255, 255, 255)
-"""The selected detection's 3D box in the GUI."""
-TRAY_COLOUR: RGB = (90, 90, 200)
+"""The outline of the selected detection (image overlay and 3D box), over its own colour."""
+TRAY_COLOUR: RGB = (140, 184, 217)
+"""The tray, as the sim renders it (steel blue, outside the object palette)."""
+TABLE_COLOUR: RGB = (184, 158, 122)
+"""The table top, as the sim renders it (light wood)."""
+FRUSTUM_COLOUR: RGB = (90, 90, 90)
+"""The camera frustum's thin lines."""
 
 
 def colour_for_object(object_id: int) -> RGB:
@@ -42,6 +50,11 @@ def colour_for_object(object_id: int) -> RGB:
         return BACKGROUND_COLOUR
     r, g, b = OBJECT_COLOURS[object_id % len(OBJECT_COLOURS)]
     return int(r), int(g), int(b)
+
+
+def palette_size() -> int:
+    """How many distinct object colours there are before :func:`colour_for_object` repeats."""
+    return len(OBJECT_COLOURS)
 
 
 def colours_for_objects(object_ids: npt.ArrayLike) -> npt.NDArray[np.uint8]:

@@ -3,16 +3,29 @@
 Features:
 - Query box with history, several queries at once (separated by ';'), Detect, a threshold slider,
   the parsed query shown (target phrase, relations).
-- The camera image with masks, boxes, labels and scores drawn, in the panel and on the camera
-  frustum in 3D; clicking a detection on the 3D camera image, its 3D box, or the list selects it.
-- 3D: the scene point cloud coloured by segment, each detection's 3D box (the selected one
-  highlighted), the arm drawn from its URDF and moving with the cell's joints, the tray, the
-  camera frustum.
-- Grasp candidates as gripper glyphs coloured by score (red when refused); the selected grasp's
-  score parts; a transform gizmo on it, re-scored live while dragging (green valid, red refused with
-  the reason), like MoveIt's IK-validity colouring.
-- Execute / Stop with a progress bar per phase, New scene (seeded or random), Reset, a status line
-  and the last episodes' outcomes.
+- The camera image, large, in a panel docked left of the 3D view, with each detection's mask
+  tinted in its object's colour, its box and score; live (throttled, ~6 frames/s) while the arm
+  moves. The same image is drawn on the camera's (thin) frustum in 3D, where a click on an object
+  selects it (viser 1.1's GUI image takes no clicks); its 3D box or the list select it too.
+- One colour per object, stable across frames and picks (the session tracks objects), shared by
+  the overlay, the 3D boxes, the detection list, the segment colours and the recording.
+- 3D: the scene point cloud in the camera's colours (or object colours: View > Cloud, key C), each
+  detection's 3D box (the selected one solid with a white outline), the arm drawn from its URDF and
+  moving with the cell's joints, the table and tray as solid boxes in their colours, the camera
+  frustum; a default viewpoint that frames the table, and a button (key V) to look through the camera.
+- Grasp candidates as gripper glyphs coloured by score: valid ones always, refused ones (red) on
+  demand (View > Refused grasps, key G); the selected grasp thick, with its score parts; a
+  transform gizmo on it, re-scored live while dragging (green valid, red refused with the reason),
+  like MoveIt's IK-validity colouring.
+- Execute / Stop with a progress bar that follows the pick, New scene (seeded or random), Reset, a
+  status line and the last episodes' outcomes with the recording step of each.
+- Keys: Enter in the query box detects, E executes, Esc stops, H shows the short help panel
+  (:mod:`console.gui.keys`).
+
+Incremental drawing: each event names the parts it may have changed, and each part sends only
+what differs from what it drew last (by content), so a Detect on an unchanged scene sends the new
+overlay, boxes, grasps and lists, never the cloud again. The models warm up in the background when
+the server starts (``Session.warm_up``), so the first Detect is as fast as the rest.
 
 How it runs: every button hands its command to a worker thread, so the GUI never freezes. The
 session publishes typed events (:mod:`console.events`); the GUI's handler only notes what needs
@@ -28,14 +41,16 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import numpy.typing as npt
 import viser
 
 from console.events import SessionEvent
+from console.gui.keys import HelpPanel, Shortcuts
 from console.gui.panels import (
+    MAIN_PANEL_WIDTH_PX,
     CameraPanel,
     EpisodesPanel,
     ExecutePanel,
@@ -43,26 +58,71 @@ from console.gui.panels import (
     QueryPanel,
     ScenePanel,
     StatusPanel,
+    ViewPanel,
 )
-from console.gui.scene_view import DragPhase, SceneView, annotate_camera_image
+from console.gui.scene_view import (
+    CLOUD_COLOURS,
+    CloudColours,
+    DragPhase,
+    SceneView,
+    annotate_camera_image,
+    camera_key,
+)
 from console.session import Session, SessionError
 from console.snapshot import SessionSnapshot
+from core.grasp import PICK_PHASES
 
-Part = Literal["all", "status", "grasp", "robot"]
-"""What a redraw covers: everything; the status line, progress and buttons; the selected grasp's
-glyph and details (while it is dragged); the arm's joints."""
-ROBOT_DRAW_PERIOD_S = 0.1
-"""The arm is redrawn at most this often during a pick: smooth enough, and light on the socket."""
+if TYPE_CHECKING:
+    from console.access import AccessGate
+
+Part = Literal[
+    "all", "status", "query", "lists", "camera", "cloud", "objects", "grasps", "grasp", "gizmo", "robot",
+    "fixtures", "episodes", "view",
+]
+"""What a redraw covers: everything; the status line, progress and buttons; the query panel (history,
+threshold, parse); the detection and grasp lists and details; the camera image (panel and 3D); the
+scene cloud; the detections' 3D boxes; the grasp glyphs; the selected glyph alone (while it is
+dragged); the gizmo; the arm's joints (and the progress bar); table and tray; the episodes; the view
+settings."""
+ALL_PARTS: frozenset[Part] = frozenset(
+    ("status", "query", "lists", "camera", "cloud", "objects", "grasps", "gizmo", "robot", "fixtures", "episodes",
+     "view")
+)
+DEFAULT_PICK_SPEED = 4.0
+"""A pick in the console runs at four times real time (a 12 s sim pick takes 3 s): fast, and still
+watchable live; the arm's and the camera's updates then have the cores to themselves between steps."""
+ROBOT_DRAW_PERIOD_S = 0.05
+"""The arm is redrawn at most this often during a pick (20 poses/s): smooth, and light on the socket."""
+PHASE_NOMINAL_S = 2.0
+"""Sim seconds a pick phase takes, about: the progress bar moves on within a phase by this."""
+MAX_QUEUED_COMMANDS = 4
+"""Commands waiting for a worker beyond this are dropped with a message (a burst of clicks must
+not leave minutes of queued work behind)."""
 
 
 def parts_for(event: SessionEvent) -> set[Part]:
-    """What an event makes stale on screen."""
-    if event.kind == "joints":
+    """What an event may make stale on screen (each part then sends only what really changed)."""
+    kind = event.kind
+    if kind == "joints":
         return {"robot"}
-    if event.kind in ("busy", "idle", "status", "refused", "phase"):
+    if kind == "camera":
+        return {"camera"}
+    if (event.kind == "busy" or event.kind == "idle") and event.command == "execute":
+        return {"status", "cloud"}  # the lighter cloud while the arm moves
+    if kind in ("busy", "idle", "status", "refused", "phase"):
         return {"status"}
-    if event.kind == "adjusted":
-        return {"grasp", "status"}
+    if kind == "threshold":
+        return {"status", "query"}
+    if kind == "adjusted":
+        return {"grasp", "lists", "status"}
+    if kind == "detections":
+        return {"status", "query", "lists", "camera", "cloud", "objects", "grasps", "gizmo"}
+    if kind == "grasps":
+        return {"status", "lists", "camera", "objects", "grasps", "gizmo"}
+    if kind == "selection":
+        return {"status", "lists", "grasps", "gizmo"}
+    if kind == "outcome":
+        return {"status", "query", "lists", "camera", "cloud", "objects", "grasps", "gizmo", "robot", "episodes"}
     return {"all"}
 
 
@@ -73,9 +133,13 @@ class ConsoleGui:
     and runs on a worker thread.
     """
 
-    def __init__(self, session: Session, server: viser.ViserServer) -> None:
+    def __init__(self, session: Session, server: viser.ViserServer, access: AccessGate | None = None) -> None:
+        """access: who may command (``console.access``); None lets every client command (tests)."""
         self.session = session
         self.server = server
+        self.access = access
+        self._queued = 0
+        self._queue_lock = threading.Lock()
         self._worker = ThreadPoolExecutor(max_workers=2, thread_name_prefix="console-work")
         self._gizmo_lock = threading.Lock()
         self._gizmo_pending: npt.NDArray[np.float64] | None = None
@@ -85,15 +149,27 @@ class ConsoleGui:
 
         snapshot = session.snapshot()
         gui = server.gui
-        gui.configure_theme(control_width="large")
+        gui.configure_theme(control_width="large", show_share_button=False)  # no public tunnels
         gui.add_markdown("**Open-vocabulary pick console** — type what to pick, check the grasp, Execute.")
+        self.help_panel = HelpPanel(gui)
         self.query_panel = QueryPanel(gui, self, snapshot)
         self.status_panel = StatusPanel(gui)
         self.camera_panel = CameraPanel(gui, self)
         self.grasp_panel = GraspPanel(gui, self)
         self.execute_panel = ExecutePanel(gui, self)
+        self.view_panel = ViewPanel(gui, self)
         self.scene_panel = ScenePanel(gui, self, snapshot)
-        self.episodes_panel = EpisodesPanel(gui)
+        with self.camera_panel.tab:  # under the camera image, where the left column has room
+            self.episodes_panel = EpisodesPanel(gui, expand=True)
+        self.shortcuts = Shortcuts(gui, self)
+        gui.main_panel.dock_right()
+        gui.main_panel.set_width(MAIN_PANEL_WIDTH_PX)
+        self._cloud_colours: CloudColours = "rgb"
+        self._show_refused = False
+        self._through_camera: set[int] = set()
+        """Clients looking through the camera (V toggles back to the table)."""
+        self._progress: tuple[str, float, float] | None = None
+        """The running pick's (phase, sim time the phase started, latest sim time), from its joint events."""
         self.scene_view = SceneView(
             server, on_select_detection=self.select_detection, on_pixel=self.select_at_pixel, on_gizmo=self._on_gizmo
         )
@@ -102,6 +178,7 @@ class ConsoleGui:
             self.scene_panel.show_note(f"({problem})")
 
         self._pending: set[Part] = {"all"}
+        self._camera_key: object = None
         self._drawing = False
         self._closed = False
         self._last_robot_draw = 0.0
@@ -109,12 +186,40 @@ class ConsoleGui:
         self._drawer = threading.Thread(target=self._draw_loop, name="console-draw", daemon=True)
         self._drawer.start()
         self._unsubscribe = session.subscribe(self._on_event)
+        if access is not None:  # everyone may stop the arm and move their own viewpoint
+            access.attach(
+                self,
+                anyone=[
+                    self.execute_panel.stop_button,
+                    self.shortcuts.commands["escape"],
+                    self.shortcuts.commands["V"],
+                    self.view_panel.camera_button,
+                    self.view_panel.home_button,
+                ],
+            )
 
     # ---------------------------------------------------------------- commands
     def _run(self, work: Callable[[], object]) -> None:
-        """Run a session command off the GUI thread; its refusals are already in the status."""
+        """Run a session command off the GUI thread; its refusals are already in the status.
+
+        With an access gate the command runs only for the operator who holds control, on their
+        behalf (recorded with client and role)."""
+        if self.access is not None:
+            allowed = self.access.wrap(work)
+            if allowed is None:
+                return  # refused: the gate told the client and recorded it
+            work = allowed
+        with self._queue_lock:
+            if self._queued >= MAX_QUEUED_COMMANDS:
+                self.status_panel.show_error("Too many commands are waiting: this one was dropped. Wait a moment.")
+                if self.access is not None:
+                    self.access.refuse_queue_full()
+                return
+            self._queued += 1
 
         def guarded() -> None:
+            with self._queue_lock:
+                self._queued -= 1
             try:
                 work()
             except SessionError:
@@ -144,13 +249,63 @@ class ConsoleGui:
         self._run(self.session.execute)
 
     def stop(self) -> None:
-        self.session.stop()
+        if self.access is not None:  # Stop is for everyone, recorded with who pressed it
+            self.access.run_now(self.session.stop)
+        else:
+            self.session.stop()
 
     def new_scene(self, seed: int | None) -> None:
         self._run(lambda: self.session.new_scene(seed))
 
     def reset(self) -> None:
         self._run(self.session.reset)
+
+    def set_pick_speed(self, speed: float | None) -> None:
+        self._run(lambda: self.session.set_pick_speed(speed))
+
+    def warm_up(self) -> None:
+        """Warm the session's models up in the background (the first Detect waits for it)."""
+        self._worker.submit(self.session.warm_up)
+
+    # ---------------------------------------------------------------- view settings (GUI only)
+    def set_cloud_colours(self, mode: str) -> None:
+        if mode in CLOUD_COLOURS and mode != self._cloud_colours:
+            self._cloud_colours = mode  # type: ignore[assignment]  # checked against CLOUD_COLOURS
+            self.request_redraw({"cloud", "view"})
+
+    def toggle_cloud_colours(self) -> None:
+        self.set_cloud_colours("segments" if self._cloud_colours == "rgb" else "rgb")
+
+    def set_show_refused(self, show: bool) -> None:
+        if bool(show) != self._show_refused:
+            self._show_refused = bool(show)
+            self.request_redraw({"grasps", "view"})
+
+    def toggle_refused(self) -> None:
+        self.set_show_refused(not self._show_refused)
+
+    def _clients(self, client: viser.ClientHandle | None) -> list[viser.ClientHandle]:
+        return [client] if client is not None else list(self.server.get_clients().values())
+
+    def look_through_camera(self, client: viser.ClientHandle | None) -> None:
+        for c in self._clients(client):
+            if self.scene_view.camera_view(c):
+                self._through_camera.add(c.client_id)
+
+    def look_at_table(self, client: viser.ClientHandle | None) -> None:
+        for c in self._clients(client):
+            self.scene_view.home_view(c)
+            self._through_camera.discard(c.client_id)
+
+    def toggle_viewpoint(self, client: viser.ClientHandle | None) -> None:
+        for c in self._clients(client):
+            if c.client_id in self._through_camera:
+                self.look_at_table(c)
+            else:
+                self.look_through_camera(c)
+
+    def toggle_help(self) -> None:
+        self.help_panel.toggle()
 
     # ---------------------------------------------------------------- gizmo
     def _on_gizmo(self, phase: DragPhase, pose: npt.NDArray[np.float64]) -> None:
@@ -169,7 +324,12 @@ class ConsoleGui:
             if self._gizmo_running:
                 return  # the running job picks the newest pose up
             self._gizmo_running = True
-        self._worker.submit(self._gizmo_loop)
+        loop = self._gizmo_loop if self.access is None else self.access.wrap(self._gizmo_loop, "gizmo")
+        if loop is None:
+            with self._gizmo_lock:
+                self._gizmo_running = False
+            return
+        self._worker.submit(loop)
 
     def _gizmo_loop(self) -> None:
         while True:
@@ -192,7 +352,24 @@ class ConsoleGui:
     # ---------------------------------------------------------------- drawing
     def _on_event(self, event: SessionEvent) -> None:
         """Runs on the session's thread: only note what to redraw, never wait here."""
+        if event.kind == "joints":
+            phase, started, _ = self._progress or ("", 0.0, 0.0)
+            if phase != event.phase:
+                started = event.sim_time_s
+            self._progress = (event.phase, started, event.sim_time_s)
+        elif event.kind == "idle" and event.command == "execute":
+            self._progress = None
         self.request_redraw(parts_for(event))
+
+    def progress(self, snapshot: SessionSnapshot) -> float | None:
+        """Percent done of the running pick: its phase, and how far into it (by sim time)."""
+        if snapshot.phase is None or snapshot.phase not in PICK_PHASES:
+            return None
+        index = PICK_PHASES.index(snapshot.phase)
+        within = 0.0
+        if self._progress is not None and self._progress[0] == snapshot.phase:
+            within = min(0.95, (self._progress[2] - self._progress[1]) / PHASE_NOMINAL_S)
+        return 100.0 * (index + within) / len(PICK_PHASES)
 
     def request_redraw(self, parts: set[Part] | None = None) -> None:
         with self._wake:
@@ -229,38 +406,67 @@ class ConsoleGui:
                     self._wake.notify_all()
 
     def _draw(self, parts: set[Part]) -> None:
-        if parts == {"robot"}:
-            wait = self._last_robot_draw + ROBOT_DRAW_PERIOD_S - time.monotonic()
-            if wait > 0:
-                time.sleep(wait)  # later joint events fold into this draw
-        snapshot = self.session.snapshot()
+        """Draw the requested parts, cheapest and most looked-at first (status, lists, camera), the
+        heavy ones last (cloud). The arm is throttled to ROBOT_DRAW_PERIOD_S: a joint event that
+        comes sooner waits (later ones fold into it), or is put back while the rest is drawn."""
         if "all" in parts:
-            self._draw_all(snapshot)
-            return
-        if "grasp" in parts and snapshot.selected_grasp_index is not None:
-            self.scene_view.draw_grasp(snapshot, snapshot.selected_grasp_index)
-            self.grasp_panel.draw_details(snapshot)
+            parts = set(ALL_PARTS)
+        if "robot" in parts:
+            wait = self._last_robot_draw + ROBOT_DRAW_PERIOD_S - time.monotonic()
+            if wait > 0 and parts == {"robot"}:
+                time.sleep(wait)  # later joint events fold into this draw
+            elif wait > 0:
+                parts.discard("robot")
+                self.request_redraw({"robot"})
+        snapshot = self.session.snapshot()
         if "status" in parts:
             self._draw_status(snapshot)
+        if "query" in parts:
+            self.query_panel.draw(snapshot)
+        if "lists" in parts:
+            self.camera_panel.draw_list(snapshot)
+            self.grasp_panel.draw(snapshot)
+        elif "grasp" in parts:
+            self.grasp_panel.draw_details(snapshot)
+        if "camera" in parts:
+            self._draw_camera(snapshot)
+        if "view" in parts:
+            self.view_panel.draw(self._cloud_colours, self._show_refused)
+        if "episodes" in parts:
+            self.episodes_panel.draw(snapshot)
+            self.scene_panel.draw(snapshot)
+        if "fixtures" in parts:
+            self.scene_view.draw_fixtures(snapshot)
+            self.scene_panel.draw(snapshot)
+        if "objects" in parts:
+            self.scene_view.draw_objects(snapshot)
+        if "grasps" in parts:
+            self.scene_view.draw_grasps(snapshot, self._show_refused)
+        elif "grasp" in parts and snapshot.selected_grasp_index is not None:
+            self.scene_view.draw_grasp(snapshot, snapshot.selected_grasp_index)
+        if "gizmo" in parts:
+            self.scene_view.draw_gizmo(snapshot)
         if "robot" in parts:
             self._last_robot_draw = time.monotonic()
             self.scene_view.draw_robot(snapshot.joint_positions)
+            if snapshot.busy == "execute":
+                self.status_panel.draw(snapshot, self.progress(snapshot))
+        if "cloud" in parts:
+            self.scene_view.draw_cloud(snapshot, self._cloud_colours, sparse=snapshot.busy == "execute")
+
+    def _draw_camera(self, snapshot: SessionSnapshot) -> None:
+        key = camera_key(snapshot)
+        annotated = None
+        if key != self._camera_key:
+            self._camera_key = key
+            annotated = annotate_camera_image(snapshot)
+            self.scene_view.draw_camera(snapshot, annotated)
+        self.camera_panel.draw(snapshot, annotated)
 
     def _draw_status(self, snapshot: SessionSnapshot) -> None:
-        self.status_panel.draw(snapshot)
+        self.status_panel.draw(snapshot, self.progress(snapshot))
         self.query_panel.draw_busy(snapshot)
         self.execute_panel.draw(snapshot)
-
-    def _draw_all(self, snapshot: SessionSnapshot) -> None:
-        annotated = annotate_camera_image(snapshot)
-        self.query_panel.draw(snapshot)
-        self.camera_panel.draw(snapshot, annotated)
-        self.grasp_panel.draw(snapshot)
-        self.scene_panel.draw(snapshot)
-        self.episodes_panel.draw(snapshot)
-        self.scene_view.draw(snapshot, annotated)
-        self._last_robot_draw = time.monotonic()
-        self._draw_status(snapshot)
 
     def close(self) -> None:
         self._unsubscribe()
@@ -272,8 +478,22 @@ class ConsoleGui:
 
 
 def serve(
-    session: Session, host: str = "127.0.0.1", port: int = 8080, verbose: bool = True
+    session: Session,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    verbose: bool = True,
+    *,
+    warm: bool = True,
+    pick_speed: float | None = DEFAULT_PICK_SPEED,
 ) -> tuple[viser.ViserServer, ConsoleGui]:
-    """Start a viser server bound to ``host:port`` and attach the GUI to the session."""
+    """Start a viser server bound to ``host:port`` and attach the GUI to the session. warm: warm the
+    models up in the background at once (``Session.warm_up``), so the first Detect is not slower.
+    pick_speed: how fast picks run, so the operator can watch them (None: as fast as possible;
+    the Execute panel changes it)."""
     server = viser.ViserServer(host=host, port=port, verbose=verbose)
-    return server, ConsoleGui(session, server)
+    gui = ConsoleGui(session, server)
+    if pick_speed != session.snapshot().pick_speed:
+        session.set_pick_speed(pick_speed)
+    if warm:
+        gui.warm_up()
+    return server, gui

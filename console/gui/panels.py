@@ -6,10 +6,13 @@ hold no session state of their own beyond what they drew last; they never see th
 
 Dropdown choices map to indices through the mapping each draw builds: a label is never parsed back.
 Updates the server makes itself (a draw) arrive with ``event.client`` None and are not operator input.
+A draw sends only what differs from what the panel drew last (each update is a websocket message
+to every tab).
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -18,9 +21,18 @@ import viser
 
 from console.snapshot import EpisodeRecord, SessionSnapshot
 from core.grasp import PICK_PHASES, GraspCandidate
+from core.palette import colour_for_object
 
 NO_ITEMS: str = "(none)"
 EPISODES_SHOWN = 10
+CAMERA_PANEL_WIDTH_PX = 600
+"""The camera panel, docked on the left: the image is shown at about this width (the frame is 640)."""
+MAIN_PANEL_WIDTH_PX = 380
+CLOUD_COLOUR_LABELS = {"rgb": "Camera colours", "segments": "Object colours"}
+PICK_SPEEDS: dict[str, float | None] = {
+    "real time": 1.0, "x2": 2.0, "x4": 4.0, "x8": 8.0, "as fast as possible": None,
+}
+"""The pick speeds the Execute panel offers (sim seconds per wall second)."""
 
 
 class ConsoleActions(Protocol):
@@ -41,6 +53,17 @@ class ConsoleActions(Protocol):
     def new_scene(self, seed: int | None) -> None: ...
 
     def reset(self) -> None: ...
+
+    def set_pick_speed(self, speed: float | None) -> None: ...
+
+    # View settings: they change what the GUI shows, never the session.
+    def set_cloud_colours(self, mode: str) -> None: ...
+
+    def set_show_refused(self, show: bool) -> None: ...
+
+    def look_through_camera(self, client: viser.ClientHandle | None) -> None: ...
+
+    def look_at_table(self, client: viser.ClientHandle | None) -> None: ...
 
 
 def _from_operator(event: viser.GuiEvent) -> bool:
@@ -72,6 +95,11 @@ def grasp_label(index: int, grasp: GraspCandidate) -> str:
     return f"#{index}: {grasp.approach} {'ok' if grasp.valid else 'refused'} score {grasp.score:.2f}"
 
 
+def detection_label(snapshot: SessionSnapshot, index: int) -> str:
+    detection = snapshot.detections[index]
+    return f"#{index}: {detection.query} score {detection.score:.2f} (object {snapshot.object_id(detection)})"
+
+
 def progress_percent(snapshot: SessionSnapshot) -> float:
     """How far the running pick is, by phase (the middle of the phase it is in)."""
     if snapshot.phase is None:
@@ -79,14 +107,28 @@ def progress_percent(snapshot: SessionSnapshot) -> float:
     return 100.0 * (PICK_PHASES.index(snapshot.phase) + 0.5) / len(PICK_PHASES)
 
 
-def episodes_table(episodes: tuple[EpisodeRecord, ...]) -> str:
+def episodes_table(episodes: tuple[EpisodeRecord, ...], recording: Path | None = None) -> str:
+    """The last episodes, newest first, each with the recording step where a replay finds it."""
     if not episodes:
         return "No episodes yet."
-    rows = ["| # | query | outcome |", "|---|---|---|"]
+    rows = ["| # | query | object | outcome | step |", "|---|---|---|---|---|"]
     for ep in reversed(episodes[-EPISODES_SHOWN:]):
-        outcome = "success" if ep.outcome.success else f"failed ({ep.outcome.failed_phase})"
-        rows.append(f"| {ep.episode} | {ep.query} | {outcome} |")
+        outcome = "success" if ep.outcome.success else f"**FAILED** ({ep.outcome.failed_phase})"
+        obj = "" if ep.object_id is None else _swatch(ep.object_id) + f" {ep.object_id}"
+        step = "" if ep.recording_step is None else str(ep.recording_step)
+        rows.append(f"| {ep.episode} | {ep.query} | {obj} | {outcome} | {step} |")
+    if recording is not None:
+        rows.append("")
+        rows.append(
+            f"Replay: `pick-console replay {recording}`; put the **step** timeline at an episode's step "
+            "(play it on **sim_time** to watch the pick). Failed picks are listed under `session/failures`."
+        )
     return "\n".join(rows)
+
+
+def _swatch(object_id: int) -> str:
+    r, g, b = colour_for_object(object_id)
+    return f'<span style="color: rgb({r}, {g}, {b})">&#9632;</span>'
 
 
 class _IndexedDropdown:
@@ -100,11 +142,11 @@ class _IndexedDropdown:
     def show(self, labels: list[str], selected: int | None) -> None:
         options = ([NO_ITEMS] if self._allow_none or not labels else []) + labels
         self._index_of = {label: index for index, label in enumerate(labels)}
-        self.handle.options = options
-        if selected is not None and 0 <= selected < len(labels):
-            self.handle.value = labels[selected]
-        else:
-            self.handle.value = options[0]
+        if tuple(self.handle.options) != tuple(options):
+            self.handle.options = options
+        value = labels[selected] if selected is not None and 0 <= selected < len(labels) else options[0]
+        if self.handle.value != value:
+            self.handle.value = value
 
     def chosen(self) -> int | None:
         """The index the shown value stands for (None for "(none)")."""
@@ -115,7 +157,11 @@ class QueryPanel:
     """Query box, history, Detect, the threshold slider and the parsed query."""
 
     def __init__(self, gui: viser.GuiApi, actions: ConsoleActions, snapshot: SessionSnapshot) -> None:
-        self.query = gui.add_text("Query", "", hint="e.g. the red cube; several at once: red cube; blue ball")
+        # In a form, so that Enter in the query box detects (the form is submitted).
+        with gui.add_form(None) as self.form:
+            self.query = gui.add_text(
+                "Query", "", hint="e.g. the red cube; several at once: red cube; blue ball. Enter detects."
+            )
         self.history: viser.GuiDropdownHandle[str] = gui.add_dropdown("History", [NO_ITEMS])
         self.detect_button = gui.add_button("Detect", icon=viser.Icon.SEARCH)
         self.threshold = gui.add_slider(
@@ -126,6 +172,9 @@ class QueryPanel:
         self._drawn_threshold = snapshot.threshold
 
         self.detect_button.on_click(lambda _: actions.detect(self.query.value))
+        self.form.on_submit(lambda _: actions.detect(self.query.value))
+        self._drawn_history: tuple[str, ...] = ()
+        self._drawn_parse = ""
 
         def on_threshold(event: viser.GuiEvent) -> None:
             if _from_operator(event):
@@ -139,17 +188,23 @@ class QueryPanel:
         self.history.on_update(on_history)
 
     def draw(self, snapshot: SessionSnapshot) -> None:
-        history = list(snapshot.query_history)
-        self.history.options = [NO_ITEMS, *history]
-        self.history.value = NO_ITEMS
+        if snapshot.query_history != self._drawn_history:
+            self._drawn_history = snapshot.query_history
+            self.history.options = [NO_ITEMS, *snapshot.query_history]
+            self.history.value = NO_ITEMS
         if snapshot.threshold != self._drawn_threshold:  # set in another tab: show it here
             self._drawn_threshold = snapshot.threshold
             self.threshold.value = round(snapshot.threshold, 2)
-        self.parse.content = describe_parse(snapshot)
+        parse = describe_parse(snapshot)
+        if parse != self._drawn_parse:
+            self._drawn_parse = parse
+            self.parse.content = parse
         self.draw_busy(snapshot)
 
     def draw_busy(self, snapshot: SessionSnapshot) -> None:
-        self.detect_button.disabled = snapshot.busy is not None
+        disabled = snapshot.busy is not None
+        if self.detect_button.disabled != disabled:
+            self.detect_button.disabled = disabled
 
 
 class StatusPanel:
@@ -159,13 +214,19 @@ class StatusPanel:
         self.status = gui.add_markdown("")
         self.progress = gui.add_progress_bar(0.0, visible=False)
 
-    def draw(self, snapshot: SessionSnapshot) -> None:
+    def draw(self, snapshot: SessionSnapshot, progress: float | None = None) -> None:
+        """progress: percent done of the running pick (default: by phase)."""
         prefix = "**Error:** " if snapshot.status_is_error else "**Status:** "
-        self.status.content = prefix + snapshot.status
+        content = prefix + snapshot.status
+        if self.status.content != content:
+            self.status.content = content
         if snapshot.busy == "execute":
-            self.progress.visible = True
-            self.progress.value = progress_percent(snapshot)
-        else:
+            value = round(progress_percent(snapshot) if progress is None else progress, 1)
+            if self.progress.value != value:
+                self.progress.value = value
+            if not self.progress.visible:
+                self.progress.visible = True
+        elif self.progress.visible:
             self.progress.visible = False
 
     def show_error(self, message: str) -> None:
@@ -173,12 +234,21 @@ class StatusPanel:
 
 
 class CameraPanel:
-    """The annotated camera image and the list of detections."""
+    """The annotated camera image, large, in a panel of its own docked on the left of the 3D view
+    (live during a pick), and the list of detections (in the main panel)."""
 
     def __init__(self, gui: viser.GuiApi, actions: ConsoleActions) -> None:
-        self.image = gui.add_image(np.zeros((480, 640, 3), np.uint8), label="Camera", format="jpeg")
+        self.panel = gui.add_panel()
+        self.tab = self.panel.add_tab("Camera", viser.Icon.CAMERA)
+        """The camera panel's tab: more may be placed under the image (``with camera_panel.tab:``)."""
+        with self.tab:
+            self.image = gui.add_image(np.zeros((480, 640, 3), np.uint8), label=None, format="jpeg", jpeg_quality=80)
+            self.caption = gui.add_markdown("")
+        self.panel.dock_left()
+        self.panel.set_width(CAMERA_PANEL_WIDTH_PX)
         self.detections = _IndexedDropdown(gui, "Detection", allow_none=False)
         self._selected: int | None = None
+        self._caption = ""
 
         def on_choice(event: viser.GuiEvent) -> None:
             index = self.detections.chosen()
@@ -187,10 +257,19 @@ class CameraPanel:
 
         self.detections.handle.on_update(on_choice)
 
-    def draw(self, snapshot: SessionSnapshot, annotated: npt.NDArray[np.uint8]) -> None:
-        self.image.image = annotated
+    def draw(self, snapshot: SessionSnapshot, annotated: npt.NDArray[np.uint8] | None) -> None:
+        """annotated: the new camera image, or None when it has not changed."""
+        if annotated is not None:
+            self.image.image = annotated
+        caption = camera_caption(snapshot)
+        if caption != self._caption:
+            self._caption = caption
+            self.caption.content = caption
+        self.draw_list(snapshot)
+
+    def draw_list(self, snapshot: SessionSnapshot) -> None:
         self._selected = snapshot.selected_detection_index
-        labels = [f"#{i}: {d.query} score {d.score:.2f}" for i, d in enumerate(snapshot.detections)]
+        labels = [detection_label(snapshot, i) for i in range(len(snapshot.detections))]
         self.detections.show(labels, self._selected if self._selected is not None else 0)
 
 
@@ -215,20 +294,49 @@ class GraspPanel:
         self.draw_details(snapshot)
 
     def draw_details(self, snapshot: SessionSnapshot) -> None:
-        self.details.content = grasp_details(snapshot.selected_grasp) if snapshot.grasps else ""
+        details = grasp_details(snapshot.selected_grasp) if snapshot.grasps else ""
+        if details and snapshot.selected_detection is not None:  # whose grasps: in the object's colour
+            oid = snapshot.object_id(snapshot.selected_detection)
+            details = f"{_swatch(oid)} object {oid}: {details}"
+        if self.details.content != details:
+            self.details.content = details
 
 
 class ExecutePanel:
-    """Execute and Stop."""
+    """Execute, Stop, and how fast a pick runs (so it can be watched, live)."""
 
     def __init__(self, gui: viser.GuiApi, actions: ConsoleActions) -> None:
         self.execute_button = gui.add_button("Execute", color="green", icon=viser.Icon.PLAYER_PLAY)
         self.stop_button = gui.add_button("Stop", color="red", icon=viser.Icon.PLAYER_STOP)
+        self.speed: viser.GuiDropdownHandle[str] = gui.add_dropdown(
+            "Pick speed", list(PICK_SPEEDS), initial_value="as fast as possible",
+            hint="how fast the arm runs, against real time (the outcome is the same)",
+        )
+        self._drawn_speed: float | None = None
         self.execute_button.on_click(lambda _: actions.execute())
         self.stop_button.on_click(lambda _: actions.stop())
 
+        def on_speed(event: viser.GuiEvent) -> None:
+            if _from_operator(event) and self.speed.value in PICK_SPEEDS:
+                actions.set_pick_speed(PICK_SPEEDS[self.speed.value])
+
+        self.speed.on_update(on_speed)
+
     def draw(self, snapshot: SessionSnapshot) -> None:
-        self.execute_button.disabled = snapshot.busy is not None
+        disabled = snapshot.busy is not None
+        if self.execute_button.disabled != disabled:
+            self.execute_button.disabled = disabled
+        label = speed_label(snapshot.pick_speed)
+        if self.speed.value != label:
+            self.speed.value = label
+
+
+def speed_label(speed: float | None) -> str:
+    """The Pick speed choice that shows ``speed`` (the nearest one offered)."""
+    if speed is None:
+        return "as fast as possible"
+    offered = [(abs(v - speed), k) for k, v in PICK_SPEEDS.items() if v is not None]
+    return min(offered)[1]
 
 
 class ScenePanel:
@@ -257,11 +365,62 @@ class ScenePanel:
 
 
 class EpisodesPanel:
-    """The last outcomes."""
+    """The last outcomes, each with the recording step a replay finds it at."""
 
-    def __init__(self, gui: viser.GuiApi) -> None:
-        with gui.add_folder("Episodes", expand_by_default=False):
+    def __init__(self, gui: viser.GuiApi, *, expand: bool = False) -> None:
+        with gui.add_folder("Episodes", expand_by_default=expand):
             self.table = gui.add_markdown("No episodes yet.")
 
     def draw(self, snapshot: SessionSnapshot) -> None:
-        self.table.content = episodes_table(snapshot.episodes)
+        table = episodes_table(snapshot.episodes, snapshot.recording)
+        if self.table.content != table:
+            self.table.content = table
+
+
+def camera_caption(snapshot: SessionSnapshot) -> str:
+    """The line under the camera image: live or not, and how to select."""
+    camera = snapshot.camera
+    if camera is None:
+        return "No camera frame yet."
+    if camera.live:
+        return f"**Live** (sim time {camera.sim_time_s:.1f} s): the arm at work."
+    if snapshot.detections:
+        return "Tinted: the detections, in each object's colour. Click an object on the image in 3D (or its box) to select it."
+    return "The camera's last frame. Type what to pick and press Enter."
+
+
+class ViewPanel:
+    """How the 3D view is drawn: cloud colours, refused grasps, the viewpoint."""
+
+    def __init__(self, gui: viser.GuiApi, actions: ConsoleActions) -> None:
+        with gui.add_folder("View", expand_by_default=True):
+            self.colours: viser.GuiDropdownHandle[str] = gui.add_dropdown(
+                "Cloud", list(CLOUD_COLOUR_LABELS.values()), initial_value=CLOUD_COLOUR_LABELS["rgb"],
+                hint="the scene cloud in the camera's colours, or each object in its colour (key C)",
+            )
+            self.refused = gui.add_checkbox(
+                "Refused grasps", False, hint="also draw the refused grasp candidates, in red (key G)"
+            )
+            self.camera_button = gui.add_button("Look through the camera", icon=viser.Icon.CAMERA)
+            self.home_button = gui.add_button("Look at the table", icon=viser.Icon.HOME)
+        mode_of = {label: mode for mode, label in CLOUD_COLOUR_LABELS.items()}
+
+        def on_colours(event: viser.GuiEvent) -> None:
+            if _from_operator(event):
+                actions.set_cloud_colours(mode_of[self.colours.value])
+
+        def on_refused(event: viser.GuiEvent) -> None:
+            if _from_operator(event):
+                actions.set_show_refused(bool(self.refused.value))
+
+        self.colours.on_update(on_colours)
+        self.refused.on_update(on_refused)
+        self.camera_button.on_click(lambda event: actions.look_through_camera(event.client))
+        self.home_button.on_click(lambda event: actions.look_at_table(event.client))
+
+    def draw(self, cloud_colours: str, show_refused: bool) -> None:
+        label = CLOUD_COLOUR_LABELS.get(cloud_colours, CLOUD_COLOUR_LABELS["rgb"])
+        if self.colours.value != label:
+            self.colours.value = label
+        if self.refused.value != show_refused:
+            self.refused.value = show_refused

@@ -1,20 +1,26 @@
-"""The console's 3D scene: point cloud, detection boxes, grasp glyphs and gizmo, the robot, tray, camera.
+"""The console's 3D scene: point cloud, detection boxes, grasp glyphs and gizmo, the robot, table, tray, camera.
 
-Drawn from a :class:`console.snapshot.SessionSnapshot`; the operator's clicks and drags go out
-through the callbacks the view is given. Colours come from :mod:`core.palette`, the same as the
-recording's.
+Drawn from a :class:`console.snapshot.SessionSnapshot`, incrementally: every part keeps the key of
+what it last sent (a content digest of its arrays, its ids, its selection) and sends nothing when the
+key has not changed, so a Detect on an unchanged scene re-sends the detections and grasps, never the
+cloud, the fixtures or the frustum. The operator's clicks and drags go out through the callbacks the
+view is given. Colours come from :mod:`core.palette`, the same as the recording's; objects are
+coloured by their persistent (track) id, ``snapshot.object_id(detection)``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import hashlib
+from collections.abc import Callable, Hashable
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
 import numpy.typing as npt
+import trimesh
 import viser
+from trimesh.visual import ColorVisuals
 from viser.extras import ViserUrdf
 
 from console.snapshot import CameraView, SessionSnapshot
@@ -28,7 +34,9 @@ from core.geometry import (
 )
 from core.grasp import GraspCandidate
 from core.palette import (
+    FRUSTUM_COLOUR,
     SELECTED_OBJECT_COLOUR,
+    TABLE_COLOUR,
     TRAY_COLOUR,
     colour_for_object,
     colours_for_objects,
@@ -36,21 +44,57 @@ from core.palette import (
 )
 from manipulation import PandaGripper
 
-IMAGE_PLANE_DEPTH_M = 0.15
+IMAGE_PLANE_DEPTH_M = 0.10
 """How far in front of the camera the annotated image is drawn in 3D (clickable)."""
+FRUSTUM_THICKNESS_PX = 1.5
+"""The frustum's lines, in screen pixels: thin, so it never hides the table."""
 MAX_DISPLAY_POINTS = 40_000
 """The 3D view's scene cloud is thinned to at most this many points (a full frame has many more)."""
+POINT_SIZE_M = 0.004
+SPARSE_CLOUD_STEP = 4
+"""The cloud drawn during a pick keeps every this-many-th point (see ``SceneView.draw_cloud``)."""
+"""Square points: without a GPU (software WebGL) round ones cost about twice as much per frame."""
 GIZMO_SCALE_M = 0.12
 """Length of the grasp gizmo's arrows (metres): about a gripper's size."""
 ARM_JOINTS = 7
 """The Panda's arm joints; the cell reports them, then the two fingers."""
+ROBOT_MESH_FACES_KEPT = 1500
+ROBOT_MESH_RATIO = 4
+"""Robot meshes with more faces than ROBOT_MESH_FACES_KEPT are drawn with 1/ROBOT_MESH_RATIO of them."""
+TABLE_FOOTPRINT_XY = ((-0.20, -0.80), (1.10, 0.80))
+"""The table top drawn under the scene (world x, y lo / hi): the sim cell's table (1.3 x 1.6 m centred
+at x = 0.45). The work cell interface gives its height only; a cell with another table still gets
+this slab at its height."""
+TABLE_THICKNESS_M = 0.05
+TRAY_WALL_M = 0.012
+TRAY_FLOOR_M = 0.008
+GRASP_THICKNESS_PX = 1.5
+SELECTED_GRASP_THICKNESS_PX = 4.0
+HOME_VIEW_POSITION = (1.20, -0.75, 1.00)
+HOME_VIEW_LOOK_AT = (0.36, 0.08, 0.06)
+"""The default viewpoint: in front of the table and to the right of the camera, looking at the
+middle of the workspace, so the objects, the tray and the arm are all in view and the camera frustum
+is off to the side."""
 
+CloudColours = Literal["rgb", "segments"]
+"""The cloud in the camera's colours, or each object's segment in its palette colour."""
+CLOUD_COLOURS: tuple[CloudColours, ...] = ("rgb", "segments")
 DragPhase = Literal["start", "update", "end"]
 GizmoCallback = Callable[[DragPhase, npt.NDArray[np.float64]], None]
 
 
 def pose_from_viser(position: npt.ArrayLike, wxyz: npt.ArrayLike) -> npt.NDArray[np.float64]:
     return pose_matrix(position, quat_xyzw_to_matrix(wxyz_to_xyzw(wxyz)))
+
+
+def digest(*arrays: npt.ArrayLike) -> bytes:
+    """A short content digest of arrays (dtype, shape and bytes): what a drawn part's key compares."""
+    h = hashlib.blake2b(digest_size=16)
+    for array in arrays:
+        a = np.ascontiguousarray(array)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.digest()
 
 
 def pixel_from_click(
@@ -79,34 +123,124 @@ def pixel_from_click(
     return float(fx * hit[0] / hit[2] + cx), float(fy * hit[1] / hit[2] + cy)
 
 
+def segment_object_ids(snapshot: SessionSnapshot) -> npt.NDArray[np.int64]:
+    """Each scene point's object (track) id, -1 for the table and background."""
+    segments = np.asarray(snapshot.scene_segments, dtype=np.int64).reshape(-1)
+    if not len(segments) or not snapshot.object_ids:
+        return segments
+    lookup = np.arange(max(int(segments.max()), max(snapshot.object_ids)) + 1, dtype=np.int64)
+    for proposal_id, track_id in snapshot.object_ids.items():
+        lookup[proposal_id] = track_id
+    return np.where(segments >= 0, lookup[np.maximum(segments, 0)], -1)
+
+
+def cloud_colours(snapshot: SessionSnapshot, mode: CloudColours) -> npt.NDArray[np.uint8]:
+    """(N, 3) colours of the scene cloud: the camera's (``rgb``, when the snapshot has them) or the
+    segments' palette colours by object id (``segments``)."""
+    n = len(snapshot.scene_points)
+    if mode == "rgb" and len(snapshot.scene_colors) == n:
+        return np.asarray(snapshot.scene_colors, dtype=np.uint8)
+    return colours_for_objects(segment_object_ids(snapshot)) if n else np.zeros((0, 3), np.uint8)
+
+
+def camera_key(snapshot: SessionSnapshot) -> tuple[Hashable, ...]:
+    """What the annotated camera image depends on: the frame's pixels, the detections drawn on it
+    (object id, box, score) and the selection."""
+    camera = snapshot.camera
+    if camera is None:
+        return ("none",)
+    if camera.live:
+        return ("live", digest(camera.rgb))
+    detections = tuple(
+        (snapshot.object_id(d), tuple(d.proposal.box_xyxy), round(float(d.score), 3), d.proposal.pixel_count)
+        for d in snapshot.detections
+    )
+    return ("frame", digest(camera.rgb), detections, snapshot.selected_detection_index)
+
+
 def annotate_camera_image(snapshot: SessionSnapshot) -> npt.NDArray[np.uint8]:
-    """The camera image with every detection's mask tinted, its box drawn and its score written."""
+    """The camera image with every detection's mask tinted in its object's colour, its box drawn
+    (thick, with a white outline, when selected) and its rank and score written. A live frame
+    (taken while the arm moves) is shown as it is, marked LIVE: the masks no longer fit it."""
     if snapshot.camera is None:
         return np.zeros((480, 640, 3), np.uint8)
     image = snapshot.camera.rgb.copy()
-    for rank, detection in enumerate(snapshot.detections):
-        colour = colour_for_object(detection.proposal.proposal_id)
+    if snapshot.camera.live:
+        text = f"LIVE  t={snapshot.camera.sim_time_s:.1f} s"
+        cv2.putText(image, text, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 3)
+        cv2.putText(image, text, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 60, 60), 1)
+        return image
+    for detection in snapshot.detections:
+        colour = colour_for_object(snapshot.object_id(detection))
         mask = detection.proposal.mask
         image[mask] = (0.55 * image[mask] + 0.45 * np.array(colour)).astype(np.uint8)
+    for rank, detection in enumerate(snapshot.detections):
+        colour = colour_for_object(snapshot.object_id(detection))
         x0, y0, x1, y1 = detection.proposal.box_xyxy
-        thickness = 3 if rank == snapshot.selected_detection_index else 1
-        cv2.rectangle(image, (x0, y0), (x1 - 1, y1 - 1), colour, thickness)
+        if rank == snapshot.selected_detection_index:
+            cv2.rectangle(image, (x0 - 2, y0 - 2), (x1 + 1, y1 + 1), SELECTED_OBJECT_COLOUR, 1)
+            cv2.rectangle(image, (x0, y0), (x1 - 1, y1 - 1), colour, 3)
+        else:
+            cv2.rectangle(image, (x0, y0), (x1 - 1, y1 - 1), colour, 1)
         label = f"#{rank} {detection.score:.2f}"
         cv2.putText(image, label, (x0, max(12, y0 - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3)
         cv2.putText(image, label, (x0, max(12, y0 - 4)), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1)
     return image
 
 
+def _main_colour(mesh: trimesh.Trimesh) -> npt.NDArray[np.uint8]:
+    """A mesh's one colour (RGBA): its material's, or its colours' main one; light grey if none."""
+    visual: Any = mesh.visual
+    try:
+        colour = visual.to_color().main_color if hasattr(visual, "to_color") else visual.main_color
+        return np.asarray(colour, dtype=np.uint8).reshape(-1)[:4]
+    except Exception:  # an odd visual: the arm is light grey like the Panda's paint
+        return np.array([220, 220, 220, 255], np.uint8)
+
+
+def lighten_meshes(scene: trimesh.Scene, *, above_faces: int = ROBOT_MESH_FACES_KEPT, ratio: int = ROBOT_MESH_RATIO) -> int:
+    """Decimate the scene's big meshes in place (quadric decimation, open3d), each in its material's
+    flat colour; returns the faces left. The Panda's visual meshes have about 100k triangles: in a
+    browser without a GPU (software WebGL, this machine's headless Chromium) every frame of the 3D
+    view draws them, so fewer triangles is a more responsive page; a tenth looks the same at the
+    console's scale."""
+    import open3d as o3d
+
+    faces = 0
+    for name, mesh in list(scene.geometry.items()):
+        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) <= above_faces:
+            faces += len(mesh.faces) if isinstance(mesh, trimesh.Trimesh) else 0
+            continue
+        colour = _main_colour(mesh)
+        o3d_mesh = o3d.geometry.TriangleMesh(
+            o3d.utility.Vector3dVector(np.asarray(mesh.vertices, dtype=np.float64)),
+            o3d.utility.Vector3iVector(np.asarray(mesh.faces, dtype=np.int32)),
+        ).simplify_quadric_decimation(target_number_of_triangles=max(above_faces // 4, len(mesh.faces) // ratio))
+        o3d_mesh.remove_degenerate_triangles()
+        lighter = trimesh.Trimesh(np.asarray(o3d_mesh.vertices), np.asarray(o3d_mesh.triangles), process=True)
+        lighter.fix_normals()  # decimation can flip faces: wind them all outwards again
+        lighter.visual = ColorVisuals(lighter, face_colors=np.tile(colour, (len(lighter.faces), 1)))
+        scene.geometry[name] = lighter
+        faces += len(lighter.faces)
+    return faces
+
+
 def _wxyz(rotation: npt.ArrayLike) -> npt.NDArray[np.float64]:
     return xyzw_to_wxyz(matrix_to_quat_xyzw(rotation))
 
 
+def _grasp_key(grasp: GraspCandidate) -> tuple[Hashable, ...]:
+    return (digest(grasp.pose), float(grasp.width), bool(grasp.valid), round(float(grasp.score), 4))
+
+
 class SceneView:
-    """The 3D scene of one viser server, redrawn from snapshots.
+    """The 3D scene of one viser server, redrawn part by part from snapshots.
 
     on_select_detection(index): a detection's box was clicked. on_pixel(u, v): the camera image
     drawn in 3D was clicked at that image pixel. on_gizmo(phase, pose): the grasp gizmo was grabbed
     ("start"), moved ("update") or let go ("end"), at that 4x4 world pose.
+
+    Each ``draw_*`` returns whether it sent anything.
     """
 
     def __init__(
@@ -124,18 +258,69 @@ class SceneView:
         self._on_pixel = on_pixel
         self._on_gizmo = on_gizmo
         self.cloud_handle: viser.PointCloudHandle | None = None
-        self.grasp_handles: list[viser.LineSegmentsHandle] = []
-        self.object_handles: list[viser.BoxHandle] = []
+        self.sparse_cloud_handle: viser.PointCloudHandle | None = None
+        self.grasp_handles: dict[str, viser.LineSegmentsHandle] = {}
+        """The grasp glyph nodes by role: "valid", "refused" (hidden unless shown), "selected"."""
+        self._boxes: dict[int, viser.BoxHandle] = {}
+        self._outline: viser.BoxHandle | None = None
+        self._box_keys: dict[int, Hashable] = {}
+        self._index_of_object: dict[int, int] = {}
+        self._object_order: list[int] = []
         self._gizmo: viser.TransformControlsHandle | None = None
         self._dragging = False
         self._camera: CameraView | None = None
+        self._image_plane: viser.ImageHandle | None = None
         self._robot: ViserUrdf | None = None
+        self._keys: dict[str, Hashable] = {}
 
         self.scene.set_up_direction("+z")
-        # Look at the table from behind-left of the camera, so arm, objects and tray are all in view.
-        server.initial_camera.position = (1.3, -0.9, 1.0)
-        server.initial_camera.look_at = (0.45, 0.0, 0.05)
+        # Without a GPU (software WebGL, as in this machine's headless Chromium) every frame is drawn
+        # by the CPU: no shadow pass and no image-based lighting (the environment map's per-pixel
+        # lookups), which cut the cost of a frame about in half here; the default lights remain.
+        self.scene.configure_default_lights(cast_shadow=False)
+        self.scene.configure_environment_map(hdri=None)
+        server.initial_camera.position = HOME_VIEW_POSITION
+        server.initial_camera.look_at = HOME_VIEW_LOOK_AT
         server.initial_camera.up = (0.0, 0.0, 1.0)
+
+    def _changed(self, part: str, key: Hashable) -> bool:
+        """True (and the key kept) when ``part`` must be redrawn for ``key``."""
+        if self._keys.get(part) == key:
+            return False
+        self._keys[part] = key
+        return True
+
+    def forget(self) -> None:
+        """Forget what was drawn, so the next draws send everything again."""
+        self._keys.clear()
+        self._box_keys.clear()
+
+    # ---------------------------------------------------------------- viewpoints
+    def home_view(self, client: viser.ClientHandle) -> None:
+        """Put one browser's viewpoint back to the default (table, objects, tray and arm in view)."""
+        client.camera.up_direction = (0.0, 0.0, 1.0)
+        client.camera.position = HOME_VIEW_POSITION
+        client.camera.look_at = HOME_VIEW_LOOK_AT
+
+    def camera_view(self, client: viser.ClientHandle) -> bool:
+        """Look through the work cell's camera from one browser (the image drawn in 3D fills the
+        view, and a click on an object selects it). False when there is no camera yet."""
+        camera = self._camera
+        if camera is None:
+            return False
+        pose = np.asarray(camera.cam_to_world, dtype=np.float64)
+        forward, down = pose[:3, 2], pose[:3, 1]
+        k = camera.intrinsics
+        # A vertical field of view wide enough that the whole image fits the browser's 3D canvas
+        # (usually narrower than the camera's 4:3).
+        aspect = client.camera.image_width / max(1, client.camera.image_height)
+        vertical = 2 * np.arctan2(k.height / 2, k.fy)
+        fits_width = 2 * np.arctan(np.tan(np.arctan2(k.width / 2, k.fx)) / max(aspect, 1e-3))
+        client.camera.fov = float(min(max(vertical, fits_width) * 1.04, np.radians(150)))
+        client.camera.up_direction = tuple(-down)
+        client.camera.position = tuple(pose[:3, 3] - 0.02 * forward)
+        client.camera.look_at = tuple(pose[:3, 3] + 0.6 * forward)
+        return True
 
     # ---------------------------------------------------------------- robot
     def load_robot(self, urdf_path: Path) -> str | None:
@@ -149,74 +334,104 @@ class SceneView:
                 load_meshes=True,
                 build_scene_graph=True,
             )
+            lighten_meshes(urdf.scene)
             self._robot = ViserUrdf(self.server, urdf, root_node_name="/world/robot")
         except Exception as exc:  # the console works without the robot drawing
             return f"robot model not drawn: {exc}"
         return None
 
-    def draw_robot(self, positions: npt.NDArray[np.float64]) -> None:
+    def draw_robot(self, positions: npt.NDArray[np.float64]) -> bool:
         if self._robot is None or len(positions) <= ARM_JOINTS:
-            return
+            return False
+        cfg = np.asarray(positions[: ARM_JOINTS + 1], dtype=np.float64)
+        if not self._changed("robot", digest(np.round(cfg, 5))):
+            return False
         # ViserUrdf actuates the arm joints + finger 1 (finger 2 mimics it); the cell reports both fingers.
-        self._robot.update_cfg(np.asarray(positions[: ARM_JOINTS + 1], dtype=np.float64))
+        self._robot.update_cfg(cfg)
+        return True
 
-    # ---------------------------------------------------------------- whole scene
-    def draw(self, snapshot: SessionSnapshot, annotated: npt.NDArray[np.uint8]) -> None:
-        self._draw_cloud(snapshot)
-        self._draw_regions(snapshot)
-        self._draw_camera(snapshot, annotated)
-        self._draw_objects(snapshot)
-        self._draw_grasps(snapshot)
-        self.draw_robot(snapshot.joint_positions)
-        self._draw_gizmo(snapshot)
-
-    def _draw_cloud(self, snapshot: SessionSnapshot) -> None:
-        points, segments = snapshot.scene_points, snapshot.scene_segments
-        colours = colours_for_objects(segments) if len(points) else np.zeros((0, 3), np.uint8)
-        if len(points) > MAX_DISPLAY_POINTS:  # every k-th point: enough to see, light to send and draw
-            step = -(-len(points) // MAX_DISPLAY_POINTS)
-            points, colours = points[::step], colours[::step]
-        self.cloud_handle = self.scene.add_point_cloud(
-            "/world/scene/cloud", points.astype(np.float32), colours, point_size=0.004, point_shape="circle"
+    # ---------------------------------------------------------------- fixtures
+    def draw_fixtures(self, snapshot: SessionSnapshot) -> bool:
+        """The table and the tray as solid boxes in the colours the camera sees them in; any other
+        named region as a thin wireframe."""
+        key = (round(snapshot.table_height, 4), tuple(sorted((n, tuple(map(tuple, b))) for n, b in snapshot.regions.items())))
+        if not self._changed("fixtures", key):
+            return False
+        (x0, y0), (x1, y1) = TABLE_FOOTPRINT_XY
+        top = snapshot.table_height - 0.001  # a hair below the surface: the cloud's table points lie on top
+        self.scene.add_box(
+            "/world/fixtures/table",
+            color=TABLE_COLOUR,
+            dimensions=(x1 - x0, y1 - y0, TABLE_THICKNESS_M),
+            position=((x0 + x1) / 2, (y0 + y1) / 2, top - TABLE_THICKNESS_M / 2),
+            cast_shadow=False,
         )
-
-    def _draw_regions(self, snapshot: SessionSnapshot) -> None:
         for name, (lo, hi) in snapshot.regions.items():
             lo_a, hi_a = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
-            self.scene.add_box(
-                f"/world/regions/{name}",
-                color=TRAY_COLOUR,
-                dimensions=hi_a - lo_a,
-                wireframe=True,
-                position=(lo_a + hi_a) / 2.0,
-            )
+            lo_a[2] = max(lo_a[2], snapshot.table_height)
+            if name == "tray":
+                self._draw_tray(lo_a, hi_a)
+            else:
+                self.scene.add_box(
+                    f"/world/fixtures/{name}", color=TRAY_COLOUR, dimensions=hi_a - lo_a, wireframe=True,
+                    position=(lo_a + hi_a) / 2.0,
+                )
+        return True
 
-    def _draw_camera(self, snapshot: SessionSnapshot, annotated: npt.NDArray[np.uint8]) -> None:
+    def _draw_tray(self, lo: npt.NDArray[np.float64], hi: npt.NDArray[np.float64]) -> None:
+        size = hi - lo
+        centre = (lo + hi) / 2.0
+        parts = {
+            "floor": ((size[0], size[1], TRAY_FLOOR_M), (centre[0], centre[1], lo[2] + TRAY_FLOOR_M / 2)),
+            "wall_x0": ((TRAY_WALL_M, size[1], size[2]), (lo[0] + TRAY_WALL_M / 2, centre[1], centre[2])),
+            "wall_x1": ((TRAY_WALL_M, size[1], size[2]), (hi[0] - TRAY_WALL_M / 2, centre[1], centre[2])),
+            "wall_y0": ((size[0], TRAY_WALL_M, size[2]), (centre[0], lo[1] + TRAY_WALL_M / 2, centre[2])),
+            "wall_y1": ((size[0], TRAY_WALL_M, size[2]), (centre[0], hi[1] - TRAY_WALL_M / 2, centre[2])),
+        }
+        for part, (dimensions, position) in parts.items():
+            self.scene.add_box(f"/world/fixtures/tray/{part}", color=TRAY_COLOUR, dimensions=dimensions,
+                               position=position, cast_shadow=False)
+
+    # ---------------------------------------------------------------- camera
+    def draw_camera(self, snapshot: SessionSnapshot, annotated: npt.NDArray[np.uint8]) -> bool:
+        """The frustum (thin, small; only when the camera moved) and the annotated image on its image
+        plane (a click on it selects the object under the click)."""
         camera = snapshot.camera
         self._camera = camera
         if camera is None:
-            return
+            return False
         k = camera.intrinsics
-        fov = 2 * np.arctan2(k.height / 2, k.fy)
-        self.scene.add_camera_frustum(
-            "/world/camera",
-            fov=float(fov),
-            aspect=k.width / k.height,
-            scale=IMAGE_PLANE_DEPTH_M,
-            wxyz=_wxyz(camera.cam_to_world[:3, :3]),
-            position=camera.cam_to_world[:3, 3],
-        )
-        # The annotated image, drawn where the camera sees it: a click on it selects the detection
-        # under the click (pixel_from_click).
-        image = self.scene.add_image(
-            "/world/camera/image",
-            annotated[::2, ::2].copy(),
-            render_width=IMAGE_PLANE_DEPTH_M * k.width / k.fx,
-            render_height=IMAGE_PLANE_DEPTH_M * k.height / k.fy,
-            format="jpeg",
-            position=(0.0, 0.0, IMAGE_PLANE_DEPTH_M),
-        )
-        image.on_click(self._on_image_click)
+        pose_key = (digest(camera.cam_to_world), k.width, k.height, round(k.fx, 3), round(k.fy, 3))
+        if self._changed("frustum", pose_key):
+            fov = 2 * np.arctan2(k.height / 2, k.fy)
+            self.scene.add_camera_frustum(
+                "/world/camera",
+                fov=float(fov),
+                aspect=k.width / k.height,
+                scale=IMAGE_PLANE_DEPTH_M,
+                thickness=FRUSTUM_THICKNESS_PX,
+                thickness_units="screen",
+                color=FRUSTUM_COLOUR,
+                wxyz=_wxyz(camera.cam_to_world[:3, :3]),
+                position=camera.cam_to_world[:3, 3],
+                cast_shadow=False,
+            )
+            self._image_plane = None  # the frustum's children went with it
+        small = np.ascontiguousarray(annotated[::2, ::2])
+        if self._image_plane is None:
+            self._image_plane = self.scene.add_image(
+                "/world/camera/image",
+                small,
+                render_width=IMAGE_PLANE_DEPTH_M * k.width / k.fx,
+                render_height=IMAGE_PLANE_DEPTH_M * k.height / k.fy,
+                format="jpeg",
+                position=(0.0, 0.0, IMAGE_PLANE_DEPTH_M),
+                cast_shadow=False,
+            )
+            self._image_plane.on_click(self._on_image_click)
+        else:
+            self._image_plane.image = small
+        return True
 
     def _on_image_click(self, event: viser.SceneNodePointerEvent) -> None:
         camera = self._camera
@@ -227,56 +442,178 @@ class SceneView:
         if pixel is not None:
             self._on_pixel(*pixel)
 
-    def _draw_objects(self, snapshot: SessionSnapshot) -> None:
-        for handle in self.object_handles:
-            handle.remove()
-        self.object_handles = []
+    # ---------------------------------------------------------------- cloud
+    def draw_cloud(self, snapshot: SessionSnapshot, mode: CloudColours, *, sparse: bool = False) -> bool:
+        """The scene cloud (thinned), in camera or segment colours. Sends the points only when they
+        changed; a colour toggle sends the colours alone. sparse: show the lighter copy (every
+        SPARSE_CLOUD_STEP-th point) instead, as during a pick, when the frame the cloud comes from is
+        stale anyway and the 3D view redraws continuously (the cloud is most of a frame's cost
+        without a GPU); switching is a visibility change, nothing is re-sent."""
+        points = np.asarray(snapshot.scene_points)
+        colours = cloud_colours(snapshot, mode)
+        if len(points) > MAX_DISPLAY_POINTS:  # every k-th point: enough to see, light to send and draw
+            step = -(-len(points) // MAX_DISPLAY_POINTS)
+            points, colours = points[::step], colours[::step]
+        points32 = points.astype(np.float32)
+        points_key, colours_key = digest(points32), digest(colours)
+        sent = False
+        if self.cloud_handle is not None and self._keys.get("cloud_points") == points_key:
+            if self._changed("cloud_colours", colours_key):
+                self.cloud_handle.colors = colours
+                if self.sparse_cloud_handle is not None:
+                    self.sparse_cloud_handle.colors = np.ascontiguousarray(colours[::SPARSE_CLOUD_STEP])
+                sent = True
+        else:
+            self._keys["cloud_points"], self._keys["cloud_colours"] = points_key, colours_key
+            self._keys["cloud_sparse"] = sparse
+            self.cloud_handle = self.scene.add_point_cloud(
+                "/world/scene/cloud", points32, colours, point_size=POINT_SIZE_M, point_shape="square",
+                visible=not sparse,
+            )
+            self.sparse_cloud_handle = self.scene.add_point_cloud(
+                "/world/scene/cloud_sparse", np.ascontiguousarray(points32[::SPARSE_CLOUD_STEP]),
+                np.ascontiguousarray(colours[::SPARSE_CLOUD_STEP]), point_size=POINT_SIZE_M * 1.6,
+                point_shape="square", visible=sparse,
+            )
+            return True
+        if self._changed("cloud_sparse", sparse):
+            self.cloud_handle.visible = not sparse
+            if self.sparse_cloud_handle is not None:
+                self.sparse_cloud_handle.visible = sparse
+            sent = True
+        return sent
+
+    # ---------------------------------------------------------------- objects
+    @property
+    def object_handles(self) -> list[viser.BoxHandle]:
+        """The detections' 3D boxes, in detection order."""
+        return [self._boxes[oid] for oid in self._object_order if oid in self._boxes]
+
+    def draw_objects(self, snapshot: SessionSnapshot) -> bool:
+        """Each detection's oriented 3D box in its object's colour (wireframe; the selected one
+        solid and translucent, with a white outline). Only boxes whose object, pose or selection
+        changed are sent."""
+        order = [snapshot.object_id(d) for d in snapshot.detections]
+        selected = snapshot.selected_detection_index
+        self._index_of_object = {oid: i for i, oid in enumerate(order)}
+        self._object_order = order
+        sent = False
+        for oid in [o for o in self._boxes if o not in self._index_of_object]:
+            self._boxes.pop(oid).remove()
+            self._box_keys.pop(oid, None)
+            sent = True
         for index, detection in enumerate(snapshot.detections):
+            oid = order[index]
             p = detection.proposal
-            selected = index == snapshot.selected_detection_index
-            extents = np.asarray(p.extents, dtype=np.float64) + (0.01 if selected else 0.0)
+            is_selected = index == selected
+            key = (digest(p.center, p.extents, p.rotation), is_selected)
+            if self._box_keys.get(oid) == key and oid in self._boxes:
+                continue
+            self._box_keys[oid] = key
+            extents = np.asarray(p.extents, dtype=np.float64) + (0.01 if is_selected else 0.0)
             handle = self.scene.add_box(
-                f"/world/objects/{p.proposal_id}/box",
-                color=SELECTED_OBJECT_COLOUR if selected else colour_for_object(p.proposal_id),
+                f"/world/objects/{oid}/box",
+                color=colour_for_object(oid),
                 dimensions=extents,
-                wireframe=not selected,
-                opacity=0.35 if selected else None,
+                wireframe=not is_selected,
+                opacity=0.45 if is_selected else None,
                 wxyz=_wxyz(p.rotation),
                 position=p.center,
+                cast_shadow=False,
             )
-            handle.on_click(lambda _, i=index: self._on_select_detection(i))
-            self.object_handles.append(handle)
+            handle.on_click(lambda _, o=oid: self._click_object(o))
+            self._boxes[oid] = handle
+            sent = True
+        outline_key = None
+        if selected is not None and 0 <= selected < len(snapshot.detections):
+            p = snapshot.detections[selected].proposal
+            outline_key = digest(p.center, p.extents, p.rotation)
+        if self._changed("outline", outline_key):
+            sent = True
+            if self._outline is not None:
+                self._outline.remove()
+                self._outline = None
+            if outline_key is not None and selected is not None:
+                p = snapshot.detections[selected].proposal
+                self._outline = self.scene.add_box(
+                    "/world/objects/selected_outline", color=SELECTED_OBJECT_COLOUR,
+                    dimensions=np.asarray(p.extents, dtype=np.float64) + 0.016, wireframe=True,
+                    wxyz=_wxyz(p.rotation), position=p.center, cast_shadow=False,
+                )
+        return sent
+
+    def _click_object(self, object_id: int) -> None:
+        index = self._index_of_object.get(object_id)
+        if index is not None:
+            self._on_select_detection(index)
 
     # ---------------------------------------------------------------- grasps
-    def _draw_grasps(self, snapshot: SessionSnapshot) -> None:
-        for handle in self.grasp_handles:
-            handle.remove()
-        self.grasp_handles = [self._grasp_glyph(snapshot, i) for i in range(len(snapshot.grasps))]
+    def _glyphs(self, grasps: list[GraspCandidate]) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint8]]:
+        segments = [np.asarray(self.gripper.glyph_lines(g.pose, g.width), np.float32) for g in grasps]
+        colours = [
+            np.broadcast_to(np.array(grasp_score_colour(g.score, valid=g.valid), np.uint8), (len(s), 2, 3))
+            for g, s in zip(grasps, segments, strict=True)
+        ]
+        return np.concatenate(segments), np.ascontiguousarray(np.concatenate(colours))
 
-    def _grasp_glyph(self, snapshot: SessionSnapshot, index: int) -> viser.LineSegmentsHandle:
-        grasp: GraspCandidate = snapshot.grasps[index]
-        segments = self.gripper.glyph_lines(grasp.pose, grasp.width)
-        return self.scene.add_line_segments(
-            f"/world/grasps/{index}",
-            points=np.asarray(segments, np.float32),
-            colors=grasp_score_colour(grasp.score, valid=grasp.valid),
-            thickness=4.0 if index == snapshot.selected_grasp_index else 1.5,
-            thickness_units="screen",
+    def _set_glyphs(self, role: str, grasps: list[GraspCandidate], thickness: float, visible: bool = True) -> None:
+        old = self.grasp_handles.pop(role, None)
+        if not grasps:
+            if old is not None:
+                old.remove()
+            return
+        points, colours = self._glyphs(grasps)
+        self.grasp_handles[role] = self.scene.add_line_segments(
+            f"/world/grasps/{role}", points=points, colors=colours, thickness=thickness,
+            thickness_units="screen", visible=visible,
         )
 
-    def draw_grasp(self, snapshot: SessionSnapshot, index: int) -> None:
-        """Redraw one glyph (the one being dragged); viser replaces a node added under the same name."""
-        if 0 <= index < len(snapshot.grasps) and index < len(self.grasp_handles):
-            self.grasp_handles[index] = self._grasp_glyph(snapshot, index)
+    def draw_grasps(self, snapshot: SessionSnapshot, show_refused: bool) -> bool:
+        """The candidates as gripper glyphs: the valid ones (amber to green by score) always, the
+        refused ones (red) only when asked for, the selected one thick. A new selection re-sends the
+        selected glyph and the (light) batches it left, a toggle of the refused ones only their
+        visibility."""
+        grasps = list(snapshot.grasps)
+        selected = snapshot.selected_grasp_index
+        content = (tuple(_grasp_key(g) for g in grasps), selected)
+        sent = False
+        if self._changed("grasps", content):
+            others = [g for i, g in enumerate(grasps) if i != selected]
+            self._set_glyphs("valid", [g for g in others if g.valid], GRASP_THICKNESS_PX)
+            self._set_glyphs("refused", [g for g in others if not g.valid], GRASP_THICKNESS_PX, visible=show_refused)
+            self._keys["refused_visible"] = show_refused
+            self._set_selected_glyph(snapshot)
+            sent = True
+        refused = self.grasp_handles.get("refused")
+        if refused is not None and self._changed("refused_visible", show_refused):
+            refused.visible = show_refused
+            sent = True
+        return sent
 
-    def _draw_gizmo(self, snapshot: SessionSnapshot) -> None:
+    def _set_selected_glyph(self, snapshot: SessionSnapshot) -> None:
+        grasp = snapshot.selected_grasp
+        self._set_glyphs("selected", [grasp] if grasp is not None else [], SELECTED_GRASP_THICKNESS_PX)
+        self._keys["selected_glyph"] = None if grasp is None else _grasp_key(grasp)
+
+    def draw_grasp(self, snapshot: SessionSnapshot, index: int) -> bool:
+        """Redraw the selected glyph alone (while it is dragged)."""
+        if index != snapshot.selected_grasp_index or snapshot.selected_grasp is None:
+            return False
+        if not self._changed("selected_glyph", _grasp_key(snapshot.selected_grasp)):
+            return False
+        self._set_selected_glyph(snapshot)
+        return True
+
+    def draw_gizmo(self, snapshot: SessionSnapshot) -> bool:
         grasp = snapshot.selected_grasp
         if grasp is None:
             if self._gizmo is not None:
                 self._gizmo.remove()
                 self._gizmo = None
                 self._dragging = False
-            return
+                self._keys.pop("gizmo", None)
+                return True
+            return False
         wxyz = _wxyz(grasp.pose[:3, :3])
         if self._gizmo is None:
             self._gizmo = self.scene.add_transform_controls(
@@ -284,9 +621,13 @@ class SceneView:
                 position=grasp.position, wxyz=wxyz,
             )
             self._gizmo.on_update(self._on_gizmo_event)
-        elif not self._dragging:  # don't fight the operator's hand while dragging
-            self._gizmo.position = grasp.position
-            self._gizmo.wxyz = wxyz
+            self._keys["gizmo"] = digest(grasp.pose)
+            return True
+        if self._dragging or not self._changed("gizmo", digest(grasp.pose)):
+            return False  # don't fight the operator's hand while dragging
+        self._gizmo.position = grasp.position
+        self._gizmo.wxyz = wxyz
+        return True
 
     def _on_gizmo_event(self, event: viser.TransformControlsEvent) -> None:
         gizmo = self._gizmo

@@ -18,6 +18,7 @@ from console.events import (
     EVENT_KINDS,
     EVENT_TYPES,
     Busy,
+    CameraUpdated,
     DetectionsFound,
     GraspSelected,
     GraspsPlanned,
@@ -30,9 +31,10 @@ from console.events import (
     StatusChanged,
     ThresholdChanged,
 )
-from console.session import BUSY_MESSAGES
+from console.session import BUSY_MESSAGES, outcome_to_dict
 from console.snapshot import SessionSnapshot
 from core.grasp import PICK_PHASES
+from recordings import read_recording
 from tests.support.cells import crafted_world
 
 E = TypeVar("E")
@@ -95,7 +97,7 @@ def test_detect_select_execute_publishes_typed_events(session: Session) -> None:
     kinds = [kind for kind, _ in groupby(e.kind for e in log.events)]  # runs of joints collapse to one
     assert kinds[:5] == ["busy", "idle", "detections", "grasps", "selection"]
     assert kinds[5] == "busy" and kinds[-2:] == ["idle", "outcome"]
-    assert set(kinds[6:-2]) == {"phase", "joints"}
+    assert set(kinds[6:-2]) == {"phase", "joints", "camera"}
 
     busy = log.of(Busy)
     assert [b.command for b in busy] == ["detect", "execute"]
@@ -179,3 +181,93 @@ def test_snapshot_is_read_only_and_reflects_state(session: Session) -> None:
     assert len(after.grasps) == len(session.grasps) - 1
     assert before.detections == () and before.query_history == ()
     assert np.array_equal(before.joint_positions, after.joint_positions)
+
+
+def run_seeded_pick(
+    path: Path, live_camera_hz: float, pick_speed: float | None = None
+) -> tuple[dict[str, object], np.ndarray, list[CameraUpdated], SessionSnapshot]:
+    """Detect the red cube of the crafted scene, take its best valid grasp, execute; returns the
+    outcome, every object's final pose, the live camera events, and the snapshot after the pick."""
+    config = SessionConfig(record_path=path, live_camera_hz=live_camera_hz, pick_speed=pick_speed)
+    session = Session(config, cell=crafted_world())
+    try:
+        log = EventLog(session)
+        session.detect("red cube")
+        session.select_grasp(next(i for i, g in enumerate(session.grasps) if g.valid))
+        outcome = session.execute()
+        world = cast(Any, session.cell)
+        poses = np.stack([world.object_pose(i) for i in range(len(world.objects))])
+        return outcome_to_dict(outcome), poses, log.of(CameraUpdated), session.snapshot()
+    finally:
+        session.close()
+
+
+@pytest.mark.slow
+def test_live_camera_frames_do_not_change_the_pick(tmp_path: Path) -> None:
+    """Rendering during the pick never steps the physics, nor does pacing it to a watchable speed:
+    the same seeded pick with and without live frames (and paced) ends in the same outcome and the
+    same object poses, bit for bit."""
+    without, poses_without, frames_without, _ = run_seeded_pick(tmp_path / "still.rrd", 0.0)
+    with_live, poses_with, frames_with, after = run_seeded_pick(tmp_path / "live.rrd", 50.0, pick_speed=30.0)
+    assert not frames_without
+    assert len(frames_with) >= 5, "a frame at (nearly) every step report"
+    times = [f.sim_time_s for f in frames_with]
+    assert times == sorted(times) and times[-1] > times[0]
+    assert with_live == without and with_live["success"]
+    assert np.array_equal(poses_with, poses_without)
+    sim_seconds = with_live["sim_seconds"]
+    assert isinstance(sim_seconds, float)
+    assert after.episodes[-1].wall_seconds >= sim_seconds / 30.0  # paced
+    # The recording holds the live feed (on the sim_time timeline), so a replay shows the pick.
+    recording = read_recording(tmp_path / "live.rrd")
+    assert recording.rows_per_entity["world/camera/image/live"] >= len(frames_with)  # (+ the clear after)
+    assert "sim_time" in recording.timelines
+    assert "world/camera/image/live" not in read_recording(tmp_path / "still.rrd").entity_paths
+    # ... and the arm, drawn from its URDF, moving with the logged joints.
+    assert any(p.startswith("world/robot/panda/visual_geometries/") for p in recording.entity_paths)
+    assert recording.rows_per_entity["world/robot/transforms"] > 7 * len(frames_with)
+    assert recording.texts["session/events"][-1].startswith("outcome: Pick succeeded")
+    assert "session/failures" not in recording.entity_paths
+    # After the pick the snapshot shows the new still frame, not the last live one.
+    assert after.camera is not None and not after.camera.live
+
+
+@pytest.mark.slow
+def test_objects_keep_their_ids_across_detects_and_a_pick(session: Session) -> None:
+    def ids_by_query(query: str) -> int:
+        session.detect(query)
+        snapshot = session.snapshot()
+        assert snapshot.detections, query
+        return snapshot.object_id(snapshot.detections[0])
+
+    first = {q: ids_by_query(q) for q in ("red cube", "blue ball", "yellow cylinder")}
+    assert len(set(first.values())) == 3
+    again = {q: ids_by_query(q) for q in ("yellow cylinder", "red cube", "blue ball")}
+    assert again == first
+    session.detect("red cube")
+    session.select_grasp(next(i for i, g in enumerate(session.grasps) if g.valid))
+    outcome = session.execute()
+    assert outcome.success
+    episode = session.snapshot().episodes[-1]
+    assert episode.object_id == first["red cube"] and episode.recording_step is not None
+    # The cube is in the tray now, and still the same object (and colour); so are the others.
+    after = {q: ids_by_query(q) for q in ("blue ball", "yellow cylinder")}
+    assert after == {"blue ball": first["blue ball"], "yellow cylinder": first["yellow cylinder"]}
+    assert session.result is not None
+    by_id = {session.snapshot().object_ids[p.proposal_id]: p for p in session.result.proposals}
+    tray = session.snapshot().regions["tray"]
+    cube = by_id[first["red cube"]]
+    assert all(tray[0][i] <= cube.center[i] <= tray[1][i] for i in (0, 1)), cube.center
+    session.new_scene(session.seed)  # a new scene starts the ids afresh
+    ids = set(session.snapshot().object_ids.values())
+    assert ids and ids == set(range(len(ids)))
+
+
+def test_warm_up_runs_once_off_the_record(session: Session) -> None:
+    log = EventLog(session)
+    assert session.recorder is not None
+    step = session.recorder.step
+    assert session.warm_up() > 0.0
+    assert session.warm_up() == 0.0  # once
+    assert session.recorder.step == step and not log.events  # nothing recorded or published
+    assert session.snapshot().detections == () and session.query_history == []

@@ -40,6 +40,8 @@ SESSION_API_FOR_THE_GUI = frozenset(
         "stop",
         "new_scene",
         "reset",
+        "warm_up",
+        "set_pick_speed",
     }
 )
 """What the GUI may use of a Session: its snapshot, its events and the operator's commands."""
@@ -183,3 +185,57 @@ def test_gui_drives_a_full_pick_through_snapshots_only(guarded: tuple[Session, G
 
     assert guard.violations == []
     assert "Internal error" not in gui.status_panel.status.content
+
+
+class Calls:
+    """Counts the calls of one method of an object (and still makes them)."""
+
+    def __init__(self, owner: object, name: str) -> None:
+        self.count = 0
+        original = getattr(owner, name)
+
+        def counted(*args: Any, **kwargs: Any) -> Any:
+            self.count += 1
+            return original(*args, **kwargs)
+
+        setattr(owner, name, counted)
+
+
+@pytest.mark.slow
+def test_drawing_is_incremental(guarded: tuple[Session, GuardedSession, ConsoleGui]) -> None:
+    """A Detect on an unchanged scene re-sends the overlay, boxes and grasps, never the cloud; a
+    colour toggle sends the colours alone; the refused grasps and the help follow their toggles."""
+    session, _, gui = guarded
+    log = EventLog(session)
+    assert gui.wait_drawn()
+    view = gui.scene_view
+    clouds = Calls(view.scene, "add_point_cloud")
+
+    gui.detect("red cube")
+    log.wait_for(GraspsPlanned)
+    assert gui.wait_drawn()
+    first_clouds = clouds.count
+    gui.detect("blue ball")
+    log.wait_for(GraspsPlanned, 2)
+    assert gui.wait_drawn()
+    assert clouds.count == first_clouds, "the unchanged cloud was sent again"
+    assert view.cloud_handle is not None
+    rgb = np.asarray(view.cloud_handle.colors).copy()
+
+    gui.set_cloud_colours("segments")
+    assert gui.wait_drawn()
+    assert clouds.count == first_clouds  # same node, new colours
+    segments = np.asarray(view.cloud_handle.colors)
+    assert not np.array_equal(rgb, segments)
+    assert gui.view_panel.colours.value == "Object colours"
+    gui.toggle_cloud_colours()
+    assert gui.wait_drawn() and np.array_equal(np.asarray(view.cloud_handle.colors), rgb)
+
+    gui.toggle_refused()
+    assert gui.wait_drawn() and gui.view_panel.refused.value
+    refused = view.grasp_handles.get("refused")
+    assert refused is None or refused.visible
+    assert set(gui.shortcuts.commands) == {"X", "escape", "C", "G", "V", "H"}
+    assert gui.help_panel.text.visible
+    gui.toggle_help()
+    assert not gui.help_panel.text.visible
