@@ -3,6 +3,7 @@
     pick-console [--host H] [--port P] [--token T | --no-token] [--seed N] ...   start the console
     pick-console replay FILE.rrd [--summary [--verbose]] [--web [--bind ADDR]]   open / summarise a recording
     pick-console recover FILE.rrd [-o OUT] [--force]                            a complete copy of a cut-short file
+    pick-console ros-sim | ros-detect | ros-pick | export ...                   the ROS 2 bridge (console.ros_cli)
 
 Every flag is checked before anything slow starts; a bad one is a one-line message and exit status
 2, never a traceback. Subcommands are dispatched through :data:`SUBCOMMANDS` (name -> main(argv)).
@@ -31,6 +32,8 @@ from .network import (
     port_problem,
     token_problem,
 )
+from .ros_cli import SUBCOMMANDS as ROS_SUBCOMMANDS
+from .ros_cli import add_camera_option, camera_cell_factory
 
 DEFAULT_PORT = 8080
 MAX_OBJECTS = 10
@@ -64,7 +67,9 @@ def build_serve_parser() -> argparse.ArgumentParser:
         ),
         epilog=(
             "Replay a recording: pick-console replay FILE.rrd [--summary]. "
-            "Recover one cut short by a crash: pick-console recover FILE.rrd."
+            "Recover one cut short by a crash: pick-console recover FILE.rrd. "
+            "ROS 2 (the ros extra): pick-console ros-sim | ros-detect | ros-pick QUERY | export FILE.rrd --bag OUT "
+            "(each with --help)."
         ),
     )
     parser.add_argument("--host", default="127.0.0.1",
@@ -99,6 +104,7 @@ def build_serve_parser() -> argparse.ArgumentParser:
     parser.add_argument("--graspable-only", action="store_true", help="only place objects the gripper can hold")
     parser.add_argument("--max-viewers", type=int, default=32, help="browser tabs connected at once, 1-256 (default 32)")
     parser.add_argument("--quiet", action="store_true", help="less viser logging")
+    add_camera_option(parser)
     return parser
 
 
@@ -191,10 +197,10 @@ def _serve(argv: list[str]) -> int:
     )
     print(f"Building the work cell (seed {args.seed}, {args.objects} objects) and loading model '{args.model}'...", flush=True)
     try:
-        session = Session(config)
+        session = Session(config, cell_factory=camera_cell_factory(args))
     except ModelLoadError as exc:
         return _fail(str(exc))
-    except (OSError, RuntimeError) as exc:  # the recording could not be opened (disk full at the last moment, ...)
+    except (OSError, RuntimeError) as exc:  # the recording could not be opened, no ROS camera stream, ...
         return _fail(f"could not start the session: {exc}")
     try:
         console = start_console(
@@ -337,7 +343,7 @@ def _recover(argv: list[str]) -> int:
 SUBCOMMANDS: dict[str, Callable[[list[str]], int]] = {
     "replay": _replay,
     "recover": _recover,
-    # The ROS 2 bridge's subcommands (ros-sim, ros-detect, ros-pick, export) go here.
+    **ROS_SUBCOMMANDS,  # ros-sim, ros-detect, ros-pick, export (each says what to install without the ros extra)
 }
 """``pick-console NAME ...`` runs ``SUBCOMMANDS[NAME](rest of argv)``; anything else starts the console."""
 

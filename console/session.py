@@ -106,11 +106,11 @@ class SessionConfig:
     record_path: Path | None = None
     record: bool = True
     graspable_only: bool = False
-    live_camera_hz: float = 6.0
+    live_camera_hz: float = 7.0
     """Camera frames taken per second of wall time while the arm moves (0: none), for the page and
     the recording. Rendering never steps the physics, so the pick's outcome does not depend on it.
-    (A 640x480 sim render takes ~60 ms here and holds Python's GIL meanwhile: six a second leave the
-    GUI's threads most of the time.)"""
+    A sim render holds Python's GIL while it runs, so this stays low enough to leave the GUI's threads
+    most of the time (``benchmarks.console_view`` measures what the page then shows)."""
     pick_speed: float | None = None
     """At most this many sim seconds per wall second while the arm moves, so that a pick can be
     watched (the GUI sets it: ``set_pick_speed``); None: as fast as the cell runs (headless runs,

@@ -4,8 +4,8 @@ Features:
 - Query box with history, several queries at once (separated by ';'), Detect, a threshold slider,
   the parsed query shown (target phrase, relations).
 - The camera image, large, in a panel docked left of the 3D view, with each detection's mask
-  tinted in its object's colour, its box and score; live (throttled, ~6 frames/s) while the arm
-  moves. The same image is drawn on the camera's (thin) frustum in 3D, where a click on an object
+  tinted in its object's colour, its box and score; live (throttled) while the arm
+  moves. The still frame (not the live ones: each would re-render the 3D view) is drawn on the camera's (thin) frustum in 3D, where a click on an object
   selects it (viser 1.1's GUI image takes no clicks); its 3D box or the list select it too.
 - One colour per object, stable across frames and picks (the session tracks objects), shared by
   the overlay, the 3D boxes, the detection list, the segment colours and the recording.
@@ -88,11 +88,12 @@ ALL_PARTS: frozenset[Part] = frozenset(
     ("status", "query", "lists", "camera", "cloud", "objects", "grasps", "gizmo", "robot", "fixtures", "episodes",
      "view")
 )
-DEFAULT_PICK_SPEED = 4.0
-"""A pick in the console runs at four times real time (a 12 s sim pick takes 3 s): fast, and still
-watchable live; the arm's and the camera's updates then have the cores to themselves between steps."""
-ROBOT_DRAW_PERIOD_S = 0.05
-"""The arm is redrawn at most this often during a pick (20 poses/s): smooth, and light on the socket."""
+DEFAULT_PICK_SPEED = 2.0
+"""A pick in the console runs at twice real time: quick, and slow enough that the page keeps up with
+the live camera and the arm (faster, the sim's stepping takes the cores the browser needs to draw)."""
+ROBOT_DRAW_PERIOD_S = 0.06
+"""The arm is redrawn at most this often during a pick: smooth enough to follow, and each pose makes the
+browser re-render the 3D view, which (software WebGL) is what the page's main thread spends most on."""
 PHASE_NOMINAL_S = 2.0
 """Sim seconds a pick phase takes, about: the progress bar moves on within a phase by this."""
 MAX_QUEUED_COMMANDS = 4
@@ -460,7 +461,13 @@ class ConsoleGui:
         if key != self._camera_key:
             self._camera_key = key
             annotated = annotate_camera_image(snapshot)
-            self.scene_view.draw_camera(snapshot, annotated)
+            camera = snapshot.camera
+            # Live frames go to the camera panel only: a new texture on the 3D image plane makes the
+            # browser re-render the whole 3D view for each one, which (software WebGL) is what keeps
+            # the page's main thread from answering clicks during a pick. The plane gets the next
+            # still frame.
+            if camera is None or not camera.live:
+                self.scene_view.draw_camera(snapshot, annotated)
         self.camera_panel.draw(snapshot, annotated)
 
     def _draw_status(self, snapshot: SessionSnapshot) -> None:

@@ -164,12 +164,16 @@ def annotate_camera_image(snapshot: SessionSnapshot) -> npt.NDArray[np.uint8]:
     (taken while the arm moves) is shown as it is, marked LIVE: the masks no longer fit it."""
     if snapshot.camera is None:
         return np.zeros((480, 640, 3), np.uint8)
-    image = snapshot.camera.rgb.copy()
     if snapshot.camera.live:
+        # Half resolution: the panel shows it at about that size, and each live frame is then a
+        # quarter of the bytes to send and of the pixels for the page to decode and paint.
+        rgb = snapshot.camera.rgb
+        image = cv2.resize(rgb, (rgb.shape[1] // 2, rgb.shape[0] // 2), interpolation=cv2.INTER_AREA)
         text = f"LIVE  t={snapshot.camera.sim_time_s:.1f} s"
-        cv2.putText(image, text, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 3)
-        cv2.putText(image, text, (10, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 60, 60), 1)
+        cv2.putText(image, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3)
+        cv2.putText(image, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 60, 60), 1)
         return image
+    image = snapshot.camera.rgb.copy()
     for detection in snapshot.detections:
         colour = colour_for_object(snapshot.object_id(detection))
         mask = detection.proposal.mask

@@ -28,12 +28,19 @@ def test_help_explains_flags_without_loading_the_stack() -> None:
     assert done.returncode == 0
     for flag in ("--seed", "--objects", "--model", "--port", "--record", "--threshold"):
         assert flag in done.stdout
-    assert "replay" in done.stdout
+    assert "replay" in done.stdout and "--camera {sim,ros}" in done.stdout and "ros-sim" in done.stdout
     probe = subprocess.run(
-        [sys.executable, "-c", "import sys, console.cli; print('pybullet' in sys.modules, 'torch' in sys.modules)"],
+        [sys.executable, "-c",
+         "import sys, console.cli; print('pybullet' in sys.modules, 'torch' in sys.modules, 'rclpy' in sys.modules)"],
         capture_output=True, text=True, timeout=30,
     )
-    assert probe.stdout.strip() == "False False"
+    assert probe.stdout.strip() == "False False False"
+
+
+@pytest.mark.parametrize("command", ["ros-sim", "ros-detect", "ros-pick", "export"])
+def test_the_ros_bridge_commands_are_pick_console_subcommands(command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main([command, "--help"]) == 0
+    assert f"pick-console {command}" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(
