@@ -80,6 +80,7 @@ from core.frames import RGBDFrame
 from core.grasp import GraspCandidate
 from manipulation import DEFAULT_MIN_SCORE, GraspPlanner, PlanError
 from perception import Detector, ProposalConfig, make_encoder, propose_objects
+from perception.depth_scale import DEFAULT_DEPTH_SCALE
 from pipeline import GraspTarget, PickPipeline
 from sim import CameraConfig, SceneSpec, SimWorld
 from sim.floating_hand import (
@@ -152,6 +153,9 @@ class ClutterConfig:
     model: str = "embedded"
     query_kinds: tuple[str, ...] = QUERY_KINDS
     egl: bool = False
+    depth_scale: bool = True
+    """Whether the pipeline measures each frame's depth scale against the table and undoes it (its
+    default); off gives the uncorrected baseline."""
 
     def scene_spec(self, seed: int) -> SceneSpec:
         if self.object_set == "random":
@@ -572,7 +576,8 @@ def run_round(item: RoundItem) -> dict[str, Any]:
         names = [o.entry.name for o in world.objects]
         cell = FreeHandCell(world) if cfg.hand == "floating" else world
         detector = k.detector(cfg.model) if cfg.targets == "query" else None
-        pipeline = PickPipeline(cell, detector, planner=k.grasp_planner)
+        pipeline = PickPipeline(cell, detector, planner=k.grasp_planner,
+                                depth_scale=DEFAULT_DEPTH_SCALE if cfg.depth_scale else None)
         present = [o.object_id for o in world.objects]
         placed = len(present)
         rng = np.random.default_rng(np.random.SeedSequence([seed, 11]))
@@ -840,6 +845,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="round r uses scene seed S + r")
     parser.add_argument("--depth-noise", choices=("none", "dex", "sensor"), default="dex")
     parser.add_argument("--targets", choices=get_args(TargetMode), default="proposals")
+    parser.add_argument("--no-depth-scale", action="store_true",
+                        help="take frames as the camera gives them (baseline): no depth-scale check against the table")
     parser.add_argument("--planner", default="ours,heuristic", help=f"comma-separated: {', '.join(PLANNERS)}")
     parser.add_argument("--hand", choices=get_args(Hand), default="floating")
     parser.add_argument("--min-score", type=float, default=DEFAULT_MIN_SCORE, help="our planner's score threshold")
@@ -871,6 +878,7 @@ def main(argv: list[str] | None = None) -> int:
         model=args.model,
         query_kinds=kinds,
         egl=args.egl,
+        depth_scale=not args.no_depth_scale,
     )
     if config.object_set == "random" and config.split == "dev":
         print("[clutter] dev ids 0-899: for tuning only, never a reported number", file=sys.stderr, flush=True)

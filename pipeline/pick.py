@@ -30,6 +30,7 @@ from core.grasp import GraspCandidate, PickPlan
 from core.pointcloud import depth_to_points
 from manipulation import DEFAULT_MIN_SCORE, GraspPlanner, make_pick_plan
 from perception import Detector, ProposalConfig, ProposalSet, QueryError, propose_objects, validate_query
+from perception.depth_scale import DEFAULT_DEPTH_SCALE, DepthScaleConfig, correct_depth_scale
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -106,11 +107,15 @@ class PickPipeline:
         *,
         planner: GraspPlanner | None = None,
         max_scene_points: int = MAX_SCENE_POINTS,
+        depth_scale: DepthScaleConfig | None = DEFAULT_DEPTH_SCALE,
     ) -> None:
+        """depth_scale: how each observed frame's global depth-scale error is measured against the
+        cell's table and undone (``perception.depth_scale``); None takes frames as they come."""
         self.cell = cell
         self._detector = detector
         self.planner = planner if planner is not None else GraspPlanner()
         self.max_scene_points = int(max_scene_points)
+        self.depth_scale = depth_scale
 
     @property
     def detector(self) -> Detector:
@@ -121,8 +126,12 @@ class PickPipeline:
 
     # ------------------------------------------------------------------ observe + propose
     def observe(self) -> RGBDFrame:
-        """A fresh frame from the cell's camera."""
-        return self.cell.capture()
+        """A fresh frame from the cell's camera, its depth scale checked against the table (a camera
+        whose depth reads a few percent long or short would put every grasp centimetres off)."""
+        frame = self.cell.capture()
+        if self.depth_scale is not None:
+            frame, _ = correct_depth_scale(frame, self.cell.table_height, self.depth_scale)
+        return frame
 
     def proposal_config(self) -> ProposalConfig:
         """The detector's proposal settings with the cell's fixtures (robot links, tray) masked out."""
