@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from types import MappingProxyType
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -89,6 +90,30 @@ BUSY_MESSAGES: dict[BusyCommand, str] = {
     "execute": "Executing: planning the pick...",
     "new scene": "Building the scene...",
 }
+
+
+DeclutterEnd = Literal["nothing left", "stopped", "repeated failures", "pick limit"]
+"""Why a declutter run ended."""
+DECLUTTER_ALL_QUERY = "object"
+"""What an empty declutter query means: every object on the table."""
+DECLUTTER_SAME_GRASP_M = 0.01
+"""A grasp within this of one that failed on the same object counts as the same grasp."""
+
+
+@dataclass(frozen=True)
+class DeclutterReport:
+    """How a :meth:`Session.declutter` run went: picks executed, how many succeeded, and why it ended."""
+
+    query: str
+    picks: int
+    successes: int
+    end: DeclutterEnd
+
+
+def _inside_xy(point: npt.ArrayLike, box: Box) -> bool:
+    lo, hi = box
+    p = np.asarray(point, dtype=np.float64)
+    return bool(lo[0] <= p[0] <= hi[0] and lo[1] <= p[1] <= hi[1])
 
 
 class SessionError(RuntimeError):
@@ -827,6 +852,98 @@ class Session:
             )
         )
         return outcome
+
+    def declutter(
+        self, query: str | None = None, *, max_picks: int = 30, max_consecutive_failures: int = 2
+    ) -> DeclutterReport:
+        """Clear the table one pick after another: every object (``query`` None or empty), or every
+        match of ``query``. Each round re-observes, takes the best-scoring target still on the table
+        (objects already in the tray are skipped) and its best valid grasp that has not failed before,
+        and executes it (its own episode in the recording). After a failure the next round chooses
+        again, never the same grasp on the same object twice. Ends on Stop, when nothing is left to
+        pick, after ``max_consecutive_failures`` failures in a row, or after ``max_picks`` picks."""
+        text = (query or "").strip() or DECLUTTER_ALL_QUERY
+        generation = self._stop_generation
+        failed: dict[int, list[npt.NDArray[np.float64]]] = {}
+        given_up: set[int] = set()
+        picks = successes = consecutive = 0
+        reason: DeclutterEnd = "nothing left"
+        self._log_event(f"declutter query={text!r}")
+        self._publish(StatusChanged(message=f"Clearing the table ({text!r})..."))
+        while True:
+            if self._stop_generation != generation:
+                reason = "stopped"
+                break
+            if picks >= max_picks:
+                reason = "pick limit"
+                break
+            try:
+                self.detect(text)
+            except SessionError:
+                if self._stop_generation != generation:
+                    reason = "stopped"
+                    break
+                raise
+            with self._lock:
+                result = self.result
+                tray = self._regions.get("tray")
+                object_ids = dict(self._object_ids)
+            detections = result.detections if result is not None else []
+            choice = None
+            for index, detection in enumerate(detections):
+                object_id = object_ids.get(detection.proposal.proposal_id, -1 - index)
+                if object_id in given_up or (tray is not None and _inside_xy(detection.proposal.center, tray)):
+                    continue
+                try:
+                    grasps = self.select_detection(index)
+                except SessionError:
+                    if self._stop_generation != generation:
+                        break
+                    raise
+                usable = [
+                    i for i, g in enumerate(grasps)
+                    if g.valid and all(np.linalg.norm(g.position - f) > DECLUTTER_SAME_GRASP_M for f in failed.get(object_id, []))
+                ]
+                if usable:
+                    choice = (object_id, usable[0])
+                    break
+                given_up.add(object_id)
+            if self._stop_generation != generation:
+                reason = "stopped"
+                break
+            if choice is None:
+                reason = "nothing left"
+                break
+            object_id, grasp_index = choice
+            grasp = self.select_grasp(grasp_index)
+            self._publish(StatusChanged(message=f"Clearing the table: pick {picks + 1}, object {object_id}..."))
+            try:
+                outcome = self.execute()
+            except SessionError:
+                if self._stop_generation != generation:
+                    reason = "stopped"
+                    break
+                # refused before the arm moved (no plan for this grasp): choose again without it
+                failed.setdefault(object_id, []).append(np.array(grasp.position, dtype=np.float64))
+                continue
+            picks += 1
+            if outcome.success:
+                successes += 1
+                consecutive = 0
+            else:
+                failed.setdefault(object_id, []).append(np.array(grasp.position, dtype=np.float64))
+                consecutive += 1
+                if outcome.failure == "stopped":
+                    reason = "stopped"
+                    break
+                if consecutive >= max_consecutive_failures:
+                    reason = "repeated failures"
+                    break
+        report = DeclutterReport(query=text, picks=picks, successes=successes, end=reason)
+        message = f"Clearing the table ended ({reason}): {successes} of {picks} picks succeeded."
+        self._log_event(message, "INFO" if reason == "nothing left" else "WARN")
+        self._publish(StatusChanged(message=message))
+        return report
 
     def _on_phase(self, phase: PickPhase) -> None:
         with self._lock:

@@ -249,6 +249,10 @@ class ConsoleGui:
     def execute(self) -> None:
         self._run(self.session.execute)
 
+    def declutter(self) -> None:
+        query = self.query_panel.query.value
+        self._run(lambda: self.session.declutter(query))
+
     def stop(self) -> None:
         if self.access is not None:  # Stop is for everyone, recorded with who pressed it
             self.access.run_now(self.session.stop)

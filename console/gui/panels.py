@@ -48,6 +48,8 @@ class ConsoleActions(Protocol):
 
     def execute(self) -> None: ...
 
+    def declutter(self) -> None: ...
+
     def stop(self) -> None: ...
 
     def new_scene(self, seed: int | None) -> None: ...
@@ -303,10 +305,14 @@ class GraspPanel:
 
 
 class ExecutePanel:
-    """Execute, Stop, and how fast a pick runs (so it can be watched, live)."""
+    """Execute, Clear the table, Stop, and how fast a pick runs (so it can be watched, live)."""
 
     def __init__(self, gui: viser.GuiApi, actions: ConsoleActions) -> None:
         self.execute_button = gui.add_button("Execute", color="green", icon=viser.Icon.PLAYER_PLAY)
+        self.declutter_button = gui.add_button(
+            "Clear the table", icon=viser.Icon.STACK_POP,
+            hint="pick every object (or every match of the query) into the tray, one after another; Stop ends it",
+        )
         self.stop_button = gui.add_button("Stop", color="red", icon=viser.Icon.PLAYER_STOP)
         self.speed: viser.GuiDropdownHandle[str] = gui.add_dropdown(
             "Pick speed", list(PICK_SPEEDS), initial_value="as fast as possible",
@@ -314,6 +320,7 @@ class ExecutePanel:
         )
         self._drawn_speed: float | None = None
         self.execute_button.on_click(lambda _: actions.execute())
+        self.declutter_button.on_click(lambda _: actions.declutter())
         self.stop_button.on_click(lambda _: actions.stop())
 
         def on_speed(event: viser.GuiEvent) -> None:
@@ -324,8 +331,9 @@ class ExecutePanel:
 
     def draw(self, snapshot: SessionSnapshot) -> None:
         disabled = snapshot.busy is not None
-        if self.execute_button.disabled != disabled:
-            self.execute_button.disabled = disabled
+        for button in (self.execute_button, self.declutter_button):
+            if button.disabled != disabled:
+                button.disabled = disabled
         label = speed_label(snapshot.pick_speed)
         if self.speed.value != label:
             self.speed.value = label

@@ -578,3 +578,15 @@ def test_look_through_the_camera_and_click_an_object(console, page) -> None:
     while np.linalg.norm(client.camera.position - np.array(HOME_VIEW_POSITION)) > 0.05 and time.monotonic() < deadline:
         page.wait_for_timeout(100)
     assert np.linalg.norm(client.camera.position - np.array(HOME_VIEW_POSITION)) <= 0.05
+
+
+def test_clear_the_table_runs_pick_after_pick_and_stop_ends_it(console, page) -> None:
+    session, *_ = console
+    page.get_by_role("button", name="Clear the table").click()
+    wait_status(page, "Executing", timeout_s=60)
+    first = len(session.episodes)
+    page.get_by_role("button", name="Stop").click()
+    ended = wait_status(page, "Clearing the table ended", timeout_s=60)
+    assert "(stopped)" in ended, ended
+    assert len(session.episodes) == first + 1 and not session.episodes[-1].outcome.success
+    assert session.busy is None
