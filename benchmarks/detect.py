@@ -46,7 +46,7 @@ import platform
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, cast, get_args
 
@@ -72,6 +72,7 @@ from core import vocabulary as vocab  # noqa: E402
 from core.detection import DetectionResult, ObjectProposal  # noqa: E402
 from core.frames import RGBDFrame  # noqa: E402
 from perception import Detector, make_encoder  # noqa: E402
+from perception.depth_scale import correct_depth_scale  # noqa: E402
 from perception.query import parse_query  # noqa: E402
 from perception.spatial import resolve  # noqa: E402
 from pipeline import PickPipeline  # noqa: E402
@@ -426,10 +427,6 @@ def frame_detection(
     proposals, the cell's named regions), so the benchmark measures what the operator runs. The
     seed's sliding window has no proposals to mask; it gets the cell's regions the same way."""
     if isinstance(detector, Detector):
-        # The cell's table height lets the proposals measure and undo a depth scale error (dex noise's
-        # Gamma factor); the pipeline passes the detector's proposal settings through.
-        if detector.proposal_config.table_height != world.table_height:
-            detector.proposal_config = replace(detector.proposal_config, table_height=world.table_height)
         pipeline = PickPipeline(world, detector)
         return lambda: pipeline.detect_many(frame, queries)
     detector.regions.update(world.named_regions())
@@ -480,7 +477,8 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             camera = CameraConfig(depth_noise=noise, noise_seed=args.seed + index)
             world = SimWorld(SceneSpec(seed=args.seed + index, num_objects=n_obj), camera=camera)
             try:
-                frame = world.render()
+                # as PickPipeline.observe hands it on: the depth scale checked against the table
+                frame, _ = correct_depth_scale(world.render(), world.table_height)
                 assert frame.segmentation is not None
                 if cases is None:  # noise changes the depth only: the ground truth is the scene's
                     cases = build_cases(world, frame, rng, phrasings)

@@ -103,15 +103,6 @@ class ProposalConfig:
     a real cell filters its own robot from the camera cloud using the URDF and joint states."""
     max_scene_points: int = 60_000
     """Cap of the display scene cloud (uniform subsample)."""
-    table_height: float | None = None
-    """World z of the table top when the cell knows it (``WorkCell.table_height``). A depth scale error
-    (one factor on the whole image, as the dex noise's Gamma draw or a miscalibrated sensor) scales the
-    cloud about the camera centre: the table plane stays horizontal but moves (3 cm for a 3% error at
-    this camera's distance), and world-frame fixture boxes no longer cover the tray and the robot. With
-    the height known, the fitted plane measures the factor and the depth is rescaled before fixtures
-    are masked out and heights are measured. None: no correction (the plane is still fitted per image)."""
-    scale_tolerance: float = 0.002
-    """Depth scale errors smaller than this (relative) are left alone."""
     noise_adaptive: bool = True
     """Measure the depth noise on the table (robust spread of the table points' heights) and, when it
     exceeds ``noise_floor``, switch the noise-aware steps on (see :func:`propose_objects`). A noise-free
@@ -163,8 +154,6 @@ class ProposalSet:
     scene_segment: npt.NDArray[np.int32]
     table_plane: tuple[float, float, float, float] | None
     timings_ms: dict[str, float] = field(default_factory=dict)
-    depth_scale: float = 1.0
-    """The factor the depth was multiplied by (``ProposalConfig.table_height``; 1 when not corrected)."""
     noise_sigma: float = 0.0
     """Measured spread (m) of the table points' heights; above ``noise_floor`` the noise-aware steps ran."""
 
@@ -456,42 +445,6 @@ def _fixture_keep(
     return keep
 
 
-def _scaled_boxes(
-    boxes: tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...], center: npt.NDArray[np.float64], scale: float
-) -> tuple[tuple[tuple[float, float, float], tuple[float, float, float]], ...]:
-    """The boxes under the inverse of scaling by ``scale`` about ``center``: a point scaled about the
-    centre lies in a box exactly when the unscaled point lies in its image here (``scale`` > 0)."""
-    out: list[tuple[tuple[float, float, float], tuple[float, float, float]]] = []
-    for lo_b, hi_b in boxes:
-        lo = center + (np.asarray(lo_b, dtype=np.float64) - center) / scale
-        hi = center + (np.asarray(hi_b, dtype=np.float64) - center) / scale
-        out.append(((float(lo[0]), float(lo[1]), float(lo[2])), (float(hi[0]), float(hi[1]), float(hi[2]))))
-    return tuple(out)
-
-
-def depth_scale_from_plane(
-    plane: tuple[float, float, float, float], camera_center: npt.ArrayLike, table_height: float
-) -> float:
-    """The factor that moves the fitted table plane to its known height: a depth scale error scales
-    the cloud about the camera centre, so the camera's height above the fitted plane over its true
-    height above the table is the error, and its inverse the correction (1.0 when undefined)."""
-    c = np.asarray(camera_center, dtype=np.float64)
-    fitted = float(_plane_height(c[None, :], plane)[0])
-    true = float(c[2] - table_height)
-    if fitted <= 1e-6 or true <= 1e-6:
-        return 1.0
-    return true / fitted
-
-
-def _scaled_plane(
-    plane: tuple[float, float, float, float], camera_center: npt.NDArray[np.float64], scale: float
-) -> tuple[float, float, float, float]:
-    """The plane after the cloud is scaled by ``scale`` about ``camera_center`` (normal unchanged)."""
-    a, b, c, d = plane
-    nc = a * camera_center[0] + b * camera_center[1] + c * camera_center[2]
-    return a, b, c, float(scale * (nc + d) - nc)
-
-
 def table_noise_sigma(height: npt.NDArray[np.float64], band: float = 0.02, max_points: int = 20_000) -> float:
     """Robust spread (1.4826 x MAD) of the heights of the table points (those within ``band`` of the
     fitted plane): the depth noise as the table shows it (0 for a noise-free render)."""
@@ -532,8 +485,9 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig | None = None, rays
     config: the knobs (default ``ProposalConfig()``). rays: a :class:`RayCache` to reuse the camera's
     per-pixel rays across calls (without one they are computed for this call).
 
-    Noisy depth. With ``config.table_height`` a depth scale error is measured on the fitted table and
-    undone first (:func:`depth_scale_from_plane`). Then the table's height spread is measured in depth
+    Noisy depth. A global depth scale error is undone before this, on the frame
+    (:mod:`perception.depth_scale`, which the pipeline applies to what it observes). The table's
+    height spread is measured in depth
     units (:func:`table_noise_sigma`: depth noise moves a point along its ray, so its height error is
     the ray's vertical component times the depth error). Above ``noise_floor`` the frame is noisy: the
     height margin grows to ``noise_margin_sigmas`` sigmas; only pixels near a core whose
@@ -559,27 +513,8 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig | None = None, rays
     timings: dict[str, float] = {"points": (time.perf_counter() - t0) * 1e3}
     t1 = time.perf_counter()
     plane_t = find_table_plane(pts_all, config, kept)
-    scale = 1.0
     cam = np.asarray(frame.cam_to_world, dtype=np.float64)[:3, 3]
-    if plane_t is not None and config.table_height is not None:
-        scale = depth_scale_from_plane(plane_t, cam, config.table_height)
-        if abs(scale - 1.0) > config.scale_tolerance:
-            # point = camera + ray * depth: scaling the depth scales the cloud about the camera. The
-            # fixtures are tested on the unscaled points against the boxes scaled back, then only the
-            # kept points are scaled.
-            depth = depth * np.float32(scale)
-            plane_t = _scaled_plane(plane_t, cam, scale)
-            keep = _fixture_keep(pts_all, config, flat_all, frame, _scaled_boxes(config.exclude_boxes, cam, scale))
-            flat_idx, pts = (flat_all, pts_all.copy()) if keep.all() else (flat_all[keep], _rows(pts_all, np.flatnonzero(keep)))
-            pts -= cam
-            pts *= scale
-            pts += cam
-            if len(flat_idx) < 3:
-                return _empty_set(plane_t)
-        else:
-            scale = 1.0
-    if scale == 1.0:
-        flat_idx, pts = (flat_all, pts_all) if kept is None else (flat_all[kept], _rows(pts_all, kept))
+    flat_idx, pts = (flat_all, pts_all) if kept is None else (flat_all[kept], _rows(pts_all, kept))
     timings["plane"] = (time.perf_counter() - t1) * 1e3
 
     if plane_t is not None:
@@ -715,7 +650,6 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig | None = None, rays
         scene_segment=seg,
         table_plane=plane_t,
         timings_ms=timings,
-        depth_scale=float(scale),
         noise_sigma=float(sigma),
     )
 

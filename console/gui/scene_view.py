@@ -168,7 +168,7 @@ def annotate_camera_image(snapshot: SessionSnapshot) -> npt.NDArray[np.uint8]:
         # Half resolution: the panel shows it at about that size, and each live frame is then a
         # quarter of the bytes to send and of the pixels for the page to decode and paint.
         rgb = snapshot.camera.rgb
-        image = cv2.resize(rgb, (rgb.shape[1] // 2, rgb.shape[0] // 2), interpolation=cv2.INTER_AREA)
+        image = np.asarray(cv2.resize(rgb, (rgb.shape[1] // 2, rgb.shape[0] // 2), interpolation=cv2.INTER_AREA), np.uint8)
         text = f"LIVE  t={snapshot.camera.sim_time_s:.1f} s"
         cv2.putText(image, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3)
         cv2.putText(image, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 60, 60), 1)

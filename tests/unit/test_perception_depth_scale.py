@@ -58,6 +58,7 @@ def test_a_frame_without_scale_error_is_left_as_it_is() -> None:
 
 def test_no_table_in_view_gives_no_estimate() -> None:
     clean = scene()
+    assert clean.segmentation is not None
     # the camera sees only the objects: the table is cut away
     depth = np.where(clean.segmentation >= 0, clean.depth, np.nan).astype(np.float32)
     frame = replace(clean, depth=depth)

@@ -1,5 +1,6 @@
 """Proposals on noisy depth (crafted ray-cast scenes): the clutter protocol's dex noise, a depth scale
-error and a structured-light sensor's dropouts and flying pixels (``sim.noise``)."""
+error (undone on the frame first, as the pipeline does) and a structured-light sensor's dropouts and
+flying pixels (``sim.noise``)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ import numpy as np
 import pytest
 
 from perception import ProposalConfig, propose_objects
-from perception.proposals import depth_scale_from_plane, flying_pixels, has_dropouts, table_noise_sigma
+from perception.depth_scale import correct_depth_scale
+from perception.proposals import flying_pixels, has_dropouts, table_noise_sigma
 from sim.noise import DexNoise, apply_dex, apply_sensor, noise_rng
 from tests.support.synthetic import SyntheticObject as Obj
 from tests.support.synthetic import mask_iou, render_scene
@@ -22,7 +24,13 @@ SCENE = [
     Obj.on_table("box", (-0.05, 0.16), (0.08, 0.02, 0.03), (120, 40, 160), yaw=0.7),
     Obj.on_table("box", (-0.12, -0.12), (0.05, 0.025, 0.01), (240, 240, 240), yaw=-0.4),  # a domino: 1 cm thin
 ]
-CONFIG = ProposalConfig(table_height=0.0)  # the synthetic table top is z = 0
+CONFIG = ProposalConfig()
+TABLE_Z = 0.0  # the synthetic table top
+
+
+def _observed(frame):
+    """The frame as the pipeline hands it to perception: its depth scale checked against the table."""
+    return correct_depth_scale(frame, TABLE_Z)[0]
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +52,7 @@ def _dex(frame, seed):
 
 def test_a_noise_free_frame_takes_the_noise_free_path(scene):
     frame, masks, clean = scene
-    assert clean.noise_sigma < CONFIG.noise_floor and clean.depth_scale == 1.0
+    assert clean.noise_sigma < CONFIG.noise_floor
     plain = propose_objects(frame, ProposalConfig(noise_adaptive=False))
     assert len(plain.proposals) == len(clean.proposals) == len(SCENE)
     for a, b in zip(plain.proposals, clean.proposals, strict=True):
@@ -56,9 +64,10 @@ def test_a_noise_free_frame_takes_the_noise_free_path(scene):
 def test_dex_noise_keeps_masks_tight_and_adds_no_proposal(scene, seed):
     frame, masks, clean = scene
     noisy, gamma = _dex(frame, seed)
-    pset = propose_objects(noisy, CONFIG)
+    observed, ratio = correct_depth_scale(noisy, TABLE_Z)
+    assert abs(ratio - gamma) < 0.003  # the Gamma factor, measured on the table (1.0 when within tolerance)
+    pset = propose_objects(observed, CONFIG)
     assert pset.noise_sigma > CONFIG.noise_floor  # measured on the table: about 3 mm here
-    assert pset.depth_scale == pytest.approx(1.0 / gamma, abs=0.002) or abs(gamma - 1.0) <= CONFIG.scale_tolerance
     assert len(pset.proposals) == len(SCENE)  # no bump of the noise field became an object
     ious = [mask_iou(_best(pset.proposals, m).mask, m) for m in masks]
     assert min(ious) > 0.8 and float(np.median(ious)) > 0.9, ious  # the domino included
@@ -67,27 +76,27 @@ def test_dex_noise_keeps_masks_tight_and_adds_no_proposal(scene, seed):
         diff = np.abs(_best(pset.proposals, m).extents - _best(clean.proposals, m).extents)
         assert diff.max() < 0.01, diff
     # without the noise-aware steps the same frame is full of table bumps
-    assert len(propose_objects(noisy, replace(CONFIG, noise_adaptive=False)).proposals) > len(SCENE) + 10
+    assert len(propose_objects(observed, replace(CONFIG, noise_adaptive=False)).proposals) > len(SCENE) + 10
 
 
 def test_a_depth_scale_error_is_measured_on_the_table_and_undone(scene):
     frame, masks, clean = scene
     scaled = replace(frame, depth=(frame.depth * np.float32(1.03)).astype(np.float32))
-    fixed = propose_objects(scaled, CONFIG)
-    assert fixed.depth_scale == pytest.approx(1 / 1.03, abs=1e-3)
+    observed, ratio = correct_depth_scale(scaled, TABLE_Z)
+    assert ratio == pytest.approx(1.03, abs=1e-3)
+    fixed = propose_objects(observed, CONFIG)
     assert fixed.table_plane is not None and abs(fixed.table_plane[3]) < 0.002  # back at z = 0
     for m in masks:
         assert np.linalg.norm(_best(fixed.proposals, m).center - _best(clean.proposals, m).center) < 0.004
-    # without the table's height the cloud stays scaled about the camera: 1-2 cm off
-    moved = propose_objects(scaled, ProposalConfig())
-    assert moved.depth_scale == 1.0
+    # uncorrected, the cloud stays scaled about the camera: 1-2 cm off
+    moved = propose_objects(scaled, CONFIG)
     off = [np.linalg.norm(_best(moved.proposals, m).center - _best(clean.proposals, m).center) for m in masks]
     assert max(off) > 0.01
     # a fixture box around one object keeps covering it once the scale is undone
     target = _best(clean.proposals, masks[2])
     lo, hi = target.center - target.extents / 2 - 0.01, target.center + target.extents / 2 + 0.01
     box = (tuple(float(v) for v in lo), tuple(float(v) for v in hi))
-    masked = propose_objects(scaled, replace(CONFIG, exclude_boxes=(box,)))
+    masked = propose_objects(observed, replace(CONFIG, exclude_boxes=(box,)))
     assert max(mask_iou(p.mask, masks[2]) for p in masked.proposals) < 0.1
     assert len(masked.proposals) == len(SCENE) - 1
 
@@ -99,7 +108,7 @@ def test_sensor_dropouts_and_flying_pixels(scene, seed):
     assert draw.flying_pixels > 100 and draw.dropped_pixels > 1000
     noisy = replace(frame, depth=depth)
     assert has_dropouts(noisy.depth) and not has_dropouts(frame.depth)
-    pset = propose_objects(noisy, CONFIG)
+    pset = propose_objects(_observed(noisy), CONFIG)
     assert len(pset.proposals) == len(SCENE)
     ious = [mask_iou(_best(pset.proposals, m).mask, m) for m in masks]
     assert min(ious) > 0.75 and float(np.median(ious)) > 0.85, ious
@@ -123,6 +132,3 @@ def test_noise_helpers():
     heights = np.concatenate([rng.normal(0.0, 0.003, 50_000), rng.uniform(0.03, 0.1, 5000)])
     assert table_noise_sigma(heights) == pytest.approx(0.003, rel=0.05)  # objects do not count
     assert table_noise_sigma(np.zeros(10)) == 0.0
-    cam = np.array([0.0, 0.0, 1.0])
-    assert depth_scale_from_plane((0.0, 0.0, 1.0, -0.03), cam, 0.0) == pytest.approx(1.0 / 0.97)
-    assert depth_scale_from_plane((0.0, 0.0, 1.0, 0.0), cam, 2.0) == 1.0  # camera below the table: undefined
