@@ -124,6 +124,12 @@ def object_class_ids(object_ids: npt.ArrayLike) -> npt.NDArray[np.uint16]:
 FILE_FLUSH_TIMEOUT_S = 10.0
 """A flush to the file that takes longer than this counts as a write failure (a dead file writer
 never answers; rerun's own default would wait forever)."""
+FILE_BATCH_TICK_S = 30.0
+"""Rerun's batcher cuts a chunk per entity every tick (a fraction of a second by default). A file
+recorder flushes at every step itself, so its batcher ticks rarely: every chunk costs memory for the
+whole session (the file footer's manifest keeps one entry per chunk until close), and a pick's joint
+states cut at the default tick made several times more chunks per episode (``benchmarks.session_soak``
+measures the memory per episode)."""
 _ABANDONED_STREAMS: list[object] = []
 """Streams whose file writer failed, kept referenced (see ``SessionRecorder._record_failure``)."""
 
@@ -186,7 +192,8 @@ class SessionRecorder:
         self.failure: str | None = None
         """Why recording stopped (a write failure), or None while it works."""
         self._failure_listeners: list[Callable[[str], None]] = []
-        self.stream = rr.RecordingStream(application_id, recording_id=recording_id)
+        batching = None if live else rr.ChunkBatcherConfig(flush_tick=FILE_BATCH_TICK_S)
+        self.stream = rr.RecordingStream(application_id, recording_id=recording_id, batcher_config=batching)
         if live:
             grpc = rr.GrpcSink(live_url) if live_url else rr.GrpcSink()
             self.stream.set_sinks(grpc, rr.FileSink(str(self.path)))
@@ -499,6 +506,8 @@ class SessionRecorder:
             if not success:
                 self.stream.log("session/failures", rr.TextLog(f"episode {episode}: {text}", level="ERROR"))
             self.stream.log("session/scores/pick_success", rr.Scalars(1.0 if success else 0.0))
+            if not self.live:  # the pick's last record: on the disk now, not at the next step
+                self._flush_stream()
 
     def log_event(self, text: str, level: str = "INFO") -> None:
         with self._lock:
