@@ -37,6 +37,7 @@ SESSION_API_FOR_THE_GUI = frozenset(
         "adjust_grasp",
         "log_adjustment",
         "execute",
+        "declutter",
         "stop",
         "new_scene",
         "reset",

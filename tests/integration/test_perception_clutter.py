@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from perception import Detector, make_encoder
+from perception.depth_scale import correct_depth_scale
 from perception.query import UnknownCategoryError
 from pipeline import PickPipeline
 from sim import CameraConfig, SceneSpec, SimWorld
@@ -39,8 +40,10 @@ def _world(seed: int, kind: SceneKind, noise: DepthNoise, object_set: ObjectSet 
 
 
 def _ask(detector: Detector, world: SimWorld, frame, queries: list[str]):
-    """The queries as the pick pipeline asks them (fixtures masked, regions), with the cell's table height."""
-    config = replace(detector.proposal_config, exclude_boxes=world.fixture_boxes(), table_height=world.table_height)
+    """The queries as the pick pipeline asks them: the frame's depth scale checked against the table,
+    fixtures masked, the cell's regions."""
+    frame, _ = correct_depth_scale(frame, world.table_height)
+    config = replace(detector.proposal_config, exclude_boxes=world.fixture_boxes())
     return detector.detect_many(frame, queries, proposal_config=config, regions=world.named_regions())
 
 
@@ -112,10 +115,11 @@ def test_dex_noise_on_the_sim_camera_adds_no_proposals(detector):
     for seed in (1000, 1001):
         world = _world(seed, "spread", "dex", object_set="catalog", objects=6)
         try:
-            frame = world.render()
-            pset = PickPipeline(world, detector).propose(frame)
-            config = replace(detector.proposal_config, exclude_boxes=world.fixture_boxes(), table_height=world.table_height)
-            fixed = detector.prepare(frame, config).proposals
+            pipeline = PickPipeline(world, detector)
+            frame = pipeline.observe()
+            assert frame.segmentation is not None
+            pset = pipeline.propose(frame)
+            fixed = detector.prepare(frame, pipeline.proposal_config()).proposals
             truth = [frame.segmentation == o.object_id for o in world.objects if (frame.segmentation == o.object_id).sum() >= 50]
             ious += [max((mask_iou(p.mask, t) for p in fixed.proposals), default=0.0) for t in truth]
             extra += len(fixed.proposals) - len(truth)
