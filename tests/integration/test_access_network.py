@@ -58,6 +58,7 @@ def test_a_websocket_without_the_token_gets_no_scene_data(console: RunningConsol
     client = RawClient(ws_url(console, f"?token={TEST_TOKEN}"))
     try:
         assert client.wait_for(lambda c: set(c.types) >= SCENE_TYPES), sorted(set(client.types))
+        assert client.read_error is None, client.read_error  # every frame decoded
     finally:
         client.close()
 

@@ -69,6 +69,8 @@ class RawClient:
         self.messages: list[dict[str, Any]] = []
         self.closed = threading.Event()
         self.close_code: int | None = None
+        self.read_error: Exception | None = None
+        """What ended the reader other than the socket closing (a frame it could not decode, ...)."""
         self._lock = threading.Lock()
         self._reader = threading.Thread(target=self._read, name="raw-viser-client", daemon=True)
         self._reader.start()
@@ -86,8 +88,8 @@ class RawClient:
                         self.types.extend(str(m.get("type")) for m in messages)
         except websockets.exceptions.ConnectionClosed as exc:
             self.close_code = exc.rcvd.code if exc.rcvd is not None else None
-        except Exception:
-            pass
+        except Exception as exc:  # kept for the test to see, not swallowed
+            self.read_error = exc
         finally:
             if self.close_code is None and self.connection.close_code is not None:
                 self.close_code = self.connection.close_code
