@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING, Any
 from benchmarks._report import write_report
 
 if TYPE_CHECKING:
+    from console.gui import ConsoleGui
     from console.session import Session
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -240,19 +241,30 @@ def detect_button(page: Any) -> Any:
     return page.get_by_role("button", name="Detect", exact=True)
 
 
-def timed_detect(page: Any, wire: Wire, query: str) -> dict[str, Any]:
+def timed_detect(page: Any, wire: Wire, query: str, gui: ConsoleGui | None = None) -> dict[str, Any]:
     set_query(page, "")
     detect_button(page).click()
     wait_status(page, "empty")
     set_query(page, query)
     loadavg = load()
+    timeline: list[tuple[str, float]] = []
+    unsubscribe = gui.session.subscribe(lambda e: timeline.append((e.kind, time.perf_counter()))) if gui else None
+    if gui is not None:
+        gui.draw_stats(reset=True)
     started = time.perf_counter()
     detect_button(page).click()
     wait_status(page, "grasps valid")
     drawn = time.perf_counter() - started
     page.wait_for_timeout(int(SETTLE_S * 1000))
     frames = wire.between(started, started + drawn + SETTLE_S)
-    return {
+    extra: dict[str, Any] = {}
+    if gui is not None and unsubscribe is not None:
+        unsubscribe()
+        # When the server saw each step, from the click (where the 0.6 s goes: page -> server,
+        # capture + detect, grasp planning, drawing, the page's own paint).
+        extra["server_events_s"] = [(kind, round(t - started, 3)) for kind, t in timeline if t - started <= drawn]
+        extra["draw_stats"] = gui.draw_stats()
+    return extra | {
         "query": query,
         "click_to_drawn_s": round(drawn, 3),
         "bytes": sum(f.nbytes for f in frames),
@@ -267,7 +279,7 @@ def choose(page: Any, label: str, option_text: str | re.Pattern[str]) -> None:
     page.get_by_role("option").filter(has_text=option_text).first.click()
 
 
-def measure_execute(page: Any, wire: Wire, session: Session) -> dict[str, Any]:
+def measure_execute(page: Any, wire: Wire, session: Session, gui: ConsoleGui | None = None) -> dict[str, Any]:
     from console.events import Busy, PickFinished, SessionEvent
 
     window: dict[str, float] = {}
@@ -283,6 +295,8 @@ def measure_execute(page: Any, wire: Wire, session: Session) -> dict[str, Any]:
     wait_status(page, "Press Execute")
     page.evaluate(PAGE_PROBE)
     loadavg = load()
+    if gui is not None:
+        gui.draw_stats(reset=True)
     page.get_by_role("button", name="Execute", exact=True).click()
     folder = page.get_by_text("Scene", exact=True).first
     clicks = 0
@@ -347,6 +361,7 @@ def measure_execute(page: Any, wire: Wire, session: Session) -> dict[str, Any]:
         "click_to_painted_ms_median": round(statistics.median(answer_ms), 1) if answer_ms else None,
         "click_to_painted_ms_max": max(answer_ms) if answer_ms else None,
         "event_timing_over_16ms": probe["events"],
+        "draw_stats": gui.draw_stats() if gui is not None else None,
     }
 
 
@@ -391,10 +406,10 @@ def main(argv: list[str] | None = None) -> int:
                 report["start_to_page_ready_s"] = round(time.perf_counter() - started, 2)
                 report["bytes_initial_page"] = sum(f.nbytes for f in wire.frames)
 
-                first = timed_detect(page, wire, "red cube")
+                first = timed_detect(page, wire, "red cube", gui)
                 report["first_detect"] = first
                 report["first_detect_s"] = first["click_to_drawn_s"]
-                detects = [timed_detect(page, wire, QUERIES[i % len(QUERIES)]) for i in range(args.detects)]
+                detects = [timed_detect(page, wire, QUERIES[i % len(QUERIES)], gui) for i in range(args.detects)]
                 report["detects"] = detects
                 report["detect_click_to_drawn_s_median"] = round(statistics.median(d["click_to_drawn_s"] for d in detects), 3)
                 report["bytes_per_detect_median"] = int(statistics.median(d["bytes"] for d in detects))
@@ -407,7 +422,7 @@ def main(argv: list[str] | None = None) -> int:
                         page.get_by_role("button", name="Reset scene").click()
                         wait_status(page, "New scene", timeout_s=120)
                     timed_detect(page, wire, "red cube")
-                    executes.append(measure_execute(page, wire, session))
+                    executes.append(measure_execute(page, wire, session, gui))
                 report["executes"] = executes
                 for key in ("camera_frames_per_s", "arm_poses_per_s", "click_to_painted_ms_max"):
                     values = [e[key] for e in executes if e[key] is not None]

@@ -23,6 +23,7 @@ import gc
 import os
 import sys
 import time
+import tracemalloc
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +55,17 @@ def threads() -> int:
     return len(os.listdir("/proc/self/task"))
 
 
+def allocation_growth(base: tracemalloc.Snapshot, top: int) -> list[dict[str, Any]]:
+    """The call sites whose live Python allocations grew most since ``base`` (tracemalloc must be on)."""
+    now = tracemalloc.take_snapshot()
+    stats = now.compare_to(base, "traceback")[:top]
+    return [
+        {"growth_kb": round(s.size_diff / 1024, 1), "count_growth": s.count_diff,
+         "traceback": [f"{f.filename}:{f.lineno}" for f in s.traceback]}
+        for s in stats
+    ]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.soak_tabs", description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--episodes", type=int, default=200)
@@ -66,6 +78,9 @@ def main(argv: list[str] | None = None) -> int:
                              "(tells the server's own memory from what slow browsers leave queued)")
     parser.add_argument("--record", type=Path, default=Path("runs/soak-tabs.rrd"))
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--trace-memory", type=int, default=0, metavar="N",
+                        help="trace Python allocations from --from-episode on (tracemalloc: slower episodes) and "
+                             "report the N call sites whose live allocations grew most by the last episode")
     args = parser.parse_args(argv)
     if args.episodes <= args.from_episode:
         parser.error("--episodes must be larger than --from-episode")
@@ -75,12 +90,13 @@ def main(argv: list[str] | None = None) -> int:
 
     from playwright.sync_api import sync_playwright
 
-    from console._memory import limit_malloc_arenas
+    from console._memory import heap_in_use_mb, limit_malloc_arenas
     from console.network import start_console
     from console.session import Session, SessionConfig, SessionError
     from recordings import read_episodes
 
     limit_malloc_arenas()
+    trace_base: tracemalloc.Snapshot | None = None
     load_before = os.getloadavg()
     args.record.parent.mkdir(parents=True, exist_ok=True)
     session = Session(SessionConfig(seed=args.seed, num_objects=args.objects, record_path=args.record))
@@ -91,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     executed: list[str] = []
     started = time.perf_counter()
     raw_clients: list[Any] = []
+    growth: list[dict[str, Any]] = []
     try:
         with contextlib.ExitStack() as stack:
             browser = None
@@ -140,6 +157,7 @@ def main(argv: list[str] | None = None) -> int:
                     "executed": outcome is not None,
                     "success": bool(outcome.success) if outcome is not None else False,
                     "rss_mb": round(rss_mb(), 1),
+                    "heap_in_use_mb": round(heap_in_use_mb() or float("nan"), 1),
                     "threads": threads(),
                     "fds": open_fds(),
                     "tabs": len(console.gate.control.clients),
@@ -150,7 +168,16 @@ def main(argv: list[str] | None = None) -> int:
                     client.messages.clear()
                     client.types.clear()
                 samples.append(sample)
+                if args.trace_memory and episode == args.from_episode:
+                    # Started here, not at launch: tracing the imports and model loading costs minutes,
+                    # and only what is allocated from now on and still alive at the end is growth.
+                    tracemalloc.start(8)
+                    trace_base = tracemalloc.take_snapshot()
+                if tracemalloc.is_tracing():
+                    sample["traced_mb"] = round(tracemalloc.get_traced_memory()[0] / 2**20, 1)
                 print(f"soak: {sample}", file=sys.stderr, flush=True)
+            if trace_base is not None:  # before anything is closed, so what the session holds still counts
+                growth = allocation_growth(trace_base, args.trace_memory)
             if browser is not None:
                 browser.close()
             for client in raw_clients:
@@ -199,6 +226,8 @@ def main(argv: list[str] | None = None) -> int:
         "load_average_after": [round(v, 2) for v in os.getloadavg()],
         "per_episode": samples,
     }
+    if growth:
+        report["allocation_growth"] = growth
     write_report(report, args.json)
     return 0
 

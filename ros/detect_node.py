@@ -171,6 +171,8 @@ class DetectNode:
         self.frames_published = 0
         self.frames_rejected = 0
         self.latencies_ms: deque[float] = deque(maxlen=1000)
+        self.breakdown_ms: deque[tuple[float, float, float]] = deque(maxlen=1000)
+        """(transport: stamp -> pair assembled, wait: assembled -> taken, process: taken -> published) per frame."""
         self._window_latencies: list[float] = []
         self._window = _Window(time.monotonic())
         self.last_stats: dict[str, float | int | str] = {}
@@ -290,6 +292,7 @@ class DetectNode:
 
     def process(self, frames: FrameSet) -> DetectionResult | None:
         """Detect on one frame set and publish; None (and a warning) when the input or the query is bad."""
+        taken_ns = time.time_ns()
         with self._lock:
             query = self.query
         if not query:
@@ -310,6 +313,11 @@ class DetectNode:
             return None
         self.frames_processed += 1
         self.publish(result, frames, frame)
+        if frames.assembled_ns:
+            done_ns = time.time_ns()
+            self.breakdown_ms.append(
+                ((frames.assembled_ns - frames.stamp_ns) / 1e6, (taken_ns - frames.assembled_ns) / 1e6, (done_ns - taken_ns) / 1e6)
+            )
         return result
 
     def publish(self, result: DetectionResult, frames: FrameSet, frame: RGBDFrame) -> None:
@@ -359,10 +367,16 @@ class DetectNode:
             first, last, published = self._first_publish, self._last_publish, self.frames_published
             query = self.query
         span = (last - first) if first is not None and last is not None else 0.0
+        breakdown = np.array(list(self.breakdown_ms)).reshape(-1, 3)
+        parts = {
+            f"{name}_ms_median": float(np.median(breakdown[:, k])) if len(breakdown) else float("nan")
+            for k, name in enumerate(("transport", "wait", "process"))
+        }
         return {
             "fps_sustained": (published - 1) / span if published > 1 and span > 0 else float("nan"),
             "latency_ms_median": float(np.median(latencies)) if latencies else float("nan"),
             "latency_ms_p90": float(np.percentile(latencies, 90)) if latencies else float("nan"),
+            **parts,
             "frames_received": self.slot.received,
             "frames_processed": self.frames_processed,
             "frames_published": published,

@@ -11,6 +11,7 @@ transform from ``tf_static`` / ``tf``), and turns the set into an :class:`core.f
 from __future__ import annotations
 
 import threading
+import time
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Generic, TypeVar
@@ -51,6 +52,8 @@ class FrameSet:
     info: CameraInfo | None
     cam_to_world: np.ndarray | None
     stamp_ns: int
+    assembled_ns: int = 0
+    """Wall clock (ns) when the pair completed here: stamp -> assembled is the transport's share of latency."""
 
 
 class FrameAssembler:
@@ -108,7 +111,10 @@ class FrameAssembler:
             for stamp in [s for s in mine if s < ns]:
                 del mine[stamp]
             rgb, depth = (msg, partner) if rgb_first else (partner, msg)
-            return FrameSet(rgb, depth, self.info, self._camera_pose(str(rgb.header.frame_id)), cv.stamp_ns(rgb.header.stamp))
+            return FrameSet(
+                rgb, depth, self.info, self._camera_pose(str(rgb.header.frame_id)), cv.stamp_ns(rgb.header.stamp),
+                time.time_ns(),
+            )
 
     def _match(self, ns: int, candidates: OrderedDict[int, Image]) -> int | None:
         if ns in candidates:

@@ -37,9 +37,10 @@ so they see one state.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING, Literal
 
@@ -127,6 +128,32 @@ def parts_for(event: SessionEvent) -> set[Part]:
     return {"all"}
 
 
+class DrawStats:
+    """Per-part drawing times (thread-safe): count, total and max seconds."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._parts: dict[str, list[float]] = {}
+
+    def add(self, part: str, seconds: float) -> None:
+        with self._lock:
+            entry = self._parts.setdefault(part, [0, 0.0, 0.0])
+            entry[0] += 1
+            entry[1] += seconds
+            entry[2] = max(entry[2], seconds)
+
+    def summary(self, reset: bool = False) -> dict[str, dict[str, float]]:
+        with self._lock:
+            parts = {k: list(v) for k, v in self._parts.items()}
+            if reset:
+                self._parts.clear()
+        return {
+            part: {"count": n, "total_s": round(total, 4), "mean_ms": round(1e3 * total / n, 2), "max_ms": round(1e3 * worst, 2)}
+            for part, (n, total, worst) in sorted(parts.items())
+            if n
+        }
+
+
 class ConsoleGui:
     """Binds one viser server to one session.
 
@@ -183,6 +210,7 @@ class ConsoleGui:
         self._drawing = False
         self._closed = False
         self._last_robot_draw = 0.0
+        self._draw_stats = DrawStats()
         self._wake = threading.Condition()
         self._drawer = threading.Thread(target=self._draw_loop, name="console-draw", daemon=True)
         self._drawer.start()
@@ -423,41 +451,70 @@ class ConsoleGui:
             elif wait > 0:
                 parts.discard("robot")
                 self.request_redraw({"robot"})
-        snapshot = self.session.snapshot()
+        timed = self._timed
+        with timed("snapshot"):
+            snapshot = self.session.snapshot()
         if "status" in parts:
-            self._draw_status(snapshot)
+            with timed("status"):
+                self._draw_status(snapshot)
         if "query" in parts:
-            self.query_panel.draw(snapshot)
+            with timed("query"):
+                self.query_panel.draw(snapshot)
         if "lists" in parts:
-            self.camera_panel.draw_list(snapshot)
-            self.grasp_panel.draw(snapshot)
+            with timed("lists"):
+                self.camera_panel.draw_list(snapshot)
+                self.grasp_panel.draw(snapshot)
         elif "grasp" in parts:
-            self.grasp_panel.draw_details(snapshot)
+            with timed("grasp"):
+                self.grasp_panel.draw_details(snapshot)
         if "camera" in parts:
-            self._draw_camera(snapshot)
+            with timed("camera"):
+                self._draw_camera(snapshot)
         if "view" in parts:
-            self.view_panel.draw(self._cloud_colours, self._show_refused)
+            with timed("view"):
+                self.view_panel.draw(self._cloud_colours, self._show_refused)
         if "episodes" in parts:
-            self.episodes_panel.draw(snapshot)
-            self.scene_panel.draw(snapshot)
+            with timed("episodes"):
+                self.episodes_panel.draw(snapshot)
+                self.scene_panel.draw(snapshot)
         if "fixtures" in parts:
-            self.scene_view.draw_fixtures(snapshot)
-            self.scene_panel.draw(snapshot)
+            with timed("fixtures"):
+                self.scene_view.draw_fixtures(snapshot)
+                self.scene_panel.draw(snapshot)
         if "objects" in parts:
-            self.scene_view.draw_objects(snapshot)
+            with timed("objects"):
+                self.scene_view.draw_objects(snapshot)
         if "grasps" in parts:
-            self.scene_view.draw_grasps(snapshot, self._show_refused)
+            with timed("grasps"):
+                self.scene_view.draw_grasps(snapshot, self._show_refused)
         elif "grasp" in parts and snapshot.selected_grasp_index is not None:
-            self.scene_view.draw_grasp(snapshot, snapshot.selected_grasp_index)
+            with timed("grasp"):
+                self.scene_view.draw_grasp(snapshot, snapshot.selected_grasp_index)
         if "gizmo" in parts:
-            self.scene_view.draw_gizmo(snapshot)
+            with timed("gizmo"):
+                self.scene_view.draw_gizmo(snapshot)
         if "robot" in parts:
-            self._last_robot_draw = time.monotonic()
-            self.scene_view.draw_robot(snapshot.joint_positions)
-            if snapshot.busy == "execute":
-                self.status_panel.draw(snapshot, self.progress(snapshot))
+            with timed("robot"):
+                self._last_robot_draw = time.monotonic()
+                self.scene_view.draw_robot(snapshot.joint_positions)
+                if snapshot.busy == "execute":
+                    self.status_panel.draw(snapshot, self.progress(snapshot))
         if "cloud" in parts:
-            self.scene_view.draw_cloud(snapshot, self._cloud_colours, sparse=snapshot.busy == "execute")
+            with timed("cloud"):
+                self.scene_view.draw_cloud(snapshot, self._cloud_colours, sparse=snapshot.busy == "execute")
+
+    @contextlib.contextmanager
+    def _timed(self, part: str) -> Iterator[None]:
+        started = time.perf_counter()
+        try:
+            yield
+        finally:
+            self._draw_stats.add(part, time.perf_counter() - started)
+
+    def draw_stats(self, reset: bool = False) -> dict[str, dict[str, float]]:
+        """How long each part of the drawing took since start (or the last reset): count, total,
+        mean and max seconds (the benchmark reports where the drawing thread's time goes)."""
+        return self._draw_stats.summary(reset=reset)
 
     def _draw_camera(self, snapshot: SessionSnapshot) -> None:
         key = camera_key(snapshot)

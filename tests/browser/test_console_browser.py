@@ -14,6 +14,7 @@ import contextlib
 import json
 import os
 import re
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -101,7 +102,20 @@ def wait_status(page, needle: str, timeout_s: float = 60.0) -> str:
         if needle.lower() in text.lower():
             return text
         page.wait_for_timeout(100)
-    raise AssertionError(f"status never showed {needle!r}; last: {text!r}")
+    raise AssertionError(f"status never showed {needle!r}; last: {text!r}; {server_side()}")
+
+
+def server_side() -> str:
+    """What the session itself says (tells a stuck command from a page that was not redrawn)."""
+    if not _GUIS:
+        return "no console GUI"
+    gui = _GUIS[-1]
+    snap = gui.session.snapshot()
+    threads = sorted(t.name for t in threading.enumerate())
+    return (
+        f"server: status {snap.status!r}, busy {snap.busy}, phase {snap.phase}, "
+        f"redraw settled {gui.wait_drawn(2.0)}, threads {threads}"
+    )
 
 
 def field(page, label: str):

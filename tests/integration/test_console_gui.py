@@ -216,10 +216,18 @@ def test_drawing_is_incremental(guarded: tuple[Session, GuardedSession, ConsoleG
     log.wait_for(GraspsPlanned)
     assert gui.wait_drawn()
     first_clouds = clouds.count
+    gui.draw_stats(reset=True)
     gui.detect("blue ball")
     log.wait_for(GraspsPlanned, 2)
     assert gui.wait_drawn()
     assert clouds.count == first_clouds, "the unchanged cloud was sent again"
+    # The drawing thread's own account of this Detect: the parts a Detect changes, each timed.
+    stats = gui.draw_stats(reset=True)
+    assert {"status", "lists", "camera", "objects", "grasps"} <= set(stats)
+    assert all(s["count"] >= 1 and s["max_ms"] >= s["mean_ms"] >= 0 for s in stats.values())
+    assert stats["camera"]["mean_ms"] > 0  # an image is annotated and encoded: never free
+    assert "robot" not in stats, "a Detect does not move the arm"
+    assert gui.draw_stats() == {}, "reset starts the count again"
     assert view.cloud_handle is not None
     rgb = np.asarray(view.cloud_handle.colors).copy()
 

@@ -235,6 +235,14 @@ def test_latest_frame_wins_and_drops_are_counted(graph: Graph) -> None:
     assert last.frames_processed >= 3 and last.query == QUERY
     summary = logic.stats_summary()
     assert int(summary["frames_dropped"]) >= 3 and float(summary["latency_ms_median"]) > 0
+    # The latency's breakdown accounts for it: transport + wait in the slot + processing, per frame
+    # (the held frame's processing holds the newest one in the slot).
+    for (transport, wait, process), latency in zip(list(logic.breakdown_ms)[-2:], list(logic.latencies_ms)[-2:], strict=True):
+        assert transport >= 0 and wait >= 0 and process > 0
+        assert abs(transport + wait + process - latency) < 20.0, (transport, wait, process, latency)
+    held_wait = list(logic.breakdown_ms)[-1][1]
+    assert held_wait > 10.0, "the newest frame waited in the slot while the held one was processed"
+    assert {"transport_ms_median", "wait_ms_median", "process_ms_median"} <= set(summary)
 
 
 def _settle(graph: Graph, quiet_s: float = 1.0) -> None:
