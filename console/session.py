@@ -58,7 +58,7 @@ from console.guards import (
 )
 from console.snapshot import CameraView, EpisodeRecord, SessionSnapshot
 from console.tracking import ObjectTracker
-from core.cell import Box, ExecutionStep, PickOutcome, TargetError, WorkCell
+from core.cell import Box, ExecutionStep, PickOutcome, PreviewCamera, TargetError, WorkCell
 from core.detection import Detection, DetectionResult
 from core.frames import RGBDFrame
 from core.grasp import GraspCandidate, PickPhase, PickPlan
@@ -136,6 +136,10 @@ class SessionConfig:
     the recording. Rendering never steps the physics, so the pick's outcome does not depend on it.
     A sim render holds Python's GIL while it runs, so this stays low enough to leave the GUI's threads
     most of the time (``benchmarks.console_view`` measures what the page then shows)."""
+    live_camera_scale: float = 0.5
+    """Resolution of those frames relative to the camera's, where the cell can render a cheaper
+    picture (:class:`core.cell.PreviewCamera`): the page shows them at about half size, and a
+    renderer's cost (and its hold on the GIL) follows the pixel count."""
     pick_speed: float | None = None
     """At most this many sim seconds per wall second while the arm moves, so that a pick can be
     watched (the GUI sets it: ``set_pick_speed``); None: as fast as the cell runs (headless runs,
@@ -992,7 +996,11 @@ class Session:
         """One live camera frame while the arm moves. Runs on the cell's thread (the pick's step
         callback): a sim cell renders there directly; rendering reads the scene, it never steps it."""
         try:
-            frame = self.cell.capture()
+            scale = self.config.live_camera_scale
+            if isinstance(self.cell, PreviewCamera) and scale < 1.0:
+                frame = self.cell.capture_preview(scale)
+            else:
+                frame = self.cell.capture()
         except Exception as exc:  # the pick goes on without live frames
             self._live_failed = True
             self._log_event(f"live camera stopped: {type(exc).__name__}: {exc}")
@@ -1002,8 +1010,14 @@ class Session:
         with self._lock:
             self._live_camera = view
         if self.recorder is not None:
-            self.recorder.log_live_image(frame.rgb, sim_time_s)
+            self.recorder.log_live_image(frame.rgb, sim_time_s, self._camera_resolution())
         self._publish(CameraUpdated(sim_time_s=float(sim_time_s)))
+
+    def _camera_resolution(self) -> tuple[int, int] | None:
+        """(width, height) of the camera's own frames (the last full capture), if there is one."""
+        with self._lock:
+            frame = self.frame
+        return None if frame is None else (int(frame.intrinsics.width), int(frame.intrinsics.height))
 
     # ------------------------------------------------------------------ warm-up
     def warm_up(self) -> float:

@@ -101,6 +101,19 @@ PhaseCallback = Callable[[PickPhase], None]
 
 
 @runtime_checkable
+class PreviewCamera(Protocol):
+    """A cell whose camera can also give a cheaper picture for watching (the live view during a pick).
+
+    Optional beside :class:`WorkCell`: a cell without it is watched through ``capture``.
+    """
+
+    def capture_preview(self, scale: float) -> RGBDFrame:
+        """A frame of the camera's view at ``scale`` times its resolution (0 < scale <= 1), for
+        display only: true colour, intrinsics scaled to match, depth without sensor noise."""
+        ...
+
+
+@runtime_checkable
 class WorkCell(Protocol):
     """A camera over a table, an arm that can pick from it, and the fixtures around them.
 

@@ -477,11 +477,16 @@ class SessionRecorder:
             if joint is not None:
                 self.stream.log(f"{ROBOT_ROOT_ENTITY}/transforms", joint.compute_transform(float(value), clamp=False))
 
-    def log_live_image(self, rgb: npt.ArrayLike, sim_time_s: float) -> None:
-        """A live camera frame during a pick (JPEG) at ``sim_time_s``; the ``step`` stays put."""
+    def log_live_image(self, rgb: npt.ArrayLike, sim_time_s: float, resolution: tuple[int, int] | None = None) -> None:
+        """A live camera frame during a pick (JPEG) at ``sim_time_s``; the ``step`` stays put.
+
+        resolution: the camera's (width, height). A smaller preview frame is scaled up to it, so that
+        it covers the camera's image (whose pinhole has that resolution) in the replay."""
         import cv2
 
         image = np.ascontiguousarray(np.asarray(rgb, dtype=np.uint8))
+        if resolution is not None and (image.shape[1], image.shape[0]) != tuple(resolution):
+            image = np.ascontiguousarray(cv2.resize(image, tuple(int(v) for v in resolution), interpolation=cv2.INTER_LINEAR))
         ok, jpeg = cv2.imencode(".jpg", image[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, LIVE_JPEG_QUALITY])
         if not ok:
             return

@@ -273,6 +273,24 @@ class SimWorld:
             return render(self._client, self.camera, scene.body_to_object, self.use_egl, arm.sim_time_s,
                           capture_index=self._captures)
 
+    @_on_sim_thread
+    def capture_preview(self, scale: float) -> RGBDFrame:
+        """The camera's view at ``scale`` times its resolution, noise-free, for watching
+        (:class:`core.cell.PreviewCamera`). The renderer's cost follows the pixel count, and a preview
+        runs on this thread between control steps of a pick; it does not count as a capture, so the
+        depth noise of the captures that perception sees is the same with or without previews."""
+        if not 0.0 < float(scale) <= 1.0:
+            raise ValueError(f"preview scale must be in (0, 1], got {scale}")
+        camera = replace(
+            self.camera,
+            width=max(1, round(self.camera.width * scale)),
+            height=max(1, round(self.camera.height * scale)),
+            depth_noise="none",
+        )
+        with self._lock:
+            scene, arm = self._require()
+            return render(self._client, camera, scene.body_to_object, self.use_egl, arm.sim_time_s)
+
     # ------------------------------------------------------------------ tray
     @_on_sim_thread
     def place_position(self, slot: int | np.random.Generator | None = None) -> FloatArray:

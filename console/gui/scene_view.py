@@ -143,6 +143,10 @@ def cloud_colours(snapshot: SessionSnapshot, mode: CloudColours) -> npt.NDArray[
     return colours_for_objects(segment_object_ids(snapshot)) if n else np.zeros((0, 3), np.uint8)
 
 
+LIVE_IMAGE_WIDTH_PX = 320
+"""Live frames are sent at most this wide (about the camera panel's width)."""
+
+
 def camera_key(snapshot: SessionSnapshot) -> tuple[Hashable, ...]:
     """What the annotated camera image depends on: the frame's pixels, the detections drawn on it
     (object id, box, score) and the selection."""
@@ -165,10 +169,14 @@ def annotate_camera_image(snapshot: SessionSnapshot) -> npt.NDArray[np.uint8]:
     if snapshot.camera is None:
         return np.zeros((480, 640, 3), np.uint8)
     if snapshot.camera.live:
-        # Half resolution: the panel shows it at about that size, and each live frame is then a
-        # quarter of the bytes to send and of the pixels for the page to decode and paint.
+        # At most LIVE_IMAGE_WIDTH_PX wide: the panel shows it at about that size, and each live
+        # frame is then a fraction of the bytes to send and of the pixels for the page to paint. (A
+        # sim cell already renders its live frames that small: Session's live_camera_scale.)
         rgb = snapshot.camera.rgb
-        image = np.asarray(cv2.resize(rgb, (rgb.shape[1] // 2, rgb.shape[0] // 2), interpolation=cv2.INTER_AREA), np.uint8)
+        image = np.array(rgb, np.uint8)
+        if rgb.shape[1] > LIVE_IMAGE_WIDTH_PX:
+            size = (LIVE_IMAGE_WIDTH_PX, max(1, round(rgb.shape[0] * LIVE_IMAGE_WIDTH_PX / rgb.shape[1])))
+            image = np.asarray(cv2.resize(rgb, size, interpolation=cv2.INTER_AREA), np.uint8)
         text = f"LIVE  t={snapshot.camera.sim_time_s:.1f} s"
         cv2.putText(image, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3)
         cv2.putText(image, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 60, 60), 1)

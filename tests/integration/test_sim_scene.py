@@ -261,3 +261,30 @@ def test_spread_draw_is_pinned() -> None:
 def test_noise_free_frames_say_so(world: SimWorld) -> None:
     f = world.render()
     assert f.meta["depth_noise"] == "none" and "depth_noise_key" not in f.meta
+
+
+def test_preview_is_the_same_view_smaller_and_leaves_the_noise_sequence_alone() -> None:
+    spec = SceneSpec(seed=4, num_objects=4)
+    noisy = CameraConfig(depth_noise="dex", noise_seed=3)
+    with_previews = SimWorld(spec, camera=noisy, use_egl=False)
+    without = SimWorld(spec, camera=noisy, use_egl=False)
+    try:
+        full = with_previews.capture()
+        preview = with_previews.capture_preview(0.5)
+        assert preview.rgb.shape == (full.rgb.shape[0] // 2, full.rgb.shape[1] // 2, 3)
+        k, kp = full.intrinsics, preview.intrinsics
+        assert (kp.width, kp.height) == (k.width // 2, k.height // 2)
+        assert kp.fx == pytest.approx(k.fx / 2, rel=1e-6) and kp.fy == pytest.approx(k.fy / 2, rel=1e-6)
+        assert np.array_equal(preview.cam_to_world, full.cam_to_world)
+        # The same picture: the full frame averaged down matches it (edges aside).
+        down = full.rgb.reshape(k.height // 2, 2, k.width // 2, 2, 3).mean(axis=(1, 3))
+        assert float(np.median(np.abs(down - preview.rgb.astype(np.float64)))) < 3.0
+        assert preview.meta["depth_noise"] == "none"
+        # A preview is not a capture: the next capture draws the noise it would have drawn anyway.
+        without.capture()
+        assert np.array_equal(with_previews.capture().depth, without.capture().depth, equal_nan=True)
+        with pytest.raises(ValueError, match="scale"):
+            with_previews.capture_preview(0.0)
+    finally:
+        with_previews.close()
+        without.close()
