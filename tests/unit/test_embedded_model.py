@@ -14,9 +14,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from perception import Detector, ModelLoadError, make_crops, make_encoder, propose_objects
-from perception.models.embedded import DEFAULT_WEIGHTS, EmbeddedEncoder
+from perception.models.embedded import DEFAULT_WEIGHTS, EmbeddedEncoder, to_input
 from tests.support.synthetic import SyntheticObject as Obj
 from tests.support.synthetic import render_scene
 
@@ -178,3 +179,16 @@ def test_loads_offline_without_network_and_keeps_perception_pybullet_free():
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "(1, 384)" in out.stdout
+
+
+def test_numpy_input_path_gives_the_tensor_paths_bits_in_channels_last() -> None:
+    rng = np.random.default_rng(5)
+    rgb = rng.integers(0, 256, (3, 20, 24, 3), dtype=np.uint8)
+    rgb[0, 0, :4] = [[0, 0, 0], [255, 255, 255], [1, 128, 254], [7, 8, 9]]  # the extremes included
+    mask = rng.random((3, 20, 24)) > 0.5
+    fast = to_input(rgb, mask)
+    reference = to_input(torch.from_numpy(rgb), torch.from_numpy(mask))
+    assert fast.shape == (3, 4, 20, 24) and fast.dtype == torch.float32
+    assert torch.equal(fast, reference)
+    assert fast.is_contiguous(memory_format=torch.channels_last)
+    assert set(torch.unique(fast[:, 3]).tolist()) == {-1.0, 1.0}

@@ -14,7 +14,7 @@ from __future__ import annotations
 import threading
 import warnings
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -70,6 +70,8 @@ NEUTRAL_POSTERIOR_ENTRIES = 8192
 """Crops whose neutral-view posterior an encoder remembers (oldest dropped first)."""
 POSTERIOR_ENTRIES = 8
 """Frames whose class posterior an encoder remembers: every query on a frame reuses it."""
+AGREEMENT_ENTRIES = 512
+"""Texts whose per-class agreement an encoder remembers (a live stream scores the same query on every frame)."""
 
 
 class EmbeddedEncoder:
@@ -126,6 +128,7 @@ class EmbeddedEncoder:
         # embeddings, the neutral view rides along with them.
         self._neutral_posterior: BoundedCache[bytes, npt.NDArray[np.float64]] = BoundedCache(NEUTRAL_POSTERIOR_ENTRIES)
         self._posterior_cache: BoundedCache[tuple[Any, ...], npt.NDArray[np.float64]] = BoundedCache(POSTERIOR_ENTRIES)
+        self._agreement_cache: BoundedCache[tuple[str, str], npt.NDArray[np.float64]] = BoundedCache(AGREEMENT_ENTRIES)
         self._frozen_tower: Any = None
         self._tower_lock = threading.Lock()
         self.default_threshold = float(cal.get("threshold", 0.5))
@@ -239,24 +242,31 @@ class EmbeddedEncoder:
         """Embed the calibration bank now (otherwise done on the first query)."""
         self._prepare_bank()
 
-    def _best_cosine(self, text: str, phrase_emb: FloatArray, owner: npt.NDArray[np.int64]) -> npt.NDArray[np.float64]:
-        """Per bank class: the best cosine between ``text`` and the class's rows of ``phrase_emb``."""
+    def _best_cosine(self, text: str, rows: Literal["aliases", "names"]) -> npt.NDArray[np.float64]:
+        """Per bank class: the best cosine between ``text`` and the class's phrasings (``aliases``)
+        or names. Read-only, and kept per text: it depends on the text alone, and a query is scored
+        on every frame (a matrix product over the whole bank each time, for the same answer)."""
         self._prepare_bank()
+        key = (rows, text)
+        cached = self._agreement_cache.get(key)
+        if cached is not None:
+            return cached
+        phrase_emb, owner = (self._alias_emb, self._alias_owner) if rows == "aliases" else (self._name_emb, self._name_owner)
         q = self.embed_texts([text])[0].astype(np.float64)
         cos = phrase_emb.astype(np.float64) @ q
         agree = np.full(len(self.class_labels), -np.inf)
         np.maximum.at(agree, owner, cos)
+        agree.flags.writeable = False
+        self._agreement_cache.put(key, agree)
         return agree
 
     def query_agreement(self, query: str) -> npt.NDArray[np.float64]:
         """Per bank class: the best cosine between the query and the class's phrasings."""
-        self._prepare_bank()
-        return self._best_cosine(query, self._alias_emb, self._alias_owner)
+        return self._best_cosine(query, "aliases")
 
     def category_agreement(self, text: str) -> npt.NDArray[np.float64]:
         """Per bank class: the best cosine between ``text`` and the class's names (no colour words)."""
-        self._prepare_bank()
-        return self._best_cosine(text, self._name_emb, self._name_owner)
+        return self._best_cosine(text, "names")
 
     def query_truth(
         self, query: str, tau: float | None = None, mode: CalibrationMode | None = None

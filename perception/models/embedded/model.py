@@ -10,6 +10,7 @@ file raises :class:`~perception.models.base.ModelLoadError` naming the path.
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 from typing import Any
@@ -137,12 +138,34 @@ def crops_to_arrays(
 
 
 def to_input(rgb: Any, mask: Any) -> torch.Tensor:
-    """(N, H, W, 3) uint8 + (N, H, W) bool (numpy or torch) -> (N, 4, H, W) float network input."""
+    """(N, H, W, 3) uint8 + (N, H, W) bool (numpy or torch) -> (N, 4, H, W) float network input
+    (channels-last in memory)."""
+    if isinstance(rgb, np.ndarray) and isinstance(mask, np.ndarray):
+        return _to_input_numpy(rgb, mask)
     rgb_t = torch.as_tensor(np.asarray(rgb) if not isinstance(rgb, torch.Tensor) else rgb)
     mask_t = torch.as_tensor(np.asarray(mask) if not isinstance(mask, torch.Tensor) else mask)
     x = rgb_t.permute(0, 3, 1, 2).float().div_(255.0).sub_(RGB_MEAN).div_(RGB_STD)
     m = mask_t.float().unsqueeze(1).mul_(2.0).sub_(1.0)
     return torch.cat([x, m], dim=1).contiguous(memory_format=torch.channels_last)
+
+
+@functools.cache
+def _rgb_lut() -> npt.NDArray[np.float32]:
+    """The normalised value of every uint8 level, computed by the same float32 operations as the
+    tensor path of :func:`to_input` (so both give the same bits)."""
+    lut = torch.arange(256, dtype=torch.float32).div_(255.0).sub_(RGB_MEAN).div_(RGB_STD).numpy()
+    lut.flags.writeable = False
+    return lut
+
+
+def _to_input_numpy(rgb: npt.NDArray[np.uint8], mask: npt.NDArray[np.bool_]) -> torch.Tensor:
+    """:func:`to_input` for numpy crops in one pass into channels-last memory: a lookup per pixel
+    instead of a chain of whole-batch tensor operations and copies (the step before every forward)."""
+    n, h, w = rgb.shape[:3]
+    out = np.empty((n, h, w, 4), np.float32)
+    out[..., :3] = _rgb_lut()[rgb]
+    out[..., 3] = np.where(mask, np.float32(1.0), np.float32(-1.0))
+    return torch.from_numpy(out).permute(0, 3, 1, 2)  # NCHW view of NHWC memory: channels-last
 
 
 def weights_config_path(weights_path: str | Path) -> Path:
