@@ -96,6 +96,8 @@ def build_detect_parser() -> argparse.ArgumentParser:
     parser.add_argument("--duration", type=_positive, default=None, help="stop after this many seconds (default: Ctrl+C)")
     parser.add_argument("--best-effort", action="store_true", help="subscribe best effort (for cameras that publish so; default reliable)")
     parser.add_argument("--stats-json", type=Path, default=None, help="write the totals here as JSON on exit")
+    parser.add_argument("--executor", choices=("events", "single"), default="events",
+                        help="rclpy executor: events (C++ dispatch, default) or single (SingleThreadedExecutor)")
     _model_options(parser)
     return parser
 
@@ -180,6 +182,7 @@ def _ros_detect(argv: list[str]) -> int:
         query=args.query, model=args.model, threshold=args.threshold, threads=args.threads,
         stats_period_s=args.stats_period, slop_s=args.slop, duration_s=args.duration,
         stats_json=str(args.stats_json) if args.stats_json else None, best_effort=args.best_effort,
+        executor=args.executor,
     )
     return run_detect(options, ready=print_ready)
 

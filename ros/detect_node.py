@@ -171,6 +171,8 @@ class DetectNode:
         self.frames_published = 0
         self.frames_rejected = 0
         self.latencies_ms: deque[float] = deque(maxlen=1000)
+        self.arrivals: deque[tuple[int, int]] = deque(maxlen=1000)
+        """(stamp, assembled here) of every matched pair, in arrival order: the camera's cadence and the delivery's."""
         self.breakdown_ms: deque[tuple[float, float, float]] = deque(maxlen=1000)
         """(transport: stamp -> pair assembled, wait: assembled -> taken, process: taken -> published) per frame."""
         self._window_latencies: list[float] = []
@@ -233,12 +235,17 @@ class DetectNode:
     def _on_rgb(self, msg: Image) -> None:
         frames = self.assembler.add_rgb(msg)
         if frames is not None:
-            self.slot.put(frames)
+            self._arrived(frames)
 
     def _on_depth(self, msg: Image) -> None:
         frames = self.assembler.add_depth(msg)
         if frames is not None:
-            self.slot.put(frames)
+            self._arrived(frames)
+
+    def _arrived(self, frames: FrameSet) -> None:
+        with self._lock:
+            self.arrivals.append((frames.stamp_ns, frames.assembled_ns))
+        self.slot.put(frames)
 
     def _on_query(self, msg: String) -> None:
         self._set_query(str(msg.data), source=f"topic {QUERY_TOPIC}")
@@ -372,6 +379,12 @@ class DetectNode:
             f"{name}_ms_median": float(np.median(breakdown[:, k])) if len(breakdown) else float("nan")
             for k, name in enumerate(("transport", "wait", "process"))
         }
+        with self._lock:
+            arrivals = np.array(list(self.arrivals), dtype=np.float64).reshape(-1, 2)
+        for k, name in enumerate(("stamp", "arrival")):
+            gaps = np.diff(arrivals[:, k]) / 1e6
+            for q in (10, 50, 90):
+                parts[f"{name}_interval_ms_p{q}"] = float(np.percentile(gaps, q)) if len(gaps) else float("nan")
         return {
             "fps_sustained": (published - 1) / span if published > 1 and span > 0 else float("nan"),
             "latency_ms_median": float(np.median(latencies)) if latencies else float("nan"),

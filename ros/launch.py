@@ -17,17 +17,31 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, MutableMapping
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import Any, Literal
 
 from ros._require import require_ros
 
+ExecutorKind = Literal["events", "single"]
+"""How a one-thread node dispatches its callbacks (see :func:`make_executor`)."""
 
-def default_discovery() -> None:
-    """Keep DDS discovery on localhost unless the user chose otherwise (before rclpy.init)."""
-    if "ROS_AUTOMATIC_DISCOVERY_RANGE" not in os.environ and "ROS_LOCALHOST_ONLY" not in os.environ:
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+FASTDDS_PROFILE = Path(__file__).with_name("fastdds_localhost.xml")
+"""Shared memory plus UDP on loopback for Fast DDS (why: the file's comment)."""
+_PROFILE_VARIABLES = ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE")
+
+
+def default_discovery(environ: MutableMapping[str, str] | None = None) -> None:
+    """Keep DDS on this machine unless the user chose otherwise (before rclpy.init): discovery on
+    localhost, and Fast DDS's transports set to shared memory plus UDP on loopback
+    (:data:`FASTDDS_PROFILE`) when the user has no Fast DDS profile of their own."""
+    env = os.environ if environ is None else environ
+    if "ROS_AUTOMATIC_DISCOVERY_RANGE" not in env and "ROS_LOCALHOST_ONLY" not in env:
+        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    if env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") == "LOCALHOST" and not any(v in env for v in _PROFILE_VARIABLES):
+        env["FASTDDS_DEFAULT_PROFILES_FILE"] = str(FASTDDS_PROFILE)
 
 
 def _spin(executor: Any, context: Any, duration_s: float | None, until: Callable[[], bool] | None = None) -> None:
@@ -168,6 +182,23 @@ class DetectOptions:
     duration_s: float | None = None
     stats_json: str | None = None
     best_effort: bool = False
+    executor: ExecutorKind = "events"
+
+
+def make_executor(kind: ExecutorKind, context: Any) -> Any:
+    """The rclpy executor for a node that is one thread of callbacks: ``events`` is rclpy's C++
+    events executor (its callbacks are dispatched without rebuilding a Python wait set on every spin,
+    which on a busy two-core machine is time taken from the detector's own thread); ``single`` the
+    classic SingleThreadedExecutor (also the fallback where rclpy has no events executor)."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    if kind == "events":
+        try:
+            from rclpy.experimental.events_executor import EventsExecutor
+        except ImportError:
+            return SingleThreadedExecutor(context=context)
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
 
 
 def run_detect(options: DetectOptions, *, ready: Callable[[str], None] | None = None) -> int:
@@ -176,7 +207,6 @@ def run_detect(options: DetectOptions, *, ready: Callable[[str], None] | None = 
     default_discovery()
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
 
     from perception import Detector, make_encoder
     from ros.detect_node import DetectNode
@@ -194,7 +224,7 @@ def run_detect(options: DetectOptions, *, ready: Callable[[str], None] | None = 
             stats_period_s=options.stats_period_s, slop_s=options.slop_s,
             best_effort=options.best_effort,
         )
-        executor = SingleThreadedExecutor(context=context)
+        executor = make_executor(options.executor, context)
         executor.add_node(node)
         message = f"ros-detect ready: model '{options.model}', query '{logic.query}', threshold {detector.threshold:.2f}"
         node.get_logger().info(message)

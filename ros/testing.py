@@ -74,6 +74,9 @@ def ros_env() -> dict[str, str]:
     }
     os.environ.update(values)
     os.environ.pop("ROS_LOCALHOST_ONLY", None)  # deprecated; RANGE above is its replacement
+    from ros.launch import default_discovery
+
+    default_discovery()  # and the nodes' Fast DDS profile (shared memory + loopback UDP), as the CLI does
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])
     env["PYTHONUNBUFFERED"] = "1"
