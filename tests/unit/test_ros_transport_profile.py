@@ -31,14 +31,15 @@ def test_a_users_own_choices_are_kept() -> None:
 def test_profile_offers_only_shared_memory_and_loopback_udp() -> None:
     root = ET.parse(FASTDDS_PROFILE).getroot()
     transports = {
-        d.findtext("dds:transport_id", namespaces=NS): d for d in root.iterfind(".//dds:transport_descriptor", NS)
+        d.findtext("dds:transport_id", default="", namespaces=NS): d
+        for d in root.iterfind(".//dds:transport_descriptor", NS)
     }
-    kinds = {tid: d.findtext("dds:type", namespaces=NS) for tid, d in transports.items()}
+    kinds = {tid: d.findtext("dds:type", default="", namespaces=NS) for tid, d in transports.items()}
     assert sorted(kinds.values()) == ["SHM", "UDPv4"]
     udp = next(d for d in transports.values() if d.findtext("dds:type", namespaces=NS) == "UDPv4")
     assert [a.text for a in udp.iterfind("dds:interfaceWhiteList/dds:address", NS)] == ["127.0.0.1"]
     participant = root.find(".//dds:participant", NS)
     assert participant is not None and participant.get("is_default_profile") == "true"
     assert participant.findtext(".//dds:useBuiltinTransports", namespaces=NS) == "false"
-    used = [t.text for t in participant.iterfind(".//dds:userTransports/dds:transport_id", NS)]
+    used = [t.text or "" for t in participant.iterfind(".//dds:userTransports/dds:transport_id", NS)]
     assert sorted(used) == sorted(transports)
