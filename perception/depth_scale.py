@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from core.frames import RGBDFrame
-from core.pointcloud import depth_to_points
+from core.pointcloud import valid_depth_mask
 
 
 @dataclass(frozen=True)
@@ -42,6 +42,22 @@ class DepthScaleConfig:
 
 DEFAULT_DEPTH_SCALE = DepthScaleConfig()
 
+def world_heights(frame: RGBDFrame) -> np.ndarray:
+    """World z of every valid pixel (row-major), as :func:`core.pointcloud.depth_to_points` gives it,
+    without back-projecting x and y: z_world = depth * (the pixel ray's world-z component) + camera z,
+    one multiply per pixel (this runs on every frame the pipeline observes)."""
+    depth = np.asarray(frame.depth, dtype=np.float64)
+    valid = valid_depth_mask(depth)
+    h, w = depth.shape[:2]
+    k = frame.intrinsics
+    pose = np.asarray(frame.cam_to_world, dtype=np.float64)
+    r20, r21, r22 = (float(v) for v in pose[2, :3])
+    ray_z = (r21 * (np.arange(h, dtype=np.float64) - k.cy) / k.fy)[:, None] + (
+        r20 * (np.arange(w, dtype=np.float64) - k.cx) / k.fx
+    )[None, :] + r22
+    return depth[valid] * ray_z[valid] + float(pose[2, 3])
+
+
 def table_depth_scale(frame: RGBDFrame, table_height: float, config: DepthScaleConfig | None = None) -> float | None:
     """The ratio observed depth / true depth, from where the camera sees the table; None when the table
     cannot be found (too little of it in view, or the camera not above it)."""
@@ -49,11 +65,10 @@ def table_depth_scale(frame: RGBDFrame, table_height: float, config: DepthScaleC
     camera_z = float(frame.cam_to_world[2, 3])
     if camera_z - table_height <= cfg.search_m:
         return None
-    points, valid = depth_to_points(frame)
-    z = points[valid][:, 2]
+    z = world_heights(frame)
     if len(z) == 0:
         return None
-    needed = cfg.min_fraction * valid.size
+    needed = cfg.min_fraction * np.asarray(frame.depth).size
     near = z[np.abs(z - table_height) < cfg.search_m]
     if len(near) < needed:
         return None

@@ -9,7 +9,7 @@ import pytest
 
 from core.frames import RGBDFrame
 from core.pointcloud import depth_to_points
-from perception.depth_scale import correct_depth_scale, table_depth_scale
+from perception.depth_scale import correct_depth_scale, table_depth_scale, world_heights
 from tests.support.synthetic import SyntheticObject, render_scene
 
 TABLE_Z = 0.0  # the synthetic scenes' table top
@@ -66,3 +66,15 @@ def test_no_table_in_view_gives_no_estimate() -> None:
     assert correct_depth_scale(frame, TABLE_Z)[1] == 1.0
     # nor does a table height the camera is not above
     assert table_depth_scale(clean, float(clean.cam_to_world[2, 3]) + 0.5) is None
+
+
+def test_world_heights_are_the_back_projections_z() -> None:
+    frame = scaled(scene(), 1.03, noise_m=0.002)
+    depth = frame.depth.copy()
+    depth[:5, :7] = np.nan  # invalid pixels are left out, as depth_to_points leaves them out
+    depth[10, 10] = 0.0
+    frame = replace(frame, depth=depth)
+    points, valid = depth_to_points(frame)
+    heights = world_heights(frame)
+    assert heights.shape == (int(valid.sum()),)
+    assert np.allclose(heights, points[valid][:, 2], rtol=0.0, atol=1e-9)
