@@ -9,6 +9,17 @@ M_ARENA_MAX = -8  # glibc <malloc.h>
 CONSOLE_MALLOC_ARENAS = 2
 
 
+def _libc() -> ctypes.CDLL | None:
+    """glibc (or the platform's C library), or None where there is none to load."""
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return None
+    try:
+        return ctypes.CDLL(name)
+    except OSError:
+        return None
+
+
 def limit_malloc_arenas(arenas: int = CONSOLE_MALLOC_ARENAS) -> bool:
     """Cap glibc's malloc arenas (as MALLOC_ARENA_MAX does); True if applied.
 
@@ -17,13 +28,10 @@ def limit_malloc_arenas(arenas: int = CONSOLE_MALLOC_ARENAS) -> bool:
     every new scene (``benchmarks.session_soak`` measures it); with two arenas it levels off. Call it
     before threads start. A no-op off glibc.
     """
-    name = ctypes.util.find_library("c")
-    if name is None:
-        return False
+    libc = _libc()
     try:
-        libc = ctypes.CDLL(name)
-        return bool(libc.mallopt(M_ARENA_MAX, int(arenas)))
-    except (OSError, AttributeError):
+        return libc is not None and bool(libc.mallopt(M_ARENA_MAX, int(arenas)))
+    except AttributeError:
         return False
 
 
@@ -34,12 +42,10 @@ def release_free_memory() -> bool:
     finished step are freed by then, but glibc keeps their pages mapped, so the resident size only
     ever climbs. A no-op off glibc.
     """
-    name = ctypes.util.find_library("c")
-    if name is None:
-        return False
+    libc = _libc()
     try:
-        return bool(ctypes.CDLL(name).malloc_trim(0))
-    except (OSError, AttributeError):
+        return libc is not None and bool(libc.malloc_trim(0))
+    except AttributeError:
         return False
 
 
@@ -54,12 +60,12 @@ def heap_in_use_mb() -> float | None:
     """MB that glibc's malloc has handed out and not had back (``mallinfo2``: arena blocks in use plus
     mmapped blocks), or None off glibc. Beside the resident size it tells a leak (this grows) from
     memory freed but kept by the allocator (it does not)."""
-    name = ctypes.util.find_library("c")
-    if name is None:
-        return None
+    libc = _libc()
     try:
-        fn = ctypes.CDLL(name).mallinfo2
-    except (OSError, AttributeError):
+        fn = libc.mallinfo2 if libc is not None else None
+    except AttributeError:
+        return None
+    if fn is None:
         return None
     fn.restype = _MallInfo2
     info = fn()

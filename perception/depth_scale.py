@@ -42,6 +42,7 @@ class DepthScaleConfig:
 
 DEFAULT_DEPTH_SCALE = DepthScaleConfig()
 
+
 def world_heights(frame: RGBDFrame) -> np.ndarray:
     """World z of every valid pixel (row-major), as :func:`core.pointcloud.depth_to_points` gives it,
     without back-projecting x and y: z_world = depth * (the pixel ray's world-z component) + camera z,

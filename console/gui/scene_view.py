@@ -173,10 +173,11 @@ def annotate_camera_image(snapshot: SessionSnapshot) -> npt.NDArray[np.uint8]:
         # frame is then a fraction of the bytes to send and of the pixels for the page to paint. (A
         # sim cell already renders its live frames that small: Session's live_camera_scale.)
         rgb = snapshot.camera.rgb
-        image = np.array(rgb, np.uint8)
         if rgb.shape[1] > LIVE_IMAGE_WIDTH_PX:
             size = (LIVE_IMAGE_WIDTH_PX, max(1, round(rgb.shape[0] * LIVE_IMAGE_WIDTH_PX / rgb.shape[1])))
             image = np.asarray(cv2.resize(rgb, size, interpolation=cv2.INTER_AREA), np.uint8)
+        else:
+            image = np.array(rgb, np.uint8)  # a copy: the label is drawn into it
         text = f"LIVE  t={snapshot.camera.sim_time_s:.1f} s"
         cv2.putText(image, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3)
         cv2.putText(image, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 60, 60), 1)
