@@ -38,8 +38,9 @@ FailureKind = Literal[
     "missed_tray",
     "stopped",
 ]
-"""Why a pick failed, in pick order: no IK for some phase pose; the hand touched another object, the
-table or the tray (or knocked the target) before closing; the fingers closed on nothing; the object
+"""Why a pick failed, in pick order: no IK for some phase pose; the arm touched another object, the
+table or the tray on its way to the pre-grasp pose (or the hand knocked the target before closing);
+the fingers closed on nothing, or on something other than the target; the object
 slipped out on the lift, was dropped during the carry, or did not end up in the tray; the operator
 stopped the run."""
 FAILURE_KINDS: tuple[FailureKind, ...] = get_args(FailureKind)
@@ -60,7 +61,7 @@ class ExecutionStep:
 class PickOutcome:
     """What happened, decided from physics (or the hardware's sensors), never from the plan.
 
-    grasped: lifted and held between both fingers after the lift. held_after_carry: still touching
+    grasped: lifted with the hand (touching a finger, near the gripper) after the lift. held_after_carry: still touching
     a finger and near the gripper after the carry. in_tray: resting inside the tray's footprint,
     below its rim. failed_phase: the first phase that failed (None on success).
     """

@@ -5,6 +5,13 @@ the approach direction to the grasp pose), grasp (close until contact), lift (st
 ``plan.lift_height``), carry (over to above ``plan.place_position``), place (lower, open),
 retreat (up by ``plan.post_place_retreat``, then home).
 
+The free motion to the pre-grasp pose must touch nothing: a contact there is a collision and the pick
+fails. The straight line in is a guarded move, as the clutter-removal protocol runs its hand (and as a
+real arm's guarded approach does): at the first contact with something other than the target it stops
+and closes there, and physics decides whether that still grasps the target. In a pile the fingers often
+brush a neighbour on the way down; failing the pick for that would judge the arm by a stricter rule
+than the free hand.
+
 Every phase pose is IK-checked before the arm moves, so a plan with an unreachable pose fails at
 that phase without touching anything. The outcome comes from the physics state only: finger
 contacts, the object's height and its final resting place against the tray's footprint.
@@ -103,6 +110,8 @@ class _Run:
         self.obstacles = [b for b in ids if b not in (arm.body_id, target_body)]
         self.watch_collisions = False
         self.collision: str | None = None
+        self.guarded = False
+        """On the guarded straight-line approach: the first obstacle contact ends the move, not the pick."""
 
     # ------------------------------------------------------------------ helpers
     def body_name(self, body: int) -> str:
@@ -149,8 +158,12 @@ class _Run:
         self.completed.append(phase)
 
     def check(self, ok: bool) -> None:
+        if self.stop is not None and self.stop.is_set():
+            raise _Stopped()
         if self.collision is not None and self.watch_collisions:
             self.watch_collisions = False
+            if self.guarded:
+                return  # the guarded move ended at the contact; the caller closes there
             raise _PhaseFailure(self.phase, f"collision on approach: {self.collision}", "collision_on_approach")
         if not ok:
             raise _Stopped()
@@ -202,6 +215,17 @@ class _Run:
     def move_line(self, qs: list[FloatArray], length_m: float, speed_mps: float = APPROACH_SPEED_MPS) -> None:
         duration = max(0.4, 1.875 * length_m / speed_mps)
         self.check(self.arm.follow(qs, duration_s=duration, tick=self.tick))
+
+    def lift_from_here(self, height_m: float, fallback: list[FloatArray]) -> list[FloatArray]:
+        """The joint path straight up ``height_m`` from where the hand is now (after a guarded
+        approach stopped short); ``fallback`` (the planned lift) when that path has no IK."""
+        here = self.arm.ee_pose()
+        top = here.copy()
+        top[2, 3] += height_m
+        try:
+            return self.ik_path(LIFT, self.line(here, top), self.arm.arm_positions())
+        except _PhaseFailure:
+            return fallback
 
 
 @dataclass
@@ -292,8 +316,11 @@ def execute_pick(
     t0 = arm.sim_time_s
     grasped = held = in_tray = False
     start_z = float(run.object_position()[2])
+    contact_note: str | None = None
 
     def outcome(failed: PickPhase | None, reason: str, kind: FailureKind | None = None) -> PickOutcome:
+        if contact_note is not None and kind != "stopped":
+            reason = f"{reason} ({contact_note})"
         return PickOutcome(
             success=bool(failed is None and grasped and held and in_tray),
             grasped=grasped,
@@ -320,9 +347,16 @@ def execute_pick(
         run.check(arm.open_gripper(min(plan.open_width, 0.08), tick=run.tick))
         run.watch_collisions = True
         run.check(arm.follow(m.q_pre, tick=run.tick))
+        run.guarded = True
         run.move_line(m.q_approach, plan.pre_grasp_distance)
         run.check(True)
-        run.watch_collisions = False
+        run.watch_collisions = run.guarded = False
+        short_m = 0.0
+        if run.collision is not None:
+            # stopped on contact: hold where the arm is, and say how far short of the grasp it stopped
+            arm.hold_here()
+            short_m = float(max(0.0, (m.grasp_pose[:3, 3] - arm.ee_pose()[:3, 3]) @ m.grasp_pose[:3, 2]))
+            contact_note = f"the approach stopped {short_m * 100:.1f} cm short on contact: {run.collision}"
         now = body_pose(run.client, target_body)
         moved = float(np.linalg.norm(now[:3, 3] - start_pose[:3, 3]))
         tilt = float(np.arccos(np.clip(now[:3, 2] @ start_pose[:3, 2], -1.0, 1.0)))
@@ -340,15 +374,23 @@ def execute_pick(
         run.check(arm.close_gripper(plan.close_force_n, tick=run.tick))
         if arm.finger_width() < 0.002:
             raise _PhaseFailure(GRASP, "gripper closed fully: nothing between the fingers", "nothing_grasped")
+        if not any(run.finger_contacts()):
+            raise _PhaseFailure(GRASP, "the fingers stopped closing without touching the target", "nothing_grasped")
         run.done(GRASP)
 
         # ---- lift
         run.enter(LIFT)
-        run.move_line(m.q_lift, plan.lift_height)
+        q_lift = m.q_lift
+        if short_m > 0.0:
+            q_lift = run.lift_from_here(plan.lift_height, fallback=m.q_lift)
+        run.move_line(q_lift, plan.lift_height)
         run.check(arm.hold(0.2, tick=run.tick))
         rise = float(run.object_position()[2]) - start_z
         left, right = run.finger_contacts()
-        grasped = bool(rise > 0.5 * plan.lift_height and left and right)
+        # Lifted with the hand is what counts here (a finger on it, still near the hand); whether the
+        # hold survives the carry and the release is judged at the tray.
+        near = float(np.linalg.norm(run.object_position() - arm.ee_pose()[:3, 3])) < HELD_DISTANCE_M
+        grasped = bool(rise > 0.5 * plan.lift_height and (left or right) and near)
         if not grasped:
             raise _PhaseFailure(
                 LIFT,

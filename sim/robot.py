@@ -332,6 +332,10 @@ class PandaArm:
                 break
         return True
 
+    def hold_here(self) -> None:
+        """Command the arm to stay where it is now (after a motion was cut short)."""
+        self._command_arm(self.arm_positions())
+
     def hold(self, duration_s: float, tick: Tick | None = None) -> bool:
         """Step for ``duration_s`` with the current commands; False if aborted by ``tick``."""
         return all(self.step(tick) for _ in range(int(duration_s * SIM_HZ)))

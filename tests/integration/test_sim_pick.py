@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from core.cell import PickOutcome
-from core.grasp import PICK_PHASES, PickPlan
+from core.grasp import PICK_PHASES, GraspCandidate, PickPlan
 from sim import ExecutionStep, SceneSpec, SimWorld
 from sim.oracle import oracle_plan, oracle_top_down_grasp
 
@@ -25,8 +25,8 @@ def test_top_down_pick_into_tray(name: str) -> None:
         steps: list[ExecutionStep] = []
         phases: list[str] = []
         # The oracle grasps a 1.5 cm jenga block at mid-height: the fingertips, which reach ~1 cm past
-        # the grasp frame (PandaGripper.tip_offset), would press on the table, which the executor's
-        # approach watch reports as a collision. Raise it so the tips clear the table by ~4 mm.
+        # the grasp frame (PandaGripper.tip_offset), would press on the table, where the executor's
+        # guarded approach stops short of the grasp. Raise it so the tips clear the table by ~4 mm.
         offset = 0.0065 if "jenga" in name else 0.0
         out = w.execute_on_object(oracle_plan(w, 0, height_offset_m=offset), 0, on_step=steps.append, on_phase=phases.append)
         assert out.success, out
@@ -104,18 +104,53 @@ def test_pick_from_worker_thread() -> None:
         w.close()
 
 
+def _grasp_over_the_box(w: SimWorld) -> GraspCandidate:
+    # the oracle grasp on the cube, moved sideways over the box beside it and below its top
+    grasp = oracle_top_down_grasp(w, 0)
+    grasp.pose[:2, 3] = w.object_center(1)[:2]
+    grasp.pose[2, 3] = 0.02
+    return grasp
+
+
 @pytest.mark.slow
-def test_hand_pushed_into_a_neighbour_fails_as_collision_on_approach() -> None:
-    # the oracle grasp on the cube, moved sideways onto the box beside it: the fingers come down on it
+def test_free_motion_into_a_neighbour_fails_as_collision_on_approach() -> None:
+    # a pre-grasp pose 1 cm back from the grasp lies inside the box: the free motion there hits it
     w = SimWorld(SceneSpec(seed=3, entries=("red_cube_small", "blue_box_medium")), use_egl=False)
     try:
-        grasp = oracle_top_down_grasp(w, 0)
-        other = w.object_center(1)
-        grasp.pose[:2, 3] = other[:2]
-        grasp.pose[2, 3] = 0.02  # below the box top
-        plan = PickPlan(grasp=grasp, place_position=w.place_position())
+        plan = PickPlan(grasp=_grasp_over_the_box(w), place_position=w.place_position(), pre_grasp_distance=0.01)
         out = w.execute_on_object(plan, 0)
         assert not out.success and out.failed_phase == "approach", out
         assert out.failure == "collision_on_approach" and "collision on approach" in out.reason
+    finally:
+        w.close()
+
+
+@pytest.mark.slow
+def test_guarded_approach_stops_on_a_neighbour_and_closes_there() -> None:
+    # from a pre-grasp 10 cm above, the straight line in meets the box's top: the move stops there
+    # and closes; the fingers hold the box, not the cube, so the pick fails at the grasp and says why
+    w = SimWorld(SceneSpec(seed=3, entries=("red_cube_small", "blue_box_medium")), use_egl=False)
+    try:
+        box_before = w.object_center(1)
+        plan = PickPlan(grasp=_grasp_over_the_box(w), place_position=w.place_position())
+        out = w.execute_on_object(plan, 0)
+        assert not out.success and out.failed_phase == "grasp" and out.failure == "nothing_grasped", out
+        assert "without touching the target" in out.reason and "short on contact" in out.reason, out.reason
+        assert float(np.linalg.norm(w.object_center(1)[:2] - box_before[:2])) < 0.05  # let go, not thrown
+    finally:
+        w.close()
+
+
+@pytest.mark.slow
+def test_guarded_approach_that_touches_the_table_still_picks() -> None:
+    # the grasp frame on the table top: the fingertips (about 1 cm past it) meet the table first, the move stops and the
+    # fingers close on the cube's lower half, which physics then lifts into the tray
+    w = _world("red_cube_small")
+    try:
+        grasp = oracle_top_down_grasp(w, 0)
+        grasp.pose[2, 3] = 0.0
+        out = w.execute_on_object(PickPlan(grasp=grasp, place_position=w.place_position()), 0)
+        assert out.success, out
+        assert "short on contact" in out.reason and "placed in the tray" in out.reason, out.reason
     finally:
         w.close()
