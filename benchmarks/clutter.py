@@ -50,6 +50,11 @@ nearest). A planner that cannot run here is reported as ``{"available": false, "
 ``--workers K`` over a local Ray cluster (loopback only), ``--address`` to join one. Every round depends
 on its seed only, so the results (timings aside) are the same with 1 and K workers.
 
+**Seed sets** (``--seed-sets K``): the protocol reports K independent runs (5 x 100 rounds): set k takes
+seeds ``seed + k * rounds`` onwards, and each planner's report adds every set's GSR / DR with their mean
+and standard deviation. ``--compact-logs`` keeps only the grasp of each successful attempt in the
+per-round logs, so a 500-round JSON stays small.
+
 Reported (JSON): per planner GSR, DR, rounds cleared, why rounds ended, failures by kind and by phase,
 plan ms per attempt (all targets' planning; median / p90) and perception ms, the per-round logs; for
 the run: rounds per minute, the load average at start and end, the runner, and
@@ -776,9 +781,39 @@ def strip_timings(value: Any) -> Any:
     return value
 
 
+def seed_set_spread(rounds: list[dict[str, Any]], planner: str, sets: Sequence[tuple[int, int]]) -> dict[str, Any]:
+    """GSR and DR of each seed set (inclusive seed ranges) and their mean and standard deviation, as
+    the protocol reports its independent runs."""
+    per_set = []
+    for lo, hi in sets:
+        s = summarize([r for r in rounds if lo <= r["seed"] <= hi], planner)
+        per_set.append({"seeds": [lo, hi], "rounds": s["rounds"], "gsr": s["gsr"], "dr": s["dr"]})
+    out: dict[str, Any] = {"per_set": per_set}
+    for key in ("gsr", "dr"):
+        values = [float(v[key]) for v in per_set if v[key] is not None]
+        out[f"{key}_mean"] = float(np.mean(values)) if values else None
+        out[f"{key}_std"] = float(np.std(values)) if values else None
+    return out
+
+
+def compact_round_log(log: dict[str, Any]) -> dict[str, Any]:
+    """A round's log with the attempts of successful picks reduced to their grasp (what a long run
+    keeps, so its JSON stays small); failed attempts keep everything."""
+    attempts = [a if not a["success"] else {"index": a["index"], "success": True, "grasp": a["grasp"]}
+                for a in log["attempts"]]
+    return {**log, "attempts": attempts}
+
+
 def run_benchmark(config: ClutterConfig, planners: Sequence[str], rounds: int, seed: int, *, workers: int = 1,
-                  address: str | None = None, progress: bool = True) -> dict[str, Any]:
-    """Every planner on the same ``rounds`` seeded scenes; the report (see the module docstring)."""
+                  address: str | None = None, progress: bool = True, seed_sets: int = 1,
+                  compact_logs: bool = False) -> dict[str, Any]:
+    """Every planner on the same seeded scenes; the report (see the module docstring).
+
+    ``seed_sets`` independent runs of ``rounds`` rounds each (seeds ``seed`` .. ``seed + seed_sets *
+    rounds - 1``, set k starting at ``seed + k * rounds``); with more than one, each planner's report
+    also has the spread over the sets (``seed_sets``: per set, mean and standard deviation)."""
+    if seed_sets < 1:
+        raise ValueError("seed_sets must be at least 1")
     load_start = os.getloadavg()
     unavailable: dict[str, str] = {}
     for name in planners:
@@ -788,7 +823,9 @@ def run_benchmark(config: ClutterConfig, planners: Sequence[str], rounds: int, s
             if progress:
                 print(f"[clutter] {name} unavailable: {why}", file=sys.stderr, flush=True)
     runnable = [p for p in planners if p not in unavailable]
-    items = [RoundItem(config, p, r, seed + r) for p in runnable for r in range(rounds)]
+    total = rounds * seed_sets
+    items = [RoundItem(config, p, r, seed + r) for p in runnable for r in range(total)]
+    sets = [(seed + k * rounds, seed + (k + 1) * rounds - 1) for k in range(seed_sets)]
     started = time.perf_counter()
 
     def report(i: int, result: dict[str, Any]) -> None:
@@ -806,11 +843,16 @@ def run_benchmark(config: ClutterConfig, planners: Sequence[str], rounds: int, s
         {"planner": p, "available": False, "reason": unavailable[p]} if p in unavailable else summarize(results, p)
         for p in planners
     ]
+    if seed_sets > 1:
+        for summary in summaries:
+            if summary["available"]:
+                summary["seed_sets"] = seed_set_spread(results, summary["planner"], sets)
     return {
         "config": {**asdict(config), "query_kinds": list(config.query_kinds)},
-        "rounds": rounds,
+        "rounds": total,
         "seed": seed,
-        "seeds": [seed, seed + rounds - 1],
+        "seeds": [seed, seed + total - 1],
+        "seed_sets": [list(s) for s in sets],
         "planners": list(planners),
         "results": summaries,
         "wall_seconds": round(wall, 1),
@@ -821,7 +863,8 @@ def run_benchmark(config: ClutterConfig, planners: Sequence[str], rounds: int, s
         "runner": info.as_dict(),
         "renderer": "egl" if config.egl else "tiny",
         "protocol_differences": list(PROTOCOL_DIFFERENCES),
-        "round_logs": results,
+        "round_logs": [compact_round_log(r) for r in results] if compact_logs else results,
+        "round_logs_compact": compact_logs,
     }
 
 
@@ -841,8 +884,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--split", choices=("dev", "heldout"), default=None,
                         help="random ids: heldout (900-999, the default, every reported number) or dev (0-899, tuning)")
     parser.add_argument("--objects", type=int, default=5)
-    parser.add_argument("--rounds", type=int, default=20)
+    parser.add_argument("--rounds", type=int, default=20, help="rounds per seed set")
     parser.add_argument("--seed", type=int, default=0, help="round r uses scene seed S + r")
+    parser.add_argument("--seed-sets", type=int, default=1,
+                        help="independent runs of --rounds rounds on consecutive seeds (the protocol: 5 x 100); "
+                             "the report adds each set's GSR / DR and their mean and spread")
+    parser.add_argument("--compact-logs", action="store_true",
+                        help="keep only the grasp of each successful attempt in the per-round logs (long runs)")
     parser.add_argument("--depth-noise", choices=("none", "dex", "sensor"), default="dex")
     parser.add_argument("--targets", choices=get_args(TargetMode), default="proposals")
     parser.add_argument("--no-depth-scale", action="store_true",
@@ -859,6 +907,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--address", default=None, help="join this Ray cluster instead of starting one")
     parser.add_argument("--json", type=Path, default=None, help="write the report here")
     args = parser.parse_args(argv)
+    if args.rounds < 1 or args.seed_sets < 1 or args.objects < 1:
+        parser.error("--rounds, --seed-sets and --objects must be at least 1")
     if args.split is not None and args.object_set != "random":
         parser.error("--split applies to --object-set random only")
     kinds = tuple(k.strip() for k in args.query_kinds.split(",") if k.strip())
@@ -883,11 +933,11 @@ def main(argv: list[str] | None = None) -> int:
     if config.object_set == "random" and config.split == "dev":
         print("[clutter] dev ids 0-899: for tuning only, never a reported number", file=sys.stderr, flush=True)
     payload = run_benchmark(config, parse_planners(args.planner), args.rounds, args.seed, workers=args.workers,
-                            address=args.address)
+                            address=args.address, seed_sets=args.seed_sets, compact_logs=args.compact_logs)
     payload = {"command": "python -m benchmarks.clutter " + " ".join(argv if argv is not None else sys.argv[1:]),
                **payload}
     keys = ("planner", "available", "reason", "rounds", "objects", "executed", "successes", "gsr", "dr",
-            "plan_ms_median", "plan_ms_p90", "end_reasons", "failures_by_kind", "query")
+            "plan_ms_median", "plan_ms_p90", "end_reasons", "failures_by_kind", "query", "seed_sets")
     write_report({"results": [{k: r[k] for k in keys if k in r} for r in payload["results"]],
                   "rounds_per_minute": payload["rounds_per_minute"],
                   "load_average_end": payload["load_average_end"]}, None)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -101,6 +102,35 @@ def test_same_grasp_and_best_offer() -> None:
     offers.append(clutter.Offer(GraspCandidate(_top_down(0.6, 0.0, 0.05), 0.05, "top", 0.4), 0))
     assert clutter.best_offer(offers, [_top_down(0.5, 0.0, 0.05)]) is offers[2]
     assert clutter.best_offer(offers[:2], [_top_down(0.5, 0.0, 0.05)]) is None
+
+
+def _round_log(seed: int, successes: int, executed: int) -> dict[str, Any]:
+    attempts = [{"index": i, "success": i < successes, "failure": None if i < successes else "slipped_on_lift",
+                 "phase": None if i < successes else "lift", "grasp": f"g{i}", "ms": {"plan": 1.0}, "query": None,
+                 "reason": "x"} for i in range(executed)]
+    return {"planner": "ours", "seed": seed, "objects": 5, "attempts": attempts, "executed": executed,
+            "successes": successes, "left_on_table": [], "removed_outside_workspace": [], "end": "table_clear",
+            "queries": [], "wall_s": 1.0}
+
+
+def test_seed_sets_report_each_set_and_their_spread() -> None:
+    # two sets of two rounds: set 0 (seeds 10-11) 10 of 10 picks, set 1 (seeds 12-13) 8 of 10
+    logs = [_round_log(10, 5, 5), _round_log(11, 5, 5), _round_log(12, 4, 5), _round_log(13, 4, 5)]
+    out = clutter.seed_set_spread(logs, "ours", [(10, 11), (12, 13)])
+    assert [s["seeds"] for s in out["per_set"]] == [[10, 11], [12, 13]]
+    assert [s["gsr"] for s in out["per_set"]] == [1.0, 0.8] and [s["dr"] for s in out["per_set"]] == [1.0, 0.8]
+    assert out["gsr_mean"] == pytest.approx(0.9) and out["gsr_std"] == pytest.approx(0.1)
+    compact = clutter.compact_round_log(logs[2])
+    assert compact["attempts"][0] == {"index": 0, "success": True, "grasp": "g0"}
+    assert compact["attempts"][4] == logs[2]["attempts"][4]  # a failed attempt keeps everything
+
+
+def test_seed_sets_and_rounds_must_be_positive(capsys: pytest.CaptureFixture[str]) -> None:
+    for flags in (["--seed-sets", "0"], ["--rounds", "0"]):
+        with pytest.raises(SystemExit) as exc:
+            clutter.main(flags)
+        assert exc.value.code == 2
+        assert "must be at least 1" in capsys.readouterr().err
 
 
 def test_unique_best_needs_a_margin() -> None:
