@@ -82,7 +82,7 @@ from benchmarks._report import write_report
 from benchmarks.runner import map_items
 from core.cell import Box, PickTarget, TargetError
 from core.frames import RGBDFrame
-from core.grasp import GraspCandidate
+from core.grasp import GraspCandidate, same_grasp
 from manipulation import DEFAULT_MIN_SCORE, GraspPlanner, PlanError
 from perception import Detector, ProposalConfig, make_encoder, propose_objects
 from perception.depth_scale import DEFAULT_DEPTH_SCALE
@@ -110,8 +110,6 @@ QUERY_KINDS: tuple[QueryKind, ...] = get_args(QueryKind)
 
 MAX_CONSECUTIVE_FAILURES = 2
 QUERY_ATTEMPTS = 2
-SAME_GRASP_M = 0.01
-SAME_GRASP_DEG = 15.0
 MIN_TARGET_PIXELS = 40
 MIN_TARGET_POINTS = 20
 WORKSPACE_TOP_M = 0.30
@@ -352,21 +350,6 @@ def planner_available(name: str) -> tuple[bool, str]:
 
 
 # ----------------------------------------------------------------------------------------- grasps
-def _rotation_deg(a: FloatArray, b: FloatArray) -> float:
-    c = (np.trace(a.T @ b) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
-
-
-def same_grasp(a: npt.ArrayLike, b: npt.ArrayLike) -> bool:
-    """Is grasp pose ``a`` a repeat of ``b``: within SAME_GRASP_M and SAME_GRASP_DEG (a parallel gripper
-    turned 180 degrees about its approach is the same grasp)?"""
-    pa, pb = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    if float(np.linalg.norm(pa[:3, 3] - pb[:3, 3])) > SAME_GRASP_M:
-        return False
-    flip = np.diag([-1.0, -1.0, 1.0])
-    return min(_rotation_deg(pa[:3, :3], pb[:3, :3]), _rotation_deg(pa[:3, :3] @ flip, pb[:3, :3])) <= SAME_GRASP_DEG
-
-
 def best_offer(offers: Sequence[Offer], failed: Sequence[FloatArray]) -> Offer | None:
     """The best-scored offer that repeats no failed grasp (ties: the first offered)."""
     fresh = [o for o in offers if not any(same_grasp(o.grasp.pose, f) for f in failed)]

@@ -61,7 +61,7 @@ from console.tracking import ObjectTracker
 from core.cell import Box, ExecutionStep, PickOutcome, PreviewCamera, TargetError, WorkCell
 from core.detection import Detection, DetectionResult
 from core.frames import RGBDFrame
-from core.grasp import GraspCandidate, PickPhase, PickPlan
+from core.grasp import GraspCandidate, PickPhase, PickPlan, same_grasp
 from manipulation import PlanError
 from perception import Detector, QueryError, make_encoder, parse_query
 from pipeline import GraspSet, PickPipeline
@@ -96,8 +96,6 @@ DeclutterEnd = Literal["nothing left", "stopped", "repeated failures", "pick lim
 """Why a declutter run ended."""
 DECLUTTER_ALL_QUERY = "object"
 """What an empty declutter query means: every object on the table."""
-DECLUTTER_SAME_GRASP_M = 0.01
-"""A grasp within this of one that failed on the same object counts as the same grasp."""
 
 
 @dataclass(frozen=True)
@@ -906,7 +904,7 @@ class Session:
                     raise
                 usable = [
                     i for i, g in enumerate(grasps)
-                    if g.valid and all(np.linalg.norm(g.position - f) > DECLUTTER_SAME_GRASP_M for f in failed.get(object_id, []))
+                    if g.valid and not any(same_grasp(g.pose, f) for f in failed.get(object_id, []))
                 ]
                 if usable:
                     choice = (object_id, usable[0])
@@ -928,14 +926,14 @@ class Session:
                     reason = "stopped"
                     break
                 # refused before the arm moved (no plan for this grasp): choose again without it
-                failed.setdefault(object_id, []).append(np.array(grasp.position, dtype=np.float64))
+                failed.setdefault(object_id, []).append(np.array(grasp.pose, dtype=np.float64))
                 continue
             picks += 1
             if outcome.success:
                 successes += 1
                 consecutive = 0
             else:
-                failed.setdefault(object_id, []).append(np.array(grasp.position, dtype=np.float64))
+                failed.setdefault(object_id, []).append(np.array(grasp.pose, dtype=np.float64))
                 consecutive += 1
                 if outcome.failure == "stopped":
                     reason = "stopped"

@@ -86,3 +86,23 @@ class PickPlan:
         pose = self.grasp.pose.copy()
         pose[:3, 3] += np.array([0.0, 0.0, self.lift_height])
         return pose
+
+
+SAME_GRASP_M = 0.01
+SAME_GRASP_DEG = 15.0
+
+
+def same_grasp(a: npt.ArrayLike, b: npt.ArrayLike) -> bool:
+    """Is grasp pose ``a`` a repeat of ``b`` (4x4 world poses): within SAME_GRASP_M and SAME_GRASP_DEG,
+    either way round about the approach axis (a parallel gripper turned 180 degrees holds the same
+    way)? Used wherever a grasp that failed must not be tried again: the console's declutter and the
+    clutter benchmark."""
+    pa, pb = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if float(np.linalg.norm(pa[:3, 3] - pb[:3, 3])) > SAME_GRASP_M:
+        return False
+    flip = np.diag([-1.0, -1.0, 1.0])
+
+    def degrees(r_a: npt.NDArray[np.float64], r_b: npt.NDArray[np.float64]) -> float:
+        return float(np.degrees(np.arccos(np.clip((np.trace(r_a.T @ r_b) - 1.0) / 2.0, -1.0, 1.0))))
+
+    return min(degrees(pa[:3, :3], pb[:3, :3]), degrees(pa[:3, :3] @ flip, pb[:3, :3])) <= SAME_GRASP_DEG

@@ -14,7 +14,7 @@ import pytest
 
 from benchmarks import clutter
 from benchmarks.runner import RAY_PIN, ray_available
-from core.grasp import GraspCandidate
+from core.grasp import SAME_GRASP_M, GraspCandidate, same_grasp
 from pipeline import GraspTarget
 from sim import SceneSpec, SimWorld, find_entries
 from sim.floating_hand import PREGRASP_BACKOFF_M, execute_floating, is_removed, remove_object, retreat_pose
@@ -93,10 +93,10 @@ def test_retreat_is_straight_up_for_side_grasps() -> None:
 # ----------------------------------------------------------------------------------------- protocol rules
 def test_same_grasp_and_best_offer() -> None:
     a = _top_down(0.5, 0.0, 0.05)
-    assert clutter.same_grasp(a, _top_down(0.505, 0.0, 0.05, np.radians(10)))
-    assert clutter.same_grasp(a, _top_down(0.5, 0.0, 0.05, np.pi))  # turned about the approach: same grasp
-    assert not clutter.same_grasp(a, _top_down(0.52, 0.0, 0.05))
-    assert not clutter.same_grasp(a, _top_down(0.5, 0.0, 0.05, np.radians(40)))
+    assert same_grasp(a, _top_down(0.505, 0.0, 0.05, np.radians(10)))
+    assert same_grasp(a, _top_down(0.5, 0.0, 0.05, np.pi))  # turned about the approach: same grasp
+    assert not same_grasp(a, _top_down(0.52, 0.0, 0.05))
+    assert not same_grasp(a, _top_down(0.5, 0.0, 0.05, np.radians(40)))
     offers = [clutter.Offer(GraspCandidate(_top_down(0.5, 0.0, 0.05), 0.05, "top", s), 0) for s in (0.5, 0.9)]
     assert clutter.best_offer(offers, []) is offers[1]
     offers.append(clutter.Offer(GraspCandidate(_top_down(0.6, 0.0, 0.05), 0.05, "top", 0.4), 0))
@@ -165,7 +165,7 @@ def test_round_ends_after_two_consecutive_failures_without_repeating_a_grasp(mon
     assert len(attempts) == 2 and log["successes"] == 0 and log["executed"] == 2
     assert all(a["failure"] == "nothing_grasped" and a["executed"] for a in attempts)
     first, second = (np.array(a["grasp_position"]) for a in attempts)
-    assert np.linalg.norm(first - second) > clutter.SAME_GRASP_M  # the failed grasp was not repeated
+    assert np.linalg.norm(first - second) > SAME_GRASP_M  # the failed grasp was not repeated
     three = clutter.run_round(clutter.RoundItem(clutter.ClutterConfig(**{**TINY.__dict__, "max_failures": 3}),
                                                 "miss", 0, 300))
     assert len(three["attempts"]) == 3 and three["end"] == "consecutive_failures"

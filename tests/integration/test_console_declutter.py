@@ -5,10 +5,14 @@ from __future__ import annotations
 
 import threading
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 
 from console import Session, SessionConfig
+from core.cell import PickOutcome, PickTarget
+from core.grasp import PickPlan, same_grasp
 from recordings import read_episodes
 from tests.support.cells import crafted_world, hold_execution
 
@@ -58,5 +62,29 @@ def test_stop_ends_a_declutter_run(tmp_path: Path) -> None:
         assert reports and reports[0].end == "stopped"
         assert reports[0].picks <= 1 and reports[0].successes == 0
         assert "Clearing the table ended (stopped)" in session.status
+    finally:
+        session.close()
+
+
+def test_declutter_never_repeats_a_failed_grasp(tmp_path: Path) -> None:
+    # the first pick "slips" without the arm moving; the run must choose again, and not the same grasp
+    world = crafted_world()
+    session = Session(SessionConfig(record=False), cell=world)
+    tried: list[np.ndarray] = []
+    original = world.execute
+
+    def first_one_slips(plan: PickPlan, target: PickTarget, **kwargs: Any) -> PickOutcome:
+        tried.append(np.array(plan.grasp.pose, dtype=np.float64))
+        if len(tried) > 1:
+            return original(plan, target, **kwargs)
+        return PickOutcome(success=False, grasped=False, held_after_carry=False, in_tray=False,
+                           failed_phase="lift", reason="slipped on lift (test)", failure="slipped_on_lift",
+                           object_final_position=world.object_center(world.target_object(target)))
+
+    world.execute = first_one_slips  # type: ignore[method-assign]
+    try:
+        report = session.declutter("the red cube")
+        assert report.picks == 2 and report.successes == 1 and report.end == "nothing left", report
+        assert not same_grasp(tried[1], tried[0]), "the grasp that failed was tried again"
     finally:
         session.close()
