@@ -28,7 +28,7 @@ given):
 banner); ``on_result(index, result)`` is called in the driver as each result arrives (progress).
 
 The embedded model's training-data rendering (``training/embedded/datagen.py``) fits the same map:
-items ``(scene_seed, cfg)``, fn its ``_worker``, setup its ``_silence_stdout``.
+items ``(scene_seed, cfg)``, fn its ``render_item``, setup its ``silence_stdout`` (``generate_crops`` runs it so).
 """
 
 from __future__ import annotations

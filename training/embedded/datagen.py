@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import multiprocessing as mp
 import os
 import sys
 import time
@@ -188,13 +187,14 @@ def _concat(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {k: np.concatenate([p[k] for p in parts], axis=0) for k in ARRAY_KEYS}
 
 
-def _worker(args: tuple[int, DatagenConfig]) -> tuple[int, dict[str, np.ndarray]]:
-    scene_seed, cfg = args
-    # Quiet the EGL plugin's banner in workers (it prints on every world).
-    return scene_seed, render_scene_crops(scene_seed, cfg)
+def render_item(item: tuple[int, DatagenConfig]) -> dict[str, np.ndarray]:
+    """One work item of the runner: the crops of scene ``item[0]`` under config ``item[1]``."""
+    scene_seed, cfg = item
+    return render_scene_crops(scene_seed, cfg)
 
 
-def _silence_stdout() -> None:
+def silence_stdout() -> None:
+    """Quiet the EGL plugin's banner in a worker process (it prints on every world)."""
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)
 
@@ -206,12 +206,16 @@ def generate_crops(
     workers: int | None = None,
     cache_dir: str | Path | None = DEFAULT_CACHE_DIR,
     progress: bool = True,
+    address: str | None = None,
     **overrides: Any,
 ) -> dict[str, np.ndarray]:
     """Render (or load from cache) the labelled crops of scenes ``seed .. seed + num_scenes - 1``.
 
-    workers: processes rendering in parallel (default: min(2, cpu count)); each gets its own pybullet
-    client and EGL context. cache_dir: None disables the cache; otherwise an .npz keyed by the
+    Scenes fan out over the benchmarks' runner (``benchmarks.runner.map_items``, one item per scene
+    seed): workers: scenes rendering at once (default: min(2, cpu count)), 1 in this process, more
+    over a local Ray cluster, each worker with its own pybullet client and EGL context; address: join
+    that Ray cluster instead. Each scene depends on its seed only, so the crops are the same however
+    many workers render them. cache_dir: None disables the cache; otherwise an .npz keyed by the
     arguments is written there and reused. Progress goes to stderr.
     """
     cfg = DatagenConfig(num_scenes=num_scenes, seed=seed, views_per_scene=views_per_scene, **overrides)
@@ -227,22 +231,23 @@ def generate_crops(
                 return data
             except Exception as exc:
                 print(f"[datagen] cache {path} unreadable ({exc}); re-rendering", file=sys.stderr)
-    workers = max(1, min(workers if workers is not None else 2, os.cpu_count() or 1, num_scenes or 1))
+    from benchmarks.runner import map_items  # lazy: Ray is imported only when workers > 1
+
+    limit = workers if workers is not None else 2
+    workers = max(1, limit if address is not None else min(limit, os.cpu_count() or 1, num_scenes or 1))
     seeds = [seed + i for i in range(num_scenes)]
-    results: dict[int, dict[str, np.ndarray]] = {}
     t0 = time.perf_counter()
     bar = _progress(num_scenes, progress)
-    if workers == 1:
-        for s in seeds:
-            results[s] = render_scene_crops(s, cfg)
-            bar(len(results), sum(len(r["rgb"]) for r in results.values()))
-    else:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(workers, initializer=_silence_stdout) as pool:
-            for s, part in pool.imap_unordered(_worker, [(s, cfg) for s in seeds]):
-                results[s] = part
-                bar(len(results), sum(len(r["rgb"]) for r in results.values()))
-    data = _concat([results[s] for s in seeds]) if seeds else _stack({k: [] for k in ARRAY_KEYS}, cfg.crop_size)
+    done = {"scenes": 0, "crops": 0}
+
+    def on_result(_: int, part: dict[str, np.ndarray]) -> None:
+        done["scenes"] += 1
+        done["crops"] += len(part["rgb"])
+        bar(done["scenes"], done["crops"])
+
+    parts, _ = map_items(render_item, [(s, cfg) for s in seeds], workers=workers, address=address,
+                         setup=silence_stdout if workers > 1 or address is not None else None, on_result=on_result)
+    data = _concat(parts) if parts else _stack({k: [] for k in ARRAY_KEYS}, cfg.crop_size)
     if progress:
         n_bg = int((data["category"] < 0).sum())
         print(

@@ -57,11 +57,14 @@ RGB_PAD = RGB_MEAN / RGB_STD  # a black (padding) pixel normalises to -RGB_PAD
 # --------------------------------------------------------------------------------------------------
 
 
-def load_training_crops(scenes: int, scene_seed: int, views: int, workers: int | None) -> dict[str, np.ndarray]:
-    """Labelled crops of the training scenes (rendered by training.embedded.datagen, cached)."""
+def load_training_crops(scenes: int, scene_seed: int, views: int, workers: int | None,
+                        address: str | None = None) -> dict[str, np.ndarray]:
+    """Labelled crops of the training scenes (rendered by training.embedded.datagen over the
+    benchmarks' runner, cached)."""
     from training.embedded.datagen import generate_crops  # lazy: the only place training touches the sim
 
-    return generate_crops(scenes, scene_seed, views_per_scene=views, workers=workers, cache_dir=CACHE_DIR)
+    return generate_crops(scenes, scene_seed, views_per_scene=views, workers=workers, cache_dir=CACHE_DIR,
+                          address=address)
 
 
 def embed_descriptions(texts: list[str], text_encoder: Any = None, batch: int = 512) -> np.ndarray:
@@ -915,7 +918,7 @@ held-out synonyms):
 def _train(args: argparse.Namespace, text_encoder: Any, command: str) -> tuple[EmbeddedModel, dict[str, Any], Path]:
     """Render (or load) the crops, train, save; returns the model, its config and the weights path."""
     t_data = time.perf_counter()
-    data = load_training_crops(args.scenes, args.scene_seed, args.views, args.workers)
+    data = load_training_crops(args.scenes, args.scene_seed, args.views, args.workers, args.address)
     data_seconds = time.perf_counter() - t_data
     train_idx = training_split(data)
     descriptions = vocab.training_descriptions()
@@ -981,7 +984,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--recolour", type=float, default=0.5, help="fraction of object crops repainted in another allowed colour per batch"
     )
-    p.add_argument("--workers", type=int, default=None, help="rendering processes (default 2)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="scenes rendered at once (default 2): 1 in this process, more over a local Ray cluster")
+    p.add_argument("--address", default=None, help="render on this Ray cluster instead of a local one")
     p.add_argument("--threads", type=int, default=2, help="torch threads for training and calibration")
     p.add_argument("--eval-threads", type=int, default=1, help="torch threads while the evaluation times detection")
     p.add_argument("--bf16", action="store_true", help="bf16 autocast for the image tower")
@@ -1010,7 +1015,7 @@ def main(argv: list[str] | None = None) -> int:
         config["bank"] = default_bank()
         config["splits"] = splits(args)
         if "palette" not in config:  # weights trained before the palette was stored: measure it again
-            data = load_training_crops(args.scenes, args.scene_seed, args.views, args.workers)
+            data = load_training_crops(args.scenes, args.scene_seed, args.views, args.workers, args.address)
             config.update(palette_config(data, training_split(data)))
         save_model(model, out_dir, config)  # the encoder below reads the refreshed config
         config["training"].setdefault("recalibrations", []).append(command)
@@ -1047,7 +1052,7 @@ def main(argv: list[str] | None = None) -> int:
         }
         from training.embedded.datagen import generate_crops
 
-        eval_crops = generate_crops(args.eval_scenes, args.eval_seed, views_per_scene=1, workers=args.workers, cache_dir=CACHE_DIR, settle_steps=300, min_objects=5, max_objects=8)
+        eval_crops = generate_crops(args.eval_scenes, args.eval_seed, views_per_scene=1, workers=args.workers, address=args.address, cache_dir=CACHE_DIR, settle_steps=300, min_objects=5, max_objects=8)
         config["evaluation"] = {"detection": detection, "crops": crop_level_eval(encoder, eval_crops)}
         (out_dir / "calibration_table.json").write_text(json.dumps(table) + "\n")
         print(json.dumps(config["evaluation"], indent=2), file=sys.stderr, flush=True)
