@@ -35,7 +35,10 @@ successes / objects placed (both summed over rounds, as VGN's report does).
 the planners then plan with no arm limits (a cell whose reachability check accepts every pose).
 ``arm`` is our full Panda through ``PickPipeline.make_plan`` and ``PickPipeline.execute``: success = the
 object lifted, carried and resting in the tray (it is then removed, as the protocol removes a grasped
-object).
+object). The arm's straight line in is a guarded move like the free hand's (``sim.executor``: it stops
+at the first contact and closes there). With ``proposals`` and ``gt`` targets the object that counts is
+the one the fingers close on (``PickTarget.any_object``), as the protocol counts any object lifted; with
+``query`` only the named object counts.
 
 **Planners** (``--planner``): ``ours`` (``PickPipeline.plan``: valid grasps scoring at least
 ``--min-score``), ``heuristic`` (the seed's rules, ``baselines.heuristic_grasps``, no checks of ours) and
@@ -136,6 +139,9 @@ PROTOCOL_DIFFERENCES = (
     "planners: ours / seed heuristic / Contact-GraspNet on one view's point cloud, no VGN / GIGA networks",
     "after a failure the next attempt may not repeat a grasp that failed in the round (VGN does not "
     "exclude repeats; it re-plans on a new view)",
+    "full arm: the free motion to the pre-grasp pose must touch nothing; the straight line in stops at the "
+    "first contact and closes there (the protocol's hand does the same); success needs the object the "
+    "fingers closed on carried and resting in the tray",
 )
 
 
@@ -389,7 +395,7 @@ def proposal_targets(pipeline: PickPipeline, frame: RGBDFrame) -> list[GraspTarg
         out.append(GraspTarget(
             object_points=prop.points[keep],
             scene_points=pset.scene_points[pset.scene_segment != prop.proposal_id],
-            pick_target=PickTarget(frame=frame, mask=prop.mask, label=f"proposal {prop.proposal_id}"),
+            pick_target=PickTarget(frame=frame, mask=prop.mask, label=f"proposal {prop.proposal_id}", any_object=True),
             proposal_id=prop.proposal_id,
         ))
     return out
@@ -403,7 +409,8 @@ def gt_targets(pipeline: PickPipeline, frame: RGBDFrame, present: Sequence[int],
     for oid in present:
         mask = frame.segmentation == oid
         if int(mask.sum()) >= MIN_TARGET_PIXELS:
-            out.append(pipeline.target_from_mask(frame, mask, seed=seed + oid, label=names[oid]))
+            target = pipeline.target_from_mask(frame, mask, seed=seed + oid, label=names[oid])
+            out.append(replace(target, pick_target=replace(target.pick_target, any_object=True)))
     return out
 
 
@@ -548,7 +555,8 @@ def _execute(ctx: PlanContext, world: SimWorld, offer: Offer, target: GraspTarge
         att.phase = outcome.failed_phase
         att.reason = outcome.reason
         att.target_object = names[judged]
-        return judged if outcome.success else None
+        picked = outcome.picked_object if outcome.picked_object is not None else judged
+        return picked if outcome.success else None
     finally:
         att.ms["execute"] = (time.perf_counter() - t0) * 1000.0
 

@@ -76,6 +76,9 @@ class PickOutcome:
     sim_seconds: float = 0.0
     object_final_position: FloatArray = field(default_factory=lambda: np.zeros(3))
     failure: FailureKind | None = None
+    picked_object: int | None = None
+    """The cell's id of the object the pick was judged on: the target's, or (``PickTarget.any_object``)
+    the object the fingers closed on instead. None when the cell cannot tell."""
     target_label: str = ""
     """What the cell knows the target was (the sim's ground-truth name), for the episode log."""
 
@@ -91,6 +94,10 @@ class PickTarget:
     frame: RGBDFrame
     mask: npt.NDArray[np.bool_]
     label: str = ""
+    any_object: bool = False
+    """Clutter removal's rule: the pick succeeds with whichever object the fingers close on, not only
+    the one under the mask (a segment of a pile can cover parts of two). Off for an operator's pick:
+    the object asked for is the one that counts."""
 
 
 class TargetError(ValueError):

@@ -20,6 +20,7 @@ contacts, the object's height and its final resting place against the tray's foo
 from __future__ import annotations
 
 import threading
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -185,6 +186,15 @@ class _Run:
             out.append(len(pts) > 0)
         return out[0], out[1]
 
+    def finger_bodies(self) -> set[int]:
+        """The bodies (other than the arm) the fingers touch now."""
+        bodies: set[int] = set()
+        for link in FINGER_JOINTS:
+            for c in p.getContactPoints(bodyA=self.arm.body_id, linkIndexA=link, physicsClientId=self.client):
+                if c[2] != self.arm.body_id:
+                    bodies.add(int(c[2]))
+        return bodies
+
     def ik_path(self, phase: PickPhase, poses: list[FloatArray], seed: FloatArray) -> list[FloatArray]:
         """IK for each pose (seeded by the previous answer); _PhaseFailure on the first miss."""
         qs: list[FloatArray] = []
@@ -308,19 +318,26 @@ def execute_pick(
     on_step: StepCallback | None = None,
     on_phase: PhaseCallback | None = None,
     stop: threading.Event | None = None,
+    other_objects: Mapping[int, int] | None = None,
 ) -> PickOutcome:
     """Execute ``plan`` on pybullet body ``target_body`` (the world maps ``target_object_id`` to
     it); see the module docstring for the phases. Never raises for a failed pick: the outcome
-    says which phase failed and why."""
+    says which phase failed and why.
+
+    other_objects: pybullet body -> object id of the objects the pick may take instead (clutter
+    removal's rule, ``PickTarget.any_object``): when the fingers close on one of them and not on the
+    target, the pick goes on with that object as its target. None: only the target counts."""
     run = _Run(arm, target_body, tray, on_step, on_phase, stop)
+    picked = target_object_id
     t0 = arm.sim_time_s
     grasped = held = in_tray = False
     start_z = float(run.object_position()[2])
-    contact_note: str | None = None
+    notes: list[str] = []
+    """What the pick did differently from the plan (a guarded stop, another object taken), for the reason."""
 
     def outcome(failed: PickPhase | None, reason: str, kind: FailureKind | None = None) -> PickOutcome:
-        if contact_note is not None and kind != "stopped":
-            reason = f"{reason} ({contact_note})"
+        if notes and kind != "stopped":
+            reason = f"{reason} ({'; '.join(notes)})"
         return PickOutcome(
             success=bool(failed is None and grasped and held and in_tray),
             grasped=grasped,
@@ -332,6 +349,7 @@ def execute_pick(
             sim_seconds=arm.sim_time_s - t0,
             object_final_position=run.object_position(),
             failure=kind,
+            picked_object=picked,
         )
 
     try:
@@ -356,7 +374,7 @@ def execute_pick(
             # stopped on contact: hold where the arm is, and say how far short of the grasp it stopped
             arm.hold_here()
             short_m = float(max(0.0, (m.grasp_pose[:3, 3] - arm.ee_pose()[:3, 3]) @ m.grasp_pose[:3, 2]))
-            contact_note = f"the approach stopped {short_m * 100:.1f} cm short on contact: {run.collision}"
+            notes.append(f"the approach stopped {short_m * 100:.1f} cm short on contact: {run.collision}")
         now = body_pose(run.client, target_body)
         moved = float(np.linalg.norm(now[:3, 3] - start_pose[:3, 3]))
         tilt = float(np.arccos(np.clip(now[:3, 2] @ start_pose[:3, 2], -1.0, 1.0)))
@@ -374,8 +392,16 @@ def execute_pick(
         run.check(arm.close_gripper(plan.close_force_n, tick=run.tick))
         if arm.finger_width() < 0.002:
             raise _PhaseFailure(GRASP, "gripper closed fully: nothing between the fingers", "nothing_grasped")
+        may_take = other_objects or {}
+        held_other = sorted(b for b in run.finger_bodies() if b in may_take)
+        if not any(run.finger_contacts()) and held_other:
+            run.target, picked = held_other[0], may_take[held_other[0]]
+            start_z = float(run.object_position()[2])
+            notes.append(f"the fingers closed on {run.body_name(run.target)}, not the target: took it instead")
         if not any(run.finger_contacts()):
-            raise _PhaseFailure(GRASP, "the fingers stopped closing without touching the target", "nothing_grasped")
+            others = sorted({run.body_name(b) for b in run.finger_bodies()})
+            what = f"on {', '.join(others)}, not the target" if others else "without touching anything"
+            raise _PhaseFailure(GRASP, f"the fingers stopped closing {what}", "nothing_grasped")
         run.done(GRASP)
 
         # ---- lift

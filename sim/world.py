@@ -383,8 +383,10 @@ class SimWorld:
         on_phase: PhaseCallback | None = None,
         stop: threading.Event | None = None,
     ) -> PickOutcome:
-        """WorkCell: run the plan on the object under the target's mask; see :meth:`execute_on_object`."""
-        return self.execute_on_object(plan, self.target_object(target), on_step=on_step, on_phase=on_phase, stop=stop)
+        """WorkCell: run the plan on the object under the target's mask (or, ``target.any_object``, on
+        whichever object the fingers close on); see :meth:`execute_on_object`."""
+        return self.execute_on_object(plan, self.target_object(target), on_step=on_step, on_phase=on_phase, stop=stop,
+                                      any_object=target.any_object)
 
     @_on_sim_thread
     def execute_on_object(
@@ -394,8 +396,11 @@ class SimWorld:
         on_step: StepCallback | None = None,
         on_phase: PhaseCallback | None = None,
         stop: threading.Event | None = None,
+        any_object: bool = False,
     ) -> PickOutcome:
         """Run a pick/place plan on object ``target_object_id``; the outcome comes from physics.
+        ``any_object``: the pick may take another object instead, when the fingers close on it and
+        not on the target (``PickOutcome.picked_object`` says which was taken).
         Callbacks run on the world's thread: they may call this world's methods, but must not wait
         on another thread that does."""
         with self._lock:
@@ -411,7 +416,11 @@ class SimWorld:
                 on_step=on_step,
                 on_phase=on_phase,
                 stop=stop,
+                other_objects=(
+                    {b: i for i, b in enumerate(scene.object_bodies) if i != target_object_id} if any_object else None
+                ),
             )
             self.objects = snapshot_objects(scene)
-            return replace(out, target_label=f"sim: {self.objects[target_object_id].entry.name}")
+            picked = out.picked_object if out.picked_object is not None else target_object_id
+            return replace(out, target_label=f"sim: {self.objects[picked].entry.name}")
 

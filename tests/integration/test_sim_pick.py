@@ -135,7 +135,7 @@ def test_guarded_approach_stops_on_a_neighbour_and_closes_there() -> None:
         plan = PickPlan(grasp=_grasp_over_the_box(w), place_position=w.place_position())
         out = w.execute_on_object(plan, 0)
         assert not out.success and out.failed_phase == "grasp" and out.failure == "nothing_grasped", out
-        assert "without touching the target" in out.reason and "short on contact" in out.reason, out.reason
+        assert "not the target" in out.reason and "short on contact" in out.reason, out.reason
         assert float(np.linalg.norm(w.object_center(1)[:2] - box_before[:2])) < 0.05  # let go, not thrown
     finally:
         w.close()
@@ -152,5 +152,25 @@ def test_guarded_approach_that_touches_the_table_still_picks() -> None:
         out = w.execute_on_object(PickPlan(grasp=grasp, place_position=w.place_position()), 0)
         assert out.success, out
         assert "short on contact" in out.reason and "placed in the tray" in out.reason, out.reason
+    finally:
+        w.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("any_object", [False, True])
+def test_fingers_closing_on_another_object(any_object: bool) -> None:
+    # the oracle grasp of the box, executed for the cube: an operator's pick fails at the grasp (not
+    # the object asked for); clutter removal's rule (any_object) takes the box instead
+    w = SimWorld(SceneSpec(seed=3, entries=("red_cube_small", "blue_box_medium")), use_egl=False)
+    try:
+        plan = PickPlan(grasp=oracle_top_down_grasp(w, 1), place_position=w.place_position())
+        out = w.execute_on_object(plan, 0, any_object=any_object)
+        if any_object:
+            assert out.success and out.picked_object == 1 and "took it instead" in out.reason, out
+            assert "blue_box" in out.target_label and w.tray.contains_xy(w.object_center(1))
+        else:
+            assert not out.success and out.failed_phase == "grasp" and out.failure == "nothing_grasped", out
+            assert out.picked_object == 0 and "not the target" in out.reason
+            assert not w.tray.contains_xy(w.object_center(1))
     finally:
         w.close()
