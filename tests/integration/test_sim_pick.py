@@ -115,7 +115,7 @@ def _grasp_over_the_box(w: SimWorld) -> GraspCandidate:
 @pytest.mark.slow
 def test_free_motion_into_a_neighbour_fails_as_collision_on_approach() -> None:
     # a pre-grasp pose 1 cm back from the grasp lies inside the box: the free motion there hits it
-    w = SimWorld(SceneSpec(seed=3, entries=("red_cube_small", "blue_box_medium")), use_egl=False)
+    w = _world("red_cube_small", "blue_box_medium")
     try:
         plan = PickPlan(grasp=_grasp_over_the_box(w), place_position=w.place_position(), pre_grasp_distance=0.01)
         out = w.execute_on_object(plan, 0)
@@ -129,7 +129,7 @@ def test_free_motion_into_a_neighbour_fails_as_collision_on_approach() -> None:
 def test_guarded_approach_stops_on_a_neighbour_and_closes_there() -> None:
     # from a pre-grasp 10 cm above, the straight line in meets the box's top: the move stops there
     # and closes; the fingers hold the box, not the cube, so the pick fails at the grasp and says why
-    w = SimWorld(SceneSpec(seed=3, entries=("red_cube_small", "blue_box_medium")), use_egl=False)
+    w = _world("red_cube_small", "blue_box_medium")
     try:
         box_before = w.object_center(1)
         plan = PickPlan(grasp=_grasp_over_the_box(w), place_position=w.place_position())
@@ -161,7 +161,7 @@ def test_guarded_approach_that_touches_the_table_still_picks() -> None:
 def test_fingers_closing_on_another_object(any_object: bool) -> None:
     # the oracle grasp of the box, executed for the cube: an operator's pick fails at the grasp (not
     # the object asked for); clutter removal's rule (any_object) takes the box instead
-    w = SimWorld(SceneSpec(seed=3, entries=("red_cube_small", "blue_box_medium")), use_egl=False)
+    w = _world("red_cube_small", "blue_box_medium")
     try:
         plan = PickPlan(grasp=oracle_top_down_grasp(w, 1), place_position=w.place_position())
         out = w.execute_on_object(plan, 0, any_object=any_object)
