@@ -25,7 +25,8 @@ given):
   installed at the same version (its modules are imported by reference, not shipped).
 
 ``setup`` (optional) runs once in each process before its first item (e.g. quieting a native library's
-banner); ``on_result(index, result)`` is called in the driver as each result arrives (progress).
+banner); ``on_result(index, result)`` is called in the driver as each result arrives (progress). An item
+whose worker dies is run again (``WORKER_DEATH_RETRIES``), so one lost process does not lose a long run.
 
 The embedded model's training-data rendering (``training/embedded/datagen.py``) fits the same map:
 items ``(scene_seed, cfg)``, fn its ``render_item``, setup its ``silence_stdout`` (``generate_crops`` runs it so).
@@ -46,6 +47,10 @@ R = TypeVar("R")
 RAY_PIN = "ray==2.61.0"
 """The Ray version this runner was written and tested against (``pip install ray==2.61.0``)."""
 LOCAL_OBJECT_STORE_BYTES = 128 * 1024 * 1024
+WORKER_DEATH_RETRIES = 2
+"""How many times an item whose worker process died (killed, out of memory, a native crash) is run
+again on another worker. Items are seeded and carry everything their result depends on, so a rerun
+gives the result the lost run would have; an exception raised by ``fn`` itself is never retried."""
 LOOPBACK = "127.0.0.1"
 _LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"}
 
@@ -184,7 +189,7 @@ def map_items(
             "name (import it from its module, e.g. importlib.import_module('benchmarks.clutter').run_round)"
         )
     with ray_session(workers, address) as (ray, info):
-        remote = ray.remote(num_cpus=cpus_per_item, max_retries=0)(_call)
+        remote = ray.remote(num_cpus=cpus_per_item, max_retries=WORKER_DEATH_RETRIES, retry_exceptions=False)(_call)
         fn_ref = ray.put(fn)
         setup_ref = ray.put(setup)
         results: dict[int, R] = {}

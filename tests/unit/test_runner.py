@@ -4,6 +4,7 @@ only, no dashboard), and a clear message where Ray is missing."""
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -76,6 +77,37 @@ def test_ray_gives_the_in_process_results_on_loopback_without_dashboard() -> Non
     import ray
 
     assert not ray.is_initialized()  # the cluster the runner started is shut down
+
+
+def _die_once(item: tuple[int, str]) -> list[float]:
+    """Item (seed, folder): the first run of seed 4 kills its own process; every other run is seeded."""
+    seed, folder = item
+    marker = os.path.join(folder, f"died-{seed}")
+    if seed == 4 and not os.path.exists(marker):
+        open(marker, "w").close()
+        os._exit(1)  # the worker process dies mid-item, as under the OOM killer
+    return _square_noise(seed)
+
+
+def _raise_and_count(item: tuple[int, str]) -> int:
+    seed, folder = item
+    with open(os.path.join(folder, "attempts"), "a") as f:
+        f.write(f"{seed}\n")
+    raise ValueError(f"item {seed} is bad")
+
+
+@pytest.mark.slow  # starts a local Ray cluster twice (about 20 s here)
+def test_an_item_whose_worker_dies_is_run_again_and_an_exception_is_not(tmp_path: Path) -> None:
+    _need_ray()
+    folder = str(tmp_path)
+    items = [(seed, folder) for seed in runner.seeded_items(2, 5)]
+    fanned, _ = runner.map_items(_die_once, items, workers=2)
+    assert os.path.exists(os.path.join(folder, "died-4"))  # the worker did die once
+    assert fanned == [_square_noise(seed) for seed, _ in items]
+    with pytest.raises(ValueError, match="item 7 is bad"):
+        runner.map_items(_raise_and_count, [(7, folder)], workers=2)
+    with open(os.path.join(folder, "attempts")) as f:
+        assert f.read().split() == ["7"]  # the function's own error is raised, not retried
 
 
 def test_a_function_from_main_is_refused_for_ray() -> None:
