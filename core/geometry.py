@@ -95,6 +95,22 @@ def pose_to_xyzw(pose: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
     return pose[:3, 3].copy(), matrix_to_quat_xyzw(pose[:3, :3])
 
 
+def clamp(value: float, lo: float, hi: float) -> float:
+    """``value`` limited to [lo, hi] (NaN stays NaN, as with ``np.clip``); for scalars, where
+    ``np.clip`` costs far more than the comparison."""
+    return float(min(max(value, lo), hi))
+
+
+def cross3(a: npt.ArrayLike, b: npt.ArrayLike) -> npt.NDArray[np.floating]:
+    """The cross product of two 3-vectors: ``np.cross``'s arithmetic without its general-shape
+    machinery, which costs more than the product itself on the planner's per-candidate path."""
+    a_arr, b_arr = np.asarray(a), np.asarray(b)
+    dtype = np.result_type(a_arr, b_arr)  # np.cross's: float32 inputs round as float32, bit for bit
+    a0, a1, a2 = a_arr.astype(dtype, copy=False).reshape(3)
+    b0, b1, b2 = b_arr.astype(dtype, copy=False).reshape(3)
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], dtype=dtype)
+
+
 def rotation_about_z(angle_rad: float) -> FloatArray:
     c, s = np.cos(angle_rad), np.sin(angle_rad)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from core.geometry import transform_points
+from core.geometry import clamp, transform_points
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -54,7 +54,7 @@ class PandaGripper:
         return self.tip_offset - self.finger_depth, self.tip_offset
 
     def clamp_width(self, width: float) -> float:
-        return float(np.clip(width, 0.0, self.max_width))
+        return clamp(width, 0.0, self.max_width)
 
     def local_boxes(self, width: float, sweep: float = 0.0) -> list[tuple[FloatArray, FloatArray]]:
         """(center, extents) of the finger and palm boxes in the gripper frame, in BOX_NAMES order.

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from core.geometry import rotation_about_z
+from core.geometry import cross3, rotation_about_z
 from manipulation.grasps.checks import between_pads, to_local
 from manipulation.grasps.config import FloatArray, SideClosing
 from manipulation.grasps.context import PlanningContext
@@ -19,7 +19,7 @@ def frame_rotation(closing: FloatArray, approach: FloatArray) -> FloatArray:
     y = closing / np.linalg.norm(closing)
     z = approach - (approach @ y) * y
     z /= np.linalg.norm(z)
-    return np.column_stack([np.cross(y, z), y, z])
+    return np.column_stack([cross3(y, z), y, z])
 
 
 def top_rotation(yaw: float) -> FloatArray:
@@ -37,7 +37,7 @@ def side_rotation(direction: float, closing: SideClosing) -> FloatArray:
         y = np.array([0.0, 0.0, 1.0])
     else:
         raise ValueError(f"side closing must be 'horizontal' or 'vertical', not {closing!r}")
-    return np.column_stack([np.cross(y, approach), y, approach])
+    return np.column_stack([cross3(y, approach), y, approach])
 
 
 def place(rotation: FloatArray, center: FloatArray, ctx: PlanningContext, min_tip_z: float | None) -> FloatArray:
@@ -152,7 +152,7 @@ def generate(ctx: PlanningContext) -> list[FloatArray]:
     for centre, y in _antipodal_centres(ctx):
         poses.append(place(frame_rotation(y, np.array([0.0, 0.0, -1.0])), np.array([centre[0], centre[1], top]), ctx, min_tip))
         if cfg.antipodal_side:
-            side = np.cross([0.0, 0.0, 1.0], y)
+            side = cross3([0.0, 0.0, 1.0], y)
             for a in (side, -side):
                 rot = frame_rotation(y, a)
                 height = _side_height(ctx, top, bottom, "horizontal")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from core.geometry import clamp, cross3
 from core.grasp import Approach, GraspCandidate
 from manipulation.grasps.config import FloatArray, GraspPlannerConfig
 from manipulation.gripper import PandaGripper
@@ -38,7 +39,7 @@ def antipodal(pads: FloatArray, pad_normals: FloatArray, cfg: GraspPlannerConfig
 def width_fit(needed: float, gripper: PandaGripper, cfg: GraspPlannerConfig) -> float:
     """1 with ``comfortable_gap`` to spare at the needed opening, falling linearly to 0 at ``min_finger_gap``."""
     span = max(cfg.comfortable_gap - cfg.min_finger_gap, 1e-9)
-    return float(np.clip((gripper.max_width - needed - cfg.min_finger_gap) / span, 0.0, 1.0))
+    return clamp((gripper.max_width - needed - cfg.min_finger_gap) / span, 0.0, 1.0)
 
 
 def contact_depth(pads: FloatArray, gripper: PandaGripper, cfg: GraspPlannerConfig) -> float:
@@ -46,25 +47,25 @@ def contact_depth(pads: FloatArray, gripper: PandaGripper, cfg: GraspPlannerConf
     if not len(pads):
         return 0.0
     covered = float(np.ptp(pads[:, 2]))
-    return float(np.clip(covered / (cfg.contact_fraction * gripper.finger_depth), 0.0, 1.0))
+    return clamp(covered / (cfg.contact_fraction * gripper.finger_depth), 0.0, 1.0)
 
 
 def clearance(nearest: float, cfg: GraspPlannerConfig) -> float:
     """Distance from the nearest non-target scene point to the hand, over ``clearance_distance``."""
-    return float(np.clip(nearest / cfg.clearance_distance, 0.0, 1.0))
+    return clamp(nearest / cfg.clearance_distance, 0.0, 1.0)
 
 
 def approach(pose: FloatArray, cfg: GraspPlannerConfig) -> float:
     """1 straight down, ``side_approach_score`` horizontal, lower from below."""
     down = float(-pose[2, 2])
     s = cfg.side_approach_score
-    return float(np.clip(s + (1.0 - s) * down if down >= 0 else s * (1.0 + down), 0.0, 1.0))
+    return clamp(s + (1.0 - s) * down if down >= 0 else s * (1.0 + down), 0.0, 1.0)
 
 
 def balance(centroid: FloatArray, pose: FloatArray, cfg: GraspPlannerConfig) -> float:
     """How close the object's centroid is to the closing line (gravity's lever arm about it)."""
-    lever = float(abs(np.cross(centroid - pose[:3, 3], [0.0, 0.0, -1.0]) @ pose[:3, 1]))
-    return float(np.clip(1.0 - lever / cfg.balance_distance, 0.0, 1.0)) if cfg.balance_distance > 0 else 1.0
+    lever = float(abs(cross3(centroid - pose[:3, 3], [0.0, 0.0, -1.0]) @ pose[:3, 1]))
+    return clamp(1.0 - lever / cfg.balance_distance, 0.0, 1.0) if cfg.balance_distance > 0 else 1.0
 
 
 def approach_label(pose: FloatArray, cfg: GraspPlannerConfig) -> Approach:
