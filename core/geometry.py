@@ -13,6 +13,9 @@ Conventions used across the project:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import overload
+
 import numpy as np
 import numpy.typing as npt
 
@@ -101,6 +104,12 @@ def clamp(value: float, lo: float, hi: float) -> float:
     return float(min(max(value, lo), hi))
 
 
+@overload
+def cross3(a: FloatArray | Sequence[float], b: FloatArray | Sequence[float]) -> FloatArray: ...
+@overload
+def cross3(a: npt.NDArray[np.float32], b: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]: ...
+@overload
+def cross3(a: npt.ArrayLike, b: npt.ArrayLike) -> npt.NDArray[np.floating]: ...
 def cross3(a: npt.ArrayLike, b: npt.ArrayLike) -> npt.NDArray[np.floating]:
     """The cross product of two 3-vectors: ``np.cross``'s arithmetic without its general-shape
     machinery, which costs more than the product itself on the planner's per-candidate path."""
