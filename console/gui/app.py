@@ -110,7 +110,7 @@ def parts_for(event: SessionEvent) -> set[Part]:
     if kind == "camera":
         return {"camera"}
     if (event.kind == "busy" or event.kind == "idle") and event.command == "execute":
-        return {"status", "cloud"}  # the lighter cloud while the arm moves
+        return {"status", "cloud", "gizmo"}  # the lighter cloud and no gizmo while the arm moves
     if kind in ("busy", "idle", "status", "refused", "phase"):
         return {"status"}
     if kind == "threshold":

@@ -51,15 +51,18 @@ FRUSTUM_THICKNESS_PX = 1.5
 MAX_DISPLAY_POINTS = 40_000
 """The 3D view's scene cloud is thinned to at most this many points (a full frame has many more)."""
 POINT_SIZE_M = 0.004
-SPARSE_CLOUD_STEP = 4
-"""The cloud drawn during a pick keeps every this-many-th point (see ``SceneView.draw_cloud``)."""
 """Square points: without a GPU (software WebGL) round ones cost about twice as much per frame."""
+SPARSE_CLOUD_STEP = 12
+SPARSE_POINT_SIZE_M = 2.0 * POINT_SIZE_M
+"""The cloud drawn during a pick keeps every SPARSE_CLOUD_STEP-th point, drawn larger (see
+``SceneView.draw_cloud``): enough to see where the objects stood, at a fraction of a frame's cost
+(without a GPU the 3D view redraws continuously while the arm moves, and every point is drawn)."""
 GIZMO_SCALE_M = 0.12
 """Length of the grasp gizmo's arrows (metres): about a gripper's size."""
 ARM_JOINTS = 7
 """The Panda's arm joints; the cell reports them, then the two fingers."""
-ROBOT_MESH_FACES_KEPT = 1500
-ROBOT_MESH_RATIO = 4
+ROBOT_MESH_FACES_KEPT = 300
+ROBOT_MESH_RATIO = 16
 """Robot meshes with more faces than ROBOT_MESH_FACES_KEPT are drawn with 1/ROBOT_MESH_RATIO of them."""
 TABLE_FOOTPRINT_XY = ((-0.20, -0.80), (1.10, 0.80))
 """The table top drawn under the scene (world x, y lo / hi): the sim cell's table (1.3 x 1.6 m centred
@@ -215,8 +218,9 @@ def lighten_meshes(scene: trimesh.Scene, *, above_faces: int = ROBOT_MESH_FACES_
     """Decimate the scene's big meshes in place (quadric decimation, open3d), each in its material's
     flat colour; returns the faces left. The Panda's visual meshes have about 100k triangles: in a
     browser without a GPU (software WebGL, this machine's headless Chromium) every frame of the 3D
-    view draws them, so fewer triangles is a more responsive page; a tenth looks the same at the
-    console's scale."""
+    view draws them, and the arm is most of what a frame costs there (more than the cloud, the
+    fixtures and the glyphs together), so fewer triangles is a more responsive page. A few thousand
+    still show every link's shape at the console's scale."""
     import open3d as o3d
 
     faces = 0
@@ -485,7 +489,7 @@ class SceneView:
             )
             self.sparse_cloud_handle = self.scene.add_point_cloud(
                 "/world/scene/cloud_sparse", np.ascontiguousarray(points32[::SPARSE_CLOUD_STEP]),
-                np.ascontiguousarray(colours[::SPARSE_CLOUD_STEP]), point_size=POINT_SIZE_M * 1.6,
+                np.ascontiguousarray(colours[::SPARSE_CLOUD_STEP]), point_size=SPARSE_POINT_SIZE_M,
                 point_shape="square", visible=sparse,
             )
             return True
@@ -501,6 +505,11 @@ class SceneView:
     def object_handles(self) -> list[viser.BoxHandle]:
         """The detections' 3D boxes, in detection order."""
         return [self._boxes[oid] for oid in self._object_order if oid in self._boxes]
+
+    @property
+    def gizmo_handle(self) -> viser.TransformControlsHandle | None:
+        """The selected grasp's gizmo (None when no grasp is selected)."""
+        return self._gizmo
 
     def draw_objects(self, snapshot: SessionSnapshot) -> bool:
         """Each detection's oriented 3D box in its object's colour (wireframe; the selected one
@@ -618,6 +627,8 @@ class SceneView:
         return True
 
     def draw_gizmo(self, snapshot: SessionSnapshot) -> bool:
+        """The selected grasp's gizmo, hidden while a pick runs: the grasp cannot be adjusted then, and
+        its many handles would be redrawn with every pose of the arm."""
         grasp = snapshot.selected_grasp
         if grasp is None:
             if self._gizmo is not None:
@@ -625,19 +636,26 @@ class SceneView:
                 self._gizmo = None
                 self._dragging = False
                 self._keys.pop("gizmo", None)
+                self._keys.pop("gizmo_visible", None)
                 return True
             return False
         wxyz = _wxyz(grasp.pose[:3, :3])
+        visible = snapshot.busy != "execute"
         if self._gizmo is None:
             self._gizmo = self.scene.add_transform_controls(
                 "/world/grasps/gizmo", scale=GIZMO_SCALE_M, line_width=2.0, depth_test=False,
-                position=grasp.position, wxyz=wxyz,
+                position=grasp.position, wxyz=wxyz, visible=visible,
             )
             self._gizmo.on_update(self._on_gizmo_event)
             self._keys["gizmo"] = digest(grasp.pose)
+            self._keys["gizmo_visible"] = visible
             return True
+        sent = False
+        if self._changed("gizmo_visible", visible):
+            self._gizmo.visible = visible
+            sent = True
         if self._dragging or not self._changed("gizmo", digest(grasp.pose)):
-            return False  # don't fight the operator's hand while dragging
+            return sent  # don't fight the operator's hand while dragging
         self._gizmo.position = grasp.position
         self._gizmo.wxyz = wxyz
         return True

@@ -175,9 +175,15 @@ def test_gui_drives_a_full_pick_through_snapshots_only(guarded: tuple[Session, G
     assert gui.wait_drawn()
     assert any(not e.valid for e in log.of(GraspAdjusted))
 
+    gizmo = gui.scene_view.gizmo_handle
+    assert gizmo is not None and gizmo.visible
     gui.execute()
+    wait_until(lambda: not gizmo.visible)  # no adjusting (nor redrawing its handles) while the arm moves
     finished = log.wait_for(PickFinished, timeout_s=120)
     assert finished.success
+    assert gui.wait_drawn()
+    after = gui.scene_view.gizmo_handle
+    assert after is None or after.visible
     gui.reset()
     log.wait_for(SceneChanged, timeout_s=120)
     assert gui.wait_drawn()
