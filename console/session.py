@@ -85,6 +85,9 @@ HISTORY_LENGTH = 20
 MAX_PIXEL = 1e5
 WARM_UP_QUERY = "object"
 """What :meth:`Session.warm_up` detects (off the record) to warm the models up."""
+WARM_UP_CATEGORY_QUERY = "the cube"
+"""A query with a category word, which :meth:`Session.warm_up` checks against the model's vocabulary
+(the check embeds the whole vocabulary the first time; "object" names no category)."""
 BUSY_MESSAGES: dict[BusyCommand, str] = {
     "detect": "Detecting...",
     "execute": "Executing: planning the pick...",
@@ -1037,6 +1040,7 @@ class Session:
                 candidates = result.detections or result.all_scores
                 if candidates:
                     pipeline.plan(frame, pipeline.target_from_detection(frame, result, candidates[0]))
+                pipeline.detector.unknown_category(WARM_UP_CATEGORY_QUERY)
             except Exception:  # warming is an optimisation; Detect reports the real errors
                 pass
             self._warm_seconds = time.perf_counter() - started

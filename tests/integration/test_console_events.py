@@ -271,3 +271,21 @@ def test_warm_up_runs_once_off_the_record(session: Session) -> None:
     assert session.warm_up() == 0.0  # once
     assert session.recorder.step == step and not log.events  # nothing recorded or published
     assert session.snapshot().detections == () and session.query_history == []
+
+
+def test_warm_up_leaves_the_first_detect_nothing_to_build(session: Session) -> None:
+    """The vocabulary check embeds the model's whole vocabulary the first time a query names a
+    category; warm-up does that, so the operator's first Detect embeds its own words only."""
+    session.warm_up()
+    vocabulary = session.pipeline.detector.vocabulary
+    assert vocabulary is not None
+    batches: list[int] = []
+    embed = vocabulary._embed
+
+    def counted(texts: list[str]) -> Any:
+        batches.append(len(texts))
+        return embed(texts)
+
+    vocabulary._embed = counted
+    session.detect("the red cube")
+    assert batches and max(batches) == 1
