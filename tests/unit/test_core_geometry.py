@@ -26,7 +26,10 @@ def test_cross3_is_np_cross_bit_for_bit_in_its_dtype(dtype: type[np.floating]) -
 
 
 def test_clamp_is_np_clip_for_scalars() -> None:
-    for value in (-2.5, -0.0, 0.0, 0.3, 1.0, 7.0, math.inf, -math.inf, np.float64(0.42), np.float32(1.5)):
-        assert clamp(value, 0.0, 1.0) == float(np.clip(value, 0.0, 1.0))
-        assert isinstance(clamp(value, 0.0, 1.0), float)
+    values = (-2.5, -0.0, 0.0, 0.3, 1.0, 7.0, math.inf, -math.inf, np.float64(0.42), np.float32(1.5),
+              np.float32(0.09), np.float32(-0.01), np.float64(0.09), np.array(0.09, np.float32))
+    for value in values:
+        for lo, hi in ((0.0, 1.0), (0.0, 0.08)):  # 0.08 is not a float32: np.clip rounds it for a float32
+            assert clamp(value, lo, hi) == float(np.clip(value, lo, hi)), (value, lo, hi)
+            assert isinstance(clamp(value, lo, hi), float)
     assert math.isnan(clamp(math.nan, 0.0, 1.0))
