@@ -99,9 +99,9 @@ def pose_to_xyzw(pose: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
 
 
 def clamp(value: float, lo: float, hi: float) -> float:
-    """``value`` limited to [lo, hi], as ``float(np.clip(value, lo, hi))`` gives it bit for bit (NaN
-    stays NaN; a numpy float32 is clipped to the bounds rounded to float32); for scalars, where
-    ``np.clip`` costs far more than the comparison."""
+    """``value`` limited to Python-float bounds [lo, hi], bit for bit as ``float(np.clip(value, lo,
+    hi))`` (NaN stays NaN; a numpy float32 is clipped to the bounds rounded to float32); for scalars,
+    where ``np.clip`` costs far more than the comparison."""
     dtype = getattr(value, "dtype", None)
     if dtype is not None and np.issubdtype(dtype, np.floating):
         return float(min(max(value, dtype.type(lo)), dtype.type(hi)))
