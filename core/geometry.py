@@ -98,7 +98,7 @@ def pose_to_xyzw(pose: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
     return pose[:3, 3].copy(), matrix_to_quat_xyzw(pose[:3, :3])
 
 
-def clamp(value: float, lo: float, hi: float) -> float:
+def clamp(value: float | np.floating | npt.NDArray[np.floating], lo: float, hi: float) -> float:
     """``value`` limited to Python-float bounds [lo, hi], bit for bit as ``float(np.clip(value, lo,
     hi))`` (NaN stays NaN; a numpy float32 is clipped to the bounds rounded to float32); for scalars,
     where ``np.clip`` costs far more than the comparison."""
