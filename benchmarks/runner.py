@@ -49,8 +49,9 @@ RAY_PIN = "ray==2.61.0"
 LOCAL_OBJECT_STORE_BYTES = 128 * 1024 * 1024
 WORKER_DEATH_RETRIES = 2
 """How many times an item whose worker process died (killed, out of memory, a native crash) is run
-again on another worker. Items are seeded and carry everything their result depends on, so a rerun
-gives the result the lost run would have; an exception raised by ``fn`` itself is never retried."""
+again on another worker. Items are seeded and carry what their result depends on, so a rerun does the
+lost run's work again (as far as the work itself repeats: the clutter rounds are not promised bit for
+bit); an exception raised by ``fn`` itself is never retried."""
 LOOPBACK = "127.0.0.1"
 _LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"}
 
