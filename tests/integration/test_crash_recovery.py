@@ -194,9 +194,10 @@ SESSION_WRITE_FAILURE = textwrap.dedent(
 def test_the_session_goes_on_when_its_recording_fails(tmp_path: Path) -> None:
     path = tmp_path / "session.rrd"
     env = dict(os.environ, PYTHONPATH=str(REPO), HF_HUB_OFFLINE="1", TRANSFORMERS_OFFLINE="1")
-    done = subprocess.run([sys.executable, "-c", SESSION_WRITE_FAILURE, str(path)], capture_output=True, text=True,
-                          timeout=600, env=env, cwd=REPO)
-    assert done.returncode == 0, done.stderr[-3000:]
+    # faulthandler: a crash in native code prints every thread's Python stack, not only its signal.
+    done = subprocess.run([sys.executable, "-X", "faulthandler", "-c", SESSION_WRITE_FAILURE, str(path)],
+                          capture_output=True, text=True, timeout=600, env=env, cwd=REPO)
+    assert done.returncode == 0, (done.stdout[-1000:], done.stderr[-6000:])
     lines = done.stdout.splitlines()
     assert "PICKED True" in lines, lines
     status = next(line for line in lines if line.startswith("STATUS"))
