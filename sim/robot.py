@@ -143,11 +143,15 @@ class PandaArm:
             p.resetJointState(self.body_id, j, q, v, physicsClientId=self.client)
 
     # ----------------------------------------------------------------------------- IK
-    def solve_ik(self, pose: npt.ArrayLike, seed: npt.ArrayLike | None = None, iterations: int = 6) -> IKResult:
+    def solve_ik(
+        self, pose: npt.ArrayLike, seed: npt.ArrayLike | None = None, iterations: int = 6, *, first_ok: bool = False
+    ) -> IKResult:
         """IK for link 11 to reach ``pose`` (4x4 world), verified by FK; the sim state is untouched.
 
         Uses pybullet's null-space IK (limits, rest pose = seed or home), refined by re-seeding
-        from its own answer a few times; the best FK-verified answer is returned.
+        from its own answer a few times; the best FK-verified answer is returned. ``first_ok``:
+        return the first answer within the tolerances instead of refining it further (a yes/no
+        question such as :meth:`reachability_check` needs no more).
         """
         pose = np.asarray(pose, dtype=np.float64)
         pos, quat = pose_to_xyzw(pose)
@@ -201,7 +205,7 @@ class PandaArm:
                 )
                 if best is None or (res.ok, -(pe + 0.05 * oe)) > (best.ok, -(best.position_error_m + 0.05 * best.orientation_error_rad)):
                     best = res
-                if pe < 1e-4 and oe < 1e-3:
+                if (pe < 1e-4 and oe < 1e-3) or (first_ok and res.ok):
                     break
         finally:
             self._restore(saved)
@@ -252,7 +256,7 @@ class PandaArm:
         for rot in (pose[:3, :3], pose[:3, :3] @ flip):
             target = pose.copy()
             target[:3, :3] = rot
-            res = self.solve_ik(target)
+            res = self.solve_ik(target, first_ok=True)
             if not res.ok:
                 first = first or res.reason
                 continue
@@ -260,7 +264,7 @@ class PandaArm:
             if why is None and pre_grasp_distance > 0:
                 pre = target.copy()
                 pre[:3, 3] -= rot[:, 2] * pre_grasp_distance
-                res_pre = self.solve_ik(pre, seed=res.joint_positions)
+                res_pre = self.solve_ik(pre, seed=res.joint_positions, first_ok=True)
                 if not res_pre.ok:
                     why = f"pre-grasp pose: {res_pre.reason}"
                 else:

@@ -337,9 +337,10 @@ class SimWorld:
             return self._require()[1].ee_pose()
 
     @_on_sim_thread
-    def solve_ik(self, pose: npt.ArrayLike) -> IKResult:
+    def solve_ik(self, pose: npt.ArrayLike, *, first_ok: bool = False) -> IKResult:
+        """IK for the gripper to reach this 4x4 pose (see :meth:`sim.robot.PandaArm.solve_ik`)."""
         with self._lock:
-            return self._require()[1].solve_ik(pose)
+            return self._require()[1].solve_ik(pose, first_ok=first_ok)
 
     @_on_sim_thread
     def reachability_check(self, pose: npt.ArrayLike) -> tuple[bool, str]:

@@ -13,7 +13,7 @@ from core.grasp import GraspCandidate
 from manipulation.grasps import scoring
 from manipulation.grasps.config import FloatArray, GraspPlannerConfig, Reachability
 from manipulation.grasps.context import PlanningContext
-from manipulation.gripper import BOX_NAMES, PandaGripper, box_corners
+from manipulation.gripper import BOX_NAMES, PandaGripper, lowest_corner_z
 
 
 def to_local(points: FloatArray, pose: FloatArray) -> FloatArray:
@@ -60,6 +60,23 @@ def inside_box(local: FloatArray, center: FloatArray, extents: FloatArray) -> np
 
 def box_distance(local: FloatArray, center: FloatArray, extents: FloatArray) -> FloatArray:
     return np.linalg.norm(np.maximum(np.abs(local - center) - extents / 2.0, 0.0), axis=1)
+
+
+def counts_in_boxes(local: FloatArray, centres: FloatArray, halves: FloatArray) -> npt.NDArray[np.intp]:
+    """(B,) how many of the points lie in each box (centres and half extents (B, 3)): what
+    :func:`inside_box` counts, for every box in one pass over the points."""
+    if len(local) == 0:
+        return np.zeros(len(centres), dtype=np.intp)
+    inside = (np.abs(local[:, None, :] - centres) <= halves).all(axis=2)
+    counts: npt.NDArray[np.intp] = inside.sum(axis=0)
+    return counts
+
+
+def nearest_box_distance(local: FloatArray, centres: FloatArray, halves: FloatArray) -> float:
+    """The smallest distance from any of the points to any of the boxes (0 inside one): the
+    minimum of :func:`box_distance` over the boxes, in one pass."""
+    gaps = np.maximum(np.abs(local[:, None, :] - centres) - halves, 0.0)
+    return float(np.linalg.norm(gaps, axis=2).min())
 
 
 def crop(points: FloatArray, center: FloatArray, radius: float) -> FloatArray:
@@ -117,26 +134,25 @@ def evaluate(
     if len(ctx.near_target):
         target_local = np.vstack([obj_local, to_local(crop(ctx.near_target, origin, radius), pose)])
     collided = False
-    swept = g.local_boxes(opening, cfg.approach_sweep)
-    for name, (center, extents) in zip(BOX_NAMES, swept, strict=True):
-        n_target = int(inside_box(target_local, center, extents).sum())
-        n_scene = int(inside_box(scene_local, center, extents).sum()) if len(scene_local) else 0
+    swept_centres, swept_halves = ctx.hand_boxes(opening, cfg.approach_sweep)
+    in_target = counts_in_boxes(target_local, swept_centres, swept_halves)
+    in_scene = counts_in_boxes(scene_local, swept_centres, swept_halves)
+    for name, n_target, n_scene in zip(BOX_NAMES, in_target.tolist(), in_scene.tolist(), strict=True):
         if n_scene:
             reasons.append(f"{name} collides with another object ({n_scene} scene points inside)")
             collided = True
         if n_target:
             reasons.append(f"{name} collides with the target object ({n_target} of its points inside)")
             collided = True
-    for name, box in zip(BOX_NAMES, g.finger_boxes(pose, opening, cfg.approach_sweep), strict=True):
-        low = float(box_corners(*box)[:, 2].min()) - ctx.table_height
+    lowest = lowest_corner_z(pose, swept_centres, swept_halves) - ctx.table_height
+    for name, low in zip(BOX_NAMES, lowest.tolist(), strict=True):
         if low < cfg.table_clearance:
             reasons.append(f"{name} hits the table (reaches {low * 100:+.1f} cm from the table top)")
             collided = True
     if collided:
         clearance = 0.0
     elif len(scene_local):
-        nearest = min(float(box_distance(scene_local, c, e).min()) for c, e in g.local_boxes(opening))
-        clearance = scoring.clearance(nearest, cfg)
+        clearance = scoring.clearance(nearest_box_distance(scene_local, *ctx.hand_boxes(opening, 0.0)), cfg)
     else:
         clearance = 1.0
 

@@ -37,6 +37,7 @@ class PlanningContext:
     narrow_angle: float
     """Direction (radians about +Z) of the object's smallest horizontal extent."""
     _radii: dict[tuple[float, float], float] = field(default_factory=dict, repr=False)
+    _boxes: dict[tuple[float, float], tuple[FloatArray, FloatArray]] = field(default_factory=dict, repr=False)
 
     def hand_radius(self, opening: float, sweep: float) -> float:
         """Radius around the gripper origin that holds every hand box at ``opening`` with ``sweep``
@@ -47,9 +48,20 @@ class PlanningContext:
             radius = self._radii[key] = self.gripper.bounding_radius(opening, sweep)
         return radius
 
+    def hand_boxes(self, opening: float, sweep: float) -> tuple[FloatArray, FloatArray]:
+        """(centres, half extents), each (3, 3), of the hand's boxes in the gripper frame at
+        ``opening`` with ``sweep``, in BOX_NAMES order (memoised like :meth:`hand_radius`)."""
+        key = (opening, sweep)
+        boxes = self._boxes.get(key)
+        if boxes is None:
+            local = self.gripper.local_boxes(opening, sweep)
+            boxes = self._boxes[key] = (np.stack([c for c, _ in local]), np.stack([e for _, e in local]) / 2.0)
+        return boxes
 
-def as_points(points: npt.ArrayLike | None, name: str) -> FloatArray:
-    """``points`` as a finite (N, 3) float64 array (None or empty: (0, 3)); raises on another shape."""
+
+def as_points(points: npt.ArrayLike | None, name: str, *, finite: bool = True) -> FloatArray:
+    """``points`` as an (N, 3) float64 array (None or empty: (0, 3)) of its finite points (all of
+    them with ``finite=False``, for a caller whose own test drops the rest); raises on another shape."""
     if points is None:
         return np.zeros((0, 3))
     arr = np.asarray(points, dtype=np.float64)
@@ -57,7 +69,7 @@ def as_points(points: npt.ArrayLike | None, name: str) -> FloatArray:
         return np.zeros((0, 3))
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"{name} must be an (N, 3) array, got shape {arr.shape}")
-    return arr[np.isfinite(arr).all(axis=1)]
+    return arr[np.isfinite(arr).all(axis=1)] if finite else arr
 
 
 def estimate_normals(
@@ -100,8 +112,9 @@ def make_context(
         raise ValueError("object_points is empty: there is nothing to grasp")
     obj, normals = estimate_normals(raw, config, viewpoint)
     centroid = obj.mean(axis=0)
-    scene = as_points(scene_points, "scene_points")
-    # Only the scene near the target can touch the hand: crop once, here.
+    # Only the scene near the target can touch the hand: crop once, here. A point with a NaN or an
+    # infinite coordinate fails the crop's distance test, so the crop is also the finite filter.
+    scene = as_points(scene_points, "scene_points", finite=False)
     if len(scene):
         reach = (
             float(np.linalg.norm(obj - centroid, axis=1).max())

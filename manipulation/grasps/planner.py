@@ -22,15 +22,16 @@ DEFAULT_CACHED_CONTEXTS = 4
 
 def _fingerprint(*arrays: npt.ArrayLike | None) -> str:
     """A digest of the arrays' shapes and float64 contents (None counts as a value of its own)."""
-    h = hashlib.blake2b(digest_size=16)
+    # sha256: hardware-accelerated on most CPUs, several times faster here than blake2b on a scene cloud
+    h = hashlib.sha256()
     for a in arrays:
         if a is None:
             h.update(b"none")
             continue
         arr = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
         h.update(str(arr.shape).encode())
-        h.update(arr.tobytes())
-    return h.hexdigest()
+        h.update(memoryview(arr).cast("B"))
+    return h.hexdigest()[:32]
 
 
 class GraspPlanner:

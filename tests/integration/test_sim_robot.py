@@ -42,6 +42,16 @@ def test_ik_reaches_pose_over_table(world: SimWorld) -> None:
     assert ok, why
 
 
+def test_ik_first_ok_stops_at_an_answer_within_tolerance(world: SimWorld) -> None:
+    target = _pose((0.45, -0.1, 0.12))
+    quick, refined = world.solve_ik(target, first_ok=True), world.solve_ik(target)
+    assert quick.ok and refined.ok
+    assert refined.position_error_m <= quick.position_error_m + 1e-9
+    # the reachability check asks first_ok questions: its answers are the refined solver's
+    assert world.reachability_check(target)[0]
+    assert not world.solve_ik(_pose((2.0, 0.0, 0.3)), first_ok=True).ok
+
+
 def test_ik_refuses_far_pose(world: SimWorld) -> None:
     ok, why = world.reachability_check(_pose((2.0, 0.0, 0.3)))
     assert not ok and why
