@@ -40,12 +40,10 @@ def between_pads(local: FloatArray, gripper: PandaGripper, wall_gap: float) -> n
     y = local[idx, 1]
     order = np.argsort(y)
     ys = y[order]
-    breaks = np.flatnonzero(np.diff(ys) > wall_gap)
-    starts = np.concatenate([[0], breaks + 1])
-    ends = np.concatenate([breaks, [len(ys) - 1]])
+    breaks = np.flatnonzero(np.diff(ys) > wall_gap).tolist()
     half = gripper.max_width / 2.0
     keep = np.zeros(len(ys), dtype=bool)
-    for a, b in zip(starts, ends, strict=True):
+    for a, b in zip([0, *(i + 1 for i in breaks)], [*breaks, len(ys) - 1], strict=True):
         if ys[a] < half and ys[b] > -half:
             keep[a:b + 1] = True
     out = np.zeros(len(local), dtype=bool)
@@ -172,7 +170,7 @@ def evaluate(
             reasons.append(why or "unreachable")
 
     parts = {
-        "antipodal": scoring.antipodal(pads, ctx.normals[in_pads] @ pose[:3, :3], cfg),
+        "antipodal": scoring.antipodal(pads, (ctx.normals[in_pads] @ pose[:3, :3])[:, 1], cfg),
         "width_fit": scoring.width_fit(needed, g, cfg),
         "contact_depth": scoring.contact_depth(pads, g, cfg),
         "clearance": clearance,

@@ -19,15 +19,17 @@ UNSEEN_FACE_COS = 0.3
 """A jaw whose contact normals all stay below this alignment faces a side the camera did not see."""
 
 
-def antipodal(pads: FloatArray, pad_normals: FloatArray, cfg: GraspPlannerConfig) -> float:
+def antipodal(pads: FloatArray, closing_components: FloatArray, cfg: GraspPlannerConfig) -> float:
     """Alignment of the contact normals with the closing axis, averaged over the jaws that were
-    seen; 0.5 when neither was. ``pads`` / ``pad_normals`` are in the gripper frame."""
+    seen; 0.5 when neither was. ``pads``: the points between the pads in the gripper frame;
+    ``closing_components``: their unit normals' components along the closing axis (gripper Y)."""
     if len(pads) == 0:
         return 0.0
     y = pads[:, 1]
+    alignment = np.abs(closing_components)
     jaws = []
     for zone in (y <= y.min() + cfg.contact_zone, y >= y.max() - cfg.contact_zone):
-        align = np.abs(pad_normals[zone, 1])
+        align = alignment[zone]
         if len(align) == 0 or align.max() < UNSEEN_FACE_COS:
             continue  # that face was not observed
         jaws.append(float(np.clip((align - ANTIPODAL_COS_ZERO) / (1.0 - ANTIPODAL_COS_ZERO), 0.0, 1.0).mean()))
