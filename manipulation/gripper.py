@@ -90,12 +90,6 @@ class PandaGripper:
             (transform_points(pose, c)[0], rotation.copy(), e.copy()) for c, e in self.local_boxes(width, sweep)
         ]
 
-    def box_bottoms(self, pose: npt.ArrayLike, width: float, sweep: float = 0.0) -> FloatArray:
-        """(3,) world z of each box's lowest corner at ``pose``, in BOX_NAMES order (the lowest of
-        :func:`box_corners` of :meth:`finger_boxes`, without building the corners)."""
-        boxes = self.local_boxes(width, sweep)
-        return lowest_corner_z(pose, np.stack([c for c, _ in boxes]), np.stack([e for _, e in boxes]) / 2.0)
-
     def glyph_lines(self, pose: npt.ArrayLike, width: float) -> FloatArray:
         """(4, 2, 3) world-frame line segments: two fingers, the palm bar, the approach stem."""
         w = self.clamp_width(width) / 2.0
@@ -119,11 +113,13 @@ class PandaGripper:
 
 
 def lowest_corner_z(pose: npt.ArrayLike, centres: npt.ArrayLike, halves: npt.ArrayLike) -> FloatArray:
-    """(B,) world z of the lowest corner of each box (gripper-frame ``centres`` and half extents,
-    both (B, 3)) at ``pose``: a box's centre height less its half extents along the world's up."""
+    """World z of the lowest corner of each box (gripper-frame ``centres`` and half extents, both
+    (B, 3)) at a 4x4 ``pose`` -> (B,), or at each of (P, 4, 4) poses -> (P, B): a box's centre
+    height less its half extents along the world's up."""
     pose = np.asarray(pose, dtype=np.float64)
-    up = pose[2, :3]  # the world z of the gripper frame's axes
-    lowest: FloatArray = np.asarray(centres, dtype=np.float64) @ up + pose[2, 3] - np.asarray(halves, dtype=np.float64) @ np.abs(up)
+    up = pose[..., 2, :3]  # the world z of the gripper frame's axes
+    centres, halves = np.asarray(centres, dtype=np.float64), np.asarray(halves, dtype=np.float64)
+    lowest: FloatArray = up @ centres.T + pose[..., 2, 3:4] - np.abs(up) @ halves.T
     return lowest
 
 

@@ -6,6 +6,9 @@ Geometry helpers work in the gripper frame (``local`` = points expressed in the 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
+
 import numpy as np
 import numpy.typing as npt
 
@@ -14,6 +17,9 @@ from manipulation.grasps import scoring
 from manipulation.grasps.config import FloatArray, GraspPlannerConfig, Reachability
 from manipulation.grasps.context import PlanningContext
 from manipulation.gripper import BOX_NAMES, PandaGripper, lowest_corner_z
+
+BOUNDS_SLACK_M = 1e-6
+"""How much wider than the hand's boxes the first, coarse test of :func:`evaluate_many` is."""
 
 
 def to_local(points: FloatArray, pose: FloatArray) -> FloatArray:
@@ -51,58 +57,20 @@ def between_pads(local: FloatArray, gripper: PandaGripper, wall_gap: float) -> n
     return out
 
 
-def inside_box(local: FloatArray, center: FloatArray, extents: FloatArray) -> npt.NDArray[np.bool_]:
-    inside: npt.NDArray[np.bool_] = np.abs(local - center) <= extents / 2.0
-    return np.asarray(inside.all(axis=1))
+@dataclass(frozen=True)
+class _WidthCheck:
+    """What lies between the finger pads of one pose, and the width it asks for."""
+
+    in_pads: npt.NDArray[np.bool_]
+    pads: FloatArray
+    needed: float
+    width: float
+    reasons: list[str]
 
 
-def box_distance(local: FloatArray, center: FloatArray, extents: FloatArray) -> FloatArray:
-    return np.linalg.norm(np.maximum(np.abs(local - center) - extents / 2.0, 0.0), axis=1)
-
-
-def counts_in_boxes(local: FloatArray, centres: FloatArray, halves: FloatArray) -> npt.NDArray[np.intp]:
-    """(B,) how many of the points lie in each box (centres and half extents (B, 3)): what
-    :func:`inside_box` counts, for every box in one pass over the points."""
-    if len(local) == 0:
-        return np.zeros(len(centres), dtype=np.intp)
-    inside = (np.abs(local[:, None, :] - centres) <= halves).all(axis=2)
-    counts: npt.NDArray[np.intp] = inside.sum(axis=0)
-    return counts
-
-
-def nearest_box_distance(local: FloatArray, centres: FloatArray, halves: FloatArray) -> float:
-    """The smallest distance from any of the points to any of the boxes (0 inside one): the
-    minimum of :func:`box_distance` over the boxes, in one pass."""
-    gaps = np.maximum(np.abs(local[:, None, :] - centres) - halves, 0.0)
-    return float(np.linalg.norm(gaps, axis=2).min())
-
-
-def crop(points: FloatArray, center: FloatArray, radius: float) -> FloatArray:
-    """The points within ``radius`` of ``center``."""
-    if len(points) == 0:
-        return points
-    d = points - center
-    return points[np.einsum("ij,ij->i", d, d) <= radius * radius]
-
-
-def evaluate(
-    pose: npt.ArrayLike,
-    ctx: PlanningContext,
-    reachability: Reachability | None,
-    object_id: int | None,
-    *,
-    ask_reach: bool = True,
-) -> GraspCandidate:
-    """Check and score one pose. ``ask_reach``: ask the reachability callback (only when every
-    geometric check passed); the planner asks later, within its budget."""
-    pose = np.array(pose, dtype=np.float64)
-    if pose.shape != (4, 4) or not np.isfinite(pose).all():
-        raise ValueError("grasp pose must be a finite 4x4 matrix")
+def _width_check(pose: FloatArray, ctx: PlanningContext) -> _WidthCheck:
     cfg, g = ctx.config, ctx.gripper
-    origin = pose[:3, 3]
     reasons: list[str] = []
-
-    # --- width: what lies between the finger pads -------------------------------------------
     obj_local = to_local(ctx.obj, pose)
     in_pads = between_pads(obj_local, g, cfg.wall_gap)
     pads = obj_local[in_pads]
@@ -122,71 +90,173 @@ def evaluate(
             f"grasp is off-centre: the fingers would need {needed * 100:.1f} cm to clear the object; "
             f"the gripper opens {g.max_width * 100:.1f} cm"
         )
-    width = g.clamp_width(needed + cfg.width_margin)
+    return _WidthCheck(in_pads, pads, needed, g.clamp_width(needed + cfg.width_margin), reasons)
 
-    # --- collision: target, scene, table (fingers at the opening they approach with) -------
-    opening = g.clamp_width(max(width, g.max_width if cfg.approach_opening is None else cfg.approach_opening))
-    radius = ctx.hand_radius(opening, cfg.approach_sweep) + cfg.clearance_distance
-    scene_local = to_local(crop(ctx.scene, origin, radius), pose)
-    target_local = obj_local
-    if len(ctx.near_target):
-        target_local = np.vstack([obj_local, to_local(crop(ctx.near_target, origin, radius), pose)])
-    collided = False
-    swept_centres, swept_halves = ctx.hand_boxes(opening, cfg.approach_sweep)
-    in_target = counts_in_boxes(target_local, swept_centres, swept_halves)
-    in_scene = counts_in_boxes(scene_local, swept_centres, swept_halves)
-    for name, n_target, n_scene in zip(BOX_NAMES, in_target.tolist(), in_scene.tolist(), strict=True):
-        if n_scene:
-            reasons.append(f"{name} collides with another object ({n_scene} scene points inside)")
-            collided = True
-        if n_target:
-            reasons.append(f"{name} collides with the target object ({n_target} of its points inside)")
-            collided = True
-    lowest = lowest_corner_z(pose, swept_centres, swept_halves) - ctx.table_height
-    for name, low in zip(BOX_NAMES, lowest.tolist(), strict=True):
-        if low < cfg.table_clearance:
-            reasons.append(f"{name} hits the table (reaches {low * 100:+.1f} cm from the table top)")
-            collided = True
-    if collided:
-        clearance = 0.0
-    elif len(scene_local):
-        clearance = scoring.clearance(nearest_box_distance(scene_local, *ctx.hand_boxes(opening, 0.0)), cfg)
+
+@dataclass(frozen=True)
+class _HandContacts:
+    """The hand's boxes against the cloud at a batch of poses (one row per pose, one column per box)."""
+
+    in_target: npt.NDArray[np.intp]
+    in_scene: npt.NDArray[np.intp]
+    lowest: FloatArray
+    """World z of each box's lowest corner, less the table height."""
+    nearest_scene: FloatArray | None
+    """Distance from the nearest scene point to the hand (boxes without the sweep); inf: none within
+    ``clearance_distance``; None: no scene."""
+
+
+def _hand_contacts(poses: FloatArray, opening: float, ctx: PlanningContext) -> _HandContacts:
+    """The collision and clearance measurements of :func:`evaluate` for (P, 4, 4) poses at one
+    opening, in one batched pass. Each point is first tested against the box around all of the
+    hand's boxes (grown by ``clearance_distance`` for the clearance): only the few inside it are
+    tested box by box, and a point beyond that distance leaves the clearance score full."""
+    cfg = ctx.config
+    rotations, origins = poses[:, :3, :3], poses[:, :3, 3]
+    n_poses = len(poses)
+    centres, halves = ctx.hand_boxes(opening, cfg.approach_sweep)
+
+    def local(points: FloatArray) -> FloatArray:  # (P, M, 3): the points in each pose's gripper frame
+        return np.matmul(points[None, :, :] - origins[:, None, :], rotations)
+
+    def near(points_local: FloatArray, box_centres: FloatArray, box_halves: FloatArray,
+             grow: float) -> tuple[npt.NDArray[np.intp], FloatArray]:
+        """(pose index, local point) of the points within ``grow`` of the boxes' bounding box."""
+        # a hair wider than the boxes, so rounding at a face never drops a point the box test keeps
+        lo = (box_centres - box_halves).min(axis=0) - grow - BOUNDS_SLACK_M
+        hi = (box_centres + box_halves).max(axis=0) + grow + BOUNDS_SLACK_M
+        pose_index, point_index = np.nonzero(((points_local >= lo) & (points_local <= hi)).all(axis=2))
+        return pose_index, points_local[pose_index, point_index]
+
+    def counts(points_local: FloatArray) -> npt.NDArray[np.intp]:
+        pose_index, candidates = near(points_local, centres, halves, 0.0)
+        inside = (np.abs(candidates[:, None, :] - centres) <= halves).all(axis=2)
+        counted = np.zeros((n_poses, len(centres)), dtype=np.intp)
+        np.add.at(counted, pose_index, inside.astype(np.intp))
+        return counted
+
+    target = ctx.obj if not len(ctx.near_target) else np.vstack([ctx.obj, ctx.near_target])
+    in_target = counts(local(target))
+    nearest: FloatArray | None = None
+    if len(ctx.scene):
+        scene_local = local(ctx.scene)
+        in_scene = counts(scene_local)
+        plain_centres, plain_halves = ctx.hand_boxes(opening, 0.0)
+        pose_index, candidates = near(scene_local, plain_centres, plain_halves, cfg.clearance_distance)
+        nearest = np.full(n_poses, np.inf)
+        if len(pose_index):
+            gaps = np.maximum(np.abs(candidates[:, None, :] - plain_centres) - plain_halves, 0.0)
+            np.minimum.at(nearest, pose_index, np.linalg.norm(gaps, axis=2).min(axis=1))
     else:
-        clearance = 1.0
+        in_scene = np.zeros_like(in_target)
+    lowest = lowest_corner_z(poses, centres, halves) - ctx.table_height
+    return _HandContacts(in_target, in_scene, lowest, nearest)
 
-    # --- workspace, reachability ---------------------------------------------------------------
-    if cfg.workspace_min is not None and cfg.workspace_max is not None:
-        lo, hi = np.asarray(cfg.workspace_min, float), np.asarray(cfg.workspace_max, float)
-        if not ((origin >= lo) & (origin <= hi)).all():
-            reasons.append(
-                "grasp position ({:.2f}, {:.2f}, {:.2f}) is outside the workspace "
-                "[{:.2f}, {:.2f}, {:.2f}]..[{:.2f}, {:.2f}, {:.2f}]".format(*origin, *lo, *hi)
-            )
-    reach = 1.0
-    if ask_reach and not reasons and reachability is not None:
-        ok, why = reachability(pose.copy())
-        if not ok:
-            reach = 0.0
-            reasons.append(why or "unreachable")
 
-    parts = {
-        "antipodal": scoring.antipodal(pads, (ctx.normals[in_pads] @ pose[:3, :3])[:, 1], cfg),
-        "width_fit": scoring.width_fit(needed, g, cfg),
-        "contact_depth": scoring.contact_depth(pads, g, cfg),
-        "clearance": clearance,
-        "approach": scoring.approach(pose, cfg),
-        "balance": scoring.balance(ctx.centroid, pose, cfg),
-        "reach": reach,
-    }
-    return GraspCandidate(
-        pose=pose,
-        width=width,
-        approach=scoring.approach_label(pose, cfg),
-        score=scoring.total(parts, cfg),
-        score_parts=parts,
-        refusal="; ".join(reasons) if reasons else None,
-        object_id=object_id,
-    )
+def evaluate_many(
+    poses: Sequence[npt.ArrayLike],
+    ctx: PlanningContext,
+    reachability: Reachability | None,
+    object_id: int | None,
+    *,
+    ask_reach: bool = True,
+) -> list[GraspCandidate]:
+    """Check and score each pose (see :func:`evaluate`); the hand's boxes are tested against the
+    cloud for all of them in one batched pass."""
+    cfg, g = ctx.config, ctx.gripper
+    checked = []
+    for p in poses:
+        pose = np.array(p, dtype=np.float64)
+        if pose.shape != (4, 4) or not np.isfinite(pose).all():
+            raise ValueError("grasp pose must be a finite 4x4 matrix")
+        checked.append(pose)
+    if not checked:
+        return []
+    widths = [_width_check(pose, ctx) for pose in checked]
+    # the fingers approach at this opening (the fully open hand unless the settings fix one)
+    openings = [
+        g.clamp_width(max(w.width, g.max_width if cfg.approach_opening is None else cfg.approach_opening))
+        for w in widths
+    ]
+    contacts: dict[float, tuple[list[int], _HandContacts]] = {}
+    for opening in dict.fromkeys(openings):
+        rows = [i for i, o in enumerate(openings) if o == opening]
+        contacts[opening] = (rows, _hand_contacts(np.stack([checked[i] for i in rows]), opening, ctx))
+    row_of = {i: (opening, k) for opening, (rows, _) in contacts.items() for k, i in enumerate(rows)}
+
+    out = []
+    for i, (pose, width) in enumerate(zip(checked, widths, strict=True)):
+        opening, k = row_of[i]
+        hand = contacts[opening][1]
+        origin = pose[:3, 3]
+        reasons = list(width.reasons)
+        collided = False
+        for name, n_target, n_scene in zip(BOX_NAMES, hand.in_target[k].tolist(), hand.in_scene[k].tolist(), strict=True):
+            if n_scene:
+                reasons.append(f"{name} collides with another object ({n_scene} scene points inside)")
+                collided = True
+            if n_target:
+                reasons.append(f"{name} collides with the target object ({n_target} of its points inside)")
+                collided = True
+        for name, low in zip(BOX_NAMES, hand.lowest[k].tolist(), strict=True):
+            if low < cfg.table_clearance:
+                reasons.append(f"{name} hits the table (reaches {low * 100:+.1f} cm from the table top)")
+                collided = True
+        if collided:
+            clearance = 0.0
+        elif hand.nearest_scene is not None:
+            clearance = scoring.clearance(float(hand.nearest_scene[k]), cfg)
+        else:
+            clearance = 1.0
+
+        if cfg.workspace_min is not None and cfg.workspace_max is not None:
+            lo, hi = np.asarray(cfg.workspace_min, float), np.asarray(cfg.workspace_max, float)
+            if not ((origin >= lo) & (origin <= hi)).all():
+                reasons.append(
+                    "grasp position ({:.2f}, {:.2f}, {:.2f}) is outside the workspace "
+                    "[{:.2f}, {:.2f}, {:.2f}]..[{:.2f}, {:.2f}, {:.2f}]".format(*origin, *lo, *hi)
+                )
+        reach = 1.0
+        if ask_reach and not reasons and reachability is not None:
+            ok, why = reachability(pose.copy())
+            if not ok:
+                reach = 0.0
+                reasons.append(why or "unreachable")
+
+        parts = {
+            "antipodal": scoring.antipodal(width.pads, (ctx.normals[width.in_pads] @ pose[:3, :3])[:, 1], cfg),
+            "width_fit": scoring.width_fit(width.needed, g, cfg),
+            "contact_depth": scoring.contact_depth(width.pads, g, cfg),
+            "clearance": clearance,
+            "approach": scoring.approach(pose, cfg),
+            "balance": scoring.balance(ctx.centroid, pose, cfg),
+            "reach": reach,
+        }
+        out.append(GraspCandidate(
+            pose=pose,
+            width=width.width,
+            approach=scoring.approach_label(pose, cfg),
+            score=scoring.total(parts, cfg),
+            score_parts=parts,
+            refusal="; ".join(reasons) if reasons else None,
+            object_id=object_id,
+        ))
+    return out
+
+
+def evaluate(
+    pose: npt.ArrayLike,
+    ctx: PlanningContext,
+    reachability: Reachability | None,
+    object_id: int | None,
+    *,
+    ask_reach: bool = True,
+) -> GraspCandidate:
+    """Check and score one pose: width (what lies between the pads), collision of the hand's boxes
+    swept along the approach with the target, the scene and the table, clearance, workspace and,
+    with ``ask_reach``, reach (asked only when every geometric check passed; the planner asks
+    later, within its budget)."""
+    return evaluate_many([pose], ctx, reachability, object_id, ask_reach=ask_reach)[0]
 
 
 def with_reach(candidate: GraspCandidate, reachability: Reachability, cfg: GraspPlannerConfig) -> GraspCandidate:

@@ -12,7 +12,7 @@ import numpy.typing as npt
 from core.grasp import Approach, GraspCandidate
 from manipulation.grasps import scoring
 from manipulation.grasps.candidates import generate
-from manipulation.grasps.checks import evaluate, with_reach
+from manipulation.grasps.checks import evaluate, evaluate_many, with_reach
 from manipulation.grasps.config import GraspPlannerConfig, Reachability
 from manipulation.grasps.context import PlanningContext, make_context
 from manipulation.gripper import PandaGripper
@@ -30,7 +30,7 @@ def _fingerprint(*arrays: npt.ArrayLike | None) -> str:
             continue
         arr = np.ascontiguousarray(np.asarray(a, dtype=np.float64))
         h.update(str(arr.shape).encode())
-        h.update(memoryview(arr).cast("B"))
+        h.update(arr.data)
     return h.hexdigest()[:32]
 
 
@@ -118,7 +118,7 @@ class GraspPlanner:
         ctx = self.context(object_points, scene_points, table_height, viewpoint)
         cfg = ctx.config
         candidates = scoring.rank(
-            [evaluate(pose, ctx, reachability, object_id, ask_reach=False) for pose in generate(ctx)]
+            evaluate_many(generate(ctx), ctx, reachability, object_id, ask_reach=False)
         )
         if reachability is None:
             return candidates

@@ -115,6 +115,24 @@ def test_neighbour_blocks_grasps_on_that_side(cube):
         assert not (np.abs(local) <= extents / 2).all(axis=1).any(), name
 
 
+@pytest.mark.parametrize("approach_opening", [None, 0.05])
+def test_batched_checks_match_one_pose_at_a_time(cube, approach_opening):
+    # a neighbour 1 cm away (collisions, clearance below 1) and, with a fixed approach opening, a
+    # different opening per pose: the batched pass must give each pose what a lone check gives
+    neighbour = box_surface([0.5, 0.0625, 0.05], [0.05, 0.05, 0.10])
+    scene = np.vstack([neighbour, table_points()])
+    config = GraspPlannerConfig(approach_opening=approach_opening)
+    planner = GraspPlanner(config)
+    grasps = planner.plan(cube, scene, 0.0)
+    assert any(g.valid for g in grasps) and any("another object" in str(g.refusal) for g in grasps)
+    assert any(0.0 < g.score_parts["clearance"] < 1.0 for g in grasps)
+    if approach_opening is not None:
+        assert len({round(g.width, 6) for g in grasps}) > 1
+    for g in grasps:
+        alone = planner.rescore(g.pose, cube, scene, 0.0)
+        assert (alone.score, alone.refusal, alone.width, alone.score_parts) == (g.score, g.refusal, g.width, g.score_parts)
+
+
 def test_clearance_lower_when_crowded(cube):
     free = plan_grasps(cube, None, 0.0)[0]
     across = free.pose[:3, 0]  # beside the pads, away from the closing axis; lower than the palm

@@ -82,28 +82,19 @@ def test_gripper_model_dimensions_and_pads():
         assert np.linalg.norm(np.abs(c) + e / 2) <= r + 1e-12
 
 
-def test_box_helpers_match_the_per_box_checks():
-    from manipulation.grasps.checks import box_distance, counts_in_boxes, inside_box, nearest_box_distance
+def test_lowest_corner_z_is_the_lowest_box_corner():
     from manipulation.gripper import box_corners, lowest_corner_z
 
     g = PandaGripper()
-    rng = np.random.default_rng(4)
     boxes = g.local_boxes(0.06, 0.1)
     centres, halves = np.stack([c for c, _ in boxes]), np.stack([e for _, e in boxes]) / 2.0
-    local = rng.uniform(-0.12, 0.12, size=(4000, 3))
-    # on the boxes' faces exactly: the per-box check counts a face as inside, so must this
-    local[:3] = centres + halves
-    counts = counts_in_boxes(local, centres, halves)
-    assert counts.tolist() == [int(inside_box(local, c, e).sum()) for c, e in boxes]
-    assert min(counts) >= 1
-    assert counts_in_boxes(np.zeros((0, 3)), centres, halves).tolist() == [0, 0, 0]
-    far = local + np.array([0.0, 0.0, 0.5])
-    assert nearest_box_distance(far, centres, halves) == min(float(box_distance(far, c, e).min()) for c, e in boxes)
-    for yaw in (0.0, 0.7, 2.0):
-        pose = pose_matrix([0.4, 0.1, 0.2], rotation_about_z(yaw) @ DOWN @ rotation_about_z(0.3 * yaw))
-        expected = [float(box_corners(*box)[:, 2].min()) for box in g.finger_boxes(pose, 0.06, 0.1)]
-        np.testing.assert_allclose(lowest_corner_z(pose, centres, halves), expected, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(g.box_bottoms(pose, 0.06, 0.1), expected, rtol=0, atol=1e-12)
+    poses = [pose_matrix([0.4, 0.1, 0.2], rotation_about_z(yaw) @ DOWN @ rotation_about_z(0.3 * yaw))
+             for yaw in (0.0, 0.7, 2.0)]
+    poses.append(pose_matrix([0.4, 0.1, 0.2], np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])))
+    expected = [[float(box_corners(*box)[:, 2].min()) for box in g.finger_boxes(pose, 0.06, 0.1)] for pose in poses]
+    for pose, want in zip(poses, expected, strict=True):
+        np.testing.assert_allclose(lowest_corner_z(pose, centres, halves), want, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(lowest_corner_z(np.stack(poses), centres, halves), expected, rtol=0, atol=1e-12)
 
 
 # ------------------------------------------------------------------------------ normals
