@@ -266,6 +266,23 @@ def _refine_plane(points: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     return np.array([n[0], n[1], n[2], -float(n @ centroid)])
 
 
+def _seeded_plane_ransac(cloud: o3d.geometry.PointCloud, config: ProposalConfig) -> tuple[list[float], list[int]]:
+    """open3d's RANSAC plane on one thread. On several, its seeded draws are shared between the
+    threads in the order they run, so the same seed gives another plane now and then (about one call
+    in ten, in a check on a table-and-box cloud), and a frame's proposals differ from run to run."""
+    threads = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)
+    try:
+        model, inliers = cloud.segment_plane(
+            distance_threshold=config.plane_distance_threshold,
+            ransac_n=3,
+            num_iterations=config.plane_ransac_iterations,
+        )
+    finally:
+        o3d.utility.set_max_threads(threads)
+    return list(model), list(inliers)
+
+
 def find_table_plane(
     points: npt.NDArray[np.float64], config: ProposalConfig, subset: npt.NDArray[np.int64] | None = None
 ) -> tuple[float, float, float, float] | None:
@@ -296,11 +313,7 @@ def find_table_plane(
     for _ in range(config.max_plane_attempts):
         if len(remaining) < min_inliers:
             break
-        model, inliers = _to_o3d(remaining).segment_plane(
-            distance_threshold=config.plane_distance_threshold,
-            ransac_n=3,
-            num_iterations=config.plane_ransac_iterations,
-        )
+        model, inliers = _seeded_plane_ransac(_to_o3d(remaining), config)
         inliers = np.asarray(inliers, dtype=np.int64)
         if len(inliers) < min_inliers:
             break

@@ -269,3 +269,21 @@ def test_one_object_stays_whole_with_same_colour_splitting_on():
     frame, masks = render_scene(objs)
     props = propose_objects(frame, ProposalConfig(split_same_colour=True, split_concave_deg=40.0)).proposals
     assert len(props) == 2 and min(_match(props, masks)) > 0.9
+
+
+def test_the_table_plane_is_the_same_every_call():
+    # open3d shares a seeded RANSAC's draws among its threads in the order they run: on more than
+    # one thread the same cloud and seed gave another set of inliers now and then
+    from dataclasses import replace
+
+    from perception.proposals import find_table_plane
+
+    rng = np.random.default_rng(0)
+    table = np.c_[rng.uniform(-0.3, 0.3, (20000, 2)), rng.normal(0.0, 0.002, 20000)]
+    cloud = np.vstack([table, rng.uniform(-0.1, 0.1, (8000, 3)) + np.array([0.0, 0.0, 0.1])])
+    config = replace(ProposalConfig(), plane_sample_points=len(cloud), plane_ransac_iterations=200,
+                     plane_distance_threshold=0.004)
+    planes = {tuple(find_table_plane(cloud, config) or ()) for _ in range(120)}
+    assert len(planes) == 1
+    (plane,) = planes
+    assert abs(plane[2]) > 0.99 and abs(plane[3]) < 0.003  # the table, at z = 0
