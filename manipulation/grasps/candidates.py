@@ -9,9 +9,9 @@ import numpy as np
 import numpy.typing as npt
 
 from core.geometry import cross3, rotation_about_z
-from manipulation.grasps.checks import between_pads, to_local
 from manipulation.grasps.config import FloatArray, SideClosing
 from manipulation.grasps.context import PlanningContext
+from manipulation.gripper import PandaGripper
 
 
 def frame_rotation(closing: FloatArray, approach: FloatArray) -> FloatArray:
@@ -40,24 +40,54 @@ def side_rotation(direction: float, closing: SideClosing) -> FloatArray:
     return np.column_stack([cross3(y, approach), y, approach])
 
 
-def place(rotation: FloatArray, center: FloatArray, ctx: PlanningContext, min_tip_z: float | None) -> FloatArray:
-    """Pose with the tips ``contact_fraction * finger_depth`` past the object's entry face, centred."""
+def place_all(
+    rotations: FloatArray, centres: FloatArray, ctx: PlanningContext, min_tip_z: npt.NDArray[np.float64]
+) -> FloatArray:
+    """(P, 4, 4) poses, each with its tips ``contact_fraction * finger_depth`` past the object's entry
+    face along its approach and centred between the pads. rotations (P, 3, 3), centres (P, 3);
+    min_tip_z (P,): the lowest world z the tips may reach, NaN for no limit."""
     g, cfg = ctx.gripper, ctx.config
-    pose = np.eye(4)
-    pose[:3, :3] = rotation
-    pose[:3, 3] = center
-    local = to_local(ctx.obj, pose)
-    lane = np.abs(local[:, 0]) <= g.finger_width / 2.0
-    entry = float(local[lane, 2].min()) if lane.any() else float(local[:, 2].min())
-    pose[:3, 3] = center + rotation[:, 2] * (entry + cfg.contact_fraction * g.finger_depth - g.tip_offset)
-    tip_z = pose[2, 3] + rotation[2, 2] * g.tip_offset
-    if min_tip_z is not None and tip_z < min_tip_z:
-        pose[:3, 3] += rotation[:, 2] * ((min_tip_z - tip_z) / rotation[2, 2])
-    local = to_local(ctx.obj, pose)
-    pads = local[between_pads(local, g, cfg.wall_gap)]
-    if len(pads):
-        pose[:3, 3] += rotation[:, 1] * (pads[:, 1].min() + pads[:, 1].max()) / 2.0
-    return pose
+    poses = np.tile(np.eye(4), (len(rotations), 1, 1))
+    poses[:, :3, :3] = rotations
+    poses[:, :3, 3] = centres
+    approach, closing = rotations[:, :, 2], rotations[:, :, 1]
+
+    def local() -> FloatArray:  # (P, N, 3): the object in each pose's gripper frame
+        return np.matmul(ctx.obj[None, :, :] - poses[:, None, :3, 3], rotations)
+
+    first = local()
+    lane = np.abs(first[:, :, 0]) <= g.finger_width / 2.0
+    entry = np.where(lane.any(axis=1), np.where(lane, first[:, :, 2], np.inf).min(axis=1), first[:, :, 2].min(axis=1))
+    poses[:, :3, 3] = centres + approach * (entry + cfg.contact_fraction * g.finger_depth - g.tip_offset)[:, None]
+    tip_z = poses[:, 2, 3] + rotations[:, 2, 2] * g.tip_offset
+    with np.errstate(invalid="ignore"):  # NaN limits compare False: no lift
+        low = tip_z < min_tip_z
+    if low.any():
+        poses[low, :3, 3] += approach[low] * ((min_tip_z[low] - tip_z[low]) / rotations[low, 2, 2])[:, None]
+    lo, hi = _pads_y_range(local(), g, cfg.wall_gap)
+    found = np.isfinite(lo)
+    poses[found, :3, 3] += closing[found] * ((lo[found] + hi[found]) / 2.0)[:, None]
+    return poses
+
+
+def _pads_y_range(local: FloatArray, gripper: PandaGripper, wall_gap: float) -> tuple[FloatArray, FloatArray]:
+    """(P,) lowest and highest closing-axis coordinate of the points :func:`between_pads` keeps, for
+    (P, N, 3) clouds at once (inf and -inf where it keeps none): the same stretches of material."""
+    lo_z, hi_z = gripper.pad_z_range()
+    slab = (np.abs(local[:, :, 0]) <= gripper.finger_width / 2.0) & (local[:, :, 2] >= lo_z) & (local[:, :, 2] <= hi_z)
+    ys = np.sort(np.where(slab, local[:, :, 1], np.inf), axis=1)  # the slab's points first, in order
+    valid = np.isfinite(ys)
+    with np.errstate(invalid="ignore"):  # inf - inf past the slab's points: not a break, and not kept
+        gap = np.diff(ys, axis=1) > wall_gap
+    n = ys.shape[1]
+    index = np.broadcast_to(np.arange(n), ys.shape)
+    starts = np.concatenate([np.ones((len(ys), 1), dtype=bool), gap], axis=1)
+    ends = np.concatenate([gap, np.ones((len(ys), 1), dtype=bool)], axis=1)
+    first = np.maximum.accumulate(np.where(starts, index, 0), axis=1)  # each point's stretch: first point
+    last = np.flip(np.minimum.accumulate(np.flip(np.where(ends, index, n - 1), axis=1), axis=1), axis=1)
+    half = gripper.max_width / 2.0
+    keep = valid & (np.take_along_axis(ys, first, axis=1) < half) & (np.take_along_axis(ys, last, axis=1) > -half)
+    return np.where(keep, ys, np.inf).min(axis=1), np.where(keep, ys, -np.inf).max(axis=1)
 
 
 def _side_height(ctx: PlanningContext, top: float, bottom: float, closing: SideClosing) -> float:
@@ -147,26 +177,30 @@ def generate(ctx: PlanningContext) -> list[FloatArray]:
     obj = ctx.obj
     top, bottom = float(obj[:, 2].max()), float(obj[:, 2].min())
     min_tip = ctx.table_height + cfg.tip_table_clearance
-    poses: list[FloatArray] = []
+    # (rotation, centre, lowest tip z or NaN) of each pose before it is placed on the object
+    seeds: list[tuple[FloatArray, FloatArray, float]] = []
 
     for centre, y in _antipodal_centres(ctx):
-        poses.append(place(frame_rotation(y, np.array([0.0, 0.0, -1.0])), np.array([centre[0], centre[1], top]), ctx, min_tip))
+        seeds.append((frame_rotation(y, np.array([0.0, 0.0, -1.0])), np.array([centre[0], centre[1], top]), min_tip))
         if cfg.antipodal_side:
             side = cross3([0.0, 0.0, 1.0], y)
             for a in (side, -side):
                 rot = frame_rotation(y, a)
                 height = _side_height(ctx, top, bottom, "horizontal")
-                poses.append(place(rot, np.array([centre[0], centre[1], height]), ctx, None))
+                seeds.append((rot, np.array([centre[0], centre[1], height]), np.nan))
 
     base = ctx.narrow_angle
     for yaw in base + np.linspace(0.0, np.pi, max(cfg.n_top_yaws, 0), endpoint=False):
         centre = np.array([ctx.centroid[0], ctx.centroid[1], top])
-        poses.append(place(top_rotation(yaw), centre, ctx, min_tip))
+        seeds.append((top_rotation(yaw), centre, min_tip))
     for direction in base + np.linspace(0.0, 2.0 * np.pi, max(cfg.n_side_directions, 0), endpoint=False):
         for closing in cfg.side_closings:
             centre = np.array([ctx.centroid[0], ctx.centroid[1], _side_height(ctx, top, bottom, closing)])
-            poses.append(place(side_rotation(direction, closing), centre, ctx, None))
+            seeds.append((side_rotation(direction, closing), centre, np.nan))
 
-    return _dedupe(poses)
-
-
+    if not seeds:
+        return []
+    placed = place_all(
+        np.stack([r for r, _, _ in seeds]), np.stack([c for _, c, _ in seeds]), ctx, np.array([t for _, _, t in seeds])
+    )
+    return _dedupe(list(placed))

@@ -97,6 +97,29 @@ def test_lowest_corner_z_is_the_lowest_box_corner():
     np.testing.assert_allclose(lowest_corner_z(np.stack(poses), centres, halves), expected, rtol=0, atol=1e-12)
 
 
+def test_batched_pad_ranges_match_between_pads():
+    from manipulation.grasps.candidates import _pads_y_range
+    from manipulation.grasps.checks import between_pads
+
+    g = PandaGripper()
+    rng = np.random.default_rng(11)
+    # stretches of material along the closing axis with gaps either side of wall_gap, some outside
+    # the open gripper, one cloud with nothing in the pad slab
+    clouds = []
+    for _ in range(40):
+        ys = np.concatenate([rng.uniform(a, a + rng.uniform(0.002, 0.03), 30) for a in rng.uniform(-0.09, 0.06, 3)])
+        clouds.append(np.c_[rng.uniform(-0.012, 0.012, len(ys)), ys, rng.uniform(-0.04, 0.012, len(ys))])
+    clouds.append(np.c_[np.full(90, 0.5), np.zeros(90), np.zeros(90)])
+    lo, hi = _pads_y_range(np.stack(clouds), g, wall_gap=0.008)
+    for cloud, low, high in zip(clouds, lo, hi, strict=True):
+        pads = cloud[between_pads(cloud, g, 0.008)]
+        if len(pads):
+            assert (low, high) == (pads[:, 1].min(), pads[:, 1].max())
+        else:
+            assert (low, high) == (np.inf, -np.inf)
+    assert np.isfinite(lo).sum() > 30
+
+
 # ------------------------------------------------------------------------------ normals
 def test_normals_of_a_box_face_outward_or_toward_the_camera():
     cfg = GraspPlannerConfig()
