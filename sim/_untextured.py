@@ -10,6 +10,14 @@ The copies are written once into a cache folder under the system temp dir, named
 file's path, size and modification time (so an upgraded pybullet_data gets fresh copies), with atomic
 renames so concurrent processes never read half a file; collision meshes keep pointing at the
 originals in pybullet_data.
+
+The tray is the other case. Its texture (``tray.jpg``, 853 pixels wide, RGB) has rows of 2559
+bytes, and the EGL plugin hands it to Mesa with OpenGL's default unpack alignment of 4, so Mesa reads
+every row as 2560 bytes and its last row runs about 1.4 kB past the end of the plugin's buffer. When
+that buffer ends near a page boundary the read faults: measured here, about one process in twenty
+died with SIGSEGV in ``GLInstancingRenderer::updateTexture`` while the tray was loaded (core dump,
+``gdb``). :func:`row_aligned_urdf` loads a copy whose texture is resampled to a width whose rows are a
+whole number of 4-byte words, so no read leaves the buffer; the tray looks the same.
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ import hashlib
 import os
 import tempfile
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from pathlib import Path
 
 import pybullet_data
@@ -36,10 +45,10 @@ def _stamp(path: Path) -> str:
     return hashlib.sha1(f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}".encode()).hexdigest()[:10]
 
 
-def _write_atomic(path: Path, text: str) -> None:
+def _write_atomic(path: Path, content: str | bytes) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".part")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
+    with os.fdopen(fd, "wb") as f:
+        f.write(content.encode() if isinstance(content, str) else content)
     os.replace(tmp, path)
 
 
@@ -55,12 +64,86 @@ def untextured_urdf(urdf_relative: str) -> Path:
     Mesh paths in the copy are absolute; visual ``.obj`` meshes point at stripped copies, other
     meshes (collision, non-obj visuals) at the originals.
     """
+    return _copied_urdf(urdf_relative, "", lambda name, mesh_path: strip_materials(mesh_path.read_text(errors="replace")))
+
+
+TEXTURE_ROW_ALIGNMENT_BYTES = 4
+"""OpenGL's default ``GL_UNPACK_ALIGNMENT``, which pybullet's EGL plugin does not change."""
+
+
+def row_aligned_width(width: int, channels: int) -> int:
+    """The nearest width not above ``width`` whose rows of ``channels`` bytes per pixel fill whole
+    4-byte words."""
+    aligned = width
+    while aligned > 1 and (aligned * channels) % TEXTURE_ROW_ALIGNMENT_BYTES:
+        aligned -= 1
+    return aligned
+
+
+def row_aligned_urdf(urdf_relative: str) -> Path:
+    """Path of a copy of ``pybullet_data/<urdf_relative>`` whose visual meshes' textures have rows of a
+    whole number of 4-byte words (see the module docstring: the EGL plugin reads past the end of any
+    other).
+
+    A visual ``.obj`` is copied with its material library and textures, side by side in the cache (the
+    loader finds them by name beside the .obj); a texture (``map_*``) whose rows would not be aligned
+    is resampled to :func:`row_aligned_width` (texture coordinates are relative, so the mapping is
+    unchanged).
+    """
+    return _copied_urdf(urdf_relative, "aligned", _row_aligned_obj)
+
+
+def _row_aligned_obj(name: str, mesh_path: Path) -> str:
+    cache = _cache_dir()
+    lines = []
+    for line in mesh_path.read_text(errors="replace").splitlines(keepends=True):
+        parts = line.split(maxsplit=1)
+        if len(parts) == 2 and parts[0] == "mtllib":
+            library = (mesh_path.parent / parts[1].strip()).resolve()
+            copy_name = f"{name}__{library.stem}-{_stamp(library)}.mtl"
+            if not (cache / copy_name).is_file():
+                _write_atomic(cache / copy_name, _row_aligned_mtl(name, library))
+            line = f"mtllib {copy_name}\n"  # the loader looks for it beside the copied .obj
+        lines.append(line)
+    return "".join(lines)
+
+
+def _row_aligned_mtl(name: str, library: Path) -> str:
+    import cv2
+
+    cache = _cache_dir()
+    lines = []
+    for line in library.read_text(errors="replace").splitlines(keepends=True):
+        parts = line.split(maxsplit=1)
+        if len(parts) == 2 and parts[0].startswith("map_"):
+            texture = (library.parent / parts[1].strip()).resolve()
+            image = cv2.imread(str(texture), cv2.IMREAD_UNCHANGED) if texture.is_file() else None
+            if image is None:
+                raise FileNotFoundError(f"{library} names a texture that cannot be read: {texture}")
+            height, width = image.shape[:2]
+            aligned = row_aligned_width(width, 1 if image.ndim == 2 else int(image.shape[2]))
+            # Every texture is copied beside the copied .mtl: the loader looks for it there, by name.
+            copy_name = f"{name}__{texture.stem}-{_stamp(texture)}-w{aligned}.png"
+            if not (cache / copy_name).is_file():
+                resized = image if aligned == width else cv2.resize(image, (aligned, height), interpolation=cv2.INTER_AREA)
+                ok, encoded = cv2.imencode(".png", resized)
+                if not ok:
+                    raise OSError(f"could not encode a copy of {texture}")
+                _write_atomic(cache / copy_name, encoded.tobytes())
+            line = f"{parts[0]} {copy_name}\n"
+        lines.append(line)
+    return "".join(lines)
+
+
+def _copied_urdf(urdf_relative: str, variant: str, visual_obj: Callable[[str, Path], str]) -> Path:
+    """A copy of ``pybullet_data/<urdf_relative>`` in the cache with absolute mesh paths, each visual
+    ``.obj`` replaced by a copy whose text is ``visual_obj(copy_name_prefix, original_path)``."""
     data = Path(pybullet_data.getDataPath())
     source = data / urdf_relative
     if not source.is_file():
         raise FileNotFoundError(f"mesh URDF {urdf_relative!r} is not in pybullet_data ({data})")
     cache = _cache_dir()
-    name = f"{urdf_relative.replace('/', '__')}-{_stamp(source)}"
+    name = f"{urdf_relative.replace('/', '__')}{'-' + variant if variant else ''}-{_stamp(source)}"
     target = cache / f"{name}.urdf"
     if target.is_file():
         return target
@@ -71,10 +154,10 @@ def untextured_urdf(urdf_relative: str) -> Path:
         for mesh in element.iter("mesh"):
             mesh_path = (source.parent / mesh.attrib["filename"]).resolve()
             if element.tag == "visual" and mesh_path.suffix.lower() == ".obj":
-                stripped = cache / f"{name}__{mesh_path.stem}-{_stamp(mesh_path)}.obj"
-                if not stripped.is_file():
-                    _write_atomic(stripped, strip_materials(mesh_path.read_text(errors="replace")))
-                mesh.attrib["filename"] = str(stripped)
+                copied = cache / f"{name}__{mesh_path.stem}-{_stamp(mesh_path)}.obj"
+                if not copied.is_file():
+                    _write_atomic(copied, visual_obj(name, mesh_path))
+                mesh.attrib["filename"] = str(copied)
             else:
                 mesh.attrib["filename"] = str(mesh_path)
     _write_atomic(target, ET.tostring(tree.getroot(), encoding="unicode"))

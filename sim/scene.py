@@ -39,7 +39,7 @@ import pybullet as p
 import pybullet_data
 
 from core.geometry import matrix_to_quat_xyzw, pose_from_xyzw, quat_xyzw_to_matrix, rotation_about_z
-from sim._untextured import untextured_urdf
+from sim._untextured import row_aligned_urdf, untextured_urdf
 from sim.catalog import CATALOG, CatalogEntry, get_entry
 from sim.random_objects import (
     RandomSplit,
@@ -362,7 +362,7 @@ def _load_fixtures(client: int) -> tuple[int, int]:
     p.changeDynamics(table, -1, lateralFriction=0.8, physicsClientId=client)
 
     tray = p.loadURDF(
-        str(Path(pybullet_data.getDataPath()) / "tray" / "traybox.urdf"),
+        str(row_aligned_urdf("tray/traybox.urdf")),  # the original's texture crashes the EGL plugin now and then
         [TRAY_CENTER_XY[0], TRAY_CENTER_XY[1], TRAY_ORIGIN_Z],
         globalScaling=TRAY_SCALE,
         useFixedBase=True,

@@ -235,6 +235,62 @@ def test_untextured_copy_keeps_geometry_and_drops_materials() -> None:
         untextured_urdf("no_such_object.urdf")
 
 
+def test_row_aligned_copy_resamples_the_tray_texture_to_whole_words() -> None:
+    """The tray's texture has rows of 2559 bytes, which the EGL plugin reads as 2560 (past its buffer's
+    end: a crash now and then); the copy's texture rows fill whole 4-byte words."""
+    import xml.etree.ElementTree as ET
+    from pathlib import Path
+
+    import cv2
+    import pybullet_data
+
+    from sim._untextured import row_aligned_urdf, row_aligned_width
+
+    assert [row_aligned_width(w, c) for w, c in ((853, 3), (852, 3), (853, 4), (7, 1), (1, 3))] == [852, 852, 853, 4, 1]
+    data = Path(pybullet_data.getDataPath())
+    original = cv2.imread(str(data / "tray" / "tray.jpg"), cv2.IMREAD_UNCHANGED)
+    assert original is not None and (original.shape[1] * original.shape[2]) % 4 != 0  # what the copy is for
+
+    copy = row_aligned_urdf("tray/traybox.urdf")
+    assert row_aligned_urdf("tray/traybox.urdf") == copy  # written once, then reused
+    root = ET.parse(copy).getroot()
+    visual_mesh = root.find(".//visual//mesh")
+    assert visual_mesh is not None and visual_mesh.attrib["scale"] == "0.5 0.5 0.5"
+    obj = Path(visual_mesh.attrib["filename"])
+    obj_text = obj.read_text()
+    source_text = (data / "tray" / "tray_textured.obj").read_text()
+    assert obj_text.count("\nv ") == source_text.count("\nv ") and obj_text.count("\nvt ") == source_text.count("\nvt ")
+    libraries = [line.split(maxsplit=1)[1].strip() for line in obj_text.splitlines() if line.startswith("mtllib")]
+    assert libraries and all("/" not in name and (obj.parent / name).is_file() for name in libraries)
+    textures = [
+        line.split(maxsplit=1)[1].strip()
+        for name in libraries
+        for line in (obj.parent / name).read_text().splitlines()
+        if line.startswith("map_")
+    ]
+    assert textures
+    for name in textures:
+        assert "/" not in name  # found beside the .mtl, by name
+        image = cv2.imread(str(obj.parent / name), cv2.IMREAD_UNCHANGED)
+        assert image is not None and image.shape[0] == original.shape[0]
+        assert (image.shape[1] * image.shape[2]) % 4 == 0 and image.shape[1] == 852
+        # The same picture, resampled by under a pixel across: rows compared at the aligned width.
+        expected = cv2.resize(original, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_AREA)
+        assert np.abs(image.astype(int) - expected.astype(int)).max() <= 1
+
+    import pybullet as p
+
+    from sim.scene import build_scene
+
+    client = p.connect(p.DIRECT)
+    try:
+        built = build_scene(client, SceneSpec(seed=0, num_objects=2))
+        shapes = p.getVisualShapeData(built.tray_body, physicsClientId=client)
+        assert [Path(shape[4].decode()) for shape in shapes] == [obj]  # the scene loads the copy
+    finally:
+        p.disconnect(physicsClientId=client)
+
+
 def test_spread_draw_is_pinned() -> None:
     """The spread scenes of the existing seeds (what every benchmark, model card and recording used) must
     not move when scene kinds or object sets are added: the draw for two seeds, pinned."""
