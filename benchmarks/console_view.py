@@ -20,7 +20,15 @@ would. Measured:
   "Pick ..."); arm poses sent per second (robot link transforms in the frames, by the server's own
   timestamps, between the session's Busy and PickFinished events); and how fast the page answers a
   click meanwhile (a folder header clicked every ~150 ms: input timestamp -> after the next paint,
-  measured in the page, plus the Event Timing API's durations of clicks over 16 ms).
+  measured in the page, plus the Event Timing API's durations of clicks over 16 ms). Also in the
+  page: the frames in which it drew its 3D view (``frames_3d_per_s``; every WebGL draw call marks
+  the animation frame it runs in), so ``arm_poses_shown_per_s_at_most`` is the fewer of poses sent
+  and 3D frames drawn: a pose that arrives while a frame is being drawn is replaced by the next one.
+  ``cores_used``: CPU per process kind during the pick (this process, which holds the console;
+  Chromium's renderer, GPU process and browser), where the machine's two cores go.
+
+``--page-query fixedDpr=0.5`` opens the page with viser's own setting that draws the 3D view at
+half the screen's resolution (a quarter of the pixels), for comparing what the pixels cost.
 
 The machine is shared: the JSON records the load average beside every number. Medians are reported;
 nothing is asserted.
@@ -36,9 +44,10 @@ import statistics
 import tempfile
 import threading
 import time
-from collections import Counter
+from collections import Counter, defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -102,8 +111,61 @@ PAGE_PROBE = r"""
 """
 
 
+FRAME_PROBE = r"""
+(() => {
+  // Timestamps of the frames in which the page drew its 3D view: each draw call marks the animation
+  // frame it runs in (the viser client renders inside requestAnimationFrame callbacks).
+  const frames = [];
+  window.__frames3d = frames;
+  let current = null, counted = null;
+  const raf = window.requestAnimationFrame.bind(window);
+  window.requestAnimationFrame = (callback) => raf((t) => {
+    current = t;
+    try { return callback(t); } finally { current = null; }
+  });
+  const mark = () => {
+    if (current !== null && current !== counted) { counted = current; frames.push(performance.now()); }
+  };
+  for (const proto of [WebGLRenderingContext.prototype, WebGL2RenderingContext.prototype]) {
+    for (const name of ["drawElements", "drawArrays", "drawElementsInstanced", "drawArraysInstanced"]) {
+      const original = proto[name];
+      if (typeof original !== "function") continue;
+      proto[name] = function (...args) { mark(); return original.apply(this, args); };
+    }
+  }
+})();
+"""
+
+
 def load() -> list[float]:
     return [round(v, 2) for v in os.getloadavg()]
+
+
+def cpu_seconds() -> dict[str, float]:
+    """CPU seconds (user + system) used so far by this process (the console's session, its GUI server
+    and Playwright's client) and by the browser's processes, by name (Chromium's renderer, GPU process,
+    browser): where the two cores go during a pick."""
+    import psutil
+
+    me = psutil.Process()
+    out: defaultdict[str, float] = defaultdict(float)
+    times = me.cpu_times()
+    out["python"] = times.user + times.system
+    for child in me.children(recursive=True):
+        try:
+            times = child.cpu_times()
+            cmdline = " ".join(child.cmdline())
+        except psutil.Error:
+            continue
+        kind = re.search(r"--type=([a-z-]+)", cmdline)
+        name = f"chromium:{kind.group(1)}" if kind else ("chromium:browser" if "chrom" in child.name() else child.name())
+        out[name] += times.user + times.system
+    return dict(out)
+
+
+def cpu_delta(before: dict[str, float], after: dict[str, float], seconds: float) -> dict[str, float]:
+    """Cores used per process kind between two :func:`cpu_seconds` readings over ``seconds``."""
+    return {k: round((after.get(k, 0.0) - before.get(k, 0.0)) / seconds, 2) for k in sorted(after) if seconds > 0}
 
 
 def crafted_cell() -> Any:
@@ -274,6 +336,22 @@ def timed_detect(page: Any, wire: Wire, query: str, gui: ConsoleGui | None = Non
     }
 
 
+def reset_scene(page: Any) -> None:
+    """Reset the scene from the Scene folder. The clicks during a pick toggle that folder an unknown
+    number of times, so it is opened only when its Reset button is hidden."""
+    reset = page.get_by_role("button", name="Reset scene")
+    if not reset.is_visible():
+        page.get_by_text("Scene", exact=True).first.click()
+        reset.wait_for(state="visible", timeout=10_000)
+    reset.click()
+    wait_status(page, "New scene", timeout_s=120)
+
+
+def _p90_gap_ms(times: list[float]) -> float | None:
+    gaps = sorted(b - a for a, b in pairwise(times))
+    return round(gaps[int(0.9 * (len(gaps) - 1))], 1) if gaps else None
+
+
 def choose(page: Any, label: str, option_text: str | re.Pattern[str]) -> None:
     field_input(page, label).click()
     page.get_by_role("option").filter(has_text=option_text).first.click()
@@ -297,6 +375,7 @@ def measure_execute(page: Any, wire: Wire, session: Session, gui: ConsoleGui | N
     loadavg = load()
     if gui is not None:
         gui.draw_stats(reset=True)
+    cpu_before, cpu_started = cpu_seconds(), time.perf_counter()
     page.get_by_role("button", name="Execute", exact=True).click()
     folder = page.get_by_text("Scene", exact=True).first
     clicks = 0
@@ -312,16 +391,20 @@ def measure_execute(page: Any, wire: Wire, session: Session, gui: ConsoleGui | N
             except Exception:  # the page could not even take the click within 5 s
                 click_timeouts += 1
         page.wait_for_timeout(150)
+    cores_used = cpu_delta(cpu_before, cpu_seconds(), time.perf_counter() - cpu_started)
     outcome = status_text(page)
     page.wait_for_timeout(500)
     unsubscribe()
     probe = page.evaluate("() => window.__bench")
+    frames_3d = page.evaluate("() => window.__frames3d || []")
     status = probe["status"]
     start_page = next((t for t, s in status if "executing" in s.lower()), None)
     end_page = next((t for t, s in status if "pick " in s.lower()), None)
-    shown = []
+    shown: list[float] = []
+    drawn_3d: list[float] = []
     if start_page is not None and end_page is not None:
         shown = [t for t in probe["src"] if start_page <= t <= end_page]
+        drawn_3d = [t for t in frames_3d if start_page <= t <= end_page]
     page_window_s = (end_page - start_page) / 1000.0 if start_page is not None and end_page is not None else None
 
     # Arm poses and camera images on the wire, by the server's clock, within the session's window.
@@ -348,9 +431,17 @@ def measure_execute(page: Any, wire: Wire, session: Session, gui: ConsoleGui | N
         "page_window_s": None if page_window_s is None else round(page_window_s, 3),
         "camera_frames_shown": len(shown),
         "camera_frames_per_s": round(len(shown) / page_window_s, 2) if page_window_s else None,
+        "frames_3d_drawn": len(drawn_3d),
+        "frames_3d_per_s": round(len(drawn_3d) / page_window_s, 2) if page_window_s else None,
+        "frame_3d_gap_ms_p90": _p90_gap_ms(drawn_3d),
         "server_window_s": round(server_window_s, 3),
         "arm_poses_sent": poses,
         "arm_poses_per_s": round(poses / server_window_s, 2) if server_window_s > 0 else None,
+        # The page draws a pose only in a 3D frame: it shows at most the fewer of the two.
+        "arm_poses_shown_per_s_at_most": (
+            min(round(poses / server_window_s, 2), round(len(drawn_3d) / page_window_s, 2))
+            if server_window_s > 0 and page_window_s else None
+        ),
         "camera_images_sent": image_updates,
         "scene_images_sent": scene_images,
         "bytes_during_execute": sum(f.nbytes for f in frames),
@@ -360,6 +451,7 @@ def measure_execute(page: Any, wire: Wire, session: Session, gui: ConsoleGui | N
         "click_to_painted_ms": answer_ms,
         "click_to_painted_ms_median": round(statistics.median(answer_ms), 1) if answer_ms else None,
         "click_to_painted_ms_max": max(answer_ms) if answer_ms else None,
+        "cores_used": cores_used,
         "event_timing_over_16ms": probe["events"],
         "draw_stats": gui.draw_stats() if gui is not None else None,
     }
@@ -369,6 +461,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.console_view", description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--detects", type=int, default=5, help="timed Detects after the first (default 5)")
     parser.add_argument("--executes", type=int, default=1, help="picks measured (default 1; each after a Reset)")
+    parser.add_argument("--page-query", default="", help=(
+        "a query string for the page's URL, e.g. fixedDpr=0.5 (viser's setting that draws the 3D view "
+        "at that fraction of the screen's resolution)"))
     parser.add_argument("--label", default="", help="a name for this run in the JSON (e.g. baseline)")
     parser.add_argument("--json", type=Path, default=None, help="also write the JSON here")
     args = parser.parse_args(argv)
@@ -383,7 +478,7 @@ def main(argv: list[str] | None = None) -> int:
     from console.gui import serve
     from console.session import Session, SessionConfig
 
-    report: dict[str, Any] = {"benchmark": "console_view", "label": args.label, "load_start": load(),
+    report: dict[str, Any] = {"benchmark": "console_view", "label": args.label, "page_query": args.page_query, "load_start": load(),
                               "viser": viser.__version__, "python": platform.python_version()}
     with tempfile.TemporaryDirectory() as tmp:
         started = time.perf_counter()
@@ -398,9 +493,10 @@ def main(argv: list[str] | None = None) -> int:
                 browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
                 report["chromium"] = browser.version
                 page = browser.new_page(viewport={"width": 1500, "height": 950})
+                page.add_init_script(FRAME_PROBE)
                 wire = Wire()
                 wire.attach(page)
-                page.goto(f"http://127.0.0.1:{server.get_port()}")
+                page.goto(f"http://127.0.0.1:{server.get_port()}/" + (f"?{args.page_query}" if args.page_query else ""))
                 detect_button(page).wait_for(timeout=60_000)
                 wait_status(page, "Ready")
                 report["start_to_page_ready_s"] = round(time.perf_counter() - started, 2)
@@ -418,13 +514,12 @@ def main(argv: list[str] | None = None) -> int:
                 executes = []
                 for index in range(args.executes):
                     if index:
-                        page.get_by_text("Scene", exact=True).first.click()
-                        page.get_by_role("button", name="Reset scene").click()
-                        wait_status(page, "New scene", timeout_s=120)
+                        reset_scene(page)
                     timed_detect(page, wire, "red cube")
                     executes.append(measure_execute(page, wire, session, gui))
                 report["executes"] = executes
-                for key in ("camera_frames_per_s", "arm_poses_per_s", "click_to_painted_ms_max"):
+                for key in ("camera_frames_per_s", "arm_poses_per_s", "arm_poses_shown_per_s_at_most", "frames_3d_per_s",
+                            "click_to_painted_ms_max"):
                     values = [e[key] for e in executes if e[key] is not None]
                     report[f"execute_{key}_median"] = statistics.median(values) if values else None
                 browser.close()

@@ -364,7 +364,10 @@ class SceneView:
         if not self._changed("robot", digest(np.round(cfg, 5))):
             return False
         # ViserUrdf actuates the arm joints + finger 1 (finger 2 mimics it); the cell reports both fingers.
-        self._robot.update_cfg(cfg)
+        # One window for all links: the page applies a pose whole, in one 3D frame, instead of part
+        # of the arm in one frame and the rest in the next (each a full redraw without a GPU).
+        with self.server.atomic():
+            self._robot.update_cfg(cfg)
         return True
 
     # ---------------------------------------------------------------- fixtures
