@@ -9,9 +9,9 @@ import numpy as np
 import numpy.typing as npt
 
 from core.geometry import cross3, rotation_about_z
+from manipulation.grasps.checks import pads_y_range, to_local
 from manipulation.grasps.config import FloatArray, SideClosing
 from manipulation.grasps.context import PlanningContext
-from manipulation.gripper import PandaGripper
 
 
 def frame_rotation(closing: FloatArray, approach: FloatArray) -> FloatArray:
@@ -51,11 +51,7 @@ def place_all(
     poses[:, :3, :3] = rotations
     poses[:, :3, 3] = centres
     approach, closing = rotations[:, :, 2], rotations[:, :, 1]
-
-    def local() -> FloatArray:  # (P, N, 3): the object in each pose's gripper frame
-        return np.matmul(ctx.obj[None, :, :] - poses[:, None, :3, 3], rotations)
-
-    first = local()
+    first = to_local(ctx.obj, poses)  # (P, N, 3): the object in each pose's gripper frame
     lane = np.abs(first[:, :, 0]) <= g.finger_width / 2.0
     entry = np.where(lane.any(axis=1), np.where(lane, first[:, :, 2], np.inf).min(axis=1), first[:, :, 2].min(axis=1))
     poses[:, :3, 3] = centres + approach * (entry + cfg.contact_fraction * g.finger_depth - g.tip_offset)[:, None]
@@ -64,30 +60,10 @@ def place_all(
         low = tip_z < min_tip_z
     if low.any():
         poses[low, :3, 3] += approach[low] * ((min_tip_z[low] - tip_z[low]) / rotations[low, 2, 2])[:, None]
-    lo, hi = _pads_y_range(local(), g, cfg.wall_gap)
+    lo, hi = pads_y_range(to_local(ctx.obj, poses), g, cfg.wall_gap)
     found = np.isfinite(lo)
     poses[found, :3, 3] += closing[found] * ((lo[found] + hi[found]) / 2.0)[:, None]
     return poses
-
-
-def _pads_y_range(local: FloatArray, gripper: PandaGripper, wall_gap: float) -> tuple[FloatArray, FloatArray]:
-    """(P,) lowest and highest closing-axis coordinate of the points :func:`between_pads` keeps, for
-    (P, N, 3) clouds at once (inf and -inf where it keeps none): the same stretches of material."""
-    lo_z, hi_z = gripper.pad_z_range()
-    slab = (np.abs(local[:, :, 0]) <= gripper.finger_width / 2.0) & (local[:, :, 2] >= lo_z) & (local[:, :, 2] <= hi_z)
-    ys = np.sort(np.where(slab, local[:, :, 1], np.inf), axis=1)  # the slab's points first, in order
-    valid = np.isfinite(ys)
-    with np.errstate(invalid="ignore"):  # inf - inf past the slab's points: not a break, and not kept
-        gap = np.diff(ys, axis=1) > wall_gap
-    n = ys.shape[1]
-    index = np.broadcast_to(np.arange(n), ys.shape)
-    starts = np.concatenate([np.ones((len(ys), 1), dtype=bool), gap], axis=1)
-    ends = np.concatenate([gap, np.ones((len(ys), 1), dtype=bool)], axis=1)
-    first = np.maximum.accumulate(np.where(starts, index, 0), axis=1)  # each point's stretch: first point
-    last = np.flip(np.minimum.accumulate(np.flip(np.where(ends, index, n - 1), axis=1), axis=1), axis=1)
-    half = gripper.max_width / 2.0
-    keep = valid & (np.take_along_axis(ys, first, axis=1) < half) & (np.take_along_axis(ys, last, axis=1) > -half)
-    return np.where(keep, ys, np.inf).min(axis=1), np.where(keep, ys, -np.inf).max(axis=1)
 
 
 def _side_height(ctx: PlanningContext, top: float, bottom: float, closing: SideClosing) -> float:

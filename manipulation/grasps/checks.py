@@ -23,14 +23,15 @@ BOUNDS_SLACK_M = 1e-6
 
 
 def to_local(points: FloatArray, pose: FloatArray) -> FloatArray:
-    """World points in the gripper frame of ``pose``."""
-    return (points - pose[:3, 3]) @ pose[:3, :3]
+    """World points (N, 3) in the gripper frame of ``pose``: (N, 3) for one (4, 4) pose, (P, N, 3)
+    for (P, 4, 4) poses."""
+    return (points - pose[..., None, :3, 3]) @ pose[..., :3, :3]
 
 
 def pad_mask(local: FloatArray, gripper: PandaGripper) -> npt.NDArray[np.bool_]:
-    """Points in the slab the finger pads sweep when they close."""
+    """Points (..., 3, in the gripper frame) in the slab the finger pads sweep when they close."""
     lo, hi = gripper.pad_z_range()
-    return (np.abs(local[:, 0]) <= gripper.finger_width / 2.0) & (local[:, 2] >= lo) & (local[:, 2] <= hi)
+    return (np.abs(local[..., 0]) <= gripper.finger_width / 2.0) & (local[..., 2] >= lo) & (local[..., 2] <= hi)
 
 
 def between_pads(local: FloatArray, gripper: PandaGripper, wall_gap: float) -> npt.NDArray[np.bool_]:
@@ -55,6 +56,24 @@ def between_pads(local: FloatArray, gripper: PandaGripper, wall_gap: float) -> n
     out = np.zeros(len(local), dtype=bool)
     out[idx[order[keep]]] = True
     return out
+
+
+def pads_y_range(local: FloatArray, gripper: PandaGripper, wall_gap: float) -> tuple[FloatArray, FloatArray]:
+    """(P,) lowest and highest closing-axis coordinate of the points :func:`between_pads` keeps, for
+    (P, N, 3) clouds at once (inf and -inf where it keeps none): the same stretches of material."""
+    ys = np.sort(np.where(pad_mask(local, gripper), local[:, :, 1], np.inf), axis=1)  # the slab's points first
+    valid = np.isfinite(ys)
+    with np.errstate(invalid="ignore"):  # inf - inf past the slab's points: not a break, and not kept
+        gap = np.diff(ys, axis=1) > wall_gap
+    n = ys.shape[1]
+    index = np.broadcast_to(np.arange(n), ys.shape)
+    starts = np.concatenate([np.ones((len(ys), 1), dtype=bool), gap], axis=1)
+    ends = np.concatenate([gap, np.ones((len(ys), 1), dtype=bool)], axis=1)
+    first = np.maximum.accumulate(np.where(starts, index, 0), axis=1)  # each point's stretch: first point
+    last = np.flip(np.minimum.accumulate(np.flip(np.where(ends, index, n - 1), axis=1), axis=1), axis=1)
+    half = gripper.max_width / 2.0
+    keep = valid & (np.take_along_axis(ys, first, axis=1) < half) & (np.take_along_axis(ys, last, axis=1) > -half)
+    return np.where(keep, ys, np.inf).min(axis=1), np.where(keep, ys, -np.inf).max(axis=1)
 
 
 @dataclass(frozen=True)
@@ -112,12 +131,8 @@ def _hand_contacts(poses: FloatArray, opening: float, ctx: PlanningContext) -> _
     hand's boxes (grown by ``clearance_distance`` for the clearance): only the few inside it are
     tested box by box, and a point beyond that distance leaves the clearance score full."""
     cfg = ctx.config
-    rotations, origins = poses[:, :3, :3], poses[:, :3, 3]
     n_poses = len(poses)
     centres, halves = ctx.hand_boxes(opening, cfg.approach_sweep)
-
-    def local(points: FloatArray) -> FloatArray:  # (P, M, 3): the points in each pose's gripper frame
-        return np.matmul(points[None, :, :] - origins[:, None, :], rotations)
 
     def near(points_local: FloatArray, box_centres: FloatArray, box_halves: FloatArray,
              grow: float) -> tuple[npt.NDArray[np.intp], FloatArray]:
@@ -136,10 +151,10 @@ def _hand_contacts(poses: FloatArray, opening: float, ctx: PlanningContext) -> _
         return counted
 
     target = ctx.obj if not len(ctx.near_target) else np.vstack([ctx.obj, ctx.near_target])
-    in_target = counts(local(target))
+    in_target = counts(to_local(target, poses))
     nearest: FloatArray | None = None
     if len(ctx.scene):
-        scene_local = local(ctx.scene)
+        scene_local = to_local(ctx.scene, poses)
         in_scene = counts(scene_local)
         plain_centres, plain_halves = ctx.hand_boxes(opening, 0.0)
         pose_index, candidates = near(scene_local, plain_centres, plain_halves, cfg.clearance_distance)

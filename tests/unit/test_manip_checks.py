@@ -98,8 +98,7 @@ def test_lowest_corner_z_is_the_lowest_box_corner():
 
 
 def test_batched_pad_ranges_match_between_pads():
-    from manipulation.grasps.candidates import _pads_y_range
-    from manipulation.grasps.checks import between_pads
+    from manipulation.grasps.checks import between_pads, pads_y_range
 
     g = PandaGripper()
     rng = np.random.default_rng(11)
@@ -110,7 +109,7 @@ def test_batched_pad_ranges_match_between_pads():
         ys = np.concatenate([rng.uniform(a, a + rng.uniform(0.002, 0.03), 30) for a in rng.uniform(-0.09, 0.06, 3)])
         clouds.append(np.c_[rng.uniform(-0.012, 0.012, len(ys)), ys, rng.uniform(-0.04, 0.012, len(ys))])
     clouds.append(np.c_[np.full(90, 0.5), np.zeros(90), np.zeros(90)])
-    lo, hi = _pads_y_range(np.stack(clouds), g, wall_gap=0.008)
+    lo, hi = pads_y_range(np.stack(clouds), g, wall_gap=0.008)
     for cloud, low, high in zip(clouds, lo, hi, strict=True):
         pads = cloud[between_pads(cloud, g, 0.008)]
         if len(pads):
