@@ -315,7 +315,12 @@ def timed_detect(page: Any, wire: Wire, query: str, gui: ConsoleGui | None = Non
         gui.draw_stats(reset=True)
     started = time.perf_counter()
     detect_button(page).click()
-    wait_status(page, "grasps valid")
+    try:
+        wait_status(page, "grasps valid")
+    except TimeoutError as exc:
+        on_server = _QUERY_ON_SERVER[0]() if _QUERY_ON_SERVER else "?"
+        in_page = field_input(page, "Query").input_value()
+        raise TimeoutError(f"{exc} (query on the server {on_server!r}, in the page {in_page!r})") from None
     drawn = time.perf_counter() - started
     page.wait_for_timeout(int(SETTLE_S * 1000))
     frames = wire.between(started, started + drawn + SETTLE_S)
