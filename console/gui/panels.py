@@ -28,6 +28,14 @@ EPISODES_SHOWN = 10
 CAMERA_PANEL_WIDTH_PX = 600
 """The camera panel, docked on the left: the image is shown at about this width (the frame is 640)."""
 MAIN_PANEL_WIDTH_PX = 380
+HALF_RESOLUTION_QUERY = "fixedDpr=0.5"
+"""viser's page setting (a URL parameter) that draws the 3D view at half the screen's resolution."""
+RESOLUTION_LINKS = (
+    f"3D view: [full resolution](./) · [half resolution](./?{HALF_RESOLUTION_QUERY}). Half draws a quarter "
+    "of the pixels: in a browser without a GPU, where every 3D frame is drawn in software, the page answers "
+    "sooner and shows more frames during a pick."
+)
+"""Links that reload the page at either resolution (the session goes on; a token is kept by its cookie)."""
 CLOUD_COLOUR_LABELS = {"rgb": "Camera colours", "segments": "Object colours"}
 PICK_SPEEDS: dict[str, float | None] = {
     "real time": 1.0, "x2": 2.0, "x4": 4.0, "x8": 8.0, "as fast as possible": None,
@@ -411,6 +419,7 @@ class ViewPanel:
             )
             self.camera_button = gui.add_button("Look through the camera", icon=viser.Icon.CAMERA)
             self.home_button = gui.add_button("Look at the table", icon=viser.Icon.HOME)
+            self.resolution = gui.add_markdown(RESOLUTION_LINKS)
         mode_of = {label: mode for mode, label in CLOUD_COLOUR_LABELS.items()}
 
         def on_colours(event: viser.GuiEvent) -> None:

@@ -561,6 +561,41 @@ def test_cloud_colour_toggle(console, page) -> None:
     assert np.array_equal(np.asarray(cloud.colors), rgb)
 
 
+CANVAS_SCALE = """() => {
+  const canvas = [...document.querySelectorAll("canvas")].find((c) => c.clientWidth > 0 && c.width > 0);
+  return canvas ? canvas.width / canvas.clientWidth : null;
+}"""
+"""The 3D canvas's backing store against its size on the page (1.0 at full resolution here)."""
+
+
+def test_resolution_links_draw_the_3d_view_at_half_and_back(console, page) -> None:
+    session, url, _ = console
+    type_query(page, "red cube")
+    detect_with_enter(page, session, "red cube")
+    full = page.evaluate(CANVAS_SCALE)
+    assert full is not None and full > 0.7  # viser's own adaptive setting may take it to 0.75
+    page.get_by_role("link", name="half resolution").click()
+    page.wait_for_url(re.compile(r"\?fixedDpr=0\.5$"), timeout=30_000)
+    page.get_by_role("button", name="Detect").wait_for(timeout=30_000)
+    deadline = time.monotonic() + 20
+    while (page.evaluate(CANVAS_SCALE) or 0) > 0.6 and time.monotonic() < deadline:
+        page.wait_for_timeout(100)
+    assert abs(page.evaluate(CANVAS_SCALE) - 0.5) < 0.01
+    # The page came back to the same session: its detections are still listed.
+    listed = detection_label(session.snapshot(), 0)
+    deadline = time.monotonic() + 10
+    while field(page, "Detection").input_value() != listed and time.monotonic() < deadline:
+        page.wait_for_timeout(100)
+    assert field(page, "Detection").input_value() == listed
+    page.get_by_role("link", name="full resolution").click()
+    page.wait_for_url(url.rstrip("/") + "/", timeout=30_000)
+    page.get_by_role("button", name="Detect").wait_for(timeout=30_000)
+    deadline = time.monotonic() + 20
+    while (page.evaluate(CANVAS_SCALE) or 0) < 0.7 and time.monotonic() < deadline:
+        page.wait_for_timeout(100)
+    assert page.evaluate(CANVAS_SCALE) > 0.7
+
+
 def test_look_through_the_camera_and_click_an_object(console, page) -> None:
     """V puts the 3D view where the camera is, so the (clickable) camera image fills it; a click on
     an object in that image selects it (viser 1.1's GUI image itself takes no clicks)."""
