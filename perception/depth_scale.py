@@ -74,7 +74,9 @@ def table_depth_scale(frame: RGBDFrame, table_height: float, config: DepthScaleC
     if len(near) < needed:
         return None
     edges = np.arange(table_height - cfg.search_m, table_height + cfg.search_m + cfg.bin_m, cfg.bin_m)
-    counts, edges = np.histogram(near, bins=edges)
+    # Equal bins given as a count and a range: numpy's uniform path, which bins without sorting
+    # (several times faster on a frame's heights; the same counts up to ties at an edge's last bit).
+    counts, _ = np.histogram(near, bins=len(edges) - 1, range=(float(edges[0]), float(edges[-1])))
     peak = int(np.argmax(counts))
     mode = 0.5 * (edges[peak] + edges[peak + 1])
     table = near[np.abs(near - mode) < cfg.band_m]
