@@ -31,9 +31,8 @@ MAIN_PANEL_WIDTH_PX = 380
 HALF_RESOLUTION_QUERY = "fixedDpr=0.5"
 """viser's page setting (a URL parameter) that draws the 3D view at half the screen's resolution."""
 RESOLUTION_LINKS = (
-    f"3D view: [full resolution](./) · [half resolution](./?{HALF_RESOLUTION_QUERY}). Half draws a quarter "
-    "of the pixels: in a browser without a GPU, where every 3D frame is drawn in software, the page answers "
-    "sooner and shows more frames during a pick."
+    f"3D view: [full resolution](./) · [half resolution](./?{HALF_RESOLUTION_QUERY}) "
+    "(a quarter of the pixels: quicker in a browser without a GPU)"
 )
 """Links that reload the page at either resolution (the session goes on; a token is kept by its cookie)."""
 CLOUD_COLOUR_LABELS = {"rgb": "Camera colours", "segments": "Object colours"}
