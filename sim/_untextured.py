@@ -1,4 +1,4 @@
-"""Untextured copies of pybullet_data mesh URDFs, so a body renders in the palette colour it is given.
+"""Copies of pybullet_data mesh URDFs that render as they should: without materials, or with row-aligned textures.
 
 The duck and jenga meshes name a texture in their ``.mtl`` (``map_Kd``). Under the EGL renderer
 that texture survives ``changeVisualShape(rgbaColor=..., textureUniqueId=-1)`` and is multiplied
@@ -14,10 +14,11 @@ originals in pybullet_data.
 The tray is the other case. Its texture (``tray.jpg``, 853 pixels wide, RGB) has rows of 2559
 bytes, and the EGL plugin hands it to Mesa with OpenGL's default unpack alignment of 4, so Mesa reads
 every row as 2560 bytes and its last row runs about 1.4 kB past the end of the plugin's buffer. When
-that buffer ends near a page boundary the read faults: measured here, about one process in twenty
-died with SIGSEGV in ``GLInstancingRenderer::updateTexture`` while the tray was loaded (core dump,
-``gdb``). :func:`row_aligned_urdf` loads a copy whose texture is resampled to a width whose rows are a
-whole number of 4-byte words, so no read leaves the buffer; the tray looks the same.
+that buffer ends near a page boundary the read faults: measured here, 3 of 113 fresh processes died
+with SIGSEGV in ``GLInstancingRenderer::updateTexture`` while the tray was loaded (core dump, ``gdb``),
+and the misread rows sheared the tray's texture in every frame. :func:`row_aligned_urdf` loads a copy
+whose texture is resampled to a width whose rows are a whole number of 4-byte words, so no read leaves
+the buffer (0 of 200 processes crashed) and the tray shows its texture as it is.
 """
 
 from __future__ import annotations
