@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from recordings import paths
 from recordings.recovery import (
     RecordingScan,
     RecoveryError,
@@ -57,17 +58,17 @@ class Recording:
 
     @property
     def query_texts(self) -> list[str]:
-        return list(self.texts.get("session/query", []))
+        return list(self.texts.get(paths.QUERY, []))
 
     @property
     def events(self) -> list[str]:
-        return list(self.texts.get("session/events", []))
+        return list(self.texts.get(paths.EVENTS, []))
 
     @property
     def outcomes(self) -> list[dict[str, Any]]:
         """Every outcome payload (parsed JSON), in order."""
         out = []
-        for text in self.texts.get("session/outcome", []):
+        for text in self.texts.get(paths.OUTCOME, []):
             try:
                 out.append(json.loads(text))
             except json.JSONDecodeError:
@@ -289,7 +290,7 @@ def read_episodes(source: str | Path | Recording, *, allow_incomplete: bool = Fa
     """The executed picks of a recording, in order (a path or an already-read Recording)."""
     recording = source if isinstance(source, Recording) else read_recording(source, allow_incomplete=allow_incomplete)
     episodes = []
-    for text in recording.texts.get("session/episode", []):
+    for text in recording.texts.get(paths.EPISODE, []):
         try:
             episodes.append(Episode.from_json(json.loads(text)))
         except (json.JSONDecodeError, TypeError, ValueError) as exc:

@@ -16,31 +16,7 @@ Object ids and colours: boxes, 2D boxes and segments are keyed by the console's 
 (track) id; their class id is ``track id + CLASS_ID_OFFSET`` (0 is the background) and one
 annotation context at ``world`` gives each class the console's colour and an ``object <id>`` label.
 
-Entity paths (following Rerun's example hierarchy)::
-
-    world                                   ViewCoordinates RIGHT_HAND_Z_UP (static)
-    world/camera                            Transform3D (cam_to_world) + Pinhole (camera_xyz RDF)
-    world/camera/image                      Image (rgb)
-    world/camera/depth                      DepthImage (meter=1)
-    world/camera/image/detections           Boxes2D (labels, class ids = object ids + 1)
-    world/camera/image/objects              SegmentationImage of every object (class ids = object ids + 1)
-    world/camera/image/live                 EncodedImage (JPEG): live frames during a pick (sim_time)
-    world/scene/cloud                       Points3D in the camera's colours (class ids = object ids + 1)
-    world/objects/<id>/cloud                Points3D (the object's own colours); <id> = object (track) id
-    world/objects/<id>/box                  Boxes3D (oriented, labelled "#rank score")
-    world/grasps/candidates                 LineStrips3D gripper glyphs coloured by score
-    world/grasps/chosen                     LineStrips3D of the chosen glyph (short label; summary in its details)
-    world/robot/panda/...                   the arm's visual meshes, from its URDF (static)
-    world/robot/transforms                  Transform3D per moving joint (parent/child frames; sim_time)
-    world/robot/joints/<name>               Scalars (radians or metres)
-    world/robot/gripper_width               Scalars (metres)
-    world/robot/ee                          Points3D (end-effector position, when given)
-    session/query                           TextDocument: the query text exactly
-    session/query/parse                     TextDocument: the parse (target, relations)
-    session/events                          TextLog of operator actions (a failed pick at level ERROR)
-    session/failures                        TextLog: only the failed picks, to find them in a replay
-    session/scores/pick_success             Scalars: 1 / 0 per executed pick
-    session/outcome                         TextDocument: JSON of the outcome dict
+Entity paths: :mod:`recordings.paths` (one module that the recorder and every reader share).
 
 Segments, boxes and grasps take their colours from :mod:`core.palette`, as the console's GUI does.
 Nothing here imports pybullet or viser; outcomes arrive as plain dicts.
@@ -80,13 +56,13 @@ from core.palette import (
     grasp_score_colour,
 )
 from manipulation.gripper import PandaGripper
+from recordings import paths
 
 CLASS_ID_OFFSET = 1
 """Rerun class id of an object = its track id + this (class 0 is the background)."""
 ANNOTATED_OBJECTS = 64
 """Object ids the annotation context names and colours (more reuse the palette's colours anyway)."""
 LIVE_JPEG_QUALITY = 80
-ROBOT_ROOT_ENTITY = "world/robot"
 
 
 def robot_display_urdf(urdf_path: Path) -> Path:
@@ -199,8 +175,8 @@ class SessionRecorder:
             self.stream.set_sinks(grpc, rr.FileSink(str(self.path)))
         else:
             self.stream.save(self.path)
-        self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        self.stream.log("world", self.annotation_context(), static=True)
+        self.stream.log(paths.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self.stream.log(paths.WORLD, self.annotation_context(), static=True)
         self._robot_joints: dict[str, Any] = {}
         """Joint name -> rerun.urdf.UrdfJoint for the moving joints of the logged arm (log_robot)."""
         self._live_logged = False
@@ -237,12 +213,12 @@ class SessionRecorder:
             rrb.Horizontal(
                 # The depth image would also be drawn in 3D (as a colour-mapped cloud) over the scene
                 # cloud in the camera's colours: the 3D view leaves it out.
-                rrb.Spatial3DView(origin="world", name="Scene", contents=["+ /world/**", "- /world/camera/depth"]),
+                rrb.Spatial3DView(origin=paths.WORLD, name="Scene", contents=[f"+ /{paths.WORLD}/**", f"- /{paths.CAMERA_DEPTH}"]),
                 rrb.Vertical(
-                    rrb.Spatial2DView(origin="world/camera/image", name="Camera"),
-                    rrb.TimeSeriesView(origin="world/robot/joints", name="Joints"),
-                    rrb.TimeSeriesView(origin="session/scores", name="Scores"),
-                    rrb.TextLogView(origin="session/events", name="Events"),
+                    rrb.Spatial2DView(origin=paths.CAMERA_IMAGE, name="Camera"),
+                    rrb.TimeSeriesView(origin=paths.JOINTS, name="Joints"),
+                    rrb.TimeSeriesView(origin=paths.SCORES, name="Scores"),
+                    rrb.TextLogView(origin=paths.EVENTS, name="Events"),
                 ),
                 column_shares=[3, 2],
             ),
@@ -271,7 +247,7 @@ class SessionRecorder:
             self._next_step()
             pose = np.asarray(frame.cam_to_world, dtype=np.float64)
             self.stream.log(
-                "world/camera",
+                paths.CAMERA,
                 rr.Transform3D(translation=pose[:3, 3], quaternion=_quaternion(pose[:3, :3])),
                 rr.Pinhole(
                     image_from_camera=k.matrix,
@@ -280,19 +256,19 @@ class SessionRecorder:
                     image_plane_distance=0.2,
                 ),
             )
-            self.stream.log("world/camera/image", rr.Image(np.ascontiguousarray(frame.rgb)))
+            self.stream.log(paths.CAMERA_IMAGE, rr.Image(np.ascontiguousarray(frame.rgb)))
             if self._live_logged:  # the pick's live feed ends where a new frame begins
                 self._live_logged = False
-                self.stream.log("world/camera/image/live", rr.Clear(recursive=False))
+                self.stream.log(paths.LIVE_IMAGE, rr.Clear(recursive=False))
             depth = np.nan_to_num(np.asarray(frame.depth, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-            self.stream.log("world/camera/depth", rr.DepthImage(depth, meter=1.0))
+            self.stream.log(paths.CAMERA_DEPTH, rr.DepthImage(depth, meter=1.0))
 
     def log_query(self, text: str, parse: QueryParse | None = None) -> None:
         with self._lock:
             self._next_step()
-            self.stream.log("session/query", rr.TextDocument(str(text)))
+            self.stream.log(paths.QUERY, rr.TextDocument(str(text)))
             if parse is not None:
-                self.stream.log("session/query/parse", rr.TextDocument(parse.describe()))
+                self.stream.log(paths.QUERY_PARSE, rr.TextDocument(parse.describe()))
 
     def log_detections(self, result: DetectionResult, *, object_ids: dict[int, int] | None = None) -> None:
         """One Detect's result. object_ids: proposal id -> persistent object (track) id, the id the
@@ -309,7 +285,7 @@ class SessionRecorder:
                 boxes = np.array([d.proposal.box_xyxy for d in result.detections], dtype=np.float32)
                 ids = [oid(d.proposal.proposal_id) for d in result.detections]
                 self.stream.log(
-                    "world/camera/image/detections",
+                    paths.DETECTIONS_2D,
                     rr.Boxes2D(
                         array=boxes,
                         array_format=rr.Box2DFormat.XYXY,
@@ -319,15 +295,15 @@ class SessionRecorder:
                     ),
                 )
             else:
-                self.stream.log("world/camera/image/detections", rr.Clear(recursive=False))
+                self.stream.log(paths.DETECTIONS_2D, rr.Clear(recursive=False))
             if result.proposals:
                 height, width = result.proposals[0].mask.shape
                 segmentation = np.zeros((height, width), np.uint16)
                 for proposal in result.proposals:
                     segmentation[proposal.mask] = object_class_ids([oid(proposal.proposal_id)])[0]
-                self.stream.log("world/camera/image/objects", rr.SegmentationImage(segmentation, opacity=0.35))
+                self.stream.log(paths.OBJECT_SEGMENTS, rr.SegmentationImage(segmentation, opacity=0.35))
             else:
-                self.stream.log("world/camera/image/objects", rr.Clear(recursive=False))
+                self.stream.log(paths.OBJECT_SEGMENTS, rr.Clear(recursive=False))
             points = np.asarray(result.scene_points, dtype=np.float32).reshape(-1, 3)
             if len(points):
                 segment = np.asarray(result.scene_segment).reshape(-1)
@@ -339,10 +315,10 @@ class SessionRecorder:
                     class_ids = None
                 if len(colours) != len(points):  # no camera colours: the segment colours stand in
                     colours = colours_for_objects(tracks) if class_ids is not None else np.array([BACKGROUND_COLOUR])
-                self.stream.log("world/scene/cloud", rr.Points3D(points, colors=colours, class_ids=class_ids, radii=0.002))
+                self.stream.log(paths.SCENE_CLOUD, rr.Points3D(points, colors=colours, class_ids=class_ids, radii=0.002))
             # objects from an earlier Detect disappear from here on
             if self._object_ids:
-                self.stream.log("world/objects", rr.Clear(recursive=True))
+                self.stream.log(paths.OBJECTS, rr.Clear(recursive=True))
             self._object_ids = set()
             for proposal in result.proposals:
                 pid = oid(proposal.proposal_id)
@@ -350,14 +326,13 @@ class SessionRecorder:
                 detection = detected.get(proposal.proposal_id)
                 label = detection.label if detection else f"object {pid}"
                 color = colour_for_object(pid)
-                base = f"world/objects/{pid}"
                 if len(proposal.points):
                     self.stream.log(
-                        f"{base}/cloud",
+                        paths.object_part(pid, "cloud"),
                         rr.Points3D(np.asarray(proposal.points, np.float32), colors=proposal.colors, radii=0.002),
                     )
                 self.stream.log(
-                    f"{base}/box",
+                    paths.object_part(pid, "box"),
                     rr.Boxes3D(
                         centers=[proposal.center],
                         half_sizes=[np.asarray(proposal.extents) / 2.0],
@@ -381,12 +356,12 @@ class SessionRecorder:
     def log_grasps(self, candidates: Sequence[GraspCandidate]) -> None:
         with self._lock:
             self._next_step()
-            self.stream.log("world/grasps/chosen", rr.Clear(recursive=False))
+            self.stream.log(paths.CHOSEN_GRASP, rr.Clear(recursive=False))
             if not candidates:
-                self.stream.log("world/grasps/candidates", rr.Clear(recursive=False))
+                self.stream.log(paths.GRASP_CANDIDATES, rr.Clear(recursive=False))
                 return
             strips, colors = self._glyph_strips(candidates)
-            self.stream.log("world/grasps/candidates", rr.LineStrips3D(strips, colors=colors, radii=0.0015))
+            self.stream.log(paths.GRASP_CANDIDATES, rr.LineStrips3D(strips, colors=colors, radii=0.0015))
 
     def log_chosen_grasp(self, candidate: GraspCandidate) -> None:
         with self._lock:
@@ -396,7 +371,7 @@ class SessionRecorder:
             short = f"{candidate.approach} {candidate.score:.2f}" + ("" if candidate.valid else " refused")
             labels = [short] + [""] * (len(strips) - 1)
             self.stream.log(
-                "world/grasps/chosen",
+                paths.CHOSEN_GRASP,
                 rr.LineStrips3D(strips, colors=[CHOSEN_GRASP_COLOUR] * len(strips), radii=0.003, labels=labels,
                                 show_labels=True),
                 rr.AnyValues(summary=candidate.summary()),
@@ -423,14 +398,14 @@ class SessionRecorder:
             self.stream.set_time("step", sequence=max(self._step, 0))
             self.stream.set_time("sim_time", duration=float(sim_time_s))
             for name, value in zip(names, positions, strict=True):
-                self.stream.log(f"world/robot/joints/{name}", rr.Scalars(float(value)))
+                self.stream.log(paths.joint_entity(name), rr.Scalars(float(value)))
             if gripper_width is not None:
-                self.stream.log("world/robot/gripper_width", rr.Scalars(float(gripper_width)))
+                self.stream.log(paths.GRIPPER_WIDTH, rr.Scalars(float(gripper_width)))
             self._log_joint_transforms(names, positions)
             if ee_position is not None:
                 ee = np.asarray(ee_position, dtype=np.float64)
                 ee = ee[:3, 3] if ee.shape == (4, 4) else ee.reshape(3)
-                self.stream.log("world/robot/ee", rr.Points3D([ee], radii=0.01, colors=[CHOSEN_GRASP_COLOUR]))
+                self.stream.log(paths.END_EFFECTOR, rr.Points3D([ee], radii=0.01, colors=[CHOSEN_GRASP_COLOUR]))
             self.stream.disable_timeline("sim_time")
 
     # -- the arm, the live camera, pick results ------------------------------------------------
@@ -444,18 +419,18 @@ class SessionRecorder:
             from rerun.urdf import UrdfTree
 
             display = robot_display_urdf(Path(urdf_path))
-            tree = UrdfTree.from_file_path(display, entity_path_prefix=ROBOT_ROOT_ENTITY)
+            tree = UrdfTree.from_file_path(display, entity_path_prefix=paths.ROBOT)
         except Exception as exc:  # the recording works without the arm
             warnings.warn(f"the arm is not drawn in the recording: {exc}", RuntimeWarning, stacklevel=2)
             return
         with self._lock:
             if self._closed or self.failure is not None:
                 return
-            self.stream.log_file_from_path(display, entity_path_prefix=ROBOT_ROOT_ENTITY, static=True)
+            self.stream.log_file_from_path(display, entity_path_prefix=paths.ROBOT, static=True)
             # The URDF's root link hangs off the entity tree at world/robot (the base is at the origin).
             self.stream.log(
-                f"{ROBOT_ROOT_ENTITY}/base",
-                rr.Transform3D(parent_frame=f"tf#/{ROBOT_ROOT_ENTITY}", child_frame=tree.root_link().name),
+                f"{paths.ROBOT}/base",
+                rr.Transform3D(parent_frame=f"tf#/{paths.ROBOT}", child_frame=tree.root_link().name),
                 static=True,
             )
             self._robot_joints = {j.name: j for j in tree.joints() if j.joint_type in ("revolute", "continuous", "prismatic")}
@@ -475,7 +450,7 @@ class SessionRecorder:
         for name, value in zip(names, values.tolist(), strict=False):
             joint = self._robot_joints.get(name)
             if joint is not None:
-                self.stream.log(f"{ROBOT_ROOT_ENTITY}/transforms", joint.compute_transform(float(value), clamp=False))
+                self.stream.log(paths.ROBOT_TRANSFORMS, joint.compute_transform(float(value), clamp=False))
 
     def log_live_image(self, rgb: npt.ArrayLike, sim_time_s: float, resolution: tuple[int, int] | None = None) -> None:
         """A live camera frame during a pick (JPEG) at ``sim_time_s``; the ``step`` stays put.
@@ -496,7 +471,7 @@ class SessionRecorder:
             self.stream.set_time("step", sequence=max(self._step, 0))
             self.stream.set_time("sim_time", duration=float(sim_time_s))
             self.stream.log(
-                "world/camera/image/live",
+                paths.LIVE_IMAGE,
                 rr.EncodedImage(contents=jpeg.tobytes(), media_type="image/jpeg", draw_order=5.0),
             )
             self.stream.disable_timeline("sim_time")
@@ -507,17 +482,17 @@ class SessionRecorder:
         ``session/failures`` entry for a failed one, and ``session/scores/pick_success`` 1 / 0."""
         with self._lock:
             self._next_step()
-            self.stream.log("session/events", rr.TextLog(str(text), level="INFO" if success else "ERROR"))
+            self.stream.log(paths.EVENTS, rr.TextLog(str(text), level="INFO" if success else "ERROR"))
             if not success:
-                self.stream.log("session/failures", rr.TextLog(f"episode {episode}: {text}", level="ERROR"))
-            self.stream.log("session/scores/pick_success", rr.Scalars(1.0 if success else 0.0))
+                self.stream.log(paths.FAILURES, rr.TextLog(f"episode {episode}: {text}", level="ERROR"))
+            self.stream.log(paths.PICK_SUCCESS, rr.Scalars(1.0 if success else 0.0))
             if not self.live:  # the pick's last record: on the disk now, not at the next step
                 self._flush_stream()
 
     def log_event(self, text: str, level: str = "INFO") -> None:
         with self._lock:
             self._next_step()
-            self.stream.log("session/events", rr.TextLog(str(text), level=level))
+            self.stream.log(paths.EVENTS, rr.TextLog(str(text), level=level))
 
     def log_scores(self, scores: dict[str, float]) -> None:
         """Scalars under ``session/scores/<name>`` on the current step (detection and grasp scores)."""
@@ -525,7 +500,7 @@ class SessionRecorder:
             if self._closed:
                 raise RuntimeError(f"recorder for {self.path} is closed")
             for name, value in scores.items():
-                self.stream.log(f"session/scores/{name}", rr.Scalars(float(value)))
+                self.stream.log(paths.score_entity(name), rr.Scalars(float(value)))
 
     def log_episode(self, episode: dict[str, Any]) -> None:
         """One executed pick, as JSON at ``session/episode``: what ``pick-console replay --summary``
@@ -533,7 +508,7 @@ class SessionRecorder:
         payload = json.dumps(episode, default=_json_default, sort_keys=True)
         with self._lock:
             self._next_step()
-            self.stream.log("session/episode", rr.TextDocument(payload, media_type="text/plain"))
+            self.stream.log(paths.EPISODE, rr.TextDocument(payload, media_type="text/plain"))
             self._make_durable()
 
     def log_outcome(self, outcome: dict[str, Any]) -> None:
@@ -541,7 +516,7 @@ class SessionRecorder:
         payload = json.dumps(outcome, default=_json_default, indent=2, sort_keys=True)
         with self._lock:
             self._next_step()
-            self.stream.log("session/outcome", rr.TextDocument(payload, media_type="text/plain"))
+            self.stream.log(paths.OUTCOME, rr.TextDocument(payload, media_type="text/plain"))
 
     # -- lifetime ------------------------------------------------------------------------------
 

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from recordings import RecordingError
+from recordings import RecordingError, paths
 from ros.names import CAMERA_FRAME, WORLD_FRAME
 
 INTERFACES = Path(__file__).resolve().parent / "interfaces"
@@ -63,12 +63,7 @@ TOPICS: dict[str, str] = {
 }
 """Every topic the export can write, with its type."""
 
-_TEXT_TOPICS = {
-    "session/query": "/session/query",
-    "session/events": "/session/events",
-    "session/outcome": "/session/outcome",
-    "session/episode": "/session/episode",
-}
+_TEXT_TOPICS = {entity: "/" + entity for entity in (paths.QUERY, paths.EVENTS, paths.OUTCOME, paths.EPISODE)}
 
 
 class BagExportError(ValueError):
@@ -284,7 +279,7 @@ def export_bag(rrd_path: str | Path, bag_path: str | Path, *, overwrite: bool = 
 
     for row in _rows(rrd_path):
         c, ns, entity = row.columns, row.log_ns, row.entity
-        if entity == "world/camera":
+        if entity == paths.CAMERA:
             translation = _floats(c.get("Transform3D:translation"), 3)
             quat = _floats(c.get("Transform3D:quaternion"), 4)
             if translation is not None and quat is not None:
@@ -305,27 +300,27 @@ def export_bag(rrd_path: str | Path, bag_path: str | Path, *, overwrite: bool = 
                 # rerun stores the 3x3 matrix column-major
                 matrix = k[0].reshape(3, 3).T
                 emit(ns, "/camera/color/camera_info", b.camera_info(ns, matrix, int(resolution[0, 0]), int(resolution[0, 1])))
-        elif entity == "world/camera/image":
+        elif entity == paths.CAMERA_IMAGE:
             fmt, data = _image_format(c.get("Image:format")), _buffer(c.get("Image:buffer"))
             if fmt is not None and data is not None:
                 emit(ns, "/camera/color/image_raw", _colour_image(b, ns, fmt, data))
-        elif entity == "world/camera/depth":
+        elif entity == paths.CAMERA_DEPTH:
             fmt, data = _image_format(c.get("DepthImage:format")), _buffer(c.get("DepthImage:buffer"))
             if fmt is not None and data is not None:
                 depth = _depth_pixels(fmt, data, c.get("DepthImage:meter"))
                 emit(ns, "/camera/aligned_depth_to_color/image_raw", b.image(ns, depth, "32FC1"))
-        elif entity == "world/camera/image/detections":
+        elif entity == paths.DETECTIONS_2D:
             emit(ns, "/detect/detections", _detections_2d(b, ns, c))
-        elif entity == "world/scene/cloud":
+        elif entity == paths.SCENE_CLOUD:
             points = _floats(c.get("Points3D:positions"), 3)
             if points is not None:
                 colours = _colours(c.get("Points3D:colors"), len(points))
                 emit(ns, "/scene/points", b.cloud(ns, points, colours, np.full(len(points), -1, np.int32)))
-        elif entity.startswith("world/objects/"):
+        elif paths.is_object_entity(entity):
             parts = entity.split("/")
-            if len(parts) == 4 and parts[3] in ("box", "cloud") and parts[2].isdigit():
+            if len(parts) == 4 and parts[3] in paths.OBJECT_PARTS and parts[2].isdigit():
                 objects[row.step].append((parts[3], row))
-        elif entity.startswith("world/robot/joints/") and row.sim_time_ns is not None:
+        elif paths.is_joint_entity(entity) and row.sim_time_ns is not None:
             value = _floats(c.get("Scalars:scalars"), 1)
             if value is not None:
                 key = (row.step, int(row.sim_time_ns))
