@@ -9,11 +9,13 @@ are heaped (``pile``: dropped into a box that is then removed) or stood apart (`
 ``sim.scene`` as the protocol builds them; the camera's depth carries ``--depth-noise`` (seeded by the
 round). Then, until the round ends: observe (one fresh frame), choose a grasp, execute it, remove what
 was grasped, let the scene settle and remove what left the workspace (the protocol's ``remove_and_wait``).
-A round ends when the table is clear, when no grasp is proposed, or after 2 consecutive failures
-(``--max-failures``). After a failure the next attempt never repeats a grasp that failed in this round
-(same place within 1 cm and the same orientation within 15 degrees, either way round about the approach
-axis): it takes another grasp or another object. ``GSR`` = successes / executed attempts, ``DR`` =
-successes / objects placed (both summed over rounds, as VGN's report does).
+A round ends when the table is clear, when no grasp is proposed, or after ``--max-failures``
+consecutive failures. Which grasp an attempt takes and when failures end a round are the pipeline's
+table-clearing policy (``pipeline.declutter.ClearingPolicy``, the one the console's "Clear the table"
+runs): the best-scored grasp offered, never one that failed before in the round
+(``core.grasp.same_grasp``). ``GSR`` = successes / executed attempts, ``DR`` = successes / objects placed
+(both summed over rounds, as VGN's report does). Targets and queries: ``benchmarks.clutter_targets``;
+the report's sums: ``benchmarks.clutter_summary``.
 
 **Targets** (``--targets``):
 
@@ -32,7 +34,7 @@ successes / objects placed (both summed over rounds, as VGN's report does).
 
 **Hands** (``--hand``): ``floating`` is the protocol's free Panda hand (``sim.floating_hand``: pre-grasp
 5 cm back, move in, close, retreat 10 cm; success = a finger on an object with the opening above 10%);
-the planners then plan with no arm limits (a cell whose reachability check accepts every pose).
+the planners then plan with no arm limits (``sim.floating_hand.FreeHandCell``: every pose is reachable).
 ``arm`` is our full Panda through ``PickPipeline.make_plan`` and ``PickPipeline.execute``: success = the
 object lifted, carried and resting in the tray (it is then removed, as the protocol removes a grasped
 object). The arm's straight line in is a guarded move like the free hand's (``sim.executor``: it stops
@@ -67,6 +69,7 @@ the run: rounds per minute, the load average at start and end, the runner, and
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import os
 import re
@@ -82,23 +85,32 @@ import numpy as np
 import numpy.typing as npt
 
 from benchmarks._report import write_report
+from benchmarks.clutter_summary import compact_round_log, seed_set_spread, summarize
+from benchmarks.clutter_targets import (
+    QUERY_KINDS,
+    NamedQuery,
+    gt_targets,
+    majority_object,
+    proposal_targets,
+    query_options,
+)
 from benchmarks.runner import map_items
-from core.cell import Box, PickTarget, TargetError
+from core.cell import TargetError
 from core.frames import RGBDFrame
-from core.grasp import GraspCandidate, same_grasp
+from core.grasp import GraspCandidate
 from manipulation import DEFAULT_MIN_SCORE, GraspPlanner, PlanError
-from perception import Detector, ProposalConfig, make_encoder, propose_objects
+from perception import Detector, make_encoder
 from perception.depth_scale import DEFAULT_DEPTH_SCALE
 from pipeline import GraspTarget, PickPipeline
+from pipeline.declutter import DEFAULT_MAX_CONSECUTIVE_FAILURES, ClearingPolicy, ClearingStop
 from sim import CameraConfig, SceneSpec, SimWorld
 from sim.floating_hand import (
+    FreeHandCell,
     execute_floating,
     objects_outside_workspace,
     remove_object,
     wait_for_rest,
 )
-from sim.random_objects import random_object_info
-from sim.scene import CLUTTER_CENTER_XY, CLUTTER_WORKSPACE_M, TABLE_HEIGHT
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -108,20 +120,11 @@ TargetMode = Literal["proposals", "gt", "query"]
 Hand = Literal["arm", "floating"]
 PlannerName = Literal["ours", "heuristic", "cgn"]
 PLANNERS: tuple[PlannerName, ...] = get_args(PlannerName)
-QueryKind = Literal["color", "category", "largest", "smallest", "leftmost", "rightmost", "nearest_tray", "topmost"]
-QUERY_KINDS: tuple[QueryKind, ...] = get_args(QueryKind)
 
-MAX_CONSECUTIVE_FAILURES = 2
 QUERY_ATTEMPTS = 2
-MIN_TARGET_PIXELS = 40
-MIN_TARGET_POINTS = 20
-WORKSPACE_TOP_M = 0.30
+ROUND_ENDS: dict[ClearingStop, str] = {"repeated failures": "consecutive_failures", "attempt limit": "attempt_limit"}
+"""The clearing policy's reasons as the round logs name them."""
 SETTLE_MAX_STEPS = 240  # the protocol waits for rest up to 1 s after each grasp
-# Query margins: a query is asked only when its winner leads the runner-up by this much.
-COLOR_MIN_MARGIN_DE = 8.0
-SIZE_MIN_RATIO = 1.5
-POSITION_MIN_MARGIN_M = 0.03
-TOP_MIN_MARGIN_M = 0.02
 
 PROTOCOL_DIFFERENCES = (
     "objects: pybullet_data random_urdfs (held-out ids 900-999) or our catalog, not YCB / KIT; scaled into "
@@ -158,7 +161,7 @@ class ClutterConfig:
     targets: TargetMode = "proposals"
     hand: Hand = "floating"
     min_score: float = DEFAULT_MIN_SCORE
-    max_failures: int = MAX_CONSECUTIVE_FAILURES
+    max_failures: int = DEFAULT_MAX_CONSECUTIVE_FAILURES
     model: str = "embedded"
     query_kinds: tuple[str, ...] = QUERY_KINDS
     egl: bool = False
@@ -216,56 +219,10 @@ class Kit:
         return self.detectors[model]
 
 
-_KIT: Kit | None = None
-
-
+@functools.cache
 def kit() -> Kit:
-    global _KIT
-    if _KIT is None:
-        _KIT = Kit()
-    return _KIT
-
-
-class FreeHandCell:
-    """The sim world as the free hand's planners see it: the same camera, fixtures, regions and table,
-    and no arm, so every pose is reachable. Only planning goes through it; the hand executes itself."""
-
-    def __init__(self, world: SimWorld) -> None:
-        self.world = world
-
-    @property
-    def table_height(self) -> float:
-        return self.world.table_height
-
-    def capture(self) -> RGBDFrame:
-        return self.world.capture()
-
-    def fixture_boxes(self) -> tuple[Box, ...]:
-        return self.world.fixture_boxes()
-
-    def named_regions(self) -> dict[str, Box]:
-        return self.world.named_regions()
-
-    def reachability_check(self, pose: npt.ArrayLike) -> tuple[bool, str]:
-        return True, "free-floating hand: no arm"
-
-    def place_position(self) -> FloatArray:
-        return self.world.place_position()
-
-    def joint_names(self) -> list[str]:
-        return self.world.joint_names()
-
-    def joint_positions(self) -> FloatArray:
-        return self.world.joint_positions()
-
-    def robot_description(self) -> Path:
-        return self.world.robot_description()
-
-    def execute(self, plan: Any, target: PickTarget, **_: Any) -> Any:
-        raise RuntimeError("the free hand executes grasps itself (sim.floating_hand); this cell only plans")
-
-    def close(self) -> None:
-        self.world.close()
+    """This process's kit, made on first use (a Ray worker keeps its own across the rounds it runs)."""
+    return Kit()
 
 
 # ----------------------------------------------------------------------------------------- planners
@@ -353,134 +310,6 @@ def planner_available(name: str) -> tuple[bool, str]:
     if name == "cgn":
         return kit().contact_graspnet().available()
     return (True, "") if name in PLANNER_FNS else (False, f"unknown planner {name!r}")
-
-
-# ----------------------------------------------------------------------------------------- grasps
-def best_offer(offers: Sequence[Offer], failed: Sequence[FloatArray]) -> Offer | None:
-    """The best-scored offer that repeats no failed grasp (ties: the first offered)."""
-    fresh = [o for o in offers if not any(same_grasp(o.grasp.pose, f) for f in failed)]
-    if not fresh:
-        return None
-    return sorted(fresh, key=lambda o: -o.grasp.score)[0]
-
-
-# ----------------------------------------------------------------------------------------- targets
-def _majority_object(frame: RGBDFrame, mask: npt.NDArray[np.bool_]) -> int | None:
-    seg = frame.segmentation
-    if seg is None or seg.shape != mask.shape:
-        return None
-    ids = seg[mask]
-    ids = ids[ids >= 0]
-    return int(np.bincount(ids).argmax()) if ids.size else None
-
-
-def in_workspace(points: npt.ArrayLike) -> npt.NDArray[np.bool_]:
-    """Which points lie inside the protocol's workspace volume (the 30 cm square, from just below the
-    table up to WORKSPACE_TOP_M above it): VGN / GIGA only ever see this volume (their TSDF is it)."""
-    c = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    half = CLUTTER_WORKSPACE_M / 2.0
-    return ((np.abs(c[:, 0] - CLUTTER_CENTER_XY[0]) <= half) & (np.abs(c[:, 1] - CLUTTER_CENTER_XY[1]) <= half)
-            & (c[:, 2] >= TABLE_HEIGHT - 0.05) & (c[:, 2] <= TABLE_HEIGHT + WORKSPACE_TOP_M))
-
-
-def proposal_targets(pipeline: PickPipeline, frame: RGBDFrame) -> list[GraspTarget]:
-    """The frame's object proposals (geometry only, the cell's fixtures masked), each cut to the
-    workspace volume (dropped when fewer than MIN_TARGET_POINTS points remain), as targets."""
-    pset = propose_objects(frame, replace(ProposalConfig(), exclude_boxes=pipeline.cell.fixture_boxes()))
-    out = []
-    for prop in pset.proposals:
-        keep = in_workspace(prop.points)
-        if int(keep.sum()) < MIN_TARGET_POINTS:
-            continue
-        out.append(GraspTarget(
-            object_points=prop.points[keep],
-            scene_points=pset.scene_points[pset.scene_segment != prop.proposal_id],
-            pick_target=PickTarget(frame=frame, mask=prop.mask, label=f"proposal {prop.proposal_id}", any_object=True),
-            proposal_id=prop.proposal_id,
-        ))
-    return out
-
-
-def gt_targets(pipeline: PickPipeline, frame: RGBDFrame, present: Sequence[int], seed: int,
-               names: Sequence[str]) -> list[GraspTarget]:
-    """The ground-truth mask of every object still on the table that the camera sees."""
-    assert frame.segmentation is not None
-    out = []
-    for oid in present:
-        mask = frame.segmentation == oid
-        if int(mask.sum()) >= MIN_TARGET_PIXELS:
-            target = pipeline.target_from_mask(frame, mask, seed=seed + oid, label=names[oid])
-            out.append(replace(target, pick_target=replace(target.pick_target, any_object=True)))
-    return out
-
-
-def unique_best(values: dict[int, float], margin: float, *, ratio: bool = False) -> int | None:
-    """The key of the largest value when it leads the runner-up by ``margin`` (``ratio``: is at least
-    ``margin`` times it); a single key wins alone; None when the lead is too small."""
-    if not values:
-        return None
-    order = sorted(values, key=lambda i: (-values[i], i))
-    if len(order) == 1:
-        return order[0]
-    a, b = values[order[0]], values[order[1]]
-    lead = a >= margin * b if ratio else a - b >= margin
-    return order[0] if lead else None
-
-
-@dataclass(frozen=True)
-class NamedQuery:
-    object_id: int
-    kind: str
-    text: str
-
-
-def query_options(world: SimWorld, present: Sequence[int], frame: RGBDFrame,
-                  kinds: Sequence[str]) -> list[NamedQuery]:
-    """Every (object, query) where the query names exactly that object among those present, by ground
-    truth with a margin (see the module constants), in a fixed order."""
-    objs = [world.objects[i] for i in present]
-    if not objs:
-        return []
-    aabbs = {o.object_id: world.object_aabb(o.object_id) for o in objs}
-    centres = {i: (lo + hi) / 2.0 for i, (lo, hi) in aabbs.items()}
-    cam = np.asarray(frame.cam_to_world, dtype=np.float64)
-    tray = world.tray_center
-    out: list[NamedQuery] = []
-
-    def noun(i: int) -> str:
-        e = world.objects[i].entry
-        return "object" if e.random_id is not None else e.category
-
-    def add(kind: str, text: str, values: dict[int, float], margin: float, ratio: bool = False) -> None:
-        if kind in kinds:
-            winner = unique_best(values, margin, ratio=ratio)
-            if winner is not None:
-                out.append(NamedQuery(winner, kind, text))
-
-    if "color" in kinds:
-        colors = Counter(o.entry.color for o in objs)
-        for o in objs:
-            e = o.entry
-            if colors[e.color] != 1:
-                continue
-            if e.random_id is not None and random_object_info(e.random_id).color_margin < COLOR_MIN_MARGIN_DE:
-                continue
-            out.append(NamedQuery(o.object_id, "color", f"the {e.color} {noun(o.object_id)}"))
-    if "category" in kinds:
-        cats = Counter(o.entry.category for o in objs)
-        for o in objs:
-            if o.entry.random_id is None and cats[o.entry.category] == 1:
-                out.append(NamedQuery(o.object_id, "category", f"the {o.entry.category}"))
-    vol = {o.object_id: float(np.prod(o.entry.dims_m)) for o in objs}
-    add("largest", "the biggest object", vol, SIZE_MIN_RATIO, ratio=True)
-    add("smallest", "the smallest object", {i: 1.0 / max(v, 1e-12) for i, v in vol.items()}, SIZE_MIN_RATIO, ratio=True)
-    lateral = {i: float((c - cam[:3, 3]) @ cam[:3, 0]) for i, c in centres.items()}
-    add("leftmost", "the leftmost object", {i: -v for i, v in lateral.items()}, POSITION_MIN_MARGIN_M)
-    add("rightmost", "the rightmost object", lateral, POSITION_MIN_MARGIN_M)
-    to_tray = {i: -float(np.linalg.norm(c[:2] - tray[:2])) for i, c in centres.items()}
-    add("nearest_tray", "the object nearest the tray", to_tray, POSITION_MIN_MARGIN_M)
-    add("topmost", "the topmost object", {i: float(hi[2]) for i, (_, hi) in aabbs.items()}, TOP_MIN_MARGIN_M)
-    return out
 
 
 # ----------------------------------------------------------------------------------------- a round
@@ -578,15 +407,14 @@ def run_round(item: RoundItem) -> dict[str, Any]:
         placed = len(present)
         rng = np.random.default_rng(np.random.SeedSequence([seed, 11]))
         attempts: list[Attempt] = []
-        failed_poses: list[FloatArray] = []
-        consecutive = 0
+        policy = ClearingPolicy(cfg.max_failures, max_attempts=cfg.max_attempts())
         removed_outside: list[int] = []
         named: NamedQuery | None = None
         named_tries = 0
         query_log: list[dict[str, Any]] = []
         end = "attempt_limit"
         end_detail: dict[str, Any] = {}
-        while len(attempts) < cfg.max_attempts():
+        while True:
             if not present:
                 end = "table_clear"
                 break
@@ -615,7 +443,7 @@ def run_round(item: RoundItem) -> dict[str, Any]:
                 targets = ([pipeline.target_from_detection(frame, result, result.detections[0])]
                            if result is not None and result.detections else [])
                 if targets:
-                    truth = _majority_object(frame, targets[0].pick_target.mask)
+                    truth = majority_object(frame, targets[0].pick_target.mask)
                     att.target_object = names[truth] if truth is not None else None
                 if refused is not None:
                     att.failure, att.phase, att.reason = "query_refused", "detect", refused
@@ -638,7 +466,7 @@ def run_round(item: RoundItem) -> dict[str, Any]:
                     offers, error = [], f"{type(exc).__name__}: {exc}"
                 att.ms["plan"] = (time.perf_counter() - t1) * 1000.0
                 att.offers = len(offers)
-                offer = best_offer(offers, failed_poses)
+                offer = policy.choose(offers, lambda o: o.grasp)
                 if offer is None:
                     att.refusals = dict(ctx.refusals.most_common(4))
                     att.failure, att.phase = "no_grasp", "planning"
@@ -653,9 +481,9 @@ def run_round(item: RoundItem) -> dict[str, Any]:
                                   "refusals": att.refusals}
                     break
                 attempts.append(att)
-                consecutive += 1
-                if consecutive >= cfg.max_failures:
-                    end = "consecutive_failures"
+                stop = policy.record(False)
+                if stop is not None:
+                    end = ROUND_ENDS[stop]
                     break
                 continue
             target = targets[offer.target]
@@ -663,7 +491,7 @@ def run_round(item: RoundItem) -> dict[str, Any]:
             att.grasp = g.summary()
             att.grasp_position = [round(float(v), 4) for v in g.position]
             att.approach_deg = round(float(np.degrees(np.arccos(np.clip(-g.pose[2, 2], -1.0, 1.0)))), 1)
-            truth = _majority_object(frame, target.pick_target.mask)
+            truth = majority_object(frame, target.pick_target.mask)
             att.target_object = names[truth] if truth is not None else None
             lifted = _execute(ctx, world, offer, target, present, att)
             if lifted is not None:
@@ -677,13 +505,11 @@ def run_round(item: RoundItem) -> dict[str, Any]:
                     att.reason = f"lifted {att.lifted_object}, not the named {names[named.object_id]}"
                 if ok:
                     query_log[-1]["lifted_within"] = named_tries
-            if not att.success:
-                failed_poses.append(np.asarray(g.pose, dtype=np.float64).copy())
             removed_outside += _settle_and_clear(world, present)
             attempts.append(att)
-            consecutive = 0 if att.success else consecutive + 1
-            if consecutive >= cfg.max_failures:
-                end = "consecutive_failures"
+            stop = policy.record(att.success, g)
+            if stop is not None:
+                end = ROUND_ENDS[stop]
                 break
         if not present:
             end = "table_clear"
@@ -706,93 +532,6 @@ def run_round(item: RoundItem) -> dict[str, Any]:
         }
     finally:
         world.close()
-
-
-# ----------------------------------------------------------------------------------------- summary
-def _pct(values: list[float], q: float) -> float | None:
-    return float(np.percentile(values, q)) if values else None
-
-
-def summarize(rounds: list[dict[str, Any]], planner: str) -> dict[str, Any]:
-    rs = [r for r in rounds if r["planner"] == planner]
-    atts = [a for r in rs for a in r["attempts"]]
-    executed = sum(r["executed"] for r in rs)
-    successes = sum(r["successes"] for r in rs)
-    objects = sum(r["objects"] for r in rs)
-    plan_ms = [a["ms"]["plan"] for a in atts if "plan" in a["ms"]]
-    perceive_ms = [a["ms"]["perceive"] for a in atts if "perceive" in a["ms"]]
-    queries = [q for r in rs for q in r["queries"]]
-    out: dict[str, Any] = {
-        "planner": planner,
-        "available": True,
-        "rounds": len(rs),
-        "objects": objects,
-        "attempts": len(atts),
-        "executed": executed,
-        "successes": successes,
-        "gsr": successes / executed if executed else None,
-        "dr": successes / objects if objects else None,
-        "rounds_cleared": sum(not r["left_on_table"] for r in rs),
-        "removed_outside_workspace": sum(len(r["removed_outside_workspace"]) for r in rs),
-        "end_reasons": dict(Counter(r["end"] for r in rs)),
-        "failures_by_kind": dict(Counter(a["failure"] for a in atts if a["failure"])),
-        "failures_by_phase": dict(Counter(a["phase"] or "unknown" for a in atts if not a["success"])),
-        "plan_ms_median": _pct(plan_ms, 50),
-        "plan_ms_p90": _pct(plan_ms, 90),
-        "perceive_ms_median": _pct(perceive_ms, 50),
-        "round_wall_s_mean": float(np.mean([r["wall_s"] for r in rs])) if rs else None,
-    }
-    if queries:
-        asked = [a for a in atts if a["query"] is not None]
-        by_kind: dict[str, list[bool]] = {}
-        for q in queries:
-            by_kind.setdefault(q["kind"], []).append(q["lifted_within"] is not None)
-        out["query"] = {
-            "targets": len(queries),
-            "lifted_within_2": sum(q["lifted_within"] is not None for q in queries) / len(queries),
-            "lifted_first_try": sum(q["lifted_within"] == 1 for q in queries) / len(queries),
-            "attempts": len(asked),
-            "top_detection_is_named": (sum(a["target_object"] == a["named_object"] for a in asked) / len(asked)
-                                       if asked else None),
-            "not_detected": sum(a["failure"] == "not_detected" for a in asked),
-            "by_kind": {k: {"targets": len(v), "lifted_within_2": sum(v) / len(v)} for k, v in sorted(by_kind.items())},
-        }
-    return out
-
-
-TIMING_KEYS = frozenset({"ms", "wall_s", "plan_ms_median", "plan_ms_p90", "perceive_ms_median", "round_wall_s_mean"})
-
-
-def strip_timings(value: Any) -> Any:
-    """``value`` without its timing fields (:data:`TIMING_KEYS`): what must agree between runs."""
-    if isinstance(value, dict):
-        return {k: strip_timings(v) for k, v in value.items() if k not in TIMING_KEYS}
-    if isinstance(value, list):
-        return [strip_timings(v) for v in value]
-    return value
-
-
-def seed_set_spread(rounds: list[dict[str, Any]], planner: str, sets: Sequence[tuple[int, int]]) -> dict[str, Any]:
-    """GSR and DR of each seed set (inclusive seed ranges) and their mean and standard deviation, as
-    the protocol reports its independent runs."""
-    per_set = []
-    for lo, hi in sets:
-        s = summarize([r for r in rounds if lo <= r["seed"] <= hi], planner)
-        per_set.append({"seeds": [lo, hi], "rounds": s["rounds"], "gsr": s["gsr"], "dr": s["dr"]})
-    out: dict[str, Any] = {"per_set": per_set}
-    for key in ("gsr", "dr"):
-        values = [float(v[key]) for v in per_set if v[key] is not None]
-        out[f"{key}_mean"] = float(np.mean(values)) if values else None
-        out[f"{key}_std"] = float(np.std(values)) if values else None
-    return out
-
-
-def compact_round_log(log: dict[str, Any]) -> dict[str, Any]:
-    """A round's log with the attempts of successful picks reduced to their grasp (what a long run
-    keeps, so its JSON stays small); failed attempts keep everything."""
-    attempts = [a if not a["success"] else {"index": a["index"], "success": True, "grasp": a["grasp"]}
-                for a in log["attempts"]]
-    return {**log, "attempts": attempts}
 
 
 def run_benchmark(config: ClutterConfig, planners: Sequence[str], rounds: int, seed: int, *, workers: int = 1,
@@ -889,7 +628,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--planner", default="ours,heuristic", help=f"comma-separated: {', '.join(PLANNERS)}")
     parser.add_argument("--hand", choices=get_args(Hand), default="floating")
     parser.add_argument("--min-score", type=float, default=DEFAULT_MIN_SCORE, help="our planner's score threshold")
-    parser.add_argument("--max-failures", type=int, default=MAX_CONSECUTIVE_FAILURES,
+    parser.add_argument("--max-failures", type=int, default=DEFAULT_MAX_CONSECUTIVE_FAILURES,
                         help="consecutive failures that end a round (the protocol: 2)")
     parser.add_argument("--model", default="embedded", help="detector backend for --targets query")
     parser.add_argument("--query-kinds", default=",".join(QUERY_KINDS), help="query kinds to generate")

@@ -103,11 +103,13 @@ class DetectionsFound:
 
 @dataclass(frozen=True, kw_only=True)
 class GraspsPlanned:
-    """A detection was selected and its grasp candidates planned (none selected yet)."""
+    """A detection was selected and its grasp candidates planned; the best valid one is selected at
+    once (``selected``; None when no grasp is valid), so Detect then Execute is a pick."""
 
     detection: int
     valid: int
     total: int
+    selected: int | None = None
     message: str = ""
     kind: Literal["grasps"] = field(default="grasps", init=False)
 

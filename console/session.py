@@ -22,13 +22,14 @@ from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from types import MappingProxyType
-from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 
 from console._defaults import DEFAULT_MODEL
 from console._memory import release_free_memory
+from console.declutter import DEFAULT_MAX_ATTEMPTS, DeclutterReport, clear_table
+from console.errors import SessionError
 from console.events import (
     Busy,
     BusyCommand,
@@ -56,15 +57,17 @@ from console.guards import (
     text_problem,
     with_actor,
 )
+from console.pacing import LiveFeed, PickPacer
 from console.snapshot import CameraView, EpisodeRecord, SessionSnapshot
 from console.tracking import ObjectTracker
 from core.cell import Box, ExecutionStep, PickOutcome, PreviewCamera, TargetError, WorkCell
 from core.detection import Detection, DetectionResult
 from core.frames import RGBDFrame
-from core.grasp import GraspCandidate, PickPhase, PickPlan, same_grasp
+from core.grasp import GraspCandidate, PickPhase, PickPlan
 from manipulation import PlanError
 from perception import Detector, QueryError, make_encoder, parse_query
 from pipeline import GraspSet, PickPipeline
+from pipeline.declutter import DEFAULT_MAX_CONSECUTIVE_FAILURES
 from recordings import SessionRecorder
 from sim import SceneSpec, SimWorld
 
@@ -77,8 +80,6 @@ __all__ = [
     "SessionError",
     "SessionEvent",
     "SessionSnapshot",
-    "describe_outcome",
-    "outcome_to_dict",
 ]
 
 HISTORY_LENGTH = 20
@@ -93,32 +94,6 @@ BUSY_MESSAGES: dict[BusyCommand, str] = {
     "execute": "Executing: planning the pick...",
     "new scene": "Building the scene...",
 }
-
-
-DeclutterEnd = Literal["nothing left", "stopped", "repeated failures", "pick limit"]
-"""Why a declutter run ended."""
-DECLUTTER_ALL_QUERY = "object"
-"""What an empty declutter query means: every object on the table."""
-
-
-@dataclass(frozen=True)
-class DeclutterReport:
-    """How a :meth:`Session.declutter` run went: picks executed, how many succeeded, and why it ended."""
-
-    query: str
-    picks: int
-    successes: int
-    end: DeclutterEnd
-
-
-def _inside_xy(point: npt.ArrayLike, box: Box) -> bool:
-    lo, hi = box
-    p = np.asarray(point, dtype=np.float64)
-    return bool(lo[0] <= p[0] <= hi[0] and lo[1] <= p[1] <= hi[1])
-
-
-class SessionError(RuntimeError):
-    """A command the operator gave cannot be carried out; the message says why, in plain words."""
 
 
 @dataclass
@@ -145,28 +120,6 @@ class SessionConfig:
     """At most this many sim seconds per wall second while the arm moves, so that a pick can be
     watched (the GUI sets it: ``set_pick_speed``); None: as fast as the cell runs (headless runs,
     benchmarks). The cell just waits between control steps: the outcome does not depend on it."""
-
-
-def outcome_to_dict(outcome: PickOutcome) -> dict[str, object]:
-    return {
-        "success": bool(outcome.success),
-        "grasped": bool(outcome.grasped),
-        "held_after_carry": bool(outcome.held_after_carry),
-        "in_tray": bool(outcome.in_tray),
-        "failed_phase": outcome.failed_phase,
-        "failure": outcome.failure,
-        "reason": outcome.reason,
-        "phases_completed": list(outcome.phases_completed),
-        "sim_seconds": float(outcome.sim_seconds),
-        "object_final_position": [float(v) for v in outcome.object_final_position],
-    }
-
-
-def describe_outcome(outcome: PickOutcome) -> str:
-    if outcome.success:
-        return f"Pick succeeded: object lifted, carried and placed in the tray ({outcome.sim_seconds:.1f} s sim)."
-    phase = outcome.failed_phase or "unknown phase"
-    return f"Pick failed during {phase}: {outcome.reason}"
 
 
 def default_record_path() -> Path:
@@ -240,10 +193,8 @@ class Session:
         self._object_ids: dict[int, int] = {}
         """Proposal id -> track id for the current frame's proposals (the id objects are coloured by)."""
         self._live_camera: CameraView | None = None
-        self._last_live_capture = 0.0
-        self._live_failed = False
-        self._pick_speed: float | None = self.config.pick_speed
-        self._pace_origin: tuple[float, float] | None = None
+        self._live_feed = LiveFeed(self.config.live_camera_hz)
+        self._pacer = PickPacer(self.config.pick_speed)
         self._warm_lock = threading.Lock()
         self._warm_seconds: float | None = None
         self._table_height = 0.0
@@ -301,6 +252,15 @@ class Session:
         are appended."""
         if self.recorder is not None:
             self.recorder.log_event(with_actor(text), level=level)
+
+    def announce(self, message: str) -> None:
+        """Put ``message`` on the status line (a step of a longer run, e.g. "Clear the table")."""
+        self._publish(StatusChanged(message=message))
+
+    @property
+    def stop_count(self) -> int:
+        """How many times Stop was pressed: a run that notes it at its start can tell a Stop since."""
+        return self._stop_generation
 
     def record_event(self, text: str, level: str = "INFO") -> None:
         """Record something that is not a command (an access decision, a login failure) in the
@@ -378,7 +338,7 @@ class Session:
                 object_ids=MappingProxyType(dict(self._object_ids)),
                 table_height=self._table_height,
                 recording=self.recorder.path if self.recorder is not None else None,
-                pick_speed=self._pick_speed,
+                pick_speed=self._pacer.speed,
             )
 
     # ------------------------------------------------------------------ scene
@@ -508,16 +468,14 @@ class Session:
 
     @property
     def pick_speed(self) -> float | None:
-        return self._pick_speed
+        return self._pacer.speed
 
     def set_pick_speed(self, speed: float | None) -> None:
         """How fast a pick runs: at most ``speed`` sim seconds per wall second (1: real time), or
         None for as fast as the cell runs. Applies from the next control step, a running pick included."""
         if speed is not None and number_problem(speed, "Pick speed", 0.1, 100.0) is not None:
             raise self._fail(f"Pick speed must be between 0.1 and 100 (or as fast as possible), got {speed!r}.")
-        self._pick_speed = None if speed is None else float(speed)
-        with self._lock:
-            self._pace_origin = None  # pace from here on
+        self._pacer.set_speed(None if speed is None else float(speed))
         label = "as fast as possible" if speed is None else f"x{float(speed):g} real time"
         self._log_event(f"pick speed {label}")
         self._publish(StatusChanged(message=""))  # the speed shows in the GUI; the status line stays
@@ -642,27 +600,36 @@ class Session:
                 self._planning -= 1
         self._check_stop(generation, "grasp planning")
         grasps = list(grasp_set.candidates)
-        plan_ms = grasp_set.plan_ms
+        best = next((i for i, g in enumerate(grasps) if g.valid), None)  # candidates come best valid first
         with self._lock:
             if self.result is not result:
                 raise self._fail("The detections changed while the grasps were being planned.")
             self.selected_detection = detection
             self.selected_detection_index = index
             self.grasps = grasps
-            self.selected_grasp = None
-            self.selected_grasp_index = None
+            self.selected_grasp = None if best is None else grasps[best]
+            self.selected_grasp_index = best
             self.grasp_adjusted = False
             self._grasp_set = grasp_set
         if self.recorder is not None:
             self.recorder.log_grasps(grasps)
+            if best is not None:
+                self.recorder.log_chosen_grasp(grasps[best])
+                self.recorder.log_scores({"selected_grasp": grasps[best].score})
         self._log_event(f"select detection {index} (proposal {target_id}, score {detection.score:.2f})")
         valid = sum(g.valid for g in grasps)
-        if valid:
-            message = f"Detection {index} selected: {valid} of {len(grasps)} grasps valid ({plan_ms:.0f} ms). Select a grasp."
+        if best is not None:
+            self._log_event(f"select grasp {best} (the best valid): {grasps[best].summary()}")
+            message = (
+                f"Detection {index} selected: best of {valid} valid grasps chosen (#{best}, score "
+                f"{grasps[best].score:.2f}; {grasp_set.plan_ms:.0f} ms). Press Execute, or choose another."
+            )
         else:
             reason = grasps[0].refusal if grasps else "no candidates could be generated"
             message = f"Detection {index} selected, but no grasp is valid: {reason}"
-        self._publish(GraspsPlanned(detection=index, valid=valid, total=len(grasps), message=message))
+        self._publish(
+            GraspsPlanned(detection=index, valid=valid, total=len(grasps), selected=best, message=message)
+        )
         return grasps
 
     def select_grasp(self, index: int) -> GraspCandidate:
@@ -786,9 +753,8 @@ class Session:
             self._log_event(f"execute grasp on proposal {detection.proposal.proposal_id}")
             execute_step = self.recorder.step if self.recorder is not None else None
             object_id = self._object_ids.get(detection.proposal.proposal_id)
-            self._last_live_capture = 0.0
-            self._live_failed = False
-            self._pace_origin = None
+            self._live_feed.restart()
+            self._pacer.restart()
             started = time.perf_counter()
             try:
                 outcome = self.pipeline.execute(
@@ -826,7 +792,7 @@ class Session:
                 self.episodes.append(record)
                 self._clear_selection()
             if self.recorder is not None:
-                payload = outcome_to_dict(outcome) | {"query": query, "wall_seconds": wall}
+                payload = outcome.to_dict() | {"query": query, "wall_seconds": wall}
                 self.recorder.log_outcome(payload)
                 self.recorder.log_episode(
                     {
@@ -840,12 +806,12 @@ class Session:
                         "plan_ms": record.plan_ms,
                         "execute_wall_s": wall,
                     }
-                    | outcome_to_dict(outcome)
+                    | outcome.to_dict()
                 )
             if object_id is not None:  # the object keeps its id (and colour) wherever it went
                 self._tracker.relocate(object_id, outcome.object_final_position)
             if self.recorder is not None:
-                self.recorder.log_pick_result(record.episode, outcome.success, f"outcome: {describe_outcome(outcome)}")
+                self.recorder.log_pick_result(record.episode, outcome.success, f"outcome: {outcome.describe()}")
             self._capture()
         self._publish(
             PickFinished(
@@ -853,102 +819,19 @@ class Session:
                 success=outcome.success,
                 failed_phase=outcome.failed_phase,
                 failure=outcome.failure,
-                message=describe_outcome(outcome),
+                message=outcome.describe(),
             )
         )
         return outcome
 
     def declutter(
-        self, query: str | None = None, *, max_picks: int = 30, max_consecutive_failures: int = 2
+        self, query: str | None = None, *, max_attempts: int = DEFAULT_MAX_ATTEMPTS,
+        max_consecutive_failures: int = DEFAULT_MAX_CONSECUTIVE_FAILURES,
     ) -> DeclutterReport:
         """Clear the table one pick after another: every object (``query`` None or empty), or every
-        match of ``query``. Each round re-observes, takes the best-scoring target still on the table
-        (objects already in the tray are skipped) and its best valid grasp that has not failed before,
-        and executes it (its own episode in the recording). After a failure the next round chooses
-        again, never the same grasp on the same object twice. Ends on Stop, when nothing is left to
-        pick, after ``max_consecutive_failures`` failures in a row, or after ``max_picks`` picks."""
-        text = (query or "").strip() or DECLUTTER_ALL_QUERY
-        generation = self._stop_generation
-        failed: dict[int, list[npt.NDArray[np.float64]]] = {}
-        given_up: set[int] = set()
-        picks = successes = consecutive = 0
-        reason: DeclutterEnd = "nothing left"
-        self._log_event(f"declutter query={text!r}")
-        self._publish(StatusChanged(message=f"Clearing the table ({text!r})..."))
-        while True:
-            if self._stop_generation != generation:
-                reason = "stopped"
-                break
-            if picks >= max_picks:
-                reason = "pick limit"
-                break
-            try:
-                self.detect(text)
-            except SessionError:
-                if self._stop_generation != generation:
-                    reason = "stopped"
-                    break
-                raise
-            with self._lock:
-                result = self.result
-                tray = self._regions.get("tray")
-                object_ids = dict(self._object_ids)
-            detections = result.detections if result is not None else []
-            choice = None
-            for index, detection in enumerate(detections):
-                object_id = object_ids.get(detection.proposal.proposal_id, -1 - index)
-                if object_id in given_up or (tray is not None and _inside_xy(detection.proposal.center, tray)):
-                    continue
-                try:
-                    grasps = self.select_detection(index)
-                except SessionError:
-                    if self._stop_generation != generation:
-                        break
-                    raise
-                usable = [
-                    i for i, g in enumerate(grasps)
-                    if g.valid and not any(same_grasp(g.pose, f) for f in failed.get(object_id, []))
-                ]
-                if usable:
-                    choice = (object_id, usable[0])
-                    break
-                given_up.add(object_id)
-            if self._stop_generation != generation:
-                reason = "stopped"
-                break
-            if choice is None:
-                reason = "nothing left"
-                break
-            object_id, grasp_index = choice
-            grasp = self.select_grasp(grasp_index)
-            self._publish(StatusChanged(message=f"Clearing the table: pick {picks + 1}, object {object_id}..."))
-            try:
-                outcome = self.execute()
-            except SessionError:
-                if self._stop_generation != generation:
-                    reason = "stopped"
-                    break
-                # refused before the arm moved (no plan for this grasp): choose again without it
-                failed.setdefault(object_id, []).append(np.array(grasp.pose, dtype=np.float64))
-                continue
-            picks += 1
-            if outcome.success:
-                successes += 1
-                consecutive = 0
-            else:
-                failed.setdefault(object_id, []).append(np.array(grasp.pose, dtype=np.float64))
-                consecutive += 1
-                if outcome.failure == "stopped":
-                    reason = "stopped"
-                    break
-                if consecutive >= max_consecutive_failures:
-                    reason = "repeated failures"
-                    break
-        report = DeclutterReport(query=text, picks=picks, successes=successes, end=reason)
-        message = f"Clearing the table ended ({reason}): {successes} of {picks} picks succeeded."
-        self._log_event(message, "INFO" if reason == "nothing left" else "WARN")
-        self._publish(StatusChanged(message=message))
-        return report
+        match of ``query`` (:func:`console.declutter.clear_table`: the pipeline's table-clearing
+        policy over this session's own commands, each pick its own episode)."""
+        return clear_table(self, query, max_attempts=max_attempts, max_consecutive_failures=max_consecutive_failures)
 
     def _on_phase(self, phase: PickPhase) -> None:
         with self._lock:
@@ -962,10 +845,7 @@ class Session:
             self._joint_positions = positions
         if self.recorder is not None:
             self.recorder.log_joint_state(step.joint_names, positions, step.sim_time_s, step.gripper_width)
-        hz = self.config.live_camera_hz
-        now = time.monotonic()
-        if hz > 0 and not self._live_failed and now - self._last_live_capture >= 1.0 / hz:
-            self._last_live_capture = now
+        if self._live_feed.due():
             self._capture_live(step.sim_time_s)
         self._publish(
             JointsMoved(
@@ -976,22 +856,7 @@ class Session:
                 sim_time_s=float(step.sim_time_s),
             )
         )
-        self._pace(step.sim_time_s)
-
-    def _pace(self, sim_time_s: float) -> None:
-        """Hold the cell's thread until the wall clock catches up with ``pick_speed`` (Stop wakes it).
-        Waiting between control steps never changes the physics."""
-        speed = self._pick_speed
-        if speed is None:
-            return
-        now = time.monotonic()
-        with self._lock:
-            if self._pace_origin is None:
-                self._pace_origin = (now, sim_time_s)
-            wall0, sim0 = self._pace_origin
-        ahead = (sim_time_s - sim0) / speed - (now - wall0)
-        if ahead > 0:
-            self._stop.wait(ahead)
+        self._pacer.wait(step.sim_time_s, self._stop)
 
     def _capture_live(self, sim_time_s: float) -> None:
         """One live camera frame while the arm moves. Runs on the cell's thread (the pick's step
@@ -1003,7 +868,7 @@ class Session:
             else:
                 frame = self.cell.capture()
         except Exception as exc:  # the pick goes on without live frames
-            self._live_failed = True
+            self._live_feed.failed()
             self._log_event(f"live camera stopped: {type(exc).__name__}: {exc}")
             return
         view = CameraView(readonly(frame.rgb), frame.intrinsics, readonly(frame.cam_to_world), live=True,

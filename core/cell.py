@@ -82,6 +82,27 @@ class PickOutcome:
     target_label: str = ""
     """What the cell knows the target was (the sim's ground-truth name), for the episode log."""
 
+    def to_dict(self) -> dict[str, object]:
+        """The outcome as plain JSON values: what recordings, reports and replays store."""
+        return {
+            "success": bool(self.success),
+            "grasped": bool(self.grasped),
+            "held_after_carry": bool(self.held_after_carry),
+            "in_tray": bool(self.in_tray),
+            "failed_phase": self.failed_phase,
+            "failure": self.failure,
+            "reason": self.reason,
+            "phases_completed": list(self.phases_completed),
+            "sim_seconds": float(self.sim_seconds),
+            "object_final_position": [float(v) for v in np.asarray(self.object_final_position).reshape(-1)],
+        }
+
+    def describe(self) -> str:
+        """The outcome in one sentence for the operator."""
+        if self.success:
+            return f"Pick succeeded: object lifted, carried and placed in the tray ({self.sim_seconds:.1f} s sim)."
+        return f"Pick failed during {self.failed_phase or 'unknown phase'}: {self.reason}"
+
 
 @dataclass(frozen=True)
 class PickTarget:

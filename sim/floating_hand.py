@@ -51,7 +51,10 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
+from core.cell import Box, PickOutcome, PickTarget
+from core.frames import RGBDFrame
 from core.geometry import pose_to_xyzw
+from core.grasp import PickPlan
 from sim.robot import MAX_FINGER_WIDTH_M
 from sim.scene import REST_ANGULAR_TOL, REST_CHECK_EVERY, REST_LINEAR_TOL, in_clutter_workspace, panda_urdf_path
 
@@ -372,3 +375,49 @@ def objects_outside_workspace(world: SimWorld, object_ids: Collection[int]) -> l
         if not in_clutter_workspace(lo, hi):
             out.append(i)
     return out
+
+
+class FreeHandCell:
+    """A sim world as the free hand's planners see it: the world's camera, fixtures, regions and table,
+    and no arm, so every pose is reachable (the protocol's hand has no kinematics to respect).
+
+    A :class:`core.cell.WorkCell` for planning only: the free hand executes a grasp itself
+    (:func:`execute_floating`), so :meth:`execute` refuses. Closing the cell closes the world.
+    """
+
+    def __init__(self, world: SimWorld) -> None:
+        self.world = world
+
+    @property
+    def table_height(self) -> float:
+        return self.world.table_height
+
+    def capture(self) -> RGBDFrame:
+        return self.world.capture()
+
+    def fixture_boxes(self) -> tuple[Box, ...]:
+        return self.world.fixture_boxes()
+
+    def named_regions(self) -> dict[str, Box]:
+        return self.world.named_regions()
+
+    def reachability_check(self, pose: npt.ArrayLike) -> tuple[bool, str]:
+        return True, "free-floating hand: no arm"
+
+    def place_position(self) -> FloatArray:
+        return self.world.place_position()
+
+    def joint_names(self) -> list[str]:
+        return self.world.joint_names()
+
+    def joint_positions(self) -> FloatArray:
+        return self.world.joint_positions()
+
+    def robot_description(self) -> Path:
+        return self.world.robot_description()
+
+    def execute(self, plan: PickPlan, target: PickTarget, **_: object) -> PickOutcome:
+        raise RuntimeError("the free hand executes grasps itself (sim.floating_hand.execute_floating); this cell only plans")
+
+    def close(self) -> None:
+        self.world.close()

@@ -12,10 +12,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from benchmarks import clutter
+from benchmarks import clutter, clutter_summary, clutter_targets
 from benchmarks.runner import RAY_PIN, ray_available
-from core.grasp import SAME_GRASP_M, GraspCandidate, same_grasp
+from core.grasp import SAME_GRASP_M, GraspCandidate
 from pipeline import GraspTarget
+from pipeline.declutter import ClearingPolicy
 from sim import SceneSpec, SimWorld, find_entries
 from sim.floating_hand import PREGRASP_BACKOFF_M, execute_floating, is_removed, remove_object, retreat_pose
 
@@ -91,17 +92,16 @@ def test_retreat_is_straight_up_for_side_grasps() -> None:
 
 
 # ----------------------------------------------------------------------------------------- protocol rules
-def test_same_grasp_and_best_offer() -> None:
-    a = _top_down(0.5, 0.0, 0.05)
-    assert same_grasp(a, _top_down(0.505, 0.0, 0.05, np.radians(10)))
-    assert same_grasp(a, _top_down(0.5, 0.0, 0.05, np.pi))  # turned about the approach: same grasp
-    assert not same_grasp(a, _top_down(0.52, 0.0, 0.05))
-    assert not same_grasp(a, _top_down(0.5, 0.0, 0.05, np.radians(40)))
+def test_rounds_choose_through_the_clearing_policy() -> None:
+    """The benchmark's offers go through the pipeline's clearing policy: best score first, a failed
+    grasp never offered again (the rules themselves: tests/unit/test_pipeline_declutter.py)."""
+    policy = ClearingPolicy()
     offers = [clutter.Offer(GraspCandidate(_top_down(0.5, 0.0, 0.05), 0.05, "top", s), 0) for s in (0.5, 0.9)]
-    assert clutter.best_offer(offers, []) is offers[1]
-    offers.append(clutter.Offer(GraspCandidate(_top_down(0.6, 0.0, 0.05), 0.05, "top", 0.4), 0))
-    assert clutter.best_offer(offers, [_top_down(0.5, 0.0, 0.05)]) is offers[2]
-    assert clutter.best_offer(offers[:2], [_top_down(0.5, 0.0, 0.05)]) is None
+    assert policy.choose(offers, lambda o: o.grasp) is offers[1]
+    offers.append(clutter.Offer(GraspCandidate(_top_down(0.6, 0.0, 0.05), 0.05, "top", 0.4), 1))
+    policy.record(False, offers[1].grasp)
+    assert policy.choose(offers, lambda o: o.grasp) is offers[2]
+    assert policy.choose(offers[:2], lambda o: o.grasp) is None
 
 
 def _round_log(seed: int, successes: int, executed: int) -> dict[str, Any]:
@@ -116,11 +116,11 @@ def _round_log(seed: int, successes: int, executed: int) -> dict[str, Any]:
 def test_seed_sets_report_each_set_and_their_spread() -> None:
     # two sets of two rounds: set 0 (seeds 10-11) 10 of 10 picks, set 1 (seeds 12-13) 8 of 10
     logs = [_round_log(10, 5, 5), _round_log(11, 5, 5), _round_log(12, 4, 5), _round_log(13, 4, 5)]
-    out = clutter.seed_set_spread(logs, "ours", [(10, 11), (12, 13)])
+    out = clutter_summary.seed_set_spread(logs, "ours", [(10, 11), (12, 13)])
     assert [s["seeds"] for s in out["per_set"]] == [[10, 11], [12, 13]]
     assert [s["gsr"] for s in out["per_set"]] == [1.0, 0.8] and [s["dr"] for s in out["per_set"]] == [1.0, 0.8]
     assert out["gsr_mean"] == pytest.approx(0.9) and out["gsr_std"] == pytest.approx(0.1)
-    compact = clutter.compact_round_log(logs[2])
+    compact = clutter_summary.compact_round_log(logs[2])
     assert compact["attempts"][0] == {"index": 0, "success": True, "grasp": "g0"}
     assert compact["attempts"][4] == logs[2]["attempts"][4]  # a failed attempt keeps everything
 
@@ -134,12 +134,12 @@ def test_seed_sets_and_rounds_must_be_positive(capsys: pytest.CaptureFixture[str
 
 
 def test_unique_best_needs_a_margin() -> None:
-    assert clutter.unique_best({1: 0.10, 2: 0.05}, 0.03) == 1
-    assert clutter.unique_best({1: 0.10, 2: 0.08}, 0.03) is None
-    assert clutter.unique_best({1: 3.0, 2: 1.0}, 1.5, ratio=True) == 1
-    assert clutter.unique_best({1: 3.0, 2: 2.5}, 1.5, ratio=True) is None
-    assert clutter.unique_best({7: 1.0}, 0.03) == 7
-    assert clutter.unique_best({}, 0.03) is None
+    assert clutter_targets.unique_best({1: 0.10, 2: 0.05}, 0.03) == 1
+    assert clutter_targets.unique_best({1: 0.10, 2: 0.08}, 0.03) is None
+    assert clutter_targets.unique_best({1: 3.0, 2: 1.0}, 1.5, ratio=True) == 1
+    assert clutter_targets.unique_best({1: 3.0, 2: 2.5}, 1.5, ratio=True) is None
+    assert clutter_targets.unique_best({7: 1.0}, 0.03) == 7
+    assert clutter_targets.unique_best({}, 0.03) is None
 
 
 def _always_miss(ctx: clutter.PlanContext, targets: list[GraspTarget]) -> list[clutter.Offer]:
@@ -233,8 +233,8 @@ def test_one_and_two_ray_workers_give_identical_results() -> None:
     two = clutter.run_benchmark(config, ["ours", "heuristic"], 2, 500, workers=2, progress=False)
     assert one["runner"]["backend"] == "in-process" and two["runner"]["backend"] == "ray"
     assert two["runner"]["node_addresses"] == ["127.0.0.1"]
-    assert clutter.strip_timings(one["round_logs"]) == clutter.strip_timings(two["round_logs"])
-    assert clutter.strip_timings(one["results"]) == clutter.strip_timings(two["results"])
+    assert clutter_summary.strip_timings(one["round_logs"]) == clutter_summary.strip_timings(two["round_logs"])
+    assert clutter_summary.strip_timings(one["results"]) == clutter_summary.strip_timings(two["results"])
     assert sum(r["executed"] for r in one["round_logs"]) >= 4  # the rounds did something
 
 
@@ -242,14 +242,14 @@ def test_generated_queries_name_exactly_one_present_object() -> None:
     with SimWorld(TINY.scene_spec(301), camera=TINY.camera(301), use_egl=False) as world:
         frame = world.capture()
         present = [o.object_id for o in world.objects]
-        options = clutter.query_options(world, present, frame, clutter.QUERY_KINDS)
+        options = clutter_targets.query_options(world, present, frame, clutter_targets.QUERY_KINDS)
         assert options and {q.object_id for q in options} <= set(present)
         colors = [world.objects[i].entry.color for i in present]
         for q in options:
-            assert q.kind in clutter.QUERY_KINDS and q.text.startswith("the ")
+            assert q.kind in clutter_targets.QUERY_KINDS and q.text.startswith("the ")
             if q.kind == "color":
                 assert colors.count(world.objects[q.object_id].entry.color) == 1
         assert len({(q.kind, q.object_id) for q in options}) == len(options)
         # one object left: every superlative names it
-        alone = clutter.query_options(world, present[:1], frame, ("largest", "topmost"))
+        alone = clutter_targets.query_options(world, present[:1], frame, ("largest", "topmost"))
         assert [q.object_id for q in alone] == [present[0], present[0]]

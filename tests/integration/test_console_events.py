@@ -31,7 +31,7 @@ from console.events import (
     StatusChanged,
     ThresholdChanged,
 )
-from console.session import BUSY_MESSAGES, outcome_to_dict
+from console.session import BUSY_MESSAGES
 from console.snapshot import SessionSnapshot
 from core.grasp import PICK_PHASES
 from recordings import read_recording
@@ -197,7 +197,7 @@ def run_seeded_pick(
         outcome = session.execute()
         world = cast(Any, session.cell)
         poses = np.stack([world.object_pose(i) for i in range(len(world.objects))])
-        return outcome_to_dict(outcome), poses, log.of(CameraUpdated), session.snapshot()
+        return outcome.to_dict(), poses, log.of(CameraUpdated), session.snapshot()
     finally:
         session.close()
 

@@ -107,10 +107,18 @@ def test_threshold_one_matches_nothing_with_clear_status(tmp_path: Path) -> None
 def test_execute_with_nothing_selected(session: Session) -> None:
     with pytest.raises(SessionError, match="Nothing selected"):
         session.execute()
-    session.detect("red cube")
-    with pytest.raises(SessionError, match="Nothing selected"):
-        session.execute()  # a detection is selected but no grasp yet
     assert session.busy is None
+
+
+def test_detect_selects_the_best_valid_grasp_so_execute_follows(session: Session) -> None:
+    session.detect("red cube")
+    valid = [i for i, g in enumerate(session.grasps) if g.valid]
+    assert valid, "the crafted red cube has valid grasps"
+    best = max(valid, key=lambda i: session.grasps[i].score)
+    assert session.selected_grasp_index == best and session.selected_grasp is session.grasps[best]
+    assert "Press Execute" in session.status
+    session.select_grasp(valid[-1])  # the operator may still choose another
+    assert session.selected_grasp_index == valid[-1]
 
 
 def test_unreachable_grasp_is_refused_with_reason(session: Session) -> None:
