@@ -373,8 +373,8 @@ def summarise(name: str, detector: AnyDetector, tally: Tally, model: str, scenes
 def touching_iou_median() -> dict[str, object]:
     """Proposal mask IoU on crafted ray-cast scenes of touching objects (not rendered by the sim)."""
     from perception.proposals import propose_objects
-    from tests.support.synthetic import SyntheticObject as S
-    from tests.support.synthetic import render_scene
+    from sim.synthetic import SyntheticObject as S
+    from sim.synthetic import render_scene
 
     scenes = [
         [S.on_table("box", (0.0, 0.0), (0.05, 0.05, 0.05), (200, 30, 30)), S.on_table("box", (0.05, 0.0), (0.05, 0.05, 0.05), (30, 30, 200))],

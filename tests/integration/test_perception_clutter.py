@@ -21,7 +21,7 @@ from sim import CameraConfig, SceneSpec, SimWorld
 from sim.noise import DepthNoise
 from sim.random_objects import random_object_info
 from sim.scene import ObjectSet, SceneKind
-from tests.support.synthetic import mask_iou
+from sim.synthetic import mask_iou
 
 pytestmark = pytest.mark.slow
 

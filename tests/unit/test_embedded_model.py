@@ -18,8 +18,8 @@ import torch
 
 from perception import Detector, ModelLoadError, make_crops, make_encoder, propose_objects
 from perception.models.embedded import DEFAULT_WEIGHTS, EmbeddedEncoder, to_input
-from tests.support.synthetic import SyntheticObject as Obj
-from tests.support.synthetic import render_scene
+from sim.synthetic import SyntheticObject as Obj
+from sim.synthetic import render_scene
 
 REPO = Path(__file__).resolve().parents[2]
 

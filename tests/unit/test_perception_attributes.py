@@ -22,8 +22,8 @@ from perception import (
     name_color,
     propose_objects,
 )
-from tests.support.synthetic import SyntheticObject as Obj
-from tests.support.synthetic import render_scene
+from sim.synthetic import SyntheticObject as Obj
+from sim.synthetic import render_scene
 
 SCENE = [
     Obj.on_table("box", (-0.15, 0.0), (0.05, 0.05, 0.05), (220, 30, 30), yaw=0.3),

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from perception import ClipEncoder, Detector, ModelLoadError, make_crops, make_encoder, propose_objects
+from sim.synthetic import SyntheticObject as Obj
+from sim.synthetic import render_scene
 from tests.support.models import build_tiny_clip
-from tests.support.synthetic import SyntheticObject as Obj
-from tests.support.synthetic import render_scene
 
 SCENE = [
     Obj.on_table("box", (-0.12, 0.0), (0.05, 0.05, 0.05), (220, 30, 30)),

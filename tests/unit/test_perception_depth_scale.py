@@ -10,7 +10,7 @@ import pytest
 from core.frames import RGBDFrame
 from core.pointcloud import depth_to_points
 from perception.depth_scale import correct_depth_scale, table_depth_scale, world_heights
-from tests.support.synthetic import SyntheticObject, render_scene
+from sim.synthetic import SyntheticObject, render_scene
 
 TABLE_Z = 0.0  # the synthetic scenes' table top
 

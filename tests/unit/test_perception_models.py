@@ -26,8 +26,8 @@ from perception.models.base import (
 )
 from perception.models.registry import DEFAULT_SPEC
 from perception.proposals import RayCache, pixel_rays, valid_points
-from tests.support.synthetic import SyntheticObject as Obj
-from tests.support.synthetic import render_scene
+from sim.synthetic import SyntheticObject as Obj
+from sim.synthetic import render_scene
 
 SCENE = [
     Obj.on_table("box", (-0.1, 0.0), (0.05, 0.05, 0.05), (220, 30, 30)),

@@ -13,8 +13,8 @@ from perception import ProposalConfig, propose_objects
 from perception.depth_scale import correct_depth_scale
 from perception.proposals import flying_pixels, has_dropouts, table_noise_sigma
 from sim.noise import DexNoise, apply_dex, apply_sensor, noise_rng
-from tests.support.synthetic import SyntheticObject as Obj
-from tests.support.synthetic import mask_iou, render_scene
+from sim.synthetic import SyntheticObject as Obj
+from sim.synthetic import mask_iou, render_scene
 
 SCENE = [
     Obj.on_table("box", (-0.15, 0.0), (0.05, 0.05, 0.05), (220, 30, 30), yaw=0.3),

@@ -13,9 +13,9 @@ from baselines.sliding_window import SlidingWindowDetector
 from perception import Detector, ModelLoadError, make_encoder
 from perception.models.base import CalibratedScorer, DefaultThreshold, FrameLevelDetector
 from perception.models.owl import OwlEncoder, box_iou_matrix
+from sim.synthetic import SyntheticObject as Obj
+from sim.synthetic import render_scene
 from tests.support.models import build_tiny_owl
-from tests.support.synthetic import SyntheticObject as Obj
-from tests.support.synthetic import render_scene
 
 SCENE = [
     Obj.on_table("box", (-0.1, 0.0), (0.05, 0.05, 0.05), (220, 30, 30)),

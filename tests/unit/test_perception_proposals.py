@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from perception import ProposalConfig, RGBDFrame, depth_to_points, propose_objects
-from tests.support.synthetic import SyntheticObject as Obj
-from tests.support.synthetic import mask_iou, render_scene
+from sim.synthetic import SyntheticObject as Obj
+from sim.synthetic import mask_iou, render_scene
 
 SCENE = [
     Obj.on_table("box", (-0.15, 0.0), (0.05, 0.05, 0.05), (220, 30, 30), yaw=0.3),
@@ -49,7 +49,7 @@ def test_depth_to_points_recovers_table_plane_and_flags_invalid():
 def test_depth_to_points_matches_known_geometry():
     # Camera straight down from 1 m over the origin: the centre pixel maps to (0, 0, 0).
     from core.frames import CameraIntrinsics
-    from tests.support.synthetic import look_at_cam_to_world
+    from sim.synthetic import look_at_cam_to_world
 
     intr = CameraIntrinsics(5, 5, 10.0, 10.0, 2.0, 2.0)
     c2w = look_at_cam_to_world((0, 0, 1.0), (0, 0, 0))

@@ -154,8 +154,8 @@ def embedded_detector():
 def test_unknown_categories_with_the_embedded_model(embedded_detector):
     from core import vocabulary as vocab
     from perception.query import UnknownCategoryError
-    from tests.support.synthetic import SyntheticObject as Obj
-    from tests.support.synthetic import render_scene
+    from sim.synthetic import SyntheticObject as Obj
+    from sim.synthetic import render_scene
 
     det = embedded_detector
     for known in ("coffee cup", "the red coffee cup", "mug", "the blue object", "the biggest thing",

@@ -19,9 +19,9 @@ from baselines.sliding_window import (
 from core.detection import DetectionResult
 from perception import ClipEncoder, Detector
 from perception.detector import clahe_rgb
+from sim.synthetic import SyntheticObject as Obj
+from sim.synthetic import render_scene
 from tests.support.models import build_tiny_clip
-from tests.support.synthetic import SyntheticObject as Obj
-from tests.support.synthetic import render_scene
 
 SCENE = [
     Obj.on_table("box", (-0.1, 0.0), (0.05, 0.05, 0.05), (220, 30, 30)),

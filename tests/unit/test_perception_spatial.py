@@ -9,8 +9,8 @@ from core.detection import Relation
 from perception import Detector
 from perception.models.attributes import name_color
 from perception.spatial import lateral, resolve
-from tests.support.synthetic import SyntheticObject as Obj
-from tests.support.synthetic import mask_iou, render_scene
+from sim.synthetic import SyntheticObject as Obj
+from sim.synthetic import mask_iou, render_scene
 
 COLORS = ("red", "green", "blue", "yellow")
 
