@@ -101,6 +101,7 @@ from core.grasp import GraspCandidate
 from manipulation import DEFAULT_MIN_SCORE, GraspPlanner, PlanError
 from perception import Detector, make_encoder
 from perception.depth_scale import DEFAULT_DEPTH_SCALE
+from perception.models.registry import DEFAULT_SPEC
 from pipeline import GraspTarget, PickPipeline
 from pipeline.declutter import DEFAULT_MAX_CONSECUTIVE_FAILURES, ClearingPolicy, ClearingStop
 from sim import CameraConfig, SceneSpec, SimWorld
@@ -162,7 +163,7 @@ class ClutterConfig:
     hand: Hand = "floating"
     min_score: float = DEFAULT_MIN_SCORE
     max_failures: int = DEFAULT_MAX_CONSECUTIVE_FAILURES
-    model: str = "embedded"
+    model: str = DEFAULT_SPEC
     query_kinds: tuple[str, ...] = QUERY_KINDS
     egl: bool = False
     depth_scale: bool = True
@@ -630,7 +631,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--min-score", type=float, default=DEFAULT_MIN_SCORE, help="our planner's score threshold")
     parser.add_argument("--max-failures", type=int, default=DEFAULT_MAX_CONSECUTIVE_FAILURES,
                         help="consecutive failures that end a round (the protocol: 2)")
-    parser.add_argument("--model", default="embedded", help="detector backend for --targets query")
+    parser.add_argument("--model", default=DEFAULT_SPEC, help="detector backend for --targets query")
     parser.add_argument("--query-kinds", default=",".join(QUERY_KINDS), help="query kinds to generate")
     parser.add_argument("--egl", action="store_true", help="render with EGL where available (default: tiny renderer)")
     parser.add_argument("--workers", type=int, default=1, help="1: in this process; K: a local Ray cluster of K")

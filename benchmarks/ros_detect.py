@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks._report import write_report
+from perception.models.registry import DEFAULT_SPEC
 
 
 def _load() -> list[float]:
@@ -184,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--objects", type=int, default=6)
     parser.add_argument("--query", default="red mug")
-    parser.add_argument("--model", default="embedded")
+    parser.add_argument("--model", default=DEFAULT_SPEC, help=f"detector backend (default {DEFAULT_SPEC!r})")
     parser.add_argument("--threads", type=int, default=1, help="torch threads in the detection node (default 1)")
     parser.add_argument("--baseline-frames", type=int, default=10, help="frames timed without ROS first (0: skip)")
     parser.add_argument("--always-render", action="store_true", help="the sim renders every frame")

@@ -26,7 +26,6 @@ from types import MappingProxyType
 import numpy as np
 import numpy.typing as npt
 
-from console._defaults import DEFAULT_MODEL
 from console._memory import release_free_memory
 from console.declutter import DEFAULT_MAX_ATTEMPTS, DeclutterReport, clear_table
 from console.errors import SessionError
@@ -102,7 +101,8 @@ class SessionConfig:
 
     seed: int = 0
     num_objects: int = 6
-    model: str = DEFAULT_MODEL
+    model: str | None = None
+    """The detector backend (a ``perception.make_encoder`` spec); None: the default, shipped one."""
     threshold: float | None = None
     record_path: Path | None = None
     record: bool = True

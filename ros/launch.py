@@ -105,7 +105,8 @@ class SimOptions:
     joint_rate_hz: float = 30.0
     always_render: bool = False
     pick: bool = True
-    model: str = "embedded"
+    model: str | None = None
+    """The detector backend (``perception.make_encoder`` spec); None: the default one."""
     threshold: float | None = None
     threads: int | None = None
     duration_s: float | None = None
@@ -174,7 +175,8 @@ def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) 
 @dataclass
 class DetectOptions:
     query: str = ""
-    model: str = "embedded"
+    model: str | None = None
+    """The detector backend (``perception.make_encoder`` spec); None: the default one."""
     threshold: float | None = None
     threads: int | None = None
     stats_period_s: float = 1.0
@@ -226,7 +228,7 @@ def run_detect(options: DetectOptions, *, ready: Callable[[str], None] | None = 
         )
         executor = make_executor(options.executor, context)
         executor.add_node(node)
-        message = f"ros-detect ready: model '{options.model}', query '{logic.query}', threshold {detector.threshold:.2f}"
+        message = f"ros-detect ready: model '{encoder.name}', query '{logic.query}', threshold {detector.threshold:.2f}"
         node.get_logger().info(message)
         if ready is not None:
             ready(message)

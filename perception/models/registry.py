@@ -41,10 +41,11 @@ def _is_owl_dir(spec: str) -> bool:
         return False
 
 
-def make_encoder(spec: str, device: str = "cpu", autocast_dtype: Any = None) -> VisionLanguageEncoder:
-    """Build the encoder a spec string names (see the module doc). Raises :class:`ModelLoadError` for a
-    spec that names nothing known and for a model that cannot be loaded, naming the path or id."""
-    spec = spec.strip()
+def make_encoder(spec: str | None = None, device: str = "cpu", autocast_dtype: Any = None) -> VisionLanguageEncoder:
+    """Build the encoder a spec string names (see the module doc; None or "default": :data:`DEFAULT_SPEC`).
+    Raises :class:`ModelLoadError` for a spec that names nothing known and for a model that cannot be
+    loaded, naming the path or id."""
+    spec = (spec or DEFAULT_SPEC).strip()
     if spec == "default":
         spec = DEFAULT_SPEC
     if spec.startswith("owl:") or _is_owl_dir(spec):
