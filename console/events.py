@@ -7,6 +7,8 @@ Events say what changed; a subscriber that needs the whole state reads ``Session
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal, TypeVar, get_args
 
@@ -220,3 +222,30 @@ def readonly(array: npt.NDArray[_Scalar]) -> npt.NDArray[_Scalar]:
     view = array.view()
     view.flags.writeable = False
     return view
+
+
+class Subscribers:
+    """The listeners of one session's events (thread-safe). A listener runs on the thread that
+    published the event, so it must be quick and must not wait on the cell."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._callbacks: list[Callable[[SessionEvent], None]] = []
+
+    def add(self, callback: Callable[[SessionEvent], None]) -> Callable[[], None]:
+        """Register ``callback``; returns a function that removes it."""
+        with self._lock:
+            self._callbacks.append(callback)
+
+        def remove() -> None:
+            with self._lock:
+                if callback in self._callbacks:
+                    self._callbacks.remove(callback)
+
+        return remove
+
+    def publish(self, event: SessionEvent) -> None:
+        with self._lock:
+            callbacks = list(self._callbacks)
+        for callback in callbacks:
+            callback(event)

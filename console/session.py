@@ -19,7 +19,6 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from datetime import datetime
 from pathlib import Path
 from types import MappingProxyType
 
@@ -32,19 +31,17 @@ from console.errors import SessionError
 from console.events import (
     Busy,
     BusyCommand,
-    CameraUpdated,
     DetectionsFound,
     GraspAdjusted,
     GraspSelected,
     GraspsPlanned,
     Idle,
-    JointsMoved,
-    PhaseStarted,
     PickFinished,
     Refused,
     SceneChanged,
     SessionEvent,
     StatusChanged,
+    Subscribers,
     ThresholdChanged,
     readonly,
 )
@@ -56,10 +53,11 @@ from console.guards import (
     text_problem,
     with_actor,
 )
-from console.pacing import LiveFeed, PickPacer
-from console.snapshot import CameraView, EpisodeRecord, SessionSnapshot
+from console.record import SessionRecord
+from console.snapshot import CameraView, CellDescription, EpisodeRecord, SessionSnapshot
 from console.tracking import ObjectTracker
-from core.cell import Box, ExecutionStep, PickOutcome, PreviewCamera, TargetError, WorkCell
+from console.watching import LiveFeed, PickPacer, PickWatcher
+from core.cell import PickOutcome, TargetError, WorkCell
 from core.detection import Detection, DetectionResult
 from core.frames import RGBDFrame
 from core.grasp import GraspCandidate, PickPhase, PickPlan
@@ -68,6 +66,7 @@ from perception import Detector, QueryError, make_encoder, parse_query
 from pipeline import GraspSet, PickPipeline
 from pipeline.declutter import DEFAULT_MAX_CONSECUTIVE_FAILURES
 from recordings import SessionRecorder
+from recordings.recovery import default_record_path
 from sim import SceneSpec, SimWorld
 
 __all__ = [
@@ -83,11 +82,6 @@ __all__ = [
 
 HISTORY_LENGTH = 20
 MAX_PIXEL = 1e5
-WARM_UP_QUERY = "object"
-"""What :meth:`Session.warm_up` detects (off the record) to warm the models up."""
-WARM_UP_CATEGORY_QUERY = "the cube"
-"""A query with a category word, which :meth:`Session.warm_up` checks against the model's vocabulary
-(the check embeds the whole vocabulary the first time; "object" names no category)."""
 BUSY_MESSAGES: dict[BusyCommand, str] = {
     "detect": "Detecting...",
     "execute": "Executing: planning the pick...",
@@ -108,22 +102,14 @@ class SessionConfig:
     record: bool = True
     graspable_only: bool = False
     live_camera_hz: float = 7.0
-    """Camera frames taken per second of wall time while the arm moves (0: none), for the page and
-    the recording. Rendering never steps the physics, so the pick's outcome does not depend on it.
-    A sim render holds Python's GIL while it runs, so this stays low enough to leave the GUI's threads
-    most of the time (``benchmarks.console_view`` measures what the page then shows)."""
+    """Live camera frames per wall second while the arm moves (0: none; :class:`console.watching.LiveFeed`)."""
     live_camera_scale: float = 0.5
-    """Resolution of those frames relative to the camera's, where the cell can render a cheaper
-    picture (:class:`core.cell.PreviewCamera`): the page shows them at about half size, and a
-    renderer's cost (and its hold on the GIL) follows the pixel count."""
+    """Their resolution relative to the camera's, where the cell renders a cheaper picture
+    (:class:`core.cell.PreviewCamera`): the page shows them at about half size, and a render's cost
+    follows its pixel count."""
     pick_speed: float | None = None
     """At most this many sim seconds per wall second while the arm moves, so that a pick can be
-    watched (the GUI sets it: ``set_pick_speed``); None: as fast as the cell runs (headless runs,
-    benchmarks). The cell just waits between control steps: the outcome does not depend on it."""
-
-
-def default_record_path() -> Path:
-    return Path("runs") / f"session-{datetime.now().strftime('%Y%m%d-%H%M%S')}.rrd"
+    watched (:class:`console.watching.PickPacer`); None: as fast as the cell runs."""
 
 
 class Session:
@@ -149,7 +135,7 @@ class Session:
         self.config = config or SessionConfig()
         self._lock = threading.RLock()
         self._busy: BusyCommand | None = None
-        self._subscribers: list[Callable[[SessionEvent], None]] = []
+        self._subscribers = Subscribers()
         self._stop = threading.Event()
         self._stop_generation = 0  # Stop bumps it: a detect or plan that started before is discarded
         self._planning = 0  # grasp plans running (outside the busy slot)
@@ -168,9 +154,10 @@ class Session:
             path.parent.mkdir(parents=True, exist_ok=True)
             recorder = SessionRecorder(path)
         self.recorder = recorder
-        if self.recorder is not None:
-            self.recorder.send_blueprint()
-            self.recorder.on_failure(self._recording_failed)
+        if recorder is not None:
+            recorder.send_blueprint()
+            recorder.on_failure(self._recording_failed)
+        self._record = SessionRecord(recorder)
 
         self.seed = self.config.seed
         self.frame: RGBDFrame | None = None
@@ -197,17 +184,12 @@ class Session:
         self._pacer = PickPacer(self.config.pick_speed)
         self._warm_lock = threading.Lock()
         self._warm_seconds: float | None = None
-        self._table_height = 0.0
         self._status = "Ready. Type what to pick and press Detect."
         self._status_is_error = False
-        self._regions: dict[str, Box] = {}
-        self._robot_description = Path()
-        self._joint_names: tuple[str, ...] = ()
+        self._fixed = CellDescription.of(self.cell)
         self._joint_positions: npt.NDArray[np.float64] = np.zeros(0)
-        self._describe_cell()
         self._capture()
-        if self.recorder is not None:
-            self.recorder.log_robot(self._robot_description, self._joint_names, self._joint_positions)
+        self._record.robot(self._fixed.robot_description, self._fixed.joint_names, self._joint_positions)
 
     # ------------------------------------------------------------------ events and state
     @property
@@ -216,20 +198,9 @@ class Session:
         return self._status
 
     def subscribe(self, callback: Callable[[SessionEvent], None]) -> Callable[[], None]:
-        """Register a listener; returns a function that unsubscribes it.
-
-        Listeners run on the thread that made the change (a worker, or the cell's thread during a
-        pick): they should be quick and must not wait on the cell.
-        """
-        with self._lock:
-            self._subscribers.append(callback)
-
-        def unsubscribe() -> None:
-            with self._lock:
-                if callback in self._subscribers:
-                    self._subscribers.remove(callback)
-
-        return unsubscribe
+        """Register a listener (:class:`console.events.Subscribers`); returns a function that removes it.
+        Listeners run on the thread that made the change (a worker, or the cell's thread during a pick)."""
+        return self._subscribers.add(callback)
 
     def _publish(self, event: SessionEvent) -> None:
         with self._lock:
@@ -238,9 +209,7 @@ class Session:
                 self._status_is_error = isinstance(event, Refused) or (
                     isinstance(event, GraspAdjusted) and not event.valid
                 )
-            subscribers = list(self._subscribers)
-        for callback in subscribers:
-            callback(event)
+        self._subscribers.publish(event)
 
     def _fail(self, message: str) -> SessionError:
         self._log_event(f"refused: {message}")
@@ -250,8 +219,7 @@ class Session:
     def _log_event(self, text: str, level: str = "INFO") -> None:
         """Record an operator action; the client and role it was for (``console.guards.acting_as``)
         are appended."""
-        if self.recorder is not None:
-            self.recorder.log_event(with_actor(text), level=level)
+        self._record.event(with_actor(text), level)
 
     def announce(self, message: str) -> None:
         """Put ``message`` on the status line (a step of a longer run, e.g. "Clear the table")."""
@@ -329,15 +297,15 @@ class Session:
                 scene_segments=readonly(segments),
                 episodes=tuple(self.episodes),
                 query_history=tuple(self.query_history),
-                regions=MappingProxyType(dict(self._regions)),
-                robot_description=self._robot_description,
-                joint_names=self._joint_names,
+                regions=self._fixed.regions,
+                robot_description=self._fixed.robot_description,
+                joint_names=self._fixed.joint_names,
                 joint_positions=readonly(self._joint_positions),
                 last_outcome=self.last_outcome,
                 scene_colors=readonly(colors),
                 object_ids=MappingProxyType(dict(self._object_ids)),
-                table_height=self._table_height,
-                recording=self.recorder.path if self.recorder is not None else None,
+                table_height=self._fixed.table_height,
+                recording=self._record.path,
                 pick_speed=self._pacer.speed,
             )
 
@@ -345,18 +313,6 @@ class Session:
     def _sim_cell(self, seed: int) -> WorkCell:
         spec = SceneSpec(seed=seed, num_objects=self.config.num_objects, graspable_only=self.config.graspable_only)
         return SimWorld(spec)
-
-    def _describe_cell(self) -> None:
-        """Cache what the GUI shows of the cell (regions, URDF, joints), so snapshots never ask it."""
-        regions = dict(self.cell.named_regions())
-        description = self.cell.robot_description()
-        names = tuple(self.cell.joint_names())
-        table_height = float(self.cell.table_height)
-        with self._lock:
-            self._table_height = table_height
-            self._regions = regions
-            self._robot_description = description
-            self._joint_names = names
 
     def scene_cloud(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int32]]:
         """The scene point cloud and its per-point segment ids (-1: table/background) for display."""
@@ -398,8 +354,7 @@ class Session:
             self._scene_cloud = None
             self._live_camera = None
             self._joint_positions = positions
-        if self.recorder is not None:
-            self.recorder.log_frame(frame)
+        self._record.frame(frame)
         return frame
 
     def _clear_selection(self) -> None:
@@ -438,14 +393,15 @@ class Session:
                 self.seed = seed
             self._log_event(f"new scene seed={seed}")
             self._capture()
-            if self.recorder is not None:
-                self.recorder.log_robot_pose(self._joint_names, self._joint_positions)
+            self._record.robot_pose(self._fixed.joint_names, self._joint_positions)
         self._publish(SceneChanged(seed=seed, message=f"New scene (seed {seed})."))
 
     def _set_cell(self, cell: WorkCell) -> None:
         self.cell = cell
         self.pipeline = PickPipeline(cell, self.detector)
-        self._describe_cell()
+        fixed = CellDescription.of(cell)
+        with self._lock:
+            self._fixed = fixed
 
     def reset(self) -> None:
         """Rebuild the current scene as it was at the start (same seed)."""
@@ -498,8 +454,7 @@ class Session:
             with self._warm_lock:  # a warm-up still running finishes first (it shares the models)
                 pass
             frame = self._capture()
-            if self.recorder is not None:
-                self.recorder.log_query(query, parse_query(queries[0]) if len(queries) == 1 else None)
+            self._record.query(query, parse_query(queries[0]) if len(queries) == 1 else None)
             self._log_event(f"detect query={query!r}")
             try:
                 result = self.pipeline.detect(frame, query)
@@ -512,11 +467,7 @@ class Session:
                 self.result = result
                 self._object_ids = object_ids
                 self._remember(query)
-            if self.recorder is not None:
-                self.recorder.log_detections(result, object_ids=object_ids)
-                self.recorder.log_scores(
-                    {"top_detection": result.detections[0].score if result.detections else 0.0}
-                )
+            self._record.detections(result, object_ids)
         if not result.detections:
             best = max((d.score for d in result.all_scores), default=0.0)
             if not result.proposals:
@@ -547,18 +498,6 @@ class Session:
         self.query_history.insert(0, query)
         del self.query_history[HISTORY_LENGTH:]
 
-    def detection_at_pixel(self, u: float, v: float) -> int | None:
-        """Index of the detection whose mask covers image pixel (u, v) (column, row), else None."""
-        result = self.result
-        if result is None:
-            return None
-        col, row = round(u), round(v)
-        for index, detection in enumerate(result.detections):
-            mask = detection.proposal.mask
-            if 0 <= row < mask.shape[0] and 0 <= col < mask.shape[1] and mask[row, col]:
-                return index
-        return None
-
     def select_detection_at_pixel(self, u: float, v: float) -> list[GraspCandidate]:
         """Select the detection under an image click (the operator clicked on the camera image)."""
         problem = number_problem(u, "Pixel column", -MAX_PIXEL, MAX_PIXEL) or number_problem(
@@ -566,7 +505,8 @@ class Session:
         )
         if problem is not None:
             raise self._fail(problem)
-        index = self.detection_at_pixel(u, v)
+        result = self.result
+        index = result.detection_at_pixel(u, v) if result is not None else None
         if index is None:
             raise self._fail(f"No detection at pixel ({u:.0f}, {v:.0f}): click inside a highlighted object.")
         return self.select_detection(index)
@@ -611,11 +551,9 @@ class Session:
             self.selected_grasp_index = best
             self.grasp_adjusted = False
             self._grasp_set = grasp_set
-        if self.recorder is not None:
-            self.recorder.log_grasps(grasps)
-            if best is not None:
-                self.recorder.log_chosen_grasp(grasps[best])
-                self.recorder.log_scores({"selected_grasp": grasps[best].score})
+        self._record.grasps(grasps)
+        if best is not None:
+            self._record.chosen_grasp(grasps[best])
         self._log_event(f"select detection {index} (proposal {target_id}, score {detection.score:.2f})")
         valid = sum(g.valid for g in grasps)
         if best is not None:
@@ -648,9 +586,7 @@ class Session:
             self.selected_grasp = grasp
             self.selected_grasp_index = index
             self.grasp_adjusted = False
-        if self.recorder is not None:
-            self.recorder.log_chosen_grasp(grasp)
-            self.recorder.log_scores({"selected_grasp": grasp.score})
+        self._record.chosen_grasp(grasp)
         self._log_event(f"select grasp {index}: {grasp.summary()}")
         if grasp.valid:
             message = f"Grasp {index} selected (score {grasp.score:.2f}). Press Execute."
@@ -705,9 +641,7 @@ class Session:
 
         verdict = f"score {to.score:.2f}" if to.valid else f"refused: {to.refusal}"
         self._log_event(f"adjust grasp {self.selected_grasp_index} from {where(from_pose)} to {where(to.pose)} ({verdict})")
-        if self.recorder is not None:
-            self.recorder.log_chosen_grasp(to)
-            self.recorder.log_scores({"selected_grasp": to.score})
+        self._record.chosen_grasp(to)
 
     # ------------------------------------------------------------------ execute
     def stop(self) -> None:
@@ -751,18 +685,13 @@ class Session:
             self._stop.clear()
             self._check_stop(generation, "the pick (before the arm moved)")
             self._log_event(f"execute grasp on proposal {detection.proposal.proposal_id}")
-            execute_step = self.recorder.step if self.recorder is not None else None
+            execute_step = self._record.step
             object_id = self._object_ids.get(detection.proposal.proposal_id)
-            self._live_feed.restart()
-            self._pacer.restart()
+            watcher = self._watcher()
             started = time.perf_counter()
             try:
                 outcome = self.pipeline.execute(
-                    plan,
-                    grasp_set.target,
-                    on_step=self._on_execution_step,
-                    on_phase=self._on_phase,
-                    stop=self._stop,
+                    plan, grasp_set.target, on_step=watcher.step, on_phase=watcher.phase, stop=self._stop
                 )
             except TargetError as exc:
                 raise self._fail(f"Cannot execute: {exc}.") from None
@@ -791,27 +720,9 @@ class Session:
                 self.phase = None
                 self.episodes.append(record)
                 self._clear_selection()
-            if self.recorder is not None:
-                payload = outcome.to_dict() | {"query": query, "wall_seconds": wall}
-                self.recorder.log_outcome(payload)
-                self.recorder.log_episode(
-                    {
-                        "episode": record.episode,
-                        "query": query,
-                        "object": label,
-                        "grasp": f"{grasp.approach} at [" + ", ".join(f"{v:.3f}" for v in grasp.position) + "]",
-                        "grasp_score": grasp.score,
-                        "adjusted": record.adjusted,
-                        "detect_ms": detect_ms,
-                        "plan_ms": record.plan_ms,
-                        "execute_wall_s": wall,
-                    }
-                    | outcome.to_dict()
-                )
+            self._record.episode(record, grasp, outcome)
             if object_id is not None:  # the object keeps its id (and colour) wherever it went
                 self._tracker.relocate(object_id, outcome.object_final_position)
-            if self.recorder is not None:
-                self.recorder.log_pick_result(record.episode, outcome.success, f"outcome: {outcome.describe()}")
             self._capture()
         self._publish(
             PickFinished(
@@ -833,57 +744,29 @@ class Session:
         policy over this session's own commands, each pick its own episode)."""
         return clear_table(self, query, max_attempts=max_attempts, max_consecutive_failures=max_consecutive_failures)
 
-    def _on_phase(self, phase: PickPhase) -> None:
-        with self._lock:
-            self.phase = phase
-        self._log_event(f"phase {phase}")
-        self._publish(PhaseStarted(phase=phase, message=f"Executing: {phase}..."))
+    def _watcher(self) -> PickWatcher:
+        """The step and phase callbacks of the pick about to run (console.watching)."""
 
-    def _on_execution_step(self, step: ExecutionStep) -> None:
-        positions = np.array(step.joint_positions, dtype=np.float64)
-        with self._lock:
-            self._joint_positions = positions
-        if self.recorder is not None:
-            self.recorder.log_joint_state(step.joint_names, positions, step.sim_time_s, step.gripper_width)
-        if self._live_feed.due():
-            self._capture_live(step.sim_time_s)
-        self._publish(
-            JointsMoved(
-                phase=step.phase,
-                names=tuple(step.joint_names),
-                positions=readonly(positions),
-                gripper_width=float(step.gripper_width),
-                sim_time_s=float(step.sim_time_s),
-            )
-        )
-        self._pacer.wait(step.sim_time_s, self._stop)
+        def on_joints(positions: npt.NDArray[np.float64]) -> None:
+            with self._lock:
+                self._joint_positions = positions
 
-    def _capture_live(self, sim_time_s: float) -> None:
-        """One live camera frame while the arm moves. Runs on the cell's thread (the pick's step
-        callback): a sim cell renders there directly; rendering reads the scene, it never steps it."""
-        try:
-            scale = self.config.live_camera_scale
-            if isinstance(self.cell, PreviewCamera) and scale < 1.0:
-                frame = self.cell.capture_preview(scale)
-            else:
-                frame = self.cell.capture()
-        except Exception as exc:  # the pick goes on without live frames
-            self._live_feed.failed()
-            self._log_event(f"live camera stopped: {type(exc).__name__}: {exc}")
-            return
-        view = CameraView(readonly(frame.rgb), frame.intrinsics, readonly(frame.cam_to_world), live=True,
-                          sim_time_s=float(sim_time_s))
-        with self._lock:
-            self._live_camera = view
-        if self.recorder is not None:
-            self.recorder.log_live_image(frame.rgb, sim_time_s, self._camera_resolution())
-        self._publish(CameraUpdated(sim_time_s=float(sim_time_s)))
+        def on_phase(phase: PickPhase) -> None:
+            with self._lock:
+                self.phase = phase
 
-    def _camera_resolution(self) -> tuple[int, int] | None:
-        """(width, height) of the camera's own frames (the last full capture), if there is one."""
+        def on_live_view(view: CameraView) -> None:
+            with self._lock:
+                self._live_camera = view
+
         with self._lock:
             frame = self.frame
-        return None if frame is None else (int(frame.intrinsics.width), int(frame.intrinsics.height))
+        resolution = None if frame is None else (int(frame.intrinsics.width), int(frame.intrinsics.height))
+        return PickWatcher(
+            self.cell, self._record, feed=self._live_feed, pacer=self._pacer, stop=self._stop,
+            preview_scale=self.config.live_camera_scale, camera_resolution=resolution, publish=self._publish,
+            log_event=self._log_event, on_joints=on_joints, on_phase=on_phase, on_live_view=on_live_view,
+        )
 
     # ------------------------------------------------------------------ warm-up
     def warm_up(self) -> float:
@@ -899,13 +782,7 @@ class Session:
             try:
                 with self._lock:
                     frame, pipeline = self.frame, self.pipeline
-                if frame is None:
-                    frame = pipeline.observe()
-                result = pipeline.detect(frame, WARM_UP_QUERY)
-                candidates = result.detections or result.all_scores
-                if candidates:
-                    pipeline.plan(frame, pipeline.target_from_detection(frame, result, candidates[0]))
-                pipeline.detector.unknown_category(WARM_UP_CATEGORY_QUERY)
+                pipeline.warm_up(frame)
             except Exception:  # warming is an optimisation; Detect reports the real errors
                 pass
             self._warm_seconds = time.perf_counter() - started
@@ -914,6 +791,5 @@ class Session:
 
     # ------------------------------------------------------------------ shutdown
     def close(self) -> None:
-        if self.recorder is not None:
-            self.recorder.close()
+        self._record.close()
         self.cell.close()

@@ -16,7 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from console.events import BusyCommand
-from core.cell import Box, PickOutcome
+from core.cell import Box, PickOutcome, WorkCell
 from core.detection import Detection, QueryParse
 from core.frames import CameraIntrinsics
 from core.grasp import GraspCandidate, PickPhase
@@ -42,6 +42,26 @@ class EpisodeRecord:
     recording_step: int | None = None
     """The recording's ``step`` at this episode's Execute (None without a recording): where a
     replay finds it."""
+
+
+@dataclass(frozen=True)
+class CellDescription:
+    """What the GUI shows of a work cell that does not change while it lives: its named regions, its
+    arm's URDF and joint names, the table's height. Read once per cell, so snapshots never ask it."""
+
+    regions: Mapping[str, Box]
+    robot_description: Path
+    joint_names: tuple[str, ...]
+    table_height: float
+
+    @staticmethod
+    def of(cell: WorkCell) -> CellDescription:
+        return CellDescription(
+            regions=MappingProxyType(dict(cell.named_regions())),
+            robot_description=cell.robot_description(),
+            joint_names=tuple(cell.joint_names()),
+            table_height=float(cell.table_height),
+        )
 
 
 @dataclass(frozen=True)

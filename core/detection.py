@@ -142,3 +142,12 @@ class DetectionResult:
     @property
     def best(self) -> Detection | None:
         return self.detections[0] if self.detections else None
+
+    def detection_at_pixel(self, u: float, v: float) -> int | None:
+        """Index of the detection whose mask covers image pixel (u, v) (column, row), else None."""
+        col, row = round(u), round(v)
+        for index, detection in enumerate(self.detections):
+            mask = detection.proposal.mask
+            if 0 <= row < mask.shape[0] and 0 <= col < mask.shape[1] and mask[row, col]:
+                return index
+        return None

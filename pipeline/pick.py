@@ -38,6 +38,11 @@ QUERY_SEPARATOR = ";"
 MAX_QUERIES_AT_ONCE = 8
 MAX_SCENE_POINTS = 60_000
 """Ground-truth targets: the rest of the frame is thinned to this many points for the planner."""
+WARM_UP_QUERY = "object"
+"""What :meth:`PickPipeline.warm_up` detects: every object, so there is something to plan on."""
+WARM_UP_CATEGORY_QUERY = "the cube"
+"""A query with a category word, checked against the model's vocabulary by the warm-up (the check
+embeds the whole vocabulary the first time; "object" names no category)."""
 
 
 def split_queries(text: str) -> list[str]:
@@ -252,6 +257,17 @@ class PickPipeline:
         below ``min_score``).
         """
         return make_pick_plan(grasp, self.cell.place_position(), min_score=min_score)
+
+    def warm_up(self, frame: RGBDFrame | None = None) -> None:
+        """Detect and plan once on ``frame`` (default: a fresh one), keeping nothing, so that the first
+        real request is as fast as the later ones: model weights, text embeddings, traced graphs and
+        the planner's caches are ready."""
+        frame = frame if frame is not None else self.observe()
+        result = self.detect(frame, WARM_UP_QUERY)
+        candidates = result.detections or result.all_scores
+        if candidates:
+            self.plan(frame, self.target_from_detection(frame, result, candidates[0]))
+        self.detector.unknown_category(WARM_UP_CATEGORY_QUERY)
 
     # ------------------------------------------------------------------ execute
     def execute(

@@ -33,6 +33,7 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 
 STREAM_MAGIC = b"RRF2"
@@ -230,6 +231,11 @@ def recover_recording(
         raise RecoveryError(f"the recovered copy of {source} does not verify: {exc}") from exc
     os.replace(partial, target)
     return RecoveryReport(source, target, scan, recovered=True)
+
+
+def default_record_path(now: datetime | None = None) -> Path:
+    """Where a session records when not told: ``runs/session-<local time>.rrd``."""
+    return Path("runs") / f"session-{(now or datetime.now()).strftime('%Y%m%d-%H%M%S')}.rrd"
 
 
 def check_record_path(path: str | Path, *, min_free_bytes: int = MIN_FREE_BYTES) -> str | None:
