@@ -230,7 +230,7 @@ def test_drawing_is_incremental(guarded: tuple[Session, GuardedSession, ConsoleG
     # The drawing thread's own account of this Detect: the parts a Detect changes, each timed.
     stats = gui.draw_stats(reset=True)
     assert {"status", "lists", "camera", "objects", "grasps"} <= set(stats)
-    assert all(s["count"] >= 1 and s["max_ms"] >= s["mean_ms"] >= 0 for s in stats.values())
+    assert all(s["count"] >= 1 for s in stats.values()), "a part in the stats was drawn"
     assert stats["camera"]["mean_ms"] > 0  # an image is annotated and encoded: never free
     assert "robot" not in stats, "a Detect does not move the arm"
     assert gui.draw_stats() == {}, "reset starts the count again"

@@ -199,8 +199,13 @@ def test_empty_file_and_directory(tmp_path):
         read_recording(tmp_path)
 
 
-def test_errors_are_value_errors():
-    assert issubclass(RecordingError, ValueError)
+def test_a_bad_file_is_refused_as_bad_input(tmp_path):
+    """Callers that refuse bad input (the CLI, the bag export) catch ValueError: a file that is no
+    recording must arrive as one, with the file named."""
+    junk = tmp_path / "junk.rrd"
+    junk.write_bytes(b"not a rerun file at all" * 10)
+    with pytest.raises(ValueError, match=r"junk\.rrd"):
+        read_recording(junk)
 
 
 def test_no_sim_imports():

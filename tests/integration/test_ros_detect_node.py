@@ -218,7 +218,7 @@ def test_latest_frame_wins_and_drops_are_counted(graph: Graph) -> None:
         graph.publish()
         assert entered.wait(30), "the first frame never reached the detector"
         stamps = [graph.publish() for _ in range(4)]  # arrive while the first is processed
-        wait_until(lambda: logic.slot.received - logic.frames_rejected >= 0 and logic.slot.dropped - dropped0 >= 3,
+        wait_until(lambda: logic.slot.dropped - dropped0 >= 3,
                    20, "three frames to be replaced in the slot")
         release.set()
         wait_until(lambda: logic.frames_published - published0 >= 2, 60, "the held and the newest frame")

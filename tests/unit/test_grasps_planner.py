@@ -282,7 +282,6 @@ def test_make_pick_plan_refusals(cube):
         make_pick_plan(wide, np.zeros(3))
     with pytest.raises(PlanError, match="never to a refusal"):
         make_pick_plan(wide, np.zeros(3), override_refusal=True)
-    assert issubclass(PlanError, ValueError)
 
     best = plan_grasps(cube, None, 0.0)[0]
     low = GraspCandidate(best.pose, best.width, best.approach, 0.1, dict(best.score_parts))

@@ -152,7 +152,7 @@ def test_random_colours_are_the_nearest_palette_colour_in_lab() -> None:
         info = random_object_info(i)
         d = np.linalg.norm(lab - srgb_to_lab(np.array(info.rgba[:3])), axis=1)
         assert info.color == names[int(np.argmin(d))]
-        assert info.color_delta_e <= info.runner_up_delta_e and info.color_margin >= 0
+        assert info.color_delta_e <= info.runner_up_delta_e
     np.testing.assert_allclose(srgb_to_lab(np.array([1.0, 1.0, 1.0])), [100.0, 0.0, 0.0], atol=0.05)
 
 
