@@ -19,7 +19,7 @@ Three disjoint phrasings per category:
 training and whose colour+category phrasings never appear in a training text.
 
 This module only holds words and small predicates: no torch, no sim, no pybullet. The colour and
-category lists mirror ``sim.catalog`` (``tests/unit/test_embedded_vocabulary.py`` checks they agree).
+category lists mirror ``sim.catalog`` (``tests/unit/test_training_embedded_vocabulary.py`` checks they agree).
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ Each :class:`CatalogEntry` says what an object *is* (category, palette colour, s
 the Panda's 8 cm gripper can hold it) and how the scene builder makes it (a pybullet_data mesh
 URDF at a scale, or a procedural box / cylinder / sphere). Mesh sizes were measured with
 ``getAABB`` at scale 1 in the stated base orientation (``MESH_BASE_DIMS``) and are scaled here;
-``tests/test_sim_catalog.py`` re-measures them so the ``dims_m`` and ``graspable`` flags stay true.
+``tests/unit/test_sim_catalog.py`` re-measures them so the ``dims_m`` and ``graspable`` flags stay true.
 
 This module does not import pybullet: perception and the console can read it freely.
 """
