@@ -30,10 +30,10 @@ T = TypeVar("T")
 
 
 def camera_qos(*, best_effort: bool = False) -> QoSProfile:
-    """The camera subscriptions' QoS: reliable, keep last 2 by default. Measured here: a best-effort
-    reader of a 640x480 stream from another process got 5 of 15 rgb8 frames a second (a 0.9 MB image is
-    fragmented over UDP and one lost fragment loses the frame), a reliable one all 15. A reliable reader
-    does not match a best-effort publisher: ``best_effort=True`` for such cameras."""
+    """The camera subscriptions' QoS: reliable, keep last 2 by default. A camera image is fragmented over
+    UDP, and with best effort one lost fragment loses the whole frame, so a best-effort reader of a
+    full-size stream from another process misses most frames. A reliable reader does not match a
+    best-effort publisher: ``best_effort=True`` for such cameras."""
     if best_effort:
         return qos_profile_sensor_data
     return QoSProfile(depth=2, reliability=ReliabilityPolicy.RELIABLE)

@@ -11,14 +11,13 @@ file's path, size and modification time (so an upgraded pybullet_data gets fresh
 renames so concurrent processes never read half a file; collision meshes keep pointing at the
 originals in pybullet_data.
 
-The tray is the other case. Its texture (``tray.jpg``, 853 pixels wide, RGB) has rows of 2559
-bytes, and the EGL plugin hands it to Mesa with OpenGL's default unpack alignment of 4, so Mesa reads
-every row as 2560 bytes and its last row runs about 1.4 kB past the end of the plugin's buffer. When
-that buffer ends near a page boundary the read faults: measured here, 3 of 113 fresh processes died
-with SIGSEGV in ``GLInstancingRenderer::updateTexture`` while the tray was loaded (core dump, ``gdb``),
-and the misread rows sheared the tray's texture in every frame. :func:`row_aligned_urdf` loads a copy
-whose texture is resampled to a width whose rows are a whole number of 4-byte words, so no read leaves
-the buffer (0 of 200 processes crashed) and the tray shows its texture as it is.
+The tray is the other case. The EGL plugin hands a texture to Mesa with OpenGL's default unpack
+alignment of 4 bytes, so Mesa reads every row as a whole number of 4-byte words. A texture whose RGB
+rows are not (the tray's ``tray.jpg`` is an odd number of pixels wide) is read past the end of the
+plugin's buffer: the last row overruns it, which faults the process when the buffer ends near a page
+boundary (in ``GLInstancingRenderer::updateTexture``), and every row is sheared in the picture.
+:func:`row_aligned_urdf` loads a copy whose texture is resampled to a width whose rows fill whole words,
+so no read leaves the buffer and the tray shows its texture as it is.
 """
 
 from __future__ import annotations
