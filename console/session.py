@@ -559,8 +559,8 @@ class Session:
         if best is not None:
             self._log_event(f"select grasp {best} (the best valid): {grasps[best].summary()}")
             message = (
-                f"Detection {index} selected: best of {valid} valid grasps chosen (#{best}, score "
-                f"{grasps[best].score:.2f}; {grasp_set.plan_ms:.0f} ms). Press Execute, or choose another."
+                f"Detection {index} selected: {valid} of {len(grasps)} grasps valid; the best (#{best}, score "
+                f"{grasps[best].score:.2f}) is selected ({grasp_set.plan_ms:.0f} ms). Press Execute, or choose another."
             )
         else:
             reason = grasps[0].refusal if grasps else "no candidates could be generated"
