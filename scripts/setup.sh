@@ -14,6 +14,8 @@ ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0' || need_apt+=(libusb-1.0-0)
 if [[ $DEV == 1 ]] && [[ ! -x /usr/bin/chromium ]]; then need_apt+=(chromium); fi
 # The ROS 2 interface build (vision_msgs, our Pick action) compiles generated C with cmake and g++.
 if [[ $DEV == 1 ]]; then command -v cmake >/dev/null || need_apt+=(cmake); command -v g++ >/dev/null || need_apt+=(g++); fi
+# The HTTPS tests make a self-signed certificate with the openssl command line.
+if [[ $DEV == 1 ]]; then command -v openssl >/dev/null || need_apt+=(openssl); fi
 if (( ${#need_apt[@]} )); then
   if [[ $(id -u) == 0 ]] && command -v apt-get >/dev/null; then
     echo "==> apt-get install ${need_apt[*]}"
