@@ -17,13 +17,12 @@ that import and taken out again, so nothing else in the process sees them):
 - ``meshcat`` / ``meshcat.geometry``: empty stand-ins (viewer only, never called here);
 - ``importlib_resources``: the standard library's ``importlib.resources``.
 
-The audit (issue 11, ``python -m benchmarks.cgn_audit``, on the package's bundled labelled scenes)
-found the ``radius`` stand-in wrong: it kept the *nearest* 64 neighbours, which shrinks every ball
-query of the network (radii 2-32 cm) to a few centimetres; the top predicted contacts then landed
-on labelled contacts no more often than chance (top-10 within 5 mm: 0.03 on the whole clouds,
-chance 0.06; 0.27 on the targets, chance 0.27). With torch_cluster's semantics on a randomly ordered
-cloud (the training clouds' order) they do (0.57 and 0.80), and our ``predict`` gives exactly the
-grasps of the package's own ``inference``.
+The ``radius`` stand-in keeps torch_cluster's semantics, the *first* ``max_num_neighbors`` points
+within ``r`` in the cloud's order, not the nearest ones: keeping the nearest would shrink every ball
+query of the network to a few centimetres and its contacts to chance. The network was trained on
+randomly ordered clouds, so the cloud is shuffled first. ``python -m benchmarks.cgn_audit`` checks
+this on the package's bundled labelled scenes, and that our ``predict`` gives exactly the grasps of
+the package's own ``inference``.
 
 Inference: the target's cloud and the scene inside Contact-GraspNet's ``local_regions`` box (a cube
 around the target, side twice its largest extent clipped to 0.3-0.6 m; :class:`CgnConfig`), world

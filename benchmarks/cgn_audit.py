@@ -1,4 +1,4 @@
-"""Contact-GraspNet integration audit on the package's own bundled scenes (issue 11).
+"""Contact-GraspNet integration audit on the package's own bundled scenes.
 
     python -m benchmarks.cgn_audit --json benchmarks/results/cgn-audit.json
 

@@ -1,4 +1,4 @@
-"""Detection node throughput on a live ROS 2 stream (issue: ROS 2): FPS sustained on a 15 Hz camera,
+"""Detection node throughput on a live ROS 2 stream: FPS sustained on a 15 Hz camera,
 median image-stamp -> published-detections latency, dropped frames, with the machine's load.
 
 Runs ``pick-console ros-sim`` (the camera, at ``--rate``) and ``pick-console ros-detect`` as processes on

@@ -1,4 +1,4 @@
-"""Pick success through the ROS 2 action against the console path, on the same seeded scenes (issue: ROS 2).
+"""Pick success through the ROS 2 action against the console path, on the same seeded scenes.
 
 For each seed: one ground-truth query (the first object's colour and category, e.g. "white cube") is
 picked twice on a fresh copy of the same scene: through the headless console ``Session`` (Detect, the

@@ -6,10 +6,10 @@ finger pads. In that frame every box of the model is axis-aligned:
 
 - two fingers, at y = -/+(width/2 + finger_thickness/2), spanning z in
   [tip_offset - finger_depth, tip_offset]: the finger tips stick out ``tip_offset`` beyond the grasp
-  frame's origin (pybullet's ``panda_grasptarget``; measured: the finger links' AABBs end 1.1 cm
-  past it, and fingertips commanded 5 mm above the table pressed into it, 10 mm did not);
+  frame's origin (pybullet's ``panda_grasptarget``: the finger links' AABBs end past it, so
+  fingertips commanded to just above the table press into it);
 - the palm (hand body), spanning z in [tip_offset - finger_depth - palm_depth, tip_offset - finger_depth]
-  (measured: the hand link's AABB starts 3.5 cm behind the grasp frame origin).
+  (the hand link's AABB, from pybullet's Panda, sets where it starts behind the grasp frame origin).
 
 The arm beyond the hand (flange, wrist) is not modelled; ``sweep`` extends every box backwards
 along -Z to cover the straight approach from the pre-grasp pose.

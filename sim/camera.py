@@ -70,8 +70,8 @@ class CameraConfig:
 class EglGuard:
     """Which client holds the EGL plugin in this process.
 
-    Measured here: with two EGL-backed clients alive, disconnecting one can segfault the next
-    render of the other (the plugin's GL context is process-wide). So only one client at a time
+    With two EGL-backed clients alive, disconnecting one can segfault the next render of the other
+    (the plugin's GL context is process-wide). So only one client at a time
     gets EGL; others fall back to the tiny renderer. This is the one piece of process-wide state
     in ``sim`` and it exists because the plugin's is.
     """

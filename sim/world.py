@@ -4,7 +4,7 @@ It owns a private ``p.DIRECT`` client (EGL plugin loaded first when available), 
 scene, renders RGB-D frames, answers ground-truth and reachability questions, and executes pick
 plans. All pybullet access runs on one thread that the world owns: the EGL renderer's context is
 bound to the thread that created it, and a render from any other thread returns the stale image of
-an earlier frame (measured: segmentation and RGB both stale after a pick). Methods may be called from
+an earlier frame (segmentation and RGB both stale after a pick). Methods may be called from
 any thread; they are marshalled to the world's thread and so never run concurrently.
 """
 
@@ -114,8 +114,8 @@ class SimWorld:
         self.objects = snapshot_objects(scene)
         self._captures = 0
         if self.use_egl:
-            # Measured: the EGL plugin's first two frames differ from every later one in a few
-            # hundred pixels (the robot's materials land a frame late). Warm it up so that
+            # The EGL plugin's first frames differ from every later one in a few pixels (the
+            # robot's materials land a frame late). Warm it up so that
             # renders are bitwise repeatable from the first one the caller sees.
             with quiet_native_stdout():
                 for _ in range(3):
