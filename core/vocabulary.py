@@ -474,13 +474,11 @@ UNKNOWN_MARGIN: float = 0.0
 """A head noun is unknown when its best MiniLM cosine with a catalog name (category or trained synonym)
 falls more than this below its best cosine with a known unknown (:data:`NON_CATALOG_NOUNS`, the
 distractor nouns, the background phrases), in the frozen MiniLM space (where held-out synonyms fared
-better than in the embedded model's adapted one). Chosen on validation (the margin that accepts at least
-90% of :data:`VALIDATION_SYNONYMS` and rejects the most :data:`VALIDATION_UNKNOWN_NOUNS`): 29 of 30
-validation synonyms accepted ("marble" is not), 16 of 19 validation unknowns refused ("stone", "cup
-holder", "coffee maker" pass); held out: 10 of 10 :data:`HELDOUT_SYNONYMS` accepted, 12 of 18
-:data:`HELDOUT_UNKNOWN_NOUNS` refused ("teapot", "egg", "doll", "envelope", "rubber band", "tea bag"
-pass and are then scored by the model as usual). A check on words, not on images: what it cannot tell
-apart from a catalog name (a teapot from a mug) the model may still pick."""
+better than in the embedded model's adapted one). Chosen on validation: the margin that accepts at least
+90% of :data:`VALIDATION_SYNONYMS` and rejects the most :data:`VALIDATION_UNKNOWN_NOUNS`
+(``tests/unit/test_perception_query.py`` re-measures both, and the held-out lists). An unknown noun that
+passes is scored by the model as usual. A check on words, not on images: what it cannot tell apart
+from a catalog name (a teapot from a mug) the model may still pick."""
 
 
 def split_colour_words(query: str) -> tuple[frozenset[str], str]:
