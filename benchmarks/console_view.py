@@ -287,27 +287,18 @@ _QUERY_ON_SERVER: list[Callable[[], str]] = []
 """How to read the query box's value on the server (set by main)."""
 
 
-def set_query(page: Any, text: str) -> int:
+def set_query(page: Any, text: str) -> None:
     """Type the query (no Enter: the Detect click is what is timed), and wait until the server has
     it. viser's client sends input through one throttled slot (one message per 50 ms, the latest
     wins), so a click that follows too soon can replace the text's update; on a busy page (software
-    WebGL) "too soon" can be hundreds of milliseconds. Right after the page loads, the server
-    sometimes never gets the text at all while the box shows it (seen twice in five runs, at the
-    first Detect): then the text is typed again. Returns how many times it was typed again."""
-    box = field_input(page, "Query")
-    attempt = 0
-    for attempt in range(3):
-        if attempt:
-            box.fill("")
-            page.wait_for_timeout(100)
-        box.fill(text)
-        deadline = time.monotonic() + 5
-        while _QUERY_ON_SERVER and _QUERY_ON_SERVER[0]() != text and time.monotonic() < deadline:
-            page.wait_for_timeout(20)
-        if not _QUERY_ON_SERVER or _QUERY_ON_SERVER[0]() == text:
-            break
+    WebGL) "too soon" can be hundreds of milliseconds: hence the wait, and the pause after it."""
+    field_input(page, "Query").fill(text)
+    deadline = time.monotonic() + 10
+    while _QUERY_ON_SERVER and _QUERY_ON_SERVER[0]() != text and time.monotonic() < deadline:
+        page.wait_for_timeout(20)
+    if _QUERY_ON_SERVER and _QUERY_ON_SERVER[0]() != text:
+        raise RuntimeError(f"the server never got the query {text!r} the page shows (it has {_QUERY_ON_SERVER[0]()!r})")
     page.wait_for_timeout(60)  # and let the throttle's window pass
-    return attempt
 
 
 def detect_button(page: Any) -> Any:
@@ -315,10 +306,10 @@ def detect_button(page: Any) -> Any:
 
 
 def timed_detect(page: Any, wire: Wire, query: str, gui: ConsoleGui | None = None) -> dict[str, Any]:
-    retypes = set_query(page, "")
+    set_query(page, "")
     detect_button(page).click()
     wait_status(page, "empty")
-    retypes += set_query(page, query)
+    set_query(page, query)
     loadavg = load()
     timeline: list[tuple[str, float]] = []
     unsubscribe = gui.session.subscribe(lambda e: timeline.append((e.kind, time.perf_counter()))) if gui else None
@@ -344,7 +335,6 @@ def timed_detect(page: Any, wire: Wire, query: str, gui: ConsoleGui | None = Non
         extra["draw_stats"] = gui.draw_stats()
     return extra | {
         "query": query,
-        "query_retypes": retypes,
         "click_to_drawn_s": round(drawn, 3),
         "bytes": sum(f.nbytes for f in frames),
         "frames": len(frames),
@@ -527,7 +517,6 @@ def main(argv: list[str] | None = None) -> int:
                 report["detect_click_to_drawn_s_median"] = round(statistics.median(d["click_to_drawn_s"] for d in detects), 3)
                 report["bytes_per_detect_median"] = int(statistics.median(d["bytes"] for d in detects))
                 report["detect_load"] = [d["load"] for d in detects]
-                report["query_retypes"] = sum(d["query_retypes"] for d in [first, *detects])
 
                 executes = []
                 for index in range(args.executes):

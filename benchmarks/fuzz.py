@@ -223,12 +223,12 @@ def main(argv: list[str] | None = None) -> int:
 def run(messages: int, calls: int, *, seed: int = 0, objects: int = 4, record: Path, pace_s: float = 0.001,
         cell_factory: Any = None) -> dict[str, Any]:
     """The fuzz run (see the module docstring); returns the report."""
-    from console.access import GateLimits
+    from access import GateLimits
+    from benchmarks.viser_client import RawClient, uuid_of
     from console.events import DetectionsFound, PickFinished, Refused
-    from console.network import start_console
+    from console.serve import start_console
     from console.session import Session, SessionConfig, SessionError
     from recordings import read_recording
-    from tests.support.viser_client import RawClient, uuid_of
 
     load_before = os.getloadavg()
     stderr = StderrCounter(sys.stderr)

@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     from playwright.sync_api import sync_playwright
 
     from console._memory import heap_in_use_mb, limit_malloc_arenas
-    from console.network import start_console
+    from console.serve import start_console
     from console.session import Session, SessionConfig, SessionError
     from recordings import read_episodes
 
@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         with contextlib.ExitStack() as stack:
             browser = None
             if args.raw_tabs:
-                from tests.support.viser_client import RawClient
+                from benchmarks.viser_client import RawClient
 
                 for _ in range(args.tabs):
                     raw_clients.append(RawClient(f"ws://127.0.0.1:{console.port}/?token={TOKEN}"))

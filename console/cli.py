@@ -3,7 +3,7 @@
     pick-console [--host H] [--port P] [--token T | --no-token] [--seed N] ...   start the console
     pick-console replay FILE.rrd [--summary [--verbose]] [--web [--bind ADDR]]   open / summarise a recording
     pick-console recover FILE.rrd [-o OUT] [--force]                            a complete copy of a cut-short file
-    pick-console ros-sim | ros-detect | ros-pick | export ...                   the ROS 2 bridge (console.ros_cli)
+    pick-console ros-sim | ros-detect | ros-pick | export ...                   the ROS 2 bridge (ros.cli)
 
 Every flag is checked before anything slow starts; a bad one is a one-line message and exit status
 2, never a traceback. Subcommands are dispatched through :data:`SUBCOMMANDS` (name -> main(argv)).
@@ -18,22 +18,23 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
-from datetime import datetime
 from pathlib import Path
 
-from ._defaults import DEFAULT_MODEL
-from .guards import MAX_SEED, number_problem, text_problem
-from .network import (
+from access import (
     TOKEN_ENV,
     bind_problem,
     exposure,
     host_addresses,
     new_token,
     port_problem,
+    tls_context,
+    tls_problem,
     token_problem,
 )
-from .ros_cli import SUBCOMMANDS as ROS_SUBCOMMANDS
-from .ros_cli import add_camera_option, camera_cell_factory
+from ros.cli import SUBCOMMANDS as ROS_SUBCOMMANDS
+from ros.cli import add_camera_option, camera_cell_factory
+
+from .guards import MAX_SEED, number_problem, text_problem
 
 DEFAULT_PORT = 8080
 MAX_OBJECTS = 10
@@ -85,13 +86,23 @@ def build_serve_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--no-token", action="store_true",
                         help="serve without a token (only allowed on a loopback address such as 127.0.0.1)")
+    parser.add_argument(
+        "--certfile", type=Path, default=None, metavar="FILE",
+        help=(
+            "serve HTTPS (and WSS) with this PEM certificate (chain), as Jupyter does; needs --keyfile. The "
+            "printed URL is then https://..., and the sign-in cookie is marked Secure. Without it the console "
+            "speaks plain HTTP: on a network you do not trust, use these flags, a TLS reverse proxy or an SSH tunnel"
+        ),
+    )
+    parser.add_argument("--keyfile", type=Path, default=None, metavar="FILE",
+                        help="the unencrypted PEM private key of --certfile (needs --certfile)")
     parser.add_argument("--seed", type=int, default=0, help=f"scene seed, 0-{MAX_SEED}: same seed, same scene (default 0)")
     parser.add_argument("--objects", type=int, default=6, help=f"number of objects on the table (1-{MAX_OBJECTS}, default 6)")
     parser.add_argument(
         "--model",
-        default=DEFAULT_MODEL,
+        default=None,
         help=(
-            f"vision-language backend (default '{DEFAULT_MODEL}': the small model trained on the sim's "
+            "vision-language backend (default 'embedded': the small model trained on the sim's "
             "renders, shipped, offline); 'embedded:PATH' for other trained weights; 'attributes' "
             "(measured colour/size/shape words matched with MiniLM); a transformers CLIP checkpoint id "
             "or local directory (e.g. openai/clip-vit-base-patch32 where the hub is reachable); "
@@ -126,7 +137,9 @@ def serve_problem(args: argparse.Namespace, environ: dict[str, str] | os._Enviro
         return f"--seed must be at most {MAX_SEED}, got {args.seed}", None
     if not 1 <= args.max_viewers <= 256:
         return f"--max-viewers must be between 1 and 256, got {args.max_viewers}", None
-    if not args.model or len(args.model) > MAX_MODEL_CHARS or text_problem(args.model, "--model") is not None:
+    if args.model is not None and (
+        not args.model or len(args.model) > MAX_MODEL_CHARS or text_problem(args.model, "--model") is not None
+    ):
         return f"--model must be a backend name or path of at most {MAX_MODEL_CHARS} plain characters", None
     if args.record is not None and args.no_record:
         return "--record and --no-record contradict each other: pass one", None
@@ -154,6 +167,9 @@ def serve_problem(args: argparse.Namespace, environ: dict[str, str] | os._Enviro
     problem = bind_problem(args.host, token)
     if problem is not None:
         return problem, None
+    problem = tls_problem(args.certfile, args.keyfile)
+    if problem is not None:
+        return problem, None
     return None, token
 
 
@@ -167,11 +183,17 @@ def _serve(argv: list[str]) -> int:
     problem = port_problem(args.host, args.port)
     if problem is not None:
         return _fail(f"{problem} (another console running? pick another --port, or 0 for a free one)")
+    ssl_context = None
+    if args.certfile is not None:
+        try:
+            ssl_context = tls_context(args.certfile, args.keyfile)
+        except (OSError, ValueError) as exc:  # ssl.SSLError, EncryptedKeyError: the files changed since the check
+            return _fail(f"cannot serve HTTPS with --certfile {args.certfile}: {exc}")
     record_path = None
     if not args.no_record:
-        from recordings.recovery import check_record_path
+        from recordings.recovery import check_record_path, default_record_path
 
-        record_path = args.record or Path("runs") / f"session-{datetime.now().strftime('%Y%m%d-%H%M%S')}.rrd"
+        record_path = args.record or default_record_path()
         problem = check_record_path(record_path)
         if problem is not None:
             return _fail(f"cannot record to {record_path}: {problem} (choose another --record path, or --no-record)")
@@ -180,9 +202,8 @@ def _serve(argv: list[str]) -> int:
 
     limit_malloc_arenas()
     # Imported here so that --help answers instantly, without loading torch and pybullet.
-    from console.access import GateInstallError
-    from console.auth_proxy import ProxyError
-    from console.network import start_console
+    from access import GateInstallError, ProxyError
+    from console.serve import start_console
     from console.session import Session, SessionConfig
     from perception import ModelLoadError
 
@@ -195,7 +216,8 @@ def _serve(argv: list[str]) -> int:
         record=not args.no_record,
         graspable_only=args.graspable_only,
     )
-    print(f"Building the work cell (seed {args.seed}, {args.objects} objects) and loading model '{args.model}'...", flush=True)
+    model = f"model '{args.model}'" if args.model else "the default model"
+    print(f"Building the work cell (seed {args.seed}, {args.objects} objects) and loading {model}...", flush=True)
     try:
         session = Session(config, cell_factory=camera_cell_factory(args))
     except ModelLoadError as exc:
@@ -204,7 +226,8 @@ def _serve(argv: list[str]) -> int:
         return _fail(f"could not start the session: {exc}")
     try:
         console = start_console(
-            session, host=args.host, port=args.port, token=token, verbose=not args.quiet, max_connections=args.max_viewers
+            session, host=args.host, port=args.port, token=token, verbose=not args.quiet, max_connections=args.max_viewers,
+            ssl_context=ssl_context,
         )
     except (ProxyError, GateInstallError, ValueError) as exc:
         session.close()
@@ -219,6 +242,8 @@ def _serve(argv: list[str]) -> int:
     try:
         print(f"Console ready: {console.url}  (Ctrl+C to quit)", flush=True)
         print(f"  Open to {exposure(args.host)} ({args.host}:{console.port}).", flush=True)
+        if ssl_context is not None:
+            print(f"  HTTPS with the certificate in {args.certfile}.", flush=True)
         if token is None:
             print("  No token: any program on this machine can drive the arm.", flush=True)
         else:

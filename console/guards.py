@@ -1,14 +1,13 @@
-"""Checks the session runs on everything it is handed, and who is acting.
+"""Checks the session runs on everything it is handed.
 
 Every session command takes input from outside (a browser, a script, a fuzzer): these helpers turn
 anything unacceptable into a sentence for the operator, never an exception from deep inside.
 
-- :func:`acting_as` / :func:`current_actor`: the client (and role) a command runs for, set by the
-  access layer around each command; the session appends it to every event it records.
 - :func:`index_problem`, :func:`seed_problem`, :func:`number_problem`, :func:`text_problem`,
   :func:`rigid_transform_problem`: None when the value is fine, else why not.
 
-No heavy imports: the CLI uses these too.
+The bounds shared with the gate's screening (how far a pose may be) are defined once, in
+:mod:`access.limits`. No heavy imports: the CLI uses these too.
 """
 
 from __future__ import annotations
@@ -16,43 +15,16 @@ from __future__ import annotations
 import math
 import numbers
 import unicodedata
-from collections.abc import Iterator
-from contextlib import contextmanager
-from contextvars import ContextVar
 
 import numpy as np
+
+from access import MAX_POSE_DISTANCE_M
 
 MAX_SEED = 2**31 - 1
 """Scene seeds are 31-bit (what the Random scene button draws)."""
 MAX_INDEX = 1_000_000
 RIGID_TOLERANCE = 1e-4
 """How far R^T R may be from the identity (and det R from +1) for a pose to count as rigid."""
-MAX_POSE_DISTANCE_M = 10.0
-"""A grasp pose farther than this from the world origin is not a pose in the work cell."""
-MAX_PIXEL = 1e5
-
-_ACTOR: ContextVar[str | None] = ContextVar("console_actor", default=None)
-
-
-@contextmanager
-def acting_as(actor: str | None) -> Iterator[None]:
-    """Run the block on behalf of ``actor`` (e.g. "client 3, operator"); None leaves it unset."""
-    token = _ACTOR.set(actor)
-    try:
-        yield
-    finally:
-        _ACTOR.reset(token)
-
-
-def current_actor() -> str | None:
-    """Who the running command is for (see :func:`acting_as`), or None (a script, a test)."""
-    return _ACTOR.get()
-
-
-def with_actor(text: str) -> str:
-    """``text`` with the current actor appended, as the session records it."""
-    actor = _ACTOR.get()
-    return f"{text} [{actor}]" if actor else text
 
 
 def index_problem(value: object, what: str) -> str | None:

@@ -25,6 +25,7 @@ from types import MappingProxyType
 import numpy as np
 import numpy.typing as npt
 
+from access import MAX_PIXEL, with_actor
 from console._memory import release_free_memory
 from console.declutter import DEFAULT_MAX_ATTEMPTS, DeclutterReport, clear_table
 from console.errors import SessionError
@@ -51,7 +52,6 @@ from console.guards import (
     rigid_transform_problem,
     seed_problem,
     text_problem,
-    with_actor,
 )
 from console.record import SessionRecord
 from console.snapshot import CameraView, CellDescription, EpisodeRecord, SessionSnapshot
@@ -81,7 +81,6 @@ __all__ = [
 ]
 
 HISTORY_LENGTH = 20
-MAX_PIXEL = 1e5
 BUSY_MESSAGES: dict[BusyCommand, str] = {
     "detect": "Detecting...",
     "execute": "Executing: planning the pick...",
@@ -217,7 +216,7 @@ class Session:
         return SessionError(message)
 
     def _log_event(self, text: str, level: str = "INFO") -> None:
-        """Record an operator action; the client and role it was for (``console.guards.acting_as``)
+        """Record an operator action; the client and role it was for (``access.acting_as``)
         are appended."""
         self._record.event(with_actor(text), level)
 

@@ -9,7 +9,7 @@ and say what to install when it is missing (:func:`ros.require_ros`). ``ros.bag_
 ``rosbags`` (pure Python).
 
 Layering: ros uses pipeline, perception's flat API, sim and recordings, like the console does; it never
-imports the console (``console.ros_cli`` calls into ros).
+imports the console (``console.cli`` calls into ``ros.cli``).
 """
 
 from ros._require import INSTALL_HINT, RosUnavailable, missing_ros, require_ros, require_rosbags, ros_available

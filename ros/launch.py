@@ -1,6 +1,6 @@
 """Run the ROS 2 side as processes: the sim (camera, arm, pick action), the detection node, a pick client.
 
-``console.ros_cli`` parses the command lines and calls these; tests and benchmarks call them through
+``ros.cli`` parses the command lines and calls these; tests and benchmarks call them through
 that CLI in subprocesses. Each function owns one rclpy context, spins until Ctrl+C / SIGTERM (rclpy's
 signal handlers shut the context down) or ``duration_s``, and cleans up.
 

@@ -6,7 +6,7 @@
   (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, no static peers), set in ``os.environ`` for in-process
   nodes and returned for subprocesses, so a test graph never meets another one (another engineer's test
   run on the same machine included) and its traffic stays on loopback.
-- :class:`RosProcess`: ``python -m console.ros_cli ...`` in a subprocess with its log in a file, waited on
+- :class:`RosProcess`: ``python -m ros.cli ...`` in a subprocess with its log in a file, waited on
   for its ready line, stopped with SIGINT (then killed) and always reaped.
 """
 
@@ -84,12 +84,12 @@ def ros_env() -> dict[str, str]:
 
 
 class RosProcess:
-    """One ``python -m console.ros_cli ARGS`` (or ``python SCRIPT``) process on the test graph."""
+    """One ``python -m ros.cli ARGS`` (or ``python SCRIPT``) process on the test graph."""
 
     def __init__(self, args: list[str], log_path: Path, *, script: Path | None = None) -> None:
         self.log_path = Path(log_path)
         self._log: IO[bytes] = open(self.log_path, "wb")  # noqa: SIM115 - closed in stop()
-        command = [sys.executable, str(script), *args] if script is not None else [sys.executable, "-m", "console.ros_cli", *args]
+        command = [sys.executable, str(script), *args] if script is not None else [sys.executable, "-m", "ros.cli", *args]
         self.proc = subprocess.Popen(
             command, cwd=REPO, env=ros_env(), stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT
         )

@@ -74,7 +74,7 @@ from console.snapshot import SessionSnapshot
 from core.grasp import PICK_PHASES
 
 if TYPE_CHECKING:
-    from console.access import AccessGate
+    from access import AccessGate
 
 Part = Literal[
     "all", "status", "query", "lists", "camera", "cloud", "objects", "grasps", "grasp", "gizmo", "robot",
@@ -162,7 +162,7 @@ class ConsoleGui:
     """
 
     def __init__(self, session: Session, server: viser.ViserServer, access: AccessGate | None = None) -> None:
-        """access: who may command (``console.access``); None lets every client command (tests)."""
+        """access: who may command (:class:`access.AccessGate`); None lets every client command (tests)."""
         self.session = session
         self.server = server
         self.access = access
@@ -217,7 +217,6 @@ class ConsoleGui:
         self._unsubscribe = session.subscribe(self._on_event)
         if access is not None:  # everyone may stop the arm and move their own viewpoint
             access.attach(
-                self,
                 anyone=[
                     self.execute_panel.stop_button,
                     self.shortcuts.commands["escape"],

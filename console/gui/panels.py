@@ -18,6 +18,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 import viser
+from viser import _messages as vm
 
 from console.snapshot import EpisodeRecord, SessionSnapshot
 from core.grasp import PICK_PHASES, GraspCandidate
@@ -162,6 +163,31 @@ class _IndexedDropdown:
         return self._index_of.get(self.handle.value)
 
 
+def keep_form_dirty(gui: viser.GuiApi, form: viser.GuiFormHandle) -> None:
+    """Mark ``form`` as holding unsubmitted changes in every page, from now on and again after each
+    submit, so that no page ever sends the form's "dirty" notice.
+
+    Why: viser's page sends every GUI message through one throttled slot (one message per 50 ms; a
+    message queued while the slot waits replaces the one waiting), and a form sends its "dirty"
+    notice right after the first change since the last submit. Text typed within 50 ms of another
+    message (a click on Detect, say) waits in the slot, and the notice that follows replaces it: the
+    box shows the text, the server never gets it, and Detect answers that the query is empty. A
+    page whose form is already marked dirty sends no notice. The mark is a broadcast the server keeps
+    for pages that connect later; a submit clears it in every page (viser broadcasts the submit), so
+    it is set again after viser's own submit handler has run.
+    """
+    interface = gui._websock_interface
+    uuid = form._impl.uuid
+    interface.queue_message(vm.GuiFormDirtyMessage(uuid))
+
+    def mark_again(client_id: int, message: vm.GuiFormSubmitMessage) -> None:
+        del client_id
+        if message.uuid == uuid:
+            interface.queue_message(vm.GuiFormDirtyMessage(uuid))
+
+    interface.register_handler(vm.GuiFormSubmitMessage, mark_again)  # runs after viser's, registered first
+
+
 class QueryPanel:
     """Query box, history, Detect, the threshold slider and the parsed query."""
 
@@ -171,6 +197,7 @@ class QueryPanel:
             self.query = gui.add_text(
                 "Query", "", hint="e.g. the red cube; several at once: red cube; blue ball. Enter detects."
             )
+        keep_form_dirty(gui, self.form)
         self.history: viser.GuiDropdownHandle[str] = gui.add_dropdown("History", [NO_ITEMS])
         self.detect_button = gui.add_button("Detect", icon=viser.Icon.SEARCH)
         self.threshold = gui.add_slider(

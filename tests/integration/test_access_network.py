@@ -1,26 +1,37 @@
 """The front door: without the token a client gets a sign-in page and no scene; with it, the console.
 
 A raw websocket client (what a browser's page would open, or a script) proves the point at the
-wire: refused in the handshake, not one viser message. All traffic stays on 127.0.0.1.
+wire: refused in the handshake, not one viser message. Wrong tokens are slowed, never a lockout of
+the right one; HTTPS with a self-signed certificate made for the test. All traffic stays on 127.0.0.1.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import http.client
+import ssl
+import threading
 import time
-import urllib.error
-import urllib.request
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 import websockets
 import websockets.sync.client
 
-from console.access import PROXY_SECRET_HEADER
-from console.network import RunningConsole
-from tests.support.served import TEST_TOKEN, recorded_events, served_console, wait_until
-from tests.support.viser_client import SUBPROTOCOL, RawClient
+from access import PROXY_SECRET_HEADER, SignInLimits, WrongTokenDelays, tls_context
+from benchmarks.fuzz import parse_folded
+from benchmarks.viser_client import SUBPROTOCOL, RawClient
+from console.serve import RunningConsole
+from tests.support.served import (
+    OPENSSL,
+    TEST_TOKEN,
+    recorded_events,
+    self_signed_certificate,
+    served_console,
+    wait_until,
+)
 
 SCENE_TYPES = {"PointCloudMessage", "GuiImageMessage", "BackgroundImageMessage", "CameraFrustumMessage", "GuiButtonMessage"}
 
@@ -106,24 +117,115 @@ def test_the_token_url_sets_a_cookie_that_opens_the_console(console: RunningCons
     assert refused_status(ws_url(console), headers={"Cookie": value, "Origin": "http://evil.example"}) == 403
 
 
-def test_wrong_tokens_are_rate_limited_and_recorded(tmp_path: Path) -> None:
-    with served_console(tmp_path / "limited.rrd") as console:
-        console.proxy.limiter.lockout_s = 30.0
-        statuses = []
-        for attempt in range(7):
-            try:
-                urllib.request.urlopen(f"http://127.0.0.1:{console.port}/?token=wrong-guess-{attempt:08d}", timeout=10)
-                statuses.append(200)
-            except urllib.error.HTTPError as exc:
-                statuses.append(exc.code)
-        assert statuses[:5] == [401] * 5 and statuses[5:] == [429, 429], statuses
-        # Locked out means locked out: even the right token waits.
-        assert refused_status(ws_url(console, f"?token={TEST_TOKEN}")) == 429
-        wait_until(lambda: sum(e.startswith("access: wrong token") for e in recorded_events(console)) == 5,
-                   what="the failures recorded")
-        events = recorded_events(console)
-        assert any("locked out" in e for e in events), events
-        assert console.proxy.stats.failed_tokens == 5 and console.proxy.stats.lockouts == 1
+def timed_get(console: RunningConsole, path: str, headers: dict[str, str] | None = None) -> tuple[int, float]:
+    """(HTTP status, seconds until the answer) of a GET to the console."""
+    started = time.monotonic()
+    response = http_get(console, path, headers)
+    response.read()
+    return response.status, time.monotonic() - started
+
+
+@contextmanager
+def sign_in_limits(console: RunningConsole, limits: SignInLimits) -> Iterator[WrongTokenDelays]:
+    """The proxy with these sign-in limits (and fresh streaks) for the block."""
+    saved = console.proxy.sign_in
+    console.proxy.sign_in = WrongTokenDelays(limits)
+    try:
+        yield console.proxy.sign_in
+    finally:
+        console.proxy.sign_in = saved
+
+
+def test_wrong_tokens_never_lock_out_the_operator(console: RunningConsole) -> None:
+    """20 wrong tokens from one address (the operator's too: behind a reverse proxy every browser
+    has the proxy's address): the right token and an existing cookie are served at once, during
+    the flood and after it; the wrong ones are slowed more and more, and every one is recorded."""
+    cookie = (http_get(console, f"/?token={TEST_TOKEN}").getheader("Set-Cookie") or "").split(";")[0]
+    assert cookie.startswith("pick_console=")
+    stats, before = console.proxy.stats, dataclasses.replace(console.proxy.stats)
+    with sign_in_limits(console, SignInLimits(first_delay_s=0.02, max_delay_s=2.0)) as delays:
+        wrong: list[tuple[int, float]] = []
+        guesses = [
+            threading.Thread(target=lambda i=i: wrong.append(timed_get(console, f"/?token=wrong-guess-{i:08d}")))
+            for i in range(20)
+        ]
+        for guess in guesses:
+            guess.start()
+        wait_until(lambda: delays.waiting >= 10, timeout_s=10, what="wrong tokens held back")
+        during = [timed_get(console, f"/?token={TEST_TOKEN}"), timed_get(console, "/", headers={"Cookie": cookie})]
+        assert delays.waiting > 0, "the wrong tokens were all answered before the right ones were tried"
+        for guess in guesses:
+            guess.join(30)
+        after = [timed_get(console, f"/?token={TEST_TOKEN}"), timed_get(console, "/", headers={"Cookie": cookie})]
+        assert delays.streak("127.0.0.1") == 20
+    assert [status for status, _ in during] == [303, 200], during
+    assert [status for status, _ in after] == [303, 200], after
+    assert max(seconds for _, seconds in during + after) < 1.0, (during, after)
+    assert sorted(status for status, _ in wrong) == [401] * 20, wrong
+    waits = sorted(seconds for _, seconds in wrong)
+    assert waits[0] < 0.5 and waits[-1] >= 1.5, waits  # a growing delay, up to the cap
+    assert stats.failed_tokens - before.failed_tokens == 20 and stats.turned_away == before.turned_away
+    # Every wrong token is in the recording; repeats within a second are folded into one line.
+    wait_until(lambda: parse_folded(recorded_events(console), "access: refused a wrong token from 127.0.0.1") >= 20,
+               what="the wrong tokens recorded")
+    lines = [e for e in recorded_events(console) if e.startswith("access: refused a wrong token from 127.0.0.1")]
+    assert len(lines) < 20 and any("more in 1 s" in line for line in lines), lines
+
+
+def test_wrong_tokens_beyond_the_waiting_room_are_refused_at_once(console: RunningConsole) -> None:
+    with sign_in_limits(console, SignInLimits(first_delay_s=2.0, max_delay_s=2.0, max_waiting=3)) as delays:
+        wrong: list[tuple[int, float]] = []
+        guesses = [
+            threading.Thread(target=lambda i=i: wrong.append(timed_get(console, f"/?token=another-guess-{i:08d}")))
+            for i in range(8)
+        ]
+        for guess in guesses:
+            guess.start()
+        wait_until(lambda: len(wrong) >= 5, timeout_s=10, what="the wrong tokens that found no room")
+        assert delays.waiting == 3
+        right = timed_get(console, f"/?token={TEST_TOKEN}")  # a valid token never waits for a room
+        for guess in guesses:
+            guess.join(30)
+    assert right[0] == 303 and right[1] < 1.0, right
+    refused_at_once = [seconds for status, seconds in wrong if status == 429]
+    assert len(refused_at_once) == 5 and max(refused_at_once) < 1.0, wrong
+    assert sorted(status for status, _ in wrong) == [401] * 3 + [429] * 5
+    wait_until(lambda: any("at once with 429" in e for e in recorded_events(console)), what="the 429s recorded")
+
+
+@pytest.mark.skipif(OPENSSL is None, reason="needs the openssl command line for a self-signed certificate")
+def test_https_serves_the_sign_in_page_and_a_secure_cookie(tmp_path: Path) -> None:
+    cert, key = self_signed_certificate(tmp_path)
+    with served_console(tmp_path / "tls.rrd", ssl_context=tls_context(cert, key)) as console:
+        assert console.url.startswith(f"https://127.0.0.1:{console.port}/?token=")
+        trusting = ssl.create_default_context(cafile=str(cert))
+
+        def get(path: str, headers: dict[str, str] | None = None) -> http.client.HTTPResponse:
+            connection = http.client.HTTPSConnection("127.0.0.1", console.port, timeout=30, context=trusting)
+            connection.request("GET", path, headers=headers or {})
+            return connection.getresponse()
+
+        page = get("/")
+        body = page.read().decode()
+        assert page.status == 200 and 'name="token"' in body and "viser" not in body.lower()
+        signed_in = get(f"/?token={TEST_TOKEN}")
+        cookie = signed_in.getheader("Set-Cookie") or ""
+        assert signed_in.status == 303 and "Secure" in cookie.split("; ") and "HttpOnly" in cookie
+        assert get("/", headers={"Cookie": cookie.split(";")[0]}).status == 200
+        # The websocket is WSS: the console's page and its scene, encrypted.
+        client = RawClient(f"wss://127.0.0.1:{console.port}/?token={TEST_TOKEN}", ssl_context=trusting)
+        try:
+            assert client.wait_for(lambda c: "GuiButtonMessage" in c.types)
+        finally:
+            client.close()
+        # Plain HTTP to the HTTPS port gets no console (the TLS handshake fails; nothing is served).
+        try:
+            plain = http_get(console, "/")
+            answered: int | None = plain.status
+            plain.read()
+        except (http.client.HTTPException, OSError):
+            answered = None
+        assert answered is None or answered >= 400, answered
 
 
 def test_a_malformed_message_is_dropped_before_viser(console: RunningConsole) -> None:
@@ -141,7 +243,7 @@ def test_a_malformed_message_is_dropped_before_viser(console: RunningConsole) ->
 
 def test_without_a_token_only_localhost_names_are_served(tmp_path: Path) -> None:
     """--no-token (loopback only): a page that rebinds its own domain to 127.0.0.1 gets nothing."""
-    from console.network import start_console
+    from console.serve import start_console
     from console.session import Session, SessionConfig
     from tests.support.cells import crafted_world
 

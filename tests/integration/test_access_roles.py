@@ -1,6 +1,6 @@
 """Roles on a served console: one operator commands, observers watch; handover; the deadman; Stop.
 
-Each browser tab is a raw viser client through the auth proxy (tests.support.viser_client), so
+Each browser tab is a raw viser client through the auth proxy (benchmarks.viser_client), so
 every command is judged by the server for the client that sent it, exactly as from a page.
 """
 
@@ -16,15 +16,16 @@ import time
 from collections.abc import Callable, Iterator
 
 import pytest
+from viser import _messages as vm
 
-from console.events import Busy, PickFinished
-from console.guards import acting_as
-from console.network import RunningConsole
+from access import acting_as
+from benchmarks.viser_client import SUBPROTOCOL, RawClient, camera_message, encode, uuid_of
+from console.events import Busy, DetectionsFound, PickFinished
+from console.serve import RunningConsole
 from console.session import Session, SessionError
 from tests.integration.test_console_events import EventLog
 from tests.support.cells import hold_execution
 from tests.support.served import TEST_TOKEN, recorded_events, served_console, wait_until
-from tests.support.viser_client import SUBPROTOCOL, RawClient, camera_message, encode, uuid_of
 
 
 @pytest.fixture(scope="module")
@@ -44,6 +45,8 @@ def tabs(console: RunningConsole) -> Iterator[list[tuple[RawClient, int]]]:
         client = RawClient(f"ws://127.0.0.1:{console.port}/?token={TEST_TOKEN}")
         wait_until(lambda: bool(set(console.gate.control.clients) - before), what="the tab to join")
         (cid,) = set(console.gate.control.clients) - before
+        # Joined when its websocket opened; its Control panel comes once viser counts it connected.
+        wait_until(lambda: cid in console.gate._panels, what="the tab's Control panel")
         opened.append((client, cid))
         return client, cid
 
@@ -97,6 +100,56 @@ def test_an_observers_execute_is_refused_on_the_server(console: RunningConsole, 
     assert finished.success, finished.message
     events = recorded_events(console)
     assert any(e.startswith("execute grasp") and f"client {first}" in e and "operator" in e for e in events), events
+
+
+def test_a_tab_commands_before_viser_counts_it_connected(console: RunningConsole) -> None:
+    """viser counts a page as connected only after its first camera message, and runs its connect
+    callbacks on a thread pool; the gate joins the page when its websocket opens, so input sent
+    before that camera message is the operator's, not an unknown observer's."""
+    wait_until(lambda: not console.gate.control.clients, what="an empty room")
+    query = console.gui.query_panel.query
+    client = RawClient(f"ws://127.0.0.1:{console.port}/?token={TEST_TOKEN}", announce=False)
+    try:
+        client.set_value(uuid_of(query), "the blue ball")  # at once: no camera message sent, ever
+        wait_until(lambda: query.value == "the blue ball", timeout_s=10, what="the text on the server")
+        (cid,) = console.gate.control.clients
+        assert console.gate.control.holder == cid
+        assert not any("refused 'Query'" in e and f"client {cid} from" in e for e in recorded_events(console))
+    finally:
+        client.close()
+        query.value = ""
+        wait_until(lambda: not console.gate.control.clients, what="the tab to leave")
+
+
+def test_enter_in_the_query_box_detects_for_the_operator_only(
+    console: RunningConsole, tabs: list[tuple[RawClient, int]]
+) -> None:
+    (operator, first), (observer, second) = tabs
+    gui, gate = console.gui, console.gate
+    form, query = uuid_of(gui.query_panel.form), gui.query_panel.query
+    log = EventLog(console.session)
+    operator.set_value(uuid_of(query), "red cube")
+    wait_until(lambda: query.value == "red cube", what="the query on the server")
+    operator.send(vm.GuiFormDirtyMessage(form))  # what a page sends after the first keystroke in a form
+    operator.send(vm.GuiFormSubmitMessage(form))  # Enter
+    found = log.wait_for(DetectionsFound, timeout_s=60)
+    assert found.query == "red cube", found  # the detect ran on the text the operator typed
+    wait_until(lambda: console.session.busy is None, what="the detect to end")
+    events = recorded_events(console)
+    assert any(e.startswith("detect query='red cube'") and f"client {first}" in e for e in events), events
+    # The dirty notice is dropped without a word: no refusal, no toast for typing.
+    assert gate.dropped["GuiFormDirtyMessage"] >= 1 and not any("Form" in reason for reason in gate.refusals)
+    toasts = [m for m in operator.messages if m.get("type") == "NotificationShowMessage"]
+    assert not any("form" in str(m).lower() for m in toasts), toasts
+    # An observer's Enter is refused like any command, and recorded.
+    observer.send(vm.GuiFormSubmitMessage(form))
+    wait_until(lambda: any("refused Enter in the form" in e and f"client {second}" in e for e in recorded_events(console)),
+               what="the observer's Enter refused")
+    assert len(log.of(DetectionsFound)) == 1, "the observer's Enter reached the session"
+    # The form is kept marked dirty in every page, so no page sends the dirty notice at all.
+    dirty = [m for m in observer.messages if m.get("type") == "GuiFormDirtyMessage" and m.get("uuid") == form]
+    assert dirty, "the pages were not told the form is dirty"
+    query.value = ""
 
 
 def test_handover_needs_the_holders_confirmation(console: RunningConsole, tabs: list[tuple[RawClient, int]]) -> None:

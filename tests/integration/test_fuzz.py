@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 from viser import _messages as vm
 
+from benchmarks.viser_client import RawClient, uuid_of
 from console.events import Refused
-from console.network import RunningConsole
+from console.serve import RunningConsole
 from console.session import Session, SessionConfig, SessionError
 from tests.integration.test_console_events import EventLog
 from tests.support.cells import crafted_world, hold_call
 from tests.support.served import TEST_TOKEN, recorded_events, served_console, wait_until
-from tests.support.viser_client import RawClient, uuid_of
 
 
 @pytest.fixture()

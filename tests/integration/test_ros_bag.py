@@ -105,7 +105,7 @@ def test_export_refuses_to_overwrite_and_reports_bad_files(recorded: tuple[Path,
 
 
 def test_export_command(recorded: tuple[Path, np.ndarray, str], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from console import ros_cli
+    from ros import cli as ros_cli
 
     assert ros_cli.main(["export", str(recorded[0]), "--bag", str(tmp_path / "cli_bag")]) == 0
     assert "/camera/color/image_raw" in capsys.readouterr().out

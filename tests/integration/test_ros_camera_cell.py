@@ -33,7 +33,7 @@ def camera(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RosProcess]:
 
 
 def _args(*argv: str) -> argparse.Namespace:
-    from console import ros_cli
+    from ros import cli as ros_cli
 
     parser = argparse.ArgumentParser()
     ros_cli.add_camera_option(parser)
@@ -43,8 +43,8 @@ def _args(*argv: str) -> argparse.Namespace:
 
 
 def test_console_session_on_the_ros_camera_picks(camera: RosProcess, tmp_path: Path) -> None:
-    from console import ros_cli
     from console.session import Session, SessionConfig
+    from ros import cli as ros_cli
     from ros.camera_cell import RosCameraCell
 
     ros_env()

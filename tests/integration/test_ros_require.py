@@ -48,7 +48,7 @@ def test_missing_rclpy_names_the_install_command(no_rclpy: None) -> None:
 def test_ros_commands_without_the_extra_exit_2_with_the_hint(
     no_rclpy: None, command: list[str], capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from console import ros_cli
+    from ros import cli as ros_cli
 
     assert ros_cli.main(command) == 2
     err = capsys.readouterr().err
@@ -58,7 +58,7 @@ def test_ros_commands_without_the_extra_exit_2_with_the_hint(
 def test_camera_ros_without_the_extra_says_what_to_install(no_rclpy: None) -> None:
     import argparse
 
-    from console import ros_cli
+    from ros import cli as ros_cli
 
     parser = argparse.ArgumentParser()
     ros_cli.add_camera_option(parser)
@@ -70,8 +70,8 @@ def test_camera_ros_without_the_extra_says_what_to_install(no_rclpy: None) -> No
 
 
 def test_cli_help_and_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
-    from console import ros_cli
     from core.grasp import PICK_PHASES
+    from ros import cli as ros_cli
 
     assert set(ros_cli.SUBCOMMANDS) == set(ros_cli.COMMANDS)
     for command in ros_cli.COMMANDS:

@@ -1,7 +1,9 @@
-"""A console served behind its token (console.network) for the access tests, and waiting helpers."""
+"""A console served behind its token (console.serve) for the access tests, and waiting helpers."""
 
 from __future__ import annotations
 
+import shutil
+import subprocess
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -9,7 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from console.network import RunningConsole
+    from console.serve import RunningConsole
 
 TEST_TOKEN = "test-token-" + "x" * 21
 """The served test consoles' session token (32 characters)."""
@@ -19,7 +21,7 @@ TEST_TOKEN = "test-token-" + "x" * 21
 def served_console(record: Path, **options: object) -> Iterator[RunningConsole]:
     """The crafted scene's session, served on 127.0.0.1 (a free port) with token TEST_TOKEN and a
     quick deadman (pings every 0.5 s); recording to ``record``. Closed afterwards."""
-    from console.network import start_console
+    from console.serve import start_console
     from console.session import Session, SessionConfig
     from tests.support.cells import crafted_world
 
@@ -52,3 +54,21 @@ def recorded_events(console: RunningConsole, settle_s: float = 0.0) -> list[str]
     assert recorder is not None
     recorder.flush()
     return read_recording(recorder.path, allow_incomplete=True).events
+
+
+OPENSSL = shutil.which("openssl")
+"""The openssl command line, which makes the tests' self-signed certificates (None: not installed)."""
+
+
+def self_signed_certificate(directory: Path, name: str = "console", host: str = "127.0.0.1") -> tuple[Path, Path]:
+    """A fresh self-signed certificate for ``host`` (and localhost) and its unencrypted key, written
+    to ``directory`` as NAME.crt / NAME.key (PEM); valid for a day."""
+    assert OPENSSL is not None, "needs the openssl command line"
+    cert, key = directory / f"{name}.crt", directory / f"{name}.key"
+    subprocess.run(
+        [OPENSSL, "req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
+         "-keyout", str(key), "-out", str(cert), "-days", "1", "-subj", f"/CN={host}",
+         "-addext", f"subjectAltName=IP:{host},DNS:localhost"],
+        check=True, capture_output=True, timeout=30,
+    )
+    return cert, key

@@ -1,4 +1,4 @@
-"""The access rules without a server: who holds control, the failed-login limiter, the value checks."""
+"""The access rules without a server: who holds control, the wrong-token delays, the value checks."""
 
 from __future__ import annotations
 
@@ -6,9 +6,20 @@ import math
 
 import pytest
 
-from console.access import AccessDenied, ControlState, TokenBucket, gui_value_problem, pose_message_problem
-from console.auth_proxy import FailureLimiter, cookie_value
-from console.guards import acting_as, current_actor, rigid_transform_problem, text_problem, with_actor
+from access import (
+    AccessDenied,
+    ControlState,
+    SignInLimits,
+    TokenBucket,
+    WrongTokenDelays,
+    acting_as,
+    cookie_value,
+    current_actor,
+    gui_value_problem,
+    pose_message_problem,
+    with_actor,
+)
+from console.guards import rigid_transform_problem, text_problem
 
 
 def test_first_comer_holds_control_and_others_observe() -> None:
@@ -49,18 +60,59 @@ def test_control_passes_only_by_release_confirmation_or_disconnect() -> None:
     assert control.holder is None and control.clients == (1,)
 
 
-def test_limiter_locks_out_after_repeated_failures() -> None:
-    limiter = FailureLimiter(max_failures=3, failure_window_s=10, lockout_s=30, max_failures_total=100)
-    assert limiter.fail("a", now=0.0) == (1, False)
-    assert limiter.fail("a", now=1.0) == (2, False)
-    assert limiter.fail("a", now=2.0) == (3, True)
-    assert limiter.locked("a", now=3.0) == pytest.approx(29.0) and limiter.locked("b", now=3.0) == 0.0
-    assert limiter.locked("a", now=40.0) == 0.0
-    assert limiter.fail("a", now=100.0) == (1, False)  # old failures left the window
-    everyone = FailureLimiter(max_failures=100, max_failures_total=5, lockout_s=30)
-    for i in range(5):
-        everyone.fail(f"10.0.0.{i}", now=float(i))
-    assert everyone.locked("10.9.9.9", now=5.0) > 0  # many addresses guessing: everyone waits
+class _Clock:
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_wrong_tokens_are_slowed_by_a_doubling_delay_up_to_a_cap() -> None:
+    limits = SignInLimits(first_delay_s=0.25, max_delay_s=5.0, forget_after_s=60.0)
+    assert [limits.delay_s(n) for n in range(0, 8)] == [0.0, 0.25, 0.5, 1.0, 2.0, 4.0, 5.0, 5.0]
+    assert limits.delay_s(10_000) == 5.0  # no overflow far into a flood
+    clock = _Clock()
+    delays = WrongTokenDelays(limits, clock=clock)
+    seen = []
+    for _ in range(4):
+        attempt = delays.attempt("10.0.0.1")
+        seen.append((attempt.streak, attempt.delay_s, attempt.admitted))
+        delays.done()
+        clock.now += 1.0
+    assert seen == [(1, 0.25, True), (2, 0.5, True), (3, 1.0, True), (4, 2.0, True)]
+    assert delays.attempt("10.0.0.2").delay_s == 0.25  # another address has its own streak
+    delays.done()
+    clock.now += 59.0  # quiet, but not for a whole minute yet
+    assert delays.attempt("10.0.0.1").streak == 5
+    delays.done()
+    clock.now += 61.0  # a quiet minute: the streak is forgotten
+    assert delays.streak("10.0.0.1") == 0
+    assert delays.attempt("10.0.0.1").delay_s == 0.25
+    delays.done()
+    with pytest.raises(ValueError):
+        SignInLimits(first_delay_s=2.0, max_delay_s=1.0)
+
+
+def test_only_so_many_wrong_tokens_wait_at_once() -> None:
+    delays = WrongTokenDelays(SignInLimits(max_waiting=2))
+    first, second, third = (delays.attempt(f"10.0.0.{i}") for i in range(3))
+    assert first.admitted and second.admitted and not third.admitted and third.delay_s == 0.0
+    assert delays.waiting == 2
+    delays.done()
+    assert delays.attempt("10.0.0.9").admitted  # one answered: room for one more
+    assert delays.waiting == 2
+
+
+def test_a_flood_from_many_addresses_keeps_memory_bounded() -> None:
+    clock = _Clock()
+    delays = WrongTokenDelays(SignInLimits(max_addresses=100, max_waiting=10**6), clock=clock)
+    for i in range(5000):
+        delays.attempt(f"10.{i // 65536}.{i // 256 % 256}.{i % 256}")
+        clock.now += 0.001
+    assert delays.addresses <= 100
+    assert delays.streak("10.0.19.135") == 1  # the latest are kept (i = 4999)
+    assert delays.streak("10.0.0.0") == 0  # the quietest went first
 
 
 def test_token_bucket() -> None:

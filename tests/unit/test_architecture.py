@@ -8,10 +8,14 @@ edge, imports inside functions included, ``importlib.import_module("literal")`` 
   The implicit run of a package's ``__init__`` when one of its submodules is imported is not an edge;
   an explicit ``import pkg`` or ``from pkg import name`` is an edge to ``pkg/__init__``.
 - Cycles: a strongly connected component of more than one module. Imports under ``if TYPE_CHECKING:``
-  never run, so they do not count for cycles (they still count for the layer rules below).
+  never run, so they cannot make an import fail; but a cycle through them still ties the modules'
+  types together (neither can be read, checked or moved without the other), so a second check finds
+  cycles with them included. They count for the layer rules below too.
 - Layers: the runtime (what the console runs) never imports training, the baselines, the tests, the
   benchmarks or the examples; perception/ and manipulation/ (and core/) never import the simulator, the
-  console, viser or pybullet; core/ imports no other package of ours and no torch.
+  console, viser or pybullet; core/ imports no other package of ours and no torch; access/ sits below the
+  console and imports none of the console, the pipeline, the simulator, perception, manipulation, the
+  recordings or ros.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ PACKAGES = (
     "pipeline",
     "sim",
     "recordings",
+    "access",
     "console",
     "ros",
     "training",
@@ -37,9 +42,11 @@ PACKAGES = (
     "benchmarks",
     "examples",
 )
-RUNTIME = ("core", "perception", "manipulation", "pipeline", "sim", "recordings", "console", "ros")
+RUNTIME = ("core", "perception", "manipulation", "pipeline", "sim", "recordings", "access", "console", "ros")
 OFF_RUNTIME = ("training", "baselines", "tests", "benchmarks", "examples")
 NO_SIM_OR_GUI = ("sim", "console", "viser", "pybullet", "pybullet_data", "pybullet_utils")
+NOT_FROM_ACCESS = ("console", "pipeline", "sim", "perception", "manipulation", "recordings", "ros")
+"""access/ is the console's gatekeeper, below it: it reaches the session through a Protocol."""
 
 # core/ is the bottom layer: none of our other packages, and no torch.
 NOT_FROM_CORE = (*(p for p in PACKAGES if p != "core"), "tests", "torch")
@@ -238,9 +245,14 @@ def _cycle_through(component: Sequence[str], graph: Mapping[str, Iterable[str]])
     return [start]
 
 
-def find_cycles(modules: Mapping[str, Module], edges: Iterable[Edge], root: Path) -> list[str]:
-    """A readable line per import cycle: the modules in it, one cycle path, and the edges that close it."""
-    runtime_edges = [e for e in edges if e.first_party and not e.type_checking and e.target in modules]
+def find_cycles(
+    modules: Mapping[str, Module], edges: Iterable[Edge], root: Path, *, type_checking: bool = False
+) -> list[str]:
+    """A readable line per import cycle: the modules in it, one cycle path, and the edges that close it.
+    type_checking: count the imports under ``if TYPE_CHECKING:`` too (type-level cycles)."""
+    runtime_edges = [
+        e for e in edges if e.first_party and (type_checking or not e.type_checking) and e.target in modules
+    ]
     graph: dict[str, set[str]] = {}
     for edge in runtime_edges:
         graph.setdefault(edge.source, set()).add(edge.target)
@@ -292,6 +304,23 @@ def test_no_import_cycles() -> None:
     modules, edges = _repo_graph()
     cycles = find_cycles(modules, edges, REPO)
     assert not cycles, "import cycles (a module that imports, through others, itself):\n  " + "\n  ".join(cycles)
+
+
+def test_no_type_level_import_cycles() -> None:
+    modules, edges = _repo_graph()
+    cycles = find_cycles(modules, edges, REPO, type_checking=True)
+    assert not cycles, "import cycles once TYPE_CHECKING imports count (types tied together):\n  " + "\n  ".join(cycles)
+
+
+def test_access_sits_below_the_console() -> None:
+    modules, edges = _repo_graph()
+    assert any(e.source.startswith("console") and e.target.startswith("access") for e in edges), (
+        "the checker should see the console importing access"
+    )
+    found = layer_violations(modules, edges, {"access": NOT_FROM_ACCESS}, REPO)
+    assert not found, f"access/ must not import {NOT_FROM_ACCESS} (not even under TYPE_CHECKING):\n  " + "\n  ".join(
+        found
+    )
 
 
 def test_runtime_imports_no_training_baselines_tests_benchmarks_or_examples() -> None:
@@ -379,6 +408,22 @@ def test_checker_ignores_implicit_init_and_type_checking_imports(tmp_path: Path)
         ("tiny.a", "tiny.b"),
         ("tiny.b", "tiny.a"),
     }
+
+
+def test_checker_finds_a_cycle_through_type_checking_imports(tmp_path: Path) -> None:
+    modules, edges = _tiny(
+        tmp_path,
+        {
+            "tiny/__init__.py": "",
+            "tiny/gate.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from tiny.app import App\n",
+            "tiny/app.py": "from tiny.gate import Gate\n",
+            "tiny/leaf.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from tiny.app import App\n",
+        },
+    )
+    assert find_cycles(modules, edges, tmp_path) == []  # nothing that runs goes round
+    cycles = find_cycles(modules, edges, tmp_path, type_checking=True)
+    assert len(cycles) == 1 and "['tiny.app', 'tiny.gate']" in cycles[0], cycles
+    assert "tiny.gate -> tiny.app  [tiny/gate.py:3] (under TYPE_CHECKING)" in cycles[0]
 
 
 def test_checker_finds_forbidden_imports(tmp_path: Path) -> None:

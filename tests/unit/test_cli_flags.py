@@ -11,9 +11,10 @@ from pathlib import Path
 
 import pytest
 
+from access import bind_problem, is_loopback, token_problem
 from console import cli
 from console.cli import main
-from console.network import bind_problem, is_loopback, token_problem
+from tests.support.served import OPENSSL, self_signed_certificate
 
 BAD_FLAGS = [
     (["--port", "99999"], "--port must be between 0 and 65535"),
@@ -39,6 +40,8 @@ BAD_FLAGS = [
     (["--host", "999.1.1.1"], "is not an IP address or a name"),
     (["--host", "0.0.0.0", "--no-token"], "refusing to serve on 0.0.0.0 without a token"),
     (["--host", "::", "--no-token"], "without a token"),
+    (["--certfile", "console.crt"], "--certfile needs --keyfile too"),
+    (["--keyfile", "console.key"], "--keyfile needs --certfile too"),
     (["--unknown-flag"], "unrecognized arguments"),
 ]
 
@@ -75,6 +78,29 @@ def test_an_unwritable_record_path_is_a_message(tmp_path: Path, capsys: pytest.C
     assert "is a directory" in capsys.readouterr().err
     assert main(["--port", "0", "--record", "/dev/full"]) == 2
     assert "not a regular file" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(OPENSSL is None, reason="needs the openssl command line for a self-signed certificate")
+def test_bad_certificate_files_are_a_message(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cert, key = self_signed_certificate(tmp_path, "one")
+    _, other_key = self_signed_certificate(tmp_path, "two")
+    encrypted = tmp_path / "encrypted.key"
+    assert OPENSSL is not None
+    subprocess.run([OPENSSL, "pkey", "-in", str(key), "-aes256", "-passout", "pass:secret", "-out", str(encrypted)],
+                   check=True, capture_output=True, timeout=30)
+    cases = [
+        ([str(tmp_path / "missing.crt"), str(key)], f"--certfile {tmp_path / 'missing.crt'}: no such file"),
+        ([str(cert), str(tmp_path / "missing.key")], "--keyfile"),
+        ([str(tmp_path), str(key)], "is a directory"),
+        ([str(key), str(key)], "is not a PEM certificate"),
+        ([str(cert), str(cert)], "is not a PEM private key"),
+        ([str(cert), str(other_key)], "is not the key of the certificate"),
+        ([str(cert), str(encrypted)], "is encrypted"),
+    ]
+    for (certfile, keyfile), message in cases:
+        assert main(["--port", "0", "--no-record", "--certfile", certfile, "--keyfile", keyfile]) == 2, message
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err and err.count("\n") == 1, err
 
 
 def test_the_bind_rule() -> None:
@@ -116,8 +142,9 @@ def test_replay_web_binds_loopback_unless_asked(tmp_path: Path, monkeypatch: pyt
 def test_help_lists_the_new_flags() -> None:
     done = subprocess.run([sys.executable, "-m", "console", "--help"], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0
-    for flag in ("--token", "--no-token", "--max-viewers", "--host"):
+    for flag in ("--token", "--no-token", "--max-viewers", "--host", "--certfile FILE", "--keyfile FILE"):
         assert flag in done.stdout
+    assert "HTTPS" in done.stdout and "Secure" in done.stdout
     replay = subprocess.run([sys.executable, "-m", "console", "replay", "--help"], capture_output=True, text=True, timeout=60)
     assert "--bind" in replay.stdout and "127.0.0.1" in replay.stdout
     recover = subprocess.run([sys.executable, "-m", "console", "recover", "--help"], capture_output=True, text=True, timeout=60)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import http.cookiejar
 import re
 import signal
+import ssl
 import subprocess
 import sys
 import threading
@@ -15,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from console.cli import main
+from tests.support.served import OPENSSL, self_signed_certificate
 
 PICK_CONSOLE = [sys.executable, "-m", "console"]
 
@@ -119,3 +121,37 @@ def test_console_starts_serves_records_and_replays(tmp_path: Path) -> None:
     summary = run_cli("replay", str(record), "--summary", "--verbose", timeout=60)
     assert summary.returncode == 0, summary.stderr
     assert "world/camera/image" in summary.stdout  # the start-up frame was recorded
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(OPENSSL is None, reason="needs the openssl command line for a self-signed certificate")
+def test_certfile_and_keyfile_serve_https(tmp_path: Path) -> None:
+    cert, key = self_signed_certificate(tmp_path)
+    proc = subprocess.Popen(
+        [*PICK_CONSOLE, "--port", "0", "--objects", "2", "--no-record", "--quiet", "--certfile", str(cert),
+         "--keyfile", str(key)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        stdout = proc.stdout
+        assert stdout is not None
+        url, deadline = None, time.monotonic() + 120
+        while time.monotonic() < deadline and url is None:
+            line = stdout.readline()
+            if not line:
+                break
+            match = re.search(r"Console ready: (\S+)", line)
+            url = match.group(1) if match else None
+        assert url is not None and url.startswith("https://127.0.0.1:") and "?token=" in url, url
+        threading.Thread(target=lambda: list(stdout), daemon=True).start()  # keep the pipe drained
+        trusting = ssl.create_default_context(cafile=str(cert))
+        bare = urllib.request.urlopen(url.split("?")[0], timeout=10, context=trusting).read().decode()
+        assert 'name="token"' in bare, "over HTTPS: the sign-in page"
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            raise
+    assert proc.returncode == 0

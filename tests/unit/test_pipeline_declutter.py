@@ -23,6 +23,11 @@ def grasp(x: float, score: float, yaw: float = 0.0) -> GraspCandidate:
     return GraspCandidate(top_down(x, 0.0, 0.05, yaw), 0.05, "top", score)
 
 
+def itself(offer: GraspCandidate) -> GraspCandidate:
+    """An offer that is its grasp (the console's case; the benchmark's offers carry a target too)."""
+    return offer
+
+
 def test_same_grasp_is_place_and_orientation_either_way_round() -> None:
     a = top_down(0.5, 0.0, 0.05)
     assert same_grasp(a, top_down(0.505, 0.0, 0.05, np.radians(10)))
@@ -34,17 +39,17 @@ def test_same_grasp_is_place_and_orientation_either_way_round() -> None:
 def test_choose_takes_the_best_score_and_the_first_of_a_tie() -> None:
     policy = ClearingPolicy()
     offers = [grasp(0.5, 0.5), grasp(0.6, 0.9), grasp(0.7, 0.9)]
-    assert policy.choose(offers, lambda g: g) is offers[1]
-    assert policy.choose([], lambda g: g) is None
+    assert policy.choose(offers, itself) is offers[1]
+    assert policy.choose([], itself) is None
 
 
 def test_a_failed_grasp_is_never_offered_again_but_another_is() -> None:
     policy = ClearingPolicy()
     best, other = grasp(0.5, 0.9), grasp(0.6, 0.4)
     assert policy.record(False, best) is None  # one failure: go on
-    assert policy.choose([best, other], lambda g: g) is other
+    assert policy.choose([best, other], itself) is other
     # the same grasp turned half a turn about its approach is still the failed one
-    assert policy.choose([grasp(0.5, 0.95, yaw=np.pi)], lambda g: g) is None
+    assert policy.choose([grasp(0.5, 0.95, yaw=np.pi)], itself) is None
     assert policy.failed_before(grasp(0.5, 0.1)) and not policy.failed_before(other)
 
 
@@ -67,7 +72,8 @@ def test_runs_end_after_the_consecutive_failures_or_the_attempt_limit() -> None:
     assert limited.stop_reason() == "attempt limit"
 
 
-@pytest.mark.parametrize("settings", [{"max_consecutive_failures": 0}, {"max_attempts": 0}])
-def test_a_policy_that_could_never_run_is_refused(settings: dict[str, int]) -> None:
-    with pytest.raises(ValueError):
-        ClearingPolicy(**settings)
+def test_a_policy_that_could_never_run_is_refused() -> None:
+    with pytest.raises(ValueError, match="max_consecutive_failures"):
+        ClearingPolicy(max_consecutive_failures=0)
+    with pytest.raises(ValueError, match="max_attempts"):
+        ClearingPolicy(max_attempts=0)

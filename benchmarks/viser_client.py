@@ -1,13 +1,14 @@
-"""A raw viser websocket client for tests: what a browser tab sends, without a browser.
+"""A raw viser websocket client for tests and benchmarks: what a browser tab sends, without a browser.
 
 It speaks viser 1.1.1's wire format (binary msgpack messages in, zstd-compressed windows out), so
-tests can send any message a browser could (or a hostile one could) and see what the server sends
-back. Only ever connects to loopback.
+tests and the fuzz / soak benchmarks can send any message a browser could (or a hostile one could)
+and see what the server sends back. Only ever connects to loopback (ws:// or wss://).
 """
 
 from __future__ import annotations
 
 import contextlib
+import ssl
 import threading
 import time
 from collections.abc import Callable
@@ -58,12 +59,21 @@ class RawClient:
     server closed the connection (``close_code`` says how).
     """
 
-    def __init__(self, url: str, *, headers: dict[str, str] | None = None, announce: bool = True) -> None:
-        assert url.startswith(("ws://127.0.0.1:", "ws://[::1]:", "ws://localhost:")), "tests talk to loopback only"
+    def __init__(
+        self,
+        url: str,
+        *,
+        headers: dict[str, str] | None = None,
+        announce: bool = True,
+        ssl_context: ssl.SSLContext | None = None,
+    ) -> None:
+        """ssl_context: for a wss:// URL, the context that trusts the server's certificate."""
+        loopback = tuple(f"{scheme}://{host}:" for scheme in ("ws", "wss") for host in ("127.0.0.1", "[::1]", "localhost"))
+        assert url.startswith(loopback), "tests and benchmarks talk to loopback only"
         self.url = url
         self.connection = websockets.sync.client.connect(
             url, subprotocols=[websockets.Subprotocol(SUBPROTOCOL)], additional_headers=headers,
-            max_size=None, open_timeout=10, compression=None,
+            max_size=None, open_timeout=10, compression=None, ssl=ssl_context,
         )
         self.types: list[str] = []
         self.messages: list[dict[str, Any]] = []

@@ -6,9 +6,11 @@
     pick-console export FILE.rrd --bag OUT                                       a recording as a ROS 2 bag (MCAP)
     pick-console --camera ros ...                                                the console on the ROS camera stream
 
-``console.cli`` hands these over with :data:`COMMANDS` / :func:`main`, :func:`add_camera_option` and
-:func:`camera_cell_factory`. Without the extra each command says what to install and exits with 2.
-Runs standalone too: ``python -m console.ros_cli ros-sim ...``.
+``console.cli`` takes these from here (:data:`SUBCOMMANDS`, :func:`add_camera_option`,
+:func:`camera_cell_factory`); they live in ros/ because they are the bridge's own command lines, and
+nothing here imports the console. Without the extra each command says what to install and exits
+with 2. Importing this module loads neither rclpy nor torch (``pick-console --help`` imports it).
+Runs standalone too: ``python -m ros.cli ros-sim ...``.
 """
 
 from __future__ import annotations
@@ -18,8 +20,6 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
-
-from console._defaults import DEFAULT_MODEL
 
 if TYPE_CHECKING:
     from core.cell import WorkCell
@@ -52,7 +52,8 @@ def _unit(value: str) -> float:
 
 
 def _model_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--model", default=DEFAULT_MODEL, help=f"vision-language backend (default '{DEFAULT_MODEL}'; as for the console)")
+    parser.add_argument("--model", default=None,
+                        help="vision-language backend, as for the console (default: the detector's default, the shipped embedded model)")
     parser.add_argument("--threshold", type=_unit, default=None, help="detection score threshold in [0, 1] (default: the backend's)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
 

@@ -1,32 +1,24 @@
-"""Serving the console on an address: token, bind rules, the auth proxy, the access gate, the GUI.
+"""Token, bind and TLS rules: what the console may serve on, and with what.
 
-:func:`start_console` is what ``pick-console`` runs: viser on an internal loopback port, the GUI
-bound to the session with an :class:`console.access.AccessGate` (roles, message screening, deadman),
-and a :class:`console.auth_proxy.AuthProxy` on the public address that checks the token. The bind
-rule (:func:`bind_problem`): a non-loopback address needs a token.
+- The token (:func:`new_token`, :func:`token_problem`): at least :data:`MIN_TOKEN_CHARS` URL-safe
+  characters; :data:`TOKEN_ENV` sets it.
+- The bind rule (:func:`bind_problem`): anything but loopback needs a token, since anyone who can
+  reach the address could otherwise drive the arm. :func:`is_loopback`, :func:`host_addresses`,
+  :func:`exposure` and :func:`url_host` say what an address reaches and how it goes in a URL.
+- TLS (:func:`tls_problem`, :func:`tls_context`): a certificate and its key, both or neither,
+  checked (readable, matching) before anything slow starts.
 
-The helpers at the top import nothing heavy: the CLI checks its flags with them before loading
-torch and pybullet.
+Nothing heavy is imported: the CLI checks its flags with these before loading torch and pybullet.
 """
 
 from __future__ import annotations
 
-import contextlib
-import io
 import ipaddress
 import secrets
 import socket
+import ssl
 import string
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    import viser
-
-    from console.access import AccessGate, GateLimits
-    from console.auth_proxy import AuthProxy
-    from console.gui.app import ConsoleGui
-    from console.session import Session
+from pathlib import Path
 
 TOKEN_ENV = "PICK_CONSOLE_TOKEN"
 MIN_TOKEN_CHARS = 16
@@ -122,87 +114,53 @@ def exposure(host: str) -> str:
     return f"the network of {host}"
 
 
-@dataclass
-class RunningConsole:
-    """A console being served; :meth:`close` stops it (the session stays open: the caller closes it)."""
-
-    session: Session
-    server: viser.ViserServer
-    gui: ConsoleGui
-    gate: AccessGate
-    proxy: AuthProxy
-    host: str
-    token: str | None
-
-    @property
-    def port(self) -> int:
-        """The public port (the proxy's)."""
-        return self.proxy.port
-
-    @property
-    def url(self) -> str:
-        base = f"http://{url_host(self.host)}:{self.port}/"
-        return base + (f"?token={self.token}" if self.token else "")
-
-    def close(self) -> None:
-        self.proxy.stop()
-        self.gui.close()
-        self.gate.close()
-        self.server.stop()
+class EncryptedKeyError(ValueError):
+    """The TLS key file is encrypted (the console cannot ask for its passphrase)."""
 
 
-def start_console(
-    session: Session,
-    *,
-    host: str = "127.0.0.1",
-    port: int = 8080,
-    token: str | None,
-    verbose: bool = False,
-    max_connections: int = 32,
-    ping_interval_s: float = 2.0,
-    ping_timeout_s: float = 4.0,
-    limits: GateLimits | None = None,
-) -> RunningConsole:
-    """Serve the console for ``session`` on ``host:port`` behind the token (see the module doc).
-
-    Raises ValueError for a host/token pair the bind rule refuses, ProxyError when the address
-    cannot be bound, GateInstallError when this viser cannot be gated.
-    """
-    import viser
-
-    from console.access import AccessGate
-    from console.auth_proxy import AuthProxy
-    from console.gui.app import ConsoleGui
-
-    problem = bind_problem(host, token)
-    if problem is not None:
-        raise ValueError(problem)
-    secret = secrets.token_urlsafe(24)
-    with contextlib.redirect_stdout(io.StringIO()):  # viser's banner names the internal port: not for users
-        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=verbose)
-    gate = gui = None
+def tls_problem(certfile: Path | None, keyfile: Path | None) -> str | None:
+    """Why ``certfile`` / ``keyfile`` cannot serve HTTPS (None: fine, or neither given)."""
+    if certfile is None and keyfile is None:
+        return None
+    if certfile is None or keyfile is None:
+        given, missing = ("--certfile", "--keyfile") if certfile is not None else ("--keyfile", "--certfile")
+        return f"{given} needs {missing} too: HTTPS takes a certificate and its private key"
+    for flag, path, marker, what in (
+        ("--certfile", certfile, b"-----BEGIN CERTIFICATE-----", "a PEM certificate"),
+        ("--keyfile", keyfile, b"PRIVATE KEY-----", "a PEM private key"),
+    ):
+        if path.is_dir():
+            return f"{flag} {path} is a directory, not a file"
+        try:
+            head = path.read_bytes()[:1 << 20]
+        except FileNotFoundError:
+            return f"{flag} {path}: no such file"
+        except OSError as exc:
+            return f"{flag} {path} cannot be read: {exc.strerror or exc}"
+        if marker not in head:
+            return f"{flag} {path} is not {what}"
     try:
-        gate = AccessGate(session, proxy_secret=secret, limits=limits)
-        gate.install(server)
-        gui = ConsoleGui(session, server, access=gate)
-        proxy = AuthProxy(
-            host,
-            port,
-            server.get_port(),
-            token=token,
-            upstream_secret=secret,
-            on_event=gate.journal.write,
-            max_connections=max_connections,
-            ping_interval_s=ping_interval_s,
-            ping_timeout_s=ping_timeout_s,
-        )
-        gate.peer_of = proxy.peer_of_upstream
-        proxy.start()
-    except BaseException:
-        if gui is not None:
-            gui.close()
-        if gate is not None:
-            gate.close()
-        server.stop()
-        raise
-    return RunningConsole(session, server, gui, gate, proxy, host, token)
+        tls_context(certfile, keyfile)
+    except EncryptedKeyError:
+        return f"--keyfile {keyfile} is encrypted: give the console an unencrypted key (readable by this user only)"
+    except ssl.SSLError as exc:
+        if "KEY_VALUES_MISMATCH" in str(exc) or getattr(exc, "reason", None) == "KEY_VALUES_MISMATCH":
+            return f"--keyfile {keyfile} is not the key of the certificate in --certfile {certfile}"
+        return f"cannot serve HTTPS with --certfile {certfile} and --keyfile {keyfile}: {exc}"
+    except OSError as exc:
+        return f"cannot read --certfile {certfile} / --keyfile {keyfile}: {exc.strerror or exc}"
+    return None
+
+
+def tls_context(certfile: Path, keyfile: Path) -> ssl.SSLContext:
+    """A server-side TLS context for the console's listener (TLS 1.2 or newer). Raises ssl.SSLError
+    for files that are not a PEM certificate and its matching key, EncryptedKeyError for an
+    encrypted key."""
+    context = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    context.minimum_version = ssl.TLSVersion.TLSv1_2
+
+    def no_password() -> bytes:
+        raise EncryptedKeyError(f"{keyfile} is encrypted")
+
+    context.load_cert_chain(certfile, keyfile, password=no_password)
+    return context

@@ -2,22 +2,25 @@
 
 viser broadcasts the scene and the GUI to every websocket that connects, so access is decided at the
 connection, before viser sees it: viser listens on an internal port bound to loopback, and this
-proxy listens on the public address. A request carries the token as ``?token=`` (the printed URL,
-as Jupyter's), as the cookie the proxy sets when that URL is opened (HttpOnly, SameSite=Strict, the
-token's HMAC rather than the token), or as ``Authorization: Bearer``. Tokens are compared with
-:func:`hmac.compare_digest`.
+proxy listens on the public address (plain HTTP, or HTTPS and WSS when it is given an
+:class:`ssl.SSLContext`). A request carries the token as ``?token=`` (the printed URL, as Jupyter's),
+as the cookie the proxy sets when that URL is opened (HttpOnly, SameSite=Strict, ``Secure`` over
+HTTPS, the token's HMAC rather than the token), or as ``Authorization: Bearer``. Tokens are compared
+with :func:`hmac.compare_digest`.
 
+- A valid token or cookie is checked first and always served at once, whatever other clients did
+  (see :mod:`access.limits` for the sign-in rules and their reasons).
 - Without the token: a page asks for it (no scene, no camera image, no controls); a websocket is
   refused in the handshake (HTTP 401), so not one viser message reaches it.
-- A wrong token counts as a failed attempt: each is reported through ``on_event`` (the console
-  records it in the session's event log), and an address with ``max_failures`` failures within
-  ``failure_window_s`` is locked out (HTTP 429) for ``lockout_s``; so is everyone, for a while,
-  past ``max_failures_total`` failures a minute (a guesser with many addresses).
+- A wrong token is answered after a delay that grows with the wrong tokens in a row from its
+  address (:class:`access.limits.WrongTokenDelays`), and each is reported through ``on_event`` (the
+  console records it in the session's event log; repeats fold into one line a second). When too many
+  wrong attempts are waiting already, a wrong one is answered at once with 429.
 - With the token: HTTP requests are fetched from viser and passed back; a websocket is joined to a
-  websocket of its own to viser, carrying :data:`console.access.PROXY_SECRET_HEADER` (the gate
-  closes connections to the internal port without it). Every browser message is decoded first:
-  one that is not a viser message is dropped (and reported), so viser's reader never sees garbage.
-  Pings every ``ping_interval_s`` close a connection whose browser went silent within
+  websocket of its own to viser, carrying :data:`PROXY_SECRET_HEADER` (the gate closes connections to
+  the internal port without it). Every browser message is decoded first: one that is not a viser
+  message is dropped (and reported), so viser's reader never sees garbage. Pings every
+  ``ping_interval_s`` close a connection whose browser went silent within
   ``ping_interval_s + ping_timeout_s``: the gate's deadman then stops the arm.
 - A cross-site websocket (an ``Origin`` that is not this host) is refused; at most
   ``max_connections`` websockets at once. Without a token (loopback only), a request whose
@@ -36,13 +39,13 @@ import hmac
 import html
 import http
 import ipaddress
+import ssl
 import threading
-import time
 import urllib.parse
-from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from http.cookies import SimpleCookie
+from types import MappingProxyType
 from typing import Any
 
 import websockets
@@ -51,68 +54,31 @@ import websockets.asyncio.server
 from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
-from console.access import PROXY_SECRET_HEADER
+from access.limits import SignInLimits, WrongTokenDelays
+
+PROXY_SECRET_HEADER = "X-Pick-Console-Proxy"
+"""The header the proxy adds to its upstream connections; the gate closes any connection to viser's
+internal port that lacks it (another local user bypassing the proxy)."""
 
 EventCallback = Callable[[str, str, "str | None"], None]
 """on_event(text, level, fold_key): an access event to record. A refusal carries a fold key: the
 console's journal records repeats of one key within a second as one line with a count."""
 
+HANDSHAKE_TIMEOUT_S = 10.0
+"""How long a client has to complete its request (a delayed wrong-token answer included)."""
 MAX_CLIENT_MESSAGE_BYTES = 1 << 20
 """A browser sends small messages (clicks, poses, text); anything larger is refused."""
-SECURITY_HEADERS = {
+SECURITY_HEADERS: MappingProxyType[str, str] = MappingProxyType({
     "X-Frame-Options": "DENY",  # a framed console could trick the operator into clicking Execute
     "Content-Security-Policy": "frame-ancestors 'none'",
     "Referrer-Policy": "no-referrer",  # the token may be in the address bar on the first visit
     "Cache-Control": "no-store",
     "X-Content-Type-Options": "nosniff",
-}
+})
 
 
 class ProxyError(RuntimeError):
     """The proxy could not start; the message says why."""
-
-
-@dataclass
-class FailureLimiter:
-    """Failed token attempts per address (sliding window), with a lockout, and a global cap."""
-
-    max_failures: int = 5
-    failure_window_s: float = 60.0
-    lockout_s: float = 60.0
-    max_failures_total: int = 50
-    _failures: dict[str, deque[float]] = field(default_factory=dict)
-    _locked_until: dict[str, float] = field(default_factory=dict)
-    _all: deque[float] = field(default_factory=deque)
-    _global_until: float = 0.0
-
-    def locked(self, address: str, now: float | None = None) -> float:
-        """Seconds this address is still locked out (0: not locked)."""
-        now = time.monotonic() if now is None else now
-        return max(0.0, max(self._locked_until.get(address, 0.0), self._global_until) - now)
-
-    def fail(self, address: str, now: float | None = None) -> tuple[int, bool]:
-        """Count a failure; returns (failures in the window, this one locked the address out)."""
-        now = time.monotonic() if now is None else now
-        window = self._failures.setdefault(address, deque())
-        window.append(now)
-        while window and now - window[0] > self.failure_window_s:
-            window.popleft()
-        self._all.append(now)
-        while self._all and now - self._all[0] > 60.0:
-            self._all.popleft()
-        locked = False
-        count = len(window)
-        if count >= self.max_failures:
-            self._locked_until[address] = now + self.lockout_s
-            window.clear()
-            locked = True
-        if len(self._all) >= self.max_failures_total:
-            self._global_until = now + self.lockout_s
-            self._all.clear()
-            locked = True
-        if len(self._failures) > 10_000:  # bounded memory under a scan from many addresses
-            self._failures = {a: w for a, w in self._failures.items() if w and now - w[-1] <= self.failure_window_s}
-        return count, locked
 
 
 def cookie_value(token: str) -> str:
@@ -141,7 +107,11 @@ class ProxyStats:
     """What the proxy turned away (read by tests and benchmarks)."""
 
     failed_tokens: int = 0
-    lockouts: int = 0
+    """Wrong tokens, all told."""
+    delayed_tokens: int = 0
+    """Wrong tokens answered after a delay."""
+    turned_away: int = 0
+    """Wrong tokens answered at once with 429 (too many were waiting)."""
     refused_websockets: int = 0
     refused_cross_origin: int = 0
     dropped_messages: int = 0
@@ -163,18 +133,24 @@ class AuthProxy:
         max_connections: int = 32,
         ping_interval_s: float = 2.0,
         ping_timeout_s: float = 4.0,
-        limiter: FailureLimiter | None = None,
+        sign_in: SignInLimits | None = None,
+        ssl_context: ssl.SSLContext | None = None,
         validate_message: Callable[[bytes], str | None] | None = None,
     ) -> None:
-        """token None: no token (only for loopback; the CLI enforces that). validate_message(raw):
-        why a browser message must not reach viser, or None (default: it must decode as one)."""
+        """token None: no token (only for loopback; the CLI enforces that). sign_in: how wrong
+        tokens are slowed. ssl_context: serve HTTPS and WSS with it (None: plain HTTP).
+        validate_message(raw): why a browser message must not reach viser, or None (default: it
+        must decode as one)."""
         self.host, self.requested_port, self.upstream_port = host, int(port), int(upstream_port)
         self.token = token
         self.upstream_secret = upstream_secret
         self.on_event = on_event
         self.max_connections = int(max_connections)
         self.ping_interval_s, self.ping_timeout_s = float(ping_interval_s), float(ping_timeout_s)
-        self.limiter = limiter or FailureLimiter()
+        self.sign_in = WrongTokenDelays(sign_in)
+        if self.sign_in.limits.max_delay_s >= HANDSHAKE_TIMEOUT_S:
+            raise ValueError(f"sign_in.max_delay_s must stay below the {HANDSHAKE_TIMEOUT_S:g} s handshake timeout")
+        self.ssl_context = ssl_context
         self.validate_message = validate_message or viser_message_problem
         self.stats = ProxyStats()
         self.port = 0
@@ -216,6 +192,11 @@ class AuthProxy:
     def connections(self) -> int:
         return self._connections
 
+    @property
+    def scheme(self) -> str:
+        """"https" when the proxy serves TLS, else "http"."""
+        return "https" if self.ssl_context is not None else "http"
+
     def _run(self) -> None:
         loop = asyncio.new_event_loop()
         self._loop = loop
@@ -237,11 +218,12 @@ class AuthProxy:
             select_subprotocol=lambda _conn, offered: next(
                 (websockets.Subprotocol(p) for p in offered if p.startswith("viser-v")), None
             ),
+            ssl=self.ssl_context,
             max_size=MAX_CLIENT_MESSAGE_BYTES,
             compression=None,
             ping_interval=self.ping_interval_s,
             ping_timeout=self.ping_timeout_s,
-            open_timeout=10.0,
+            open_timeout=HANDSHAKE_TIMEOUT_S,
             close_timeout=2.0,
         )
         sockets = server.sockets
@@ -300,32 +282,12 @@ class AuthProxy:
             self._event(f"access: refused a request for host {request.headers.get('Host', '')!r} from {remote}",
                         key=f"host:{remote}")
             return self._plain(http.HTTPStatus.FORBIDDEN, "Without a token this console answers only to localhost.\n")
-        locked = self.limiter.locked(remote)
-        if locked > 0:
-            return self._plain(http.HTTPStatus.TOO_MANY_REQUESTS, f"Too many wrong tokens: try again in {locked:.0f} s.\n")
-
-        authorised, via_query, wrong = self.token is None, False, False
-        if self.token is not None:
-            token, cookie = self._presented(request)
-            if cookie is not None and self._cookie_ok(cookie):
-                authorised = True
-            if token is not None:
-                if self._token_ok(token):
-                    authorised, via_query = True, True
-                else:
-                    wrong = True
-        if wrong:
-            self.stats.failed_tokens += 1
-            count, locked_now = self.limiter.fail(remote)
-            self._event(f"access: wrong token from {remote} ({count} in {self.limiter.failure_window_s:.0f} s)")
-            if locked_now:
-                self.stats.lockouts += 1
-                self._event(f"access: {remote} locked out for {self.limiter.lockout_s:.0f} s after repeated wrong tokens")
-            if not authorised:
-                if is_websocket:
-                    self.stats.refused_websockets += 1
-                    return self._plain(http.HTTPStatus.UNAUTHORIZED, "Wrong token.\n")
-                return self._login(http.HTTPStatus.UNAUTHORIZED, "The token was wrong. Check the URL the console printed.")
+        # A valid credential first, and nothing else in its way (see access.limits, rule 1).
+        token, cookie = self._presented(request) if self.token is not None else (None, None)
+        via_query = token is not None and self._token_ok(token)
+        authorised = self.token is None or via_query or (cookie is not None and self._cookie_ok(cookie))
+        if not authorised and token is not None:
+            return await self._wrong_token(remote, is_websocket)
 
         if is_websocket:
             if not authorised:
@@ -348,10 +310,39 @@ class AuthProxy:
         if via_query:  # set the cookie and drop the token from the address bar
             headers = Headers(SECURITY_HEADERS)
             headers["Location"] = path
-            headers["Set-Cookie"] = f"{self._cookie_name}={self._cookie}; HttpOnly; SameSite=Strict; Path=/"
+            secure = "; Secure" if self.ssl_context is not None else ""  # over HTTPS: never sent in clear
+            headers["Set-Cookie"] = f"{self._cookie_name}={self._cookie}; HttpOnly; SameSite=Strict; Path=/{secure}"
             headers["Content-Length"] = "0"
             return Response(http.HTTPStatus.SEE_OTHER, "See Other", headers, b"")
         return await self._fetch(path, "gzip" in request.headers.get("Accept-Encoding", ""))
+
+    async def _wrong_token(self, remote: str, is_websocket: bool) -> Response:
+        """Refuse a wrong token: after the delay its address has earned, or at once (429) when too
+        many wrong attempts are waiting already. Recorded either way (repeats fold)."""
+        self.stats.failed_tokens += 1
+        attempt = self.sign_in.attempt(remote)
+        if not attempt.admitted:
+            self.stats.turned_away += 1
+            self._event(
+                f"access: refused a wrong token from {remote} ({attempt.streak} in a row) at once with 429: "
+                f"{self.sign_in.limits.max_waiting} wrong attempts are waiting already",
+                key=f"busy:{remote}",
+            )
+            return self._plain(http.HTTPStatus.TOO_MANY_REQUESTS,
+                               "Too many wrong tokens at once: wait a few seconds and try again.\n")
+        self.stats.delayed_tokens += 1
+        self._event(
+            f"access: refused a wrong token from {remote} ({attempt.streak} in a row; answered after {attempt.delay_s:.2f} s)",
+            key=f"token:{remote}",
+        )
+        try:
+            await asyncio.sleep(attempt.delay_s)
+        finally:
+            self.sign_in.done()
+        if is_websocket:
+            self.stats.refused_websockets += 1
+            return self._plain(http.HTTPStatus.UNAUTHORIZED, "Wrong token.\n")
+        return self._login(http.HTTPStatus.UNAUTHORIZED, "The token was wrong. Check the URL the console printed.")
 
     @staticmethod
     def _loopback_host(host: str) -> bool:
