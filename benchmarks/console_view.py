@@ -9,9 +9,9 @@ would. Measured:
 
 - ``detect``: Detect click -> the page's status line says the grasps are planned ("grasps valid":
   detections drawn, the first one selected, its grasps listed), for ``--detects`` Detects on
-  alternating queries, each after an empty-query Detect that resets the status at once (the method
-  of the browser test that gave the 1.12 s of the console issue). The first Detect after start-up is
-  reported on its own (``first_detect_s``), and the time from server start to the page being ready.
+  alternating queries, each after an empty-query Detect that resets the status at once (as the
+  browser tests time it). The first Detect after start-up is reported on its own
+  (``first_detect_s``), and the time from server start to the page being ready.
 - ``bytes_per_detect``: every websocket frame the page received from the Detect click until one
   second after the status arrived, summed (and split by viser message type, from the frames
   themselves: zstd msgpack + raw buffers, the viser 1.1 wire format).
