@@ -52,21 +52,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from benchmarks._report import write_report
+from benchmarks.browser import CHROMIUM, field_input, launch_chromium
 
 if TYPE_CHECKING:
     from console.gui import ConsoleGui
     from console.session import Session
 
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 CRAFTED = (("cube", "red"), ("ball", "blue"), ("cylinder", "yellow"))
 QUERIES = ("the red cube", "red cube", "the red block", "a red cube", "red cube", "blue ball", "the yellow cylinder")
 SETTLE_S = 1.0
@@ -276,11 +267,6 @@ def wait_status(page: Any, needle: str, timeout_s: float = 60.0, poll_ms: int = 
             return text
         page.wait_for_timeout(poll_ms)
     raise TimeoutError(f"status never showed {needle!r}; last: {text!r}")
-
-
-def field_input(page: Any, label: str) -> Any:
-    node = page.locator("label").filter(has_text=re.compile(f"^{re.escape(label)}$")).first
-    return node.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]//input").first
 
 
 _QUERY_ON_SERVER: list[Callable[[], str]] = []
@@ -497,7 +483,7 @@ def main(argv: list[str] | None = None) -> int:
         report["session_and_server_start_s"] = round(time.perf_counter() - started, 2)
         try:
             with sync_playwright() as p:
-                browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+                browser = launch_chromium(p)
                 report["chromium"] = browser.version
                 page = browser.new_page(viewport={"width": 1500, "height": 950})
                 page.add_init_script(FRAME_PROBE)

@@ -30,20 +30,9 @@ from typing import Any
 import numpy as np
 
 from benchmarks._report import write_report
+from benchmarks.browser import BACKGROUND_TAB_ARGS, CHROMIUM, launch_chromium
 from benchmarks.session_soak import rss_mb, target_queries
 
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--disable-background-timer-throttling",
-    "--disable-renderer-backgrounding",
-]
 TOKEN = "soak-token-" + "s" * 21
 
 
@@ -118,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
                     raw_clients.append(RawClient(f"ws://127.0.0.1:{console.port}/?token={TOKEN}"))
             else:
                 playwright = stack.enter_context(sync_playwright())
-                browser = playwright.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+                browser = launch_chromium(playwright, BACKGROUND_TAB_ARGS)
                 context = browser.new_context(viewport={"width": 1280, "height": 800})
                 for _ in range(args.tabs):
                     page = context.new_page()

@@ -14,21 +14,11 @@ from typing import Any
 
 import pytest
 
+from benchmarks.browser import CHROMIUM, launch_chromium
 from console.events import DetectionsFound, Refused
 from console.serve import RunningConsole
 from tests.integration.test_console_events import EventLog
 from tests.support.served import TEST_TOKEN, recorded_events, served_console, wait_until
-
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 
 pytestmark = [
     pytest.mark.slow,
@@ -48,7 +38,7 @@ def browser():
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        instance = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+        instance = launch_chromium(p)
         yield instance
         instance.close()
 

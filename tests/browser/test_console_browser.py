@@ -23,6 +23,8 @@ import numpy as np
 import pytest
 import viser
 
+from benchmarks.browser import CHROMIUM, launch_chromium
+from benchmarks.browser import field_input as field
 from console.events import CameraUpdated, GraspsPlanned
 from console.gui import ConsoleGui, serve
 from console.gui.panels import detection_label
@@ -36,7 +38,6 @@ from recordings import read_recording
 from tests.integration.test_console_events import EventLog
 from tests.support.cells import crafted_world, hold_execution
 
-CHROMIUM = Path("/usr/bin/chromium")
 DOCS = Path(__file__).resolve().parents[2] / "docs"
 
 
@@ -44,16 +45,6 @@ DOCS = Path(__file__).resolve().parents[2] / "docs"
 def screenshots(tmp_path: Path) -> Path:
     """Where this test's screenshots go: docs/ when asked for (``PICK_CONSOLE_SCREENSHOTS=docs``)."""
     return DOCS if os.environ.get("PICK_CONSOLE_SCREENSHOTS") == "docs" else tmp_path
-
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 
 pytestmark = [
     pytest.mark.slow,
@@ -81,7 +72,7 @@ def page(console):
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+        browser = launch_chromium(p)
         page = browser.new_page(viewport={"width": 1500, "height": 950})
         page.goto(console[1])
         page.get_by_role("button", name="Detect").wait_for(timeout=30_000)
@@ -116,12 +107,6 @@ def server_side() -> str:
         f"server: status {snap.status!r}, busy {snap.busy}, phase {snap.phase}, "
         f"redraw settled {gui.wait_drawn(2.0)}, threads {threads}"
     )
-
-
-def field(page, label: str):
-    """The input next to a viser GUI label (viser's labels are not linked to their inputs by id)."""
-    label_node = page.locator("label").filter(has_text=re.compile(f"^{re.escape(label)}$")).first
-    return label_node.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]//input").first
 
 
 _GUIS: list[ConsoleGui] = []

@@ -7,36 +7,19 @@ Needs Debian's chromium at /usr/bin/chromium (never a downloaded browser); every
 
 from __future__ import annotations
 
-import re
 import time
 from pathlib import Path
 
 import pytest
 
+from benchmarks.browser import CHROMIUM, field_input, launch_chromium
 from tests.support.served import recorded_events, served_console
-
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 
 pytestmark = [
     pytest.mark.slow,
     pytest.mark.browser,
     pytest.mark.skipif(not CHROMIUM.exists(), reason="Debian chromium not installed (scripts/setup.sh --dev)"),
 ]
-
-
-def field(page, label: str):
-    """The input next to a viser GUI label (viser's labels are not linked to their inputs by id)."""
-    label_node = page.locator("label").filter(has_text=re.compile(f"^{re.escape(label)}$")).first
-    return label_node.locator("xpath=ancestor::div[contains(@class, 'mantine-Flex-root')][1]//input").first
 
 
 def wait_for_status(page, needle: str, timeout_s: float = 120.0) -> str:
@@ -55,14 +38,14 @@ def test_query_enter_then_execute_is_a_pick(tmp_path: Path) -> None:
     from playwright.sync_api import sync_playwright
 
     with served_console(tmp_path / "operator-path.rrd") as console, sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
+        browser = launch_chromium(p)
         try:
             page = browser.new_page(viewport={"width": 1500, "height": 950})
             page.goto(console.url)  # the URL the console prints, token included
             page.get_by_role("button", name="Execute").wait_for(timeout=60_000)
             page.get_by_text("You are the operator").first.wait_for(timeout=30_000)
 
-            box = field(page, "Query")
+            box = field_input(page, "Query")
             box.fill("the red cube")
             box.press("Enter")
             planned = wait_for_status(page, "Press Execute")
@@ -71,7 +54,7 @@ def test_query_enter_then_execute_is_a_pick(tmp_path: Path) -> None:
             snapshot = session.snapshot()
             assert snapshot.selected_grasp is not None and snapshot.selected_grasp.valid
             # The grasp list shows the selected grasp: nothing for the operator to choose first.
-            assert field(page, "Grasp").input_value().startswith(f"#{snapshot.selected_grasp_index}:")
+            assert field_input(page, "Grasp").input_value().startswith(f"#{snapshot.selected_grasp_index}:")
 
             page.get_by_role("button", name="Execute").click()
             outcome = wait_for_status(page, "Pick ")
