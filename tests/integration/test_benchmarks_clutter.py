@@ -19,18 +19,10 @@ from pipeline import GraspTarget
 from pipeline.declutter import ClearingPolicy
 from sim import SceneSpec, SimWorld, find_entries
 from sim.floating_hand import PREGRASP_BACKOFF_M, execute_floating, is_removed, remove_object, retreat_pose
+from tests.support.poses import top_down
 
 TINY = clutter.ClutterConfig(scenario="pile", object_set="random", split="dev", objects=3, depth_noise="none",
                              targets="proposals", hand="floating")
-
-
-def _top_down(x: float, y: float, z: float, yaw: float = 0.0) -> np.ndarray:
-    """A gripper pose approaching straight down (+Z of the gripper frame = world -Z)."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    pose = np.eye(4)
-    pose[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.diag([1.0, -1.0, -1.0])
-    pose[:3, 3] = [x, y, z]
-    return pose
 
 
 @pytest.fixture()
@@ -49,7 +41,7 @@ def test_floating_hand_lifts_an_easy_object(cube_world: SimWorld) -> None:
     c = (lo + hi) / 2.0
     yaw = float(np.arctan2(cube_world.objects[0].pose[1, 0], cube_world.objects[0].pose[0, 0]))
     t0 = cube_world.sim_time_s
-    out, held = execute_floating(cube_world, _top_down(c[0], c[1], hi[2] - 0.02, yaw))
+    out, held = execute_floating(cube_world, top_down(c[0], c[1], hi[2] - 0.02, yaw))
     assert out.success and held == 0, out
     assert out.failure is None and out.opening_m > 0.1 * 0.08
     assert cube_world.sim_time_s > t0  # physics ran through the world's clock
@@ -73,18 +65,18 @@ def test_floating_hand_failures(cube_world: SimWorld) -> None:
     assert held is None and out.steps == 0
     assert np.allclose(cube_world.object_pose(0), before)
     # high above the cube the fingers close on nothing
-    out, held = execute_floating(cube_world, _top_down(c[0], c[1], hi[2] + 0.15))
+    out, held = execute_floating(cube_world, top_down(c[0], c[1], hi[2] + 0.15))
     assert out.failure == "nothing_grasped" and held is None
 
 
 def test_retreat_is_straight_up_for_side_grasps() -> None:
-    top = _top_down(0.5, 0.0, 0.05)
+    top = top_down(0.5, 0.0, 0.05)
     assert np.allclose(retreat_pose(top)[:3, 3], [0.5, 0.0, 0.15])
     side = np.eye(4)
     side[:3, :3] = np.column_stack([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
     side[:3, 3] = [0.5, 0.0, 0.05]
     assert np.allclose(retreat_pose(side)[:3, 3], [0.5, 0.0, 0.15])  # 90 deg from vertical: up
-    tilted = _top_down(0.5, 0.0, 0.05)
+    tilted = top_down(0.5, 0.0, 0.05)
     tilt = np.radians(45.0)
     tilted[:3, :3] = np.array([[np.cos(tilt), 0, np.sin(tilt)], [0, 1, 0], [-np.sin(tilt), 0, np.cos(tilt)]]) @ tilted[:3, :3]
     back = retreat_pose(tilted)[:3, 3] - tilted[:3, 3]
@@ -96,9 +88,9 @@ def test_rounds_choose_through_the_clearing_policy() -> None:
     """The benchmark's offers go through the pipeline's clearing policy: best score first, a failed
     grasp never offered again (the rules themselves: tests/unit/test_pipeline_declutter.py)."""
     policy = ClearingPolicy()
-    offers = [clutter.Offer(GraspCandidate(_top_down(0.5, 0.0, 0.05), 0.05, "top", s), 0) for s in (0.5, 0.9)]
+    offers = [clutter.Offer(GraspCandidate(top_down(0.5, 0.0, 0.05), 0.05, "top", s), 0) for s in (0.5, 0.9)]
     assert policy.choose(offers, lambda o: o.grasp) is offers[1]
-    offers.append(clutter.Offer(GraspCandidate(_top_down(0.6, 0.0, 0.05), 0.05, "top", 0.4), 1))
+    offers.append(clutter.Offer(GraspCandidate(top_down(0.6, 0.0, 0.05), 0.05, "top", 0.4), 1))
     policy.record(False, offers[1].grasp)
     assert policy.choose(offers, lambda o: o.grasp) is offers[2]
     assert policy.choose(offers[:2], lambda o: o.grasp) is None
@@ -148,7 +140,7 @@ def _always_miss(ctx: clutter.PlanContext, targets: list[GraspTarget]) -> list[c
     for k, t in enumerate(targets):
         c = t.object_points.mean(axis=0)
         for j in range(3):
-            pose = _top_down(float(c[0]) + 0.03 * j, float(c[1]), 0.25)
+            pose = top_down(float(c[0]) + 0.03 * j, float(c[1]), 0.25)
             offers.append(clutter.Offer(GraspCandidate(pose, 0.05, "top", 0.9 - 0.1 * j - 0.01 * k), k))
     return offers
 

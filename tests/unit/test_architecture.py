@@ -330,6 +330,15 @@ def test_runtime_imports_no_training_baselines_tests_benchmarks_or_examples() ->
     assert not found, f"runtime packages {RUNTIME} import {OFF_RUNTIME}:\n  " + "\n  ".join(found)
 
 
+def test_benchmarks_training_baselines_and_examples_import_no_tests() -> None:
+    """tests/ is not an installed package: a benchmark (or training, a baseline, an example) that imports
+    it breaks when run from outside the repository root."""
+    modules, edges = _repo_graph()
+    rules = {package: ("tests",) for package in ("benchmarks", "training", "baselines", "examples")}
+    found = layer_violations(modules, edges, rules, REPO)
+    assert not found, "off-runtime packages import tests/:\n  " + "\n  ".join(found)
+
+
 def test_perception_manipulation_and_core_import_no_sim_console_viser_or_pybullet() -> None:
     modules, edges = _repo_graph()
     rules = {package: NO_SIM_OR_GUI for package in ("core", "perception", "manipulation")}

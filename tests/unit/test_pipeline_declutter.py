@@ -8,15 +8,7 @@ import pytest
 
 from core.grasp import GraspCandidate, same_grasp
 from pipeline.declutter import ClearingPolicy
-
-
-def top_down(x: float, y: float, z: float, yaw: float = 0.0) -> np.ndarray:
-    """A gripper pose approaching straight down (+Z of the gripper frame = world -Z)."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    pose = np.eye(4)
-    pose[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.diag([1.0, -1.0, -1.0])
-    pose[:3, 3] = [x, y, z]
-    return pose
+from tests.support.poses import top_down
 
 
 def grasp(x: float, score: float, yaw: float = 0.0) -> GraspCandidate:
