@@ -21,12 +21,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from core.grasp import PICK_PHASES
+
 if TYPE_CHECKING:
     from core.cell import WorkCell
 
 COMMANDS = ("ros-sim", "ros-detect", "ros-pick", "export")
-PICK_PHASES = ("approach", "grasp", "lift", "carry", "place", "retreat")
-"""core.grasp.PICK_PHASES, spelled out so that importing this module (and `pick-console --help`) stays light."""
 
 
 def _parse(parser: argparse.ArgumentParser, argv: list[str]) -> argparse.Namespace | int:
