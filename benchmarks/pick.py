@@ -182,6 +182,10 @@ class Trial:
     sim_seconds: float = 0.0
     wall_seconds: float = 0.0
     grasp: str = ""
+    motion_ms: float = 0.0
+    """Planning, timing and the twin check of the whole pick's motion."""
+    motion: str = ""
+    """The motion check's verdict: "clear", or its kind and reason."""
 
 
 def time_scene(spec: SceneSpec, planners: list[PlannerName], kit: Planners | None = None,
@@ -266,7 +270,10 @@ def run_scene(spec: SceneSpec, planners: list[PlannerName], min_score: float, ki
                     trials.append(trial.__dict__)
                     continue
                 t0 = time.perf_counter()
-                out = pipeline.execute(plan, target)
+                check = pipeline.plan_motion(plan, target)
+                trial.motion_ms = check.timings_ms.get("total", 0.0)
+                trial.motion = "clear" if check.ok else f"{check.kind}: {check.reason}"
+                out = pipeline.execute(plan, target, check=check)
                 trial.wall_seconds = time.perf_counter() - t0
                 trial.success, trial.grasped = bool(out.success), bool(out.grasped)
                 trial.failure = None if out.success else (out.failure or "unknown")

@@ -1,8 +1,11 @@
 """The work cell: the one seam between the pick pipeline and whatever holds the camera and the arm.
 
-``sim.SimWorld`` implements :class:`WorkCell` over pybullet; a ROS 2 bridge or real hardware implements
-the same methods. The console, the benchmarks and the pipeline talk to a cell only through this
-interface, so what they measure is what the operator runs.
+A cell is three faces: a :class:`Camera` (RGB-D frames with intrinsics and the camera's pose), a
+:class:`CellLayout` (the fixed parts: the table, the tray, the regions queries can name) and an arm
+that picks (:class:`PickingArm`, over the joint-trajectory interface of ``core.arm``). A detector needs
+a camera and a layout only; :class:`WorkCell` is all three. ``sim.SimWorld`` implements it over
+pybullet; a ROS 2 bridge or real hardware implements the same methods. The console, the benchmarks and
+the pipeline talk to a cell only through these interfaces, so what they measure is what the operator runs.
 
 Everything that crosses this border is a small dataclass of numpy arrays in the world frame (+Z up,
 metres): frames (:class:`core.frames.RGBDFrame`), boxes, plans (:class:`core.grasp.PickPlan`) and
@@ -20,8 +23,10 @@ from typing import Literal, Protocol, get_args, runtime_checkable
 import numpy as np
 import numpy.typing as npt
 
+from core.arm import ArmDescription
 from core.frames import RGBDFrame
 from core.grasp import PickPhase, PickPlan
+from core.trajectory import MotionSegment, PickMotion
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -37,12 +42,15 @@ FailureKind = Literal[
     "dropped_in_carry",
     "missed_tray",
     "stopped",
+    "no_motion",
+    "refused_by_check",
 ]
 """Why a pick failed, in pick order: no IK for some phase pose; the arm touched another object, the
 table or the tray on its way to the pre-grasp pose (or the hand knocked the target before closing);
 the fingers closed on nothing, or on something other than the target; the object
 slipped out on the lift, was dropped during the carry, or did not end up in the tray; the operator
-stopped the run."""
+stopped the run; no collision-free motion was found; the check before motion (the twin) refused the
+planned motion. The last two happen before the arm moves."""
 FAILURE_KINDS: tuple[FailureKind, ...] = get_args(FailureKind)
 
 
@@ -125,7 +133,33 @@ class TargetError(ValueError):
     """The cell cannot tell which object a :class:`PickTarget` means (e.g. the mask covers only table)."""
 
 
+FixtureKind = Literal["table", "tray"]
+
+
+@dataclass(frozen=True)
+class Fixture:
+    """A solid fixed part of the cell as a world box: what motion must keep clear of and the 3D view
+    draws. name: unique ("table", "tray/floor", "tray/wall+x")."""
+
+    name: str
+    kind: FixtureKind
+    lo: Point3
+    hi: Point3
+
+    @property
+    def center(self) -> FloatArray:
+        return (np.asarray(self.lo, dtype=np.float64) + np.asarray(self.hi, dtype=np.float64)) / 2.0
+
+    @property
+    def size(self) -> FloatArray:
+        return np.asarray(self.hi, dtype=np.float64) - np.asarray(self.lo, dtype=np.float64)
+
+
 StepCallback = Callable[[ExecutionStep], None]
+LiftPlanner = Callable[[FloatArray, float, float], MotionSegment | None]
+"""(joints now, lift height, gripper opening) -> a timed straight line up from there, or None: what
+a cell asks when a guarded approach stopped short of the grasp and the planned lift no longer starts
+where the arm is."""
 PhaseCallback = Callable[[PickPhase], None]
 
 
@@ -143,19 +177,25 @@ class PreviewCamera(Protocol):
 
 
 @runtime_checkable
-class WorkCell(Protocol):
-    """A camera over a table, an arm that can pick from it, and the fixtures around them.
-
-    Methods may be called from any thread; an implementation serialises them as it needs to.
-    """
-
-    @property
-    def table_height(self) -> float:
-        """World z of the table top (m)."""
-        ...
+class Camera(Protocol):
+    """A camera: RGB-D frames with intrinsics and the camera's pose in the world."""
 
     def capture(self) -> RGBDFrame:
         """A fresh RGB-D frame with intrinsics and the camera pose."""
+        ...
+
+
+@runtime_checkable
+class CellLayout(Protocol):
+    """The fixed parts of a cell, as perception and motion need them."""
+
+    @property
+    def table_height(self) -> float:
+        """World z of the table top (m); NaN when unknown (perception then finds the plane itself)."""
+        ...
+
+    def fixtures(self) -> tuple[Fixture, ...]:
+        """The table and the tray as solid boxes (empty when unknown)."""
         ...
 
     def fixture_boxes(self) -> tuple[Box, ...]:
@@ -166,6 +206,13 @@ class WorkCell(Protocol):
     def named_regions(self) -> dict[str, Box]:
         """World boxes that queries can name ("in the tray")."""
         ...
+
+
+@runtime_checkable
+class PickingArm(Protocol):
+    """The arm face of a work cell: runs a checked :class:`core.trajectory.PickMotion` and judges it."""
+
+    def describe_arm(self) -> ArmDescription: ...
 
     def reachability_check(self, pose: npt.ArrayLike) -> tuple[bool, str]:
         """Can the gripper reach this 4x4 world pose? (ok, reason when not). Must not move the arm."""
@@ -187,13 +234,29 @@ class WorkCell(Protocol):
         self,
         plan: PickPlan,
         target: PickTarget,
+        motion: PickMotion,
         *,
         on_step: StepCallback | None = None,
         on_phase: PhaseCallback | None = None,
         stop: threading.Event | None = None,
+        lift_from: LiftPlanner | None = None,
     ) -> PickOutcome:
-        """Run the plan; return the outcome once the arm is back or stopped. Setting ``stop`` halts
-        the arm at the next control step. Raises :class:`TargetError` when the target is unknown."""
+        """Run ``motion`` (planned and checked for ``plan``); return the outcome once the arm is back
+        or stopped. Setting ``stop`` halts the arm at the next control step. Raises
+        :class:`TargetError` when the target is unknown."""
         ...
 
     def close(self) -> None: ...
+
+
+@runtime_checkable
+class SensingCell(Camera, CellLayout, Protocol):
+    """A camera and the layout it looks at: all that detection needs."""
+
+
+@runtime_checkable
+class WorkCell(Camera, CellLayout, PickingArm, Protocol):
+    """A camera over a table, an arm that can pick from it, and the fixtures around them.
+
+    Methods may be called from any thread; an implementation serialises them as it needs to.
+    """

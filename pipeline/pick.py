@@ -7,10 +7,17 @@ Typical use, as the console's session does it::
     result = pipeline.detect(frame, "the red mug")
     grasps = pipeline.plan(frame, pipeline.target_from_detection(frame, result, result.detections[0]))
     plan = pipeline.make_plan(grasps.valid()[0])
-    outcome = pipeline.execute(plan, grasps.target)
+    check = pipeline.plan_motion(plan, grasps.target)   # planned, timed, checked in the twin
+    outcome = pipeline.execute(plan, grasps.target, check=check)
 
 A pipeline without a detector plans on targets given by masks (``target_from_mask``), as the pick
-benchmark does with the sim's ground-truth segmentation.
+benchmark does with the sim's ground-truth segmentation. A pipeline over a cell without an arm (a
+camera and its layout, as the ROS detection node has) detects only.
+
+Motion is the same for every arm: the cell describes its arm (``describe_arm``: URDF, planning
+joints, limits), the pipeline plans the whole pick with ``manipulation.motion`` against the cell's
+fixtures and the observed scene, checks it in its own pybullet twin (``pipeline.twin``), and only a
+motion that passed goes to the cell. Grasp reachability is asked of the same motion stack.
 """
 
 from __future__ import annotations
@@ -23,14 +30,18 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
-from core.cell import PhaseCallback, PickOutcome, PickTarget, StepCallback, WorkCell
+from core.cell import PhaseCallback, PickingArm, PickOutcome, PickTarget, SensingCell, StepCallback, WorkCell
 from core.detection import Detection, DetectionResult, QueryParse
 from core.frames import RGBDFrame
 from core.grasp import GraspCandidate, PickPlan
 from core.pointcloud import depth_to_points
+from core.trajectory import MotionSegment, PickMotion
 from manipulation import DEFAULT_MIN_SCORE, GraspPlanner, make_pick_plan
+from manipulation.motion import CollisionScene, MotionConfig, PickMotionError, PickMotionPlanner, RobotModel
 from perception import Detector, ProposalConfig, ProposalSet, QueryError, propose_objects, validate_query
 from perception.depth_scale import DEFAULT_DEPTH_SCALE, DepthScaleConfig, correct_depth_scale
+from pipeline.motion import MotionCheck
+from pipeline.twin import TwinCheck, TwinScene
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -107,20 +118,43 @@ class PickPipeline:
 
     def __init__(
         self,
-        cell: WorkCell,
+        cell: WorkCell | SensingCell,
         detector: Detector | None = None,
         *,
         planner: GraspPlanner | None = None,
         max_scene_points: int = MAX_SCENE_POINTS,
         depth_scale: DepthScaleConfig | None = DEFAULT_DEPTH_SCALE,
+        motion: MotionConfig | None = None,
+        twin: bool = True,
     ) -> None:
         """depth_scale: how each observed frame's global depth-scale error is measured against the
-        cell's table and undone (``perception.depth_scale``); None takes frames as they come."""
+        cell's table and undone (``perception.depth_scale``); None takes frames as they come.
+        motion: speeds of the planned motion. twin: check every motion in the twin before it runs
+        (off only for measuring what the check adds)."""
         self.cell = cell
         self._detector = detector
         self.planner = planner if planner is not None else GraspPlanner()
         self.max_scene_points = int(max_scene_points)
         self.depth_scale = depth_scale
+        self.motion_config = motion or MotionConfig()
+        self.use_twin = twin
+        # Pinocchio's data and the twin's pybullet client are scratch space: one motion question at a time.
+        self._motion_lock = threading.Lock()
+        self._robot: RobotModel | None = None
+        self._twin: TwinCheck | None = None
+
+    @property
+    def arm_cell(self) -> WorkCell:
+        """The cell as one with an arm; RuntimeError for a camera-only cell (detection only)."""
+        if not isinstance(self.cell, PickingArm):
+            raise RuntimeError("this pick pipeline's cell has no arm: it detects only")
+        return self.cell  # type: ignore[return-value]
+
+    def _robot_model(self) -> RobotModel:
+        if self._robot is None:
+            self._robot = RobotModel(self.arm_cell.describe_arm())
+        return self._robot
+
 
     @property
     def detector(self) -> Detector:
@@ -231,7 +265,7 @@ class PickPipeline:
             target.object_points,
             target.scene_points,
             self.cell.table_height,
-            reachability=self.cell.reachability_check,
+            reachability=self.arm_cell.reachability_check,
             object_id=object_id if object_id is not None else target.proposal_id,
             viewpoint=viewpoint,
         )
@@ -245,7 +279,7 @@ class PickPipeline:
             target.object_points,
             target.scene_points,
             self.cell.table_height,
-            reachability=self.cell.reachability_check,
+            reachability=self.arm_cell.reachability_check,
             object_id=object_id if object_id is not None else target.proposal_id,
             viewpoint=grasps.viewpoint,
         )
@@ -256,7 +290,7 @@ class PickPipeline:
         Raises ``manipulation.PlanError`` when the grasp may not be executed (refused, or scored
         below ``min_score``).
         """
-        return make_pick_plan(grasp, self.cell.place_position(), min_score=min_score)
+        return make_pick_plan(grasp, self.arm_cell.place_position(), min_score=min_score)
 
     def warm_up(self, frame: RGBDFrame | None = None) -> None:
         """Detect and plan once on ``frame`` (default: a fresh one), keeping nothing, so that the first
@@ -269,15 +303,94 @@ class PickPipeline:
             self.plan(frame, self.target_from_detection(frame, result, candidates[0]))
         self.detector.unknown_category(WARM_UP_CATEGORY_QUERY)
 
+    # ------------------------------------------------------------------ motion
+    def _motion_planner(self, target: GraspTarget) -> PickMotionPlanner:
+        robot = self._robot_model()
+        scene = CollisionScene(robot, self.cell.fixtures(), target.scene_points, target.object_points,
+                               table_height=self.cell.table_height)
+        return PickMotionPlanner(robot, scene, self.motion_config)
+
+    def plan_motion(self, plan: PickPlan, target: GraspTarget) -> MotionCheck:
+        """The whole pick's motion from where the arm is now: planned against the fixtures and the
+        observed scene, timed within the arm's limits, then played in the twin. Never raises for a
+        motion that cannot be had: the check says why (``ok`` False)."""
+        cell = self.arm_cell
+        started = time.perf_counter()
+        with self._motion_lock:
+            arm = cell.describe_arm()
+            q_now = np.asarray(cell.joint_positions(), dtype=np.float64)[: len(arm.joint_names)]
+            try:
+                motion = self._motion_planner(target).plan(plan, q_now)
+            except PickMotionError as error:
+                total = (time.perf_counter() - started) * 1e3
+                return MotionCheck(None, False, error.reason, kind="no_motion", phase=error.phase,
+                                   timings_ms={"total": total})
+            timings = dict(motion.timings_ms)
+            if not self.use_twin:
+                timings["total"] = (time.perf_counter() - started) * 1e3
+                return MotionCheck(motion, True, f"planned: {motion.duration_s:.1f} s (not checked in the twin)",
+                                   timings_ms=timings)
+            check = self._check_locked(motion, target, q_now, plan.open_width)
+        timings.update(check.timings_ms)
+        timings["total"] = (time.perf_counter() - started) * 1e3
+        return replace(check, timings_ms=timings)
+
+    def check_motion(self, motion: PickMotion, target: GraspTarget, *, gripper_width_m: float | None = None) -> MotionCheck:
+        """Play ``motion`` in the twin against the cell's fixtures and the target's observed scene,
+        from where the arm is now: the check :meth:`plan_motion` ends with, for a motion from
+        anywhere (a benchmark's crafted ones, a motion planned earlier)."""
+        cell = self.arm_cell
+        with self._motion_lock:
+            arm = cell.describe_arm()
+            q_now = np.asarray(cell.joint_positions(), dtype=np.float64)[: len(arm.joint_names)]
+            return self._check_locked(motion, target, q_now, gripper_width_m)
+
+    def _check_locked(self, motion: PickMotion, target: GraspTarget, q_now: FloatArray, width: float | None) -> MotionCheck:
+        if self._twin is None:
+            self._twin = TwinCheck(self.arm_cell.describe_arm())
+        scene = TwinScene(self.cell.fixtures(), np.asarray(target.scene_points), np.asarray(target.object_points))
+        verdict = self._twin.check(motion, scene, q_now, gripper_width_m=width)
+        timings = {"check": verdict.check_ms}
+        if not verdict.ok:
+            return MotionCheck(motion, False, verdict.reason, kind="refused_by_check", phase=verdict.phase,
+                               timings_ms=timings)
+        return MotionCheck(motion, True, f"planned and checked: {motion.duration_s:.1f} s, clear", timings_ms=timings)
+
+    def _lift_from(self, target: GraspTarget):  # -> LiftPlanner
+        def lift(q_now: FloatArray, height_m: float, width_m: float) -> MotionSegment | None:
+            with self._motion_lock:
+                return self._motion_planner(target).lift_from(q_now, height_m, width_m)
+
+        return lift
+
     # ------------------------------------------------------------------ execute
     def execute(
         self,
         plan: PickPlan,
         target: GraspTarget,
         *,
+        check: MotionCheck | None = None,
         on_step: StepCallback | None = None,
         on_phase: PhaseCallback | None = None,
         stop: threading.Event | None = None,
     ) -> PickOutcome:
-        """Run the plan in the cell; the outcome comes from physics (or the cell's sensors)."""
-        return self.cell.execute(plan, target.pick_target, on_step=on_step, on_phase=on_phase, stop=stop)
+        """Run the plan in the cell: the motion of ``check`` (planned and checked now when None);
+        a motion that was not found or did not pass the twin never reaches the arm. The outcome
+        comes from physics (or the cell's sensors)."""
+        cell = self.arm_cell
+        check = check if check is not None else self.plan_motion(plan, target)
+        if not check.ok or check.motion is None:
+            phase = check.phase or "approach"
+            return PickOutcome(
+                success=False, grasped=False, held_after_carry=False, in_tray=False, failed_phase=phase,
+                reason=f"refused before moving: {check.reason}", failure=check.kind or "no_motion",
+            )
+        return cell.execute(plan, target.pick_target, check.motion, on_step=on_step, on_phase=on_phase, stop=stop,
+                            lift_from=self._lift_from(target))
+
+    def close(self) -> None:
+        """Release the twin's pybullet client."""
+        with self._motion_lock:
+            if self._twin is not None:
+                self._twin.close()
+                self._twin = None

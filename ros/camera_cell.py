@@ -32,9 +32,11 @@ from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
-from core.cell import Box, PhaseCallback, PickOutcome, PickTarget, StepCallback, TargetError
+from core.arm import ArmDescription
+from core.cell import Box, Fixture, LiftPlanner, PhaseCallback, PickOutcome, PickTarget, StepCallback, TargetError
 from core.frames import RGBDFrame
 from core.grasp import PickPlan
+from core.trajectory import PickMotion
 from ros import conversions as cv
 from ros.names import (
     CAMERA_INFO_TOPIC,
@@ -182,6 +184,12 @@ class RosCameraCell:
     def fixture_boxes(self) -> tuple[Box, ...]:
         return self.delegate.fixture_boxes()
 
+    def fixtures(self) -> tuple[Fixture, ...]:
+        return self.delegate.fixtures()
+
+    def describe_arm(self) -> ArmDescription:
+        return self.delegate.describe_arm()
+
     def named_regions(self) -> dict[str, Box]:
         return self.delegate.named_regions()
 
@@ -204,12 +212,14 @@ class RosCameraCell:
         self,
         plan: PickPlan,
         target: PickTarget,
+        motion: PickMotion,
         *,
         on_step: StepCallback | None = None,
         on_phase: PhaseCallback | None = None,
         stop: threading.Event | None = None,
+        lift_from: LiftPlanner | None = None,
     ) -> PickOutcome:
-        """Run the plan on the delegate sim, judged on the sim object under the target's mask (the
+        """Run the motion on the delegate sim, judged on the sim object under the target's mask (the
         segmentation comes from the delegate's render of the same camera)."""
         seen = target.frame
         own = self.delegate.capture()
@@ -225,7 +235,8 @@ class RosCameraCell:
                 "which sim object the mask covers"
             )
         judged = PickTarget(frame=own, mask=target.mask, label=target.label)
-        return self.delegate.execute(plan, judged, on_step=on_step, on_phase=on_phase, stop=stop)
+        return self.delegate.execute(plan, judged, motion, on_step=on_step, on_phase=on_phase, stop=stop,
+                                     lift_from=lift_from)
 
     def close(self) -> None:
         """Stop the ROS side and close the delegate sim (idempotent)."""

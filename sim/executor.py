@@ -1,9 +1,12 @@
 """Runs a :class:`core.grasp.PickPlan` on the simulated Panda and judges it from physics.
 
-Phases (``PICK_PHASES``): approach (free motion to the pre-grasp pose, then a straight line along
-the approach direction to the grasp pose), grasp (close until contact), lift (straight up by
-``plan.lift_height``), carry (over to above ``plan.place_position``), place (lower, open),
-retreat (up by ``plan.post_place_retreat``, then home).
+The motion is planned, timed and checked before it gets here (``manipulation.motion`` and the
+pipeline's twin check): this module runs its joint trajectories as a trajectory controller would, closes
+and opens the gripper between them, and judges each phase from physics. Phases (``PICK_PHASES``):
+approach (free motion to the pre-grasp pose, then a straight line along the approach direction to the
+grasp pose), grasp (close until contact), lift (straight up by ``plan.lift_height``), carry (over to
+above ``plan.place_position``), place (lower, open), retreat (up by ``plan.post_place_retreat``, then
+home).
 
 The free motion to the pre-grasp pose must touch nothing: a contact there is a collision and the pick
 fails. The straight line in is a guarded move, as the clutter-removal protocol runs its hand (and as a
@@ -12,35 +15,34 @@ and closes there, and physics decides whether that still grasps the target. In a
 brush a neighbour on the way down; failing the pick for that would judge the arm by a stricter rule
 than the free hand.
 
-Every phase pose is IK-checked before the arm moves, so a plan with an unreachable pose fails at
-that phase without touching anything. The outcome comes from the physics state only: finger
-contacts, the object's height and its final resting place against the tray's footprint.
+After a guarded stop short of the grasp the planned lift no longer starts where the arm is: the
+caller's ``lift_from`` plans the line up from there. The outcome comes from the physics state only:
+finger contacts, the object's height and its final resting place against the tray's footprint.
 """
 
 from __future__ import annotations
 
 import threading
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
-from core.cell import ExecutionStep, FailureKind, PhaseCallback, PickOutcome, StepCallback
-from core.geometry import matrix_to_quat_xyzw, quat_xyzw_to_matrix, rotation_about_z
+from core.cell import ExecutionStep, FailureKind, LiftPlanner, PhaseCallback, PickOutcome, StepCallback
 from core.grasp import PICK_PHASES, PickPhase, PickPlan
+from core.trajectory import JointTrajectory, MotionSegment, PickMotion
+from manipulation.motion.timing import time_path
 from sim.robot import FINGER_JOINTS, SIM_HZ, PandaArm
 from sim.scene import TrayRegion, body_pose
 
 FloatArray = npt.NDArray[np.float64]
 
 STEP_REPORT_PERIOD_S = 0.05
-APPROACH_SPEED_MPS = 0.25  # peak speeds of straight-line moves near objects
-CARRY_SPEED_MPS = 0.50
-WAYPOINT_SPACING_M = 0.01
-PLACE_HOVER_M = 0.05
 HELD_DISTANCE_M = 0.08
+START_TOLERANCE_RAD = 0.01
+"""A motion must start where the arm is (as a trajectory controller rejects a goal that does not)."""
+RECOVERY_SPEED_SCALE = 0.3
 # Approach collision watch: contacts of links from this index on (forearm, wrist, hand, fingers;
 # the base and shoulder rest on the table) with any body but the target, above this normal force.
 COLLISION_WATCH_FIRST_LINK = 4
@@ -52,16 +54,24 @@ KNOCKED_TILT_RAD = np.deg2rad(20.0)
 APPROACH, GRASP, LIFT, CARRY, PLACE, RETREAT = PICK_PHASES
 
 
-def _slerp(q0: FloatArray, q1: FloatArray, t: float) -> FloatArray:
-    """Spherical interpolation of unit quaternions (xyzw), shortest path."""
-    dot = float(np.dot(q0, q1))
-    if dot < 0.0:
-        q1, dot = -q1, -dot
-    if dot > 0.9995:
-        q = q0 + t * (q1 - q0)
-        return q / np.linalg.norm(q)
-    theta = np.arccos(dot)
-    return (np.sin((1 - t) * theta) * q0 + np.sin(t * theta) * q1) / np.sin(theta)
+def body_name(client: int, body: int) -> str:
+    try:
+        name = p.getBodyInfo(body, physicsClientId=client)[1].decode()
+    except p.error:
+        name = ""
+    return name or f"body {body}"
+
+
+def first_arm_contact(arm: PandaArm, bodies: list[int]) -> str | None:
+    """The first contact of the arm's forearm, wrist, hand or fingers with one of ``bodies`` above
+    COLLISION_FORCE_N, in words; None when there is none. What a real arm senses as a contact."""
+    for body in bodies:
+        for c in p.getContactPoints(bodyA=arm.body_id, bodyB=body, physicsClientId=arm.client):
+            link, force = c[3], c[9]
+            if link >= COLLISION_WATCH_FIRST_LINK and force > COLLISION_FORCE_N:
+                where = np.round(np.array(c[5]), 3).tolist()
+                return f"link {link} touched {body_name(arm.client, body)} at {where} ({force:.1f} N)"
+    return None
 
 
 class _Stopped(Exception):
@@ -74,13 +84,6 @@ class _PhaseFailure(Exception):
         self.phase: PickPhase = phase
         self.reason = reason
         self.kind: FailureKind = kind
-
-
-def _with_rotation(position: npt.ArrayLike, rotation: FloatArray) -> FloatArray:
-    t = np.eye(4)
-    t[:3, :3] = rotation
-    t[:3, 3] = np.asarray(position, dtype=np.float64)
-    return t
 
 
 class _Run:
@@ -116,21 +119,11 @@ class _Run:
 
     # ------------------------------------------------------------------ helpers
     def body_name(self, body: int) -> str:
-        try:
-            name = p.getBodyInfo(body, physicsClientId=self.client)[1].decode()
-        except p.error:
-            name = ""
-        return name or f"body {body}"
+        return body_name(self.client, body)
 
     def first_obstacle_contact(self) -> str | None:
         """The first contact between the hand / wrist links and a body other than the target."""
-        for body in self.obstacles:
-            for c in p.getContactPoints(bodyA=self.arm.body_id, bodyB=body, physicsClientId=self.client):
-                link, force = c[3], c[9]
-                if link >= COLLISION_WATCH_FIRST_LINK and force > COLLISION_FORCE_N:
-                    where = np.round(np.array(c[5]), 3).tolist()
-                    return f"link {link} touched {self.body_name(body)} at {where} ({force:.1f} N)"
-        return None
+        return first_arm_contact(self.arm, self.obstacles)
 
     def tick(self) -> bool:
         self._steps += 1
@@ -195,118 +188,22 @@ class _Run:
                     bodies.add(int(c[2]))
         return bodies
 
-    def ik_path(self, phase: PickPhase, poses: list[FloatArray], seed: FloatArray) -> list[FloatArray]:
-        """IK for each pose (seeded by the previous answer); _PhaseFailure on the first miss."""
-        qs: list[FloatArray] = []
-        q = seed
-        for pose in poses:
-            res = self.arm.solve_ik(pose, seed=q)
-            if not res.ok:
-                xyz = np.round(pose[:3, 3], 3).tolist()
-                raise _PhaseFailure(phase, f"no IK solution for the {phase} pose at {xyz}: {res.reason}", "no_ik")
-            q = res.joint_positions
-            qs.append(q)
-        return qs
-
-    @staticmethod
-    def line(start: FloatArray, end: FloatArray) -> list[FloatArray]:
-        """Poses along a straight line, rotation slerped from ``start`` to ``end``, about every
-        WAYPOINT_SPACING_M (and every 10 degrees of rotation)."""
-        d = float(np.linalg.norm(end[:3, 3] - start[:3, 3]))
-        q0 = matrix_to_quat_xyzw(start[:3, :3])
-        q1 = matrix_to_quat_xyzw(end[:3, :3])
-        angle = 2.0 * float(np.arccos(np.clip(abs(float(np.dot(q0, q1))), 0.0, 1.0)))
-        n = max(1, int(np.ceil(d / WAYPOINT_SPACING_M)), int(np.ceil(angle / np.deg2rad(10.0))))
-        return [
-            _with_rotation(start[:3, 3] + (end[:3, 3] - start[:3, 3]) * (i / n), quat_xyzw_to_matrix(_slerp(q0, q1, i / n)))
-            for i in range(1, n + 1)
-        ]
-
-    def move_line(self, qs: list[FloatArray], length_m: float, speed_mps: float = APPROACH_SPEED_MPS) -> None:
-        duration = max(0.4, 1.875 * length_m / speed_mps)
-        self.check(self.arm.follow(qs, duration_s=duration, tick=self.tick))
-
-    def lift_from_here(self, height_m: float, fallback: list[FloatArray]) -> list[FloatArray]:
-        """The joint path straight up ``height_m`` from where the hand is now (after a guarded
-        approach stopped short); ``fallback`` (the planned lift) when that path has no IK."""
-        here = self.arm.ee_pose()
-        top = here.copy()
-        top[2, 3] += height_m
-        try:
-            return self.ik_path(LIFT, self.line(here, top), self.arm.arm_positions())
-        except _PhaseFailure:
-            return fallback
+    def run(self, segment: MotionSegment) -> None:
+        """Run one planned segment on the arm (a trajectory controller's goal)."""
+        self.check(self.arm.run_trajectory(segment.trajectory, tick=self.tick))
 
 
-@dataclass
-class _Motion:
-    """A fully IK-planned pick: the poses and the joint paths of each segment."""
-
-    grasp_pose: FloatArray
-    lift_pose: FloatArray
-    over_pose: FloatArray
-    hover_pose: FloatArray
-    place_pose: FloatArray
-    retreat_pose: FloatArray
-    q_pre: list[FloatArray]
-    q_approach: list[FloatArray]
-    q_lift: list[FloatArray]
-    q_carry: list[FloatArray]
-    q_place: list[FloatArray]
-    q_retreat: list[FloatArray]
+def _joint_line(arm: PandaArm, goal: FloatArray) -> JointTrajectory:
+    """A slow straight joint-space trajectory from where the arm is to ``goal`` (recovery only)."""
+    names = arm.joint_names()[:7]
+    lower, upper = arm.lower[:7], arm.upper[:7]
+    goal = np.clip(goal, lower, upper)
+    speed = np.full(7, 1.5)
+    return time_path(names, np.vstack([arm.arm_positions(), goal]), speed, np.full(7, 5.0), speed_scale=RECOVERY_SPEED_SCALE)
 
 
-def _plan_motion(run: _Run, plan: PickPlan, rot: FloatArray, place_rot: FloatArray) -> _Motion:
-    """IK every segment for one choice of grasp and place rotation (_PhaseFailure on a miss)."""
-    arm = run.arm
-    grasp_pose = _with_rotation(plan.grasp.pose[:3, 3], rot)
-    pre_pose = _with_rotation(grasp_pose[:3, 3] - rot[:, 2] * plan.pre_grasp_distance, rot)
-    lift_pose = _with_rotation(grasp_pose[:3, 3] + np.array([0.0, 0.0, plan.lift_height]), rot)
-    place_pos = np.asarray(plan.place_position, dtype=np.float64)
-    hover_pose = _with_rotation(place_pos + np.array([0.0, 0.0, PLACE_HOVER_M]), place_rot)
-    over_z = max(lift_pose[2, 3], hover_pose[2, 3])
-    over_pose = _with_rotation([place_pos[0], place_pos[1], over_z], place_rot)
-    place_pose = _with_rotation(place_pos, place_rot)
-    retreat_pose = _with_rotation(place_pos + np.array([0.0, 0.0, plan.post_place_retreat]), place_rot)
-    q_pre = run.ik_path(APPROACH, [pre_pose], arm.home)
-    q_approach = run.ik_path(APPROACH, run.line(pre_pose, grasp_pose), q_pre[-1])
-    q_lift = run.ik_path(LIFT, run.line(grasp_pose, lift_pose), q_approach[-1])
-    carry = run.line(lift_pose, over_pose)
-    if over_z > hover_pose[2, 3] + 1e-6:
-        carry += run.line(over_pose, hover_pose)
-    q_carry = run.ik_path(CARRY, carry, q_lift[-1])
-    q_place = run.ik_path(PLACE, run.line(hover_pose, place_pose), q_carry[-1])
-    q_retreat = run.ik_path(RETREAT, run.line(place_pose, retreat_pose), q_place[-1])
-    return _Motion(grasp_pose, lift_pose, over_pose, hover_pose, place_pose, retreat_pose,
-                   q_pre, q_approach, q_lift, q_carry, q_place, q_retreat)
-
-
-def _plan_best(run: _Run, plan: PickPlan) -> _Motion:
-    """Plan the pick, also trying the grasp and the release turned 180 degrees about the approach
-    axis (a parallel gripper is symmetric), and the release turned 90 degrees either way about the
-    vertical (where it lands in the tray does not depend on its yaw), so wrist joint limits do not
-    sink a good grasp.
-    The first variant that plans wins (least wrist turn first); otherwise the failure that got
-    furthest through the phases is raised."""
-    rot = plan.grasp.pose[:3, :3]
-    flip = rotation_about_z(np.pi)
-    variants = []
-    for r_grasp in (rot, rot @ flip):
-        for extra in (0.0, np.pi / 2, -np.pi / 2):
-            r_yaw = rotation_about_z(plan.place_yaw + extra)
-            for r_place in (r_yaw @ r_grasp, r_yaw @ r_grasp @ flip):
-                turn = float(np.arccos(np.clip((np.trace(r_grasp.T @ r_place) - 1) / 2, -1, 1)))
-                variants.append((turn + (0.0 if extra == 0.0 else 1e-3), len(variants), r_grasp, r_place))
-    variants.sort(key=lambda v: (v[0], v[1]))
-    worst: _PhaseFailure | None = None
-    for _, _, r_grasp, r_place in variants:
-        try:
-            return _plan_motion(run, plan, r_grasp, r_place)
-        except _PhaseFailure as f:
-            if worst is None or PICK_PHASES.index(f.phase) > PICK_PHASES.index(worst.phase):
-                worst = f
-    assert worst is not None
-    raise worst
+def _segments(motion: PickMotion, phase: PickPhase, start: int, stop: int) -> list[MotionSegment]:
+    return [s for s in motion.segments[start:stop] if s.phase == phase]
 
 
 def execute_pick(
@@ -315,14 +212,16 @@ def execute_pick(
     tray: TrayRegion,
     plan: PickPlan,
     target_object_id: int,
+    motion: PickMotion,
     on_step: StepCallback | None = None,
     on_phase: PhaseCallback | None = None,
     stop: threading.Event | None = None,
     other_objects: Mapping[int, int] | None = None,
+    lift_from: LiftPlanner | None = None,
 ) -> PickOutcome:
-    """Execute ``plan`` on pybullet body ``target_body`` (the world maps ``target_object_id`` to
-    it); see the module docstring for the phases. Never raises for a failed pick: the outcome
-    says which phase failed and why.
+    """Run ``motion`` (planned for ``plan``) on pybullet body ``target_body`` (the world maps
+    ``target_object_id`` to it); see the module docstring for the phases. Never raises for a failed
+    pick: the outcome says which phase failed and why.
 
     other_objects: pybullet body -> object id of the objects the pick may take instead (clutter
     removal's rule, ``PickTarget.any_object``): when the fingers close on one of them and not on the
@@ -352,11 +251,14 @@ def execute_pick(
             picked_object=picked,
         )
 
-    try:
-        m = _plan_best(run, plan)
-    except _PhaseFailure as f:
-        run.enter(f.phase)
-        return outcome(f.phase, f.reason, f.kind)
+    segments = motion.segments
+    close, release = motion.close_after, motion.open_after
+    offset = float(np.max(np.abs(segments[0].trajectory.start - arm.arm_positions())))
+    if offset > START_TOLERANCE_RAD or not 0 <= close < release < len(segments):
+        run.enter(APPROACH)
+        return outcome(APPROACH, f"the motion does not start where the arm is ({offset:.3f} rad away): plan it again",
+                       "no_motion")
+    grasp_pose = motion.grasp_pose
 
     try:
         # ---- approach
@@ -364,16 +266,17 @@ def execute_pick(
         start_pose = body_pose(run.client, target_body)
         run.check(arm.open_gripper(min(plan.open_width, 0.08), tick=run.tick))
         run.watch_collisions = True
-        run.check(arm.follow(m.q_pre, tick=run.tick))
-        run.guarded = True
-        run.move_line(m.q_approach, plan.pre_grasp_distance)
+        for segment in segments[:close]:
+            run.run(segment)
+        run.guarded = segments[close].guarded
+        run.run(segments[close])
         run.check(True)
         run.watch_collisions = run.guarded = False
         short_m = 0.0
         if run.collision is not None:
             # stopped on contact: hold where the arm is, and say how far short of the grasp it stopped
             arm.hold_here()
-            short_m = float(max(0.0, (m.grasp_pose[:3, 3] - arm.ee_pose()[:3, 3]) @ m.grasp_pose[:3, 2]))
+            short_m = float(max(0.0, (grasp_pose[:3, 3] - arm.ee_pose()[:3, 3]) @ grasp_pose[:3, 2]))
             notes.append(f"the approach stopped {short_m * 100:.1f} cm short on contact: {run.collision}")
         now = body_pose(run.client, target_body)
         moved = float(np.linalg.norm(now[:3, 3] - start_pose[:3, 3]))
@@ -406,10 +309,13 @@ def execute_pick(
 
         # ---- lift
         run.enter(LIFT)
-        q_lift = m.q_lift
-        if short_m > 0.0:
-            q_lift = run.lift_from_here(plan.lift_height, fallback=m.q_lift)
-        run.move_line(q_lift, plan.lift_height)
+        lift = _segments(motion, LIFT, close + 1, release + 1)
+        if short_m > 0.0 and lift_from is not None:
+            from_here = lift_from(arm.arm_positions(), plan.lift_height, arm.finger_width())
+            if from_here is not None:
+                lift = [from_here]
+        for segment in lift:
+            run.run(segment)
         run.check(arm.hold(0.2, tick=run.tick))
         rise = float(run.object_position()[2]) - start_z
         left, right = run.finger_contacts()
@@ -428,10 +334,8 @@ def execute_pick(
 
         # ---- carry
         run.enter(CARRY)
-        carry_len = float(
-            np.linalg.norm(m.over_pose[:3, 3] - m.lift_pose[:3, 3]) + (m.over_pose[2, 3] - m.hover_pose[2, 3])
-        )
-        run.move_line(m.q_carry, carry_len, CARRY_SPEED_MPS)
+        for segment in _segments(motion, CARRY, close + 1, release + 1):
+            run.run(segment)
         left, right = run.finger_contacts()
         dist = float(np.linalg.norm(run.object_position() - arm.ee_pose()[:3, 3]))
         held = bool((left or right) and dist < HELD_DISTANCE_M)
@@ -443,14 +347,15 @@ def execute_pick(
 
         # ---- place
         run.enter(PLACE)
-        run.move_line(m.q_place, PLACE_HOVER_M)
+        for segment in _segments(motion, PLACE, close + 1, release + 1):
+            run.run(segment)
         run.check(arm.open_gripper(min(plan.open_width, 0.08), tick=run.tick))
         run.done(PLACE)
 
         # ---- retreat
         run.enter(RETREAT)
-        run.move_line(m.q_retreat, plan.post_place_retreat)
-        run.check(arm.follow([arm.home], tick=run.tick))
+        for segment in segments[release + 1:]:
+            run.run(segment)
         run.check(arm.hold(0.5, tick=run.tick))
         lo, hi = run.object_aabb()
         centre = (lo + hi) / 2.0
@@ -469,8 +374,8 @@ def execute_pick(
             up[2, 3] += 0.10
             res = arm.solve_ik(up, seed=arm.arm_positions())
             if res.ok:
-                arm.follow([res.joint_positions], tick=run.tick)
-            arm.follow([arm.home], tick=run.tick)
+                arm.run_trajectory(_joint_line(arm, res.joint_positions), tick=run.tick)
+            arm.run_trajectory(_joint_line(arm, arm.home), tick=run.tick)
         except Exception:  # recovery is best effort: the failure being reported is the one that counts
             pass
         return outcome(f.phase, f.reason, f.kind)

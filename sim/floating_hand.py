@@ -51,10 +51,12 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
-from core.cell import Box, PickOutcome, PickTarget
+from core.arm import ArmDescription
+from core.cell import Box, Fixture, PickOutcome, PickTarget
 from core.frames import RGBDFrame
 from core.geometry import pose_to_xyzw
 from core.grasp import PickPlan
+from core.trajectory import PickMotion
 from sim.robot import MAX_FINGER_WIDTH_M
 from sim.scene import REST_ANGULAR_TOL, REST_CHECK_EVERY, REST_LINEAR_TOL, in_clutter_workspace, panda_urdf_path
 
@@ -398,6 +400,12 @@ class FreeHandCell:
     def fixture_boxes(self) -> tuple[Box, ...]:
         return self.world.fixture_boxes()
 
+    def fixtures(self) -> tuple[Fixture, ...]:
+        return self.world.fixtures()
+
+    def describe_arm(self) -> ArmDescription:
+        return self.world.describe_arm()
+
     def named_regions(self) -> dict[str, Box]:
         return self.world.named_regions()
 
@@ -416,7 +424,7 @@ class FreeHandCell:
     def robot_description(self) -> Path:
         return self.world.robot_description()
 
-    def execute(self, plan: PickPlan, target: PickTarget, **_: object) -> PickOutcome:
+    def execute(self, plan: PickPlan, target: PickTarget, motion: PickMotion, **_: object) -> PickOutcome:
         raise RuntimeError("the free hand executes grasps itself (sim.floating_hand.execute_floating); this cell only plans")
 
     def close(self) -> None:

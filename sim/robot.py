@@ -1,4 +1,4 @@
-"""The simulated Franka Panda: IK, smooth joint-space motion, gripper, reachability.
+"""The simulated Franka Panda: a joint trajectory controller, the gripper, IK and reachability.
 
 Joint layout of ``franka_panda/panda.urdf`` in pybullet_data: revolute arm joints 0-6, fixed
 joints 7 and 8 (flange, hand), prismatic finger joints 9 and 10 (0..0.04 m each, so 8 cm max
@@ -10,14 +10,17 @@ Every pybullet call names the physics client this arm was given; nothing here is
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
+from core.arm import ArmDescription
 from core.geometry import pose_from_xyzw, pose_to_xyzw
+from core.trajectory import JointTrajectory
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -26,17 +29,15 @@ FINGER_JOINTS: tuple[int, int] = (9, 10)
 EE_LINK = 11
 HOME_CONFIGURATION: tuple[float, ...] = (0.0, -0.6, 0.0, -2.3, 0.0, 1.7, 0.785)
 MAX_FINGER_WIDTH_M = 0.08
+PANDA_MAX_ACCELERATION: tuple[float, ...] = (15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0)
+"""Joint acceleration limits (rad/s^2) from Franka's FCI specification for the Panda; its URDF has none."""
+GRIPPER_FRAME = "panda_grasptarget"
 SIM_HZ = 240.0
 DT = 1.0 / SIM_HZ
 
 # Reachability tolerances.
 POSITION_TOLERANCE_M = 0.005
 ORIENTATION_TOLERANCE_RAD = 0.035
-# Arm links checked against the table and tray by the reachability check (upper arm to hand; the
-# fingers are the grasp planner's business), and the clearance they must keep.
-CLEARANCE_LINKS: tuple[int, ...] = (2, 3, 4, 5, 6, 7, 8)
-ARM_CLEARANCE_M = 0.01
-
 # A callback run after every physics step; returning False aborts the motion in progress.
 Tick = Callable[[], bool]
 
@@ -73,10 +74,19 @@ def rotation_angle_between(r_a: FloatArray, r_b: FloatArray) -> float:
     return float(np.arccos(np.clip(c, -1.0, 1.0)))
 
 
-def min_jerk(s: float) -> float:
-    """Min-jerk time scaling: 0 -> 0, 1 -> 1, zero velocity and acceleration at both ends."""
-    s = min(max(s, 0.0), 1.0)
-    return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+def panda_description(urdf: Path | None = None) -> ArmDescription:
+    """The sim's Panda for motion planning: pybullet_data's URDF, base at the world origin."""
+    from sim.scene import panda_urdf_path
+
+    return ArmDescription(
+        urdf=urdf or panda_urdf_path(),
+        joint_names=tuple(f"panda_joint{i}" for i in range(1, 8)),
+        gripper_frame=GRIPPER_FRAME,
+        base_pose=np.eye(4),
+        max_acceleration=PANDA_MAX_ACCELERATION,
+        home=HOME_CONFIGURATION,
+        gripper_max_opening_m=MAX_FINGER_WIDTH_M,
+    )
 
 
 class PandaArm:
@@ -94,7 +104,6 @@ class PandaArm:
         self.home = np.array(HOME_CONFIGURATION)
         self.sim_time_s = 0.0
         self._finger_force = 20.0
-        self._fixed: list[int] | None = None
         for j in FINGER_JOINTS:
             p.changeDynamics(body_id, j, lateralFriction=1.5, spinningFriction=0.01, physicsClientId=client)
         self.reset_home()
@@ -212,76 +221,15 @@ class PandaArm:
         assert best is not None
         return best
 
-    def _fixed_bodies(self) -> list[int]:
-        """Bodies with a fixed base other than the arm (table, tray): found once, lazily."""
-        if self._fixed is None:
-            ids = [p.getBodyUniqueId(i, physicsClientId=self.client) for i in range(p.getNumBodies(physicsClientId=self.client))]
-            self._fixed = [
-                b for b in ids
-                if b != self.body_id and p.getDynamicsInfo(b, -1, physicsClientId=self.client)[0] == 0.0
-            ]
-        return self._fixed
-
-    def _fixture_name(self, body: int) -> str:
-        """'table' for a fixed body whose top is level with the arm's base (the table top), else
-        'tray' (the only other fixture in these scenes)."""
-        base_z = p.getBasePositionAndOrientation(self.body_id, physicsClientId=self.client)[0][2]
-        top = p.getAABB(body, -1, physicsClientId=self.client)[1][2]
-        return "table" if top <= base_z + 0.005 else "tray"
-
-    def arm_clearance(self, q: npt.ArrayLike, margin: float = ARM_CLEARANCE_M) -> str | None:
-        """At arm configuration ``q``, the first link (from the upper arm on) closer than ``margin``
-        to a fixed body (table, tray), as a sentence; None when clear. The sim state is untouched."""
-        saved = self._save()
-        try:
-            self._reset_arm(q)
-            for body in self._fixed_bodies():
-                for link in CLEARANCE_LINKS:
-                    pts = p.getClosestPoints(self.body_id, body, margin, linkIndexA=link, physicsClientId=self.client)
-                    if pts:
-                        gap = min(c[8] for c in pts)
-                        return f"arm link {link} would come within {max(gap, 0.0) * 100:.1f} cm of the {self._fixture_name(body)}"
-        finally:
-            self._restore(saved)
-        return None
-
-    def reachability_check(self, pose: npt.ArrayLike, pre_grasp_distance: float = 0.10) -> tuple[bool, str]:
-        """Is this gripper pose reachable? IK converges to it (FK-verified, within joint limits), as
-        the grasp turned 180 degrees about its approach axis when the first fails (the executor tries
-        both), and the arm there keeps ``ARM_CLEARANCE_M`` from the table and the tray, as it does at
-        the pre-grasp pose ``pre_grasp_distance`` back along the approach. Does not disturb the sim."""
-        pose = np.asarray(pose, dtype=np.float64)
-        flip = np.diag([-1.0, -1.0, 1.0])
-        first: str | None = None
-        for rot in (pose[:3, :3], pose[:3, :3] @ flip):
-            target = pose.copy()
-            target[:3, :3] = rot
-            res = self.solve_ik(target, first_ok=True)
-            if not res.ok:
-                first = first or res.reason
-                continue
-            why = self.arm_clearance(res.joint_positions)
-            if why is None and pre_grasp_distance > 0:
-                pre = target.copy()
-                pre[:3, 3] -= rot[:, 2] * pre_grasp_distance
-                res_pre = self.solve_ik(pre, seed=res.joint_positions, first_ok=True)
-                if not res_pre.ok:
-                    why = f"pre-grasp pose: {res_pre.reason}"
-                else:
-                    why = self.arm_clearance(res_pre.joint_positions)
-                    why = None if why is None else f"{why} at the pre-grasp pose"
-            if why is None:
-                return True, "reachable"
-            first = first or why
-        return False, first or "unreachable"
-
     # ----------------------------------------------------------------------------- motion
-    def _command_arm(self, q: npt.ArrayLike) -> None:
+    def _command_arm(self, q: npt.ArrayLike, qd: npt.ArrayLike | None = None) -> None:
+        velocities = np.zeros(7) if qd is None else np.asarray(qd, dtype=np.float64)
         p.setJointMotorControlArray(
             self.body_id,
             list(ARM_JOINTS),
             p.POSITION_CONTROL,
             targetPositions=[float(v) for v in np.asarray(q, dtype=np.float64)],
+            targetVelocities=[float(v) for v in velocities],
             forces=list(self.max_force * 2.0),
             positionGains=[0.3] * 7,
             velocityGains=[1.0] * 7,
@@ -306,33 +254,25 @@ class PandaArm:
         self.sim_time_s += DT
         return True if tick is None else bool(tick())
 
-    def follow(self, waypoints: Sequence[npt.ArrayLike], duration_s: float | None = None,
-               max_joint_speed: float = 1.5, tick: Tick | None = None, settle_s: float = 0.25) -> bool:
-        """Move the arm through joint-space ``waypoints`` (from the current state) with a min-jerk
-        profile along the piecewise-linear path, then settle. False if aborted by ``tick``."""
-        q0 = self.arm_positions()
-        path = np.vstack([q0] + [np.asarray(w, dtype=np.float64)[:7] for w in waypoints])
-        seg = np.linalg.norm(np.diff(path, axis=0), axis=1, ord=np.inf)
-        total = float(seg.sum())
-        if duration_s is None:
-            duration_s = max(0.3, 1.875 * total / max_joint_speed)  # min-jerk peak speed = 1.875x mean
-        cum = np.concatenate([[0.0], np.cumsum(seg)])
-        n = max(1, round(duration_s * SIM_HZ))
+    def run_trajectory(self, trajectory: JointTrajectory, tick: Tick | None = None, settle_s: float = 0.25) -> bool:
+        """Run a joint trajectory as ros2_control's trajectory controller does: at every control
+        step the setpoint is the trajectory's position and velocity at that time; at the end the
+        arm holds the last sample until it has settled there (at most ``settle_s``). The
+        trajectory names the 7 arm joints. False if aborted by ``tick``."""
+        if tuple(trajectory.joint_names) != tuple(self._names[:7]):
+            raise ValueError(f"the trajectory names {trajectory.joint_names}, the arm {tuple(self._names[:7])}")
+        n = int(np.ceil(trajectory.duration_s * SIM_HZ))
         for i in range(1, n + 1):
-            s = min_jerk(i / n) * total
-            if total <= 0.0:
-                q = path[-1]
-            else:
-                k = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1))
-                f = 0.0 if seg[k] == 0 else (s - cum[k]) / seg[k]
-                q = path[k] + np.clip(f, 0.0, 1.0) * (path[k + 1] - path[k])
-            self._command_arm(q)
+            q, qd = trajectory.sample(i * DT)
+            self._command_arm(q, qd)
             if not self.step(tick):
                 return False
+        end = trajectory.end
+        self._command_arm(end)
         for _ in range(int(settle_s * SIM_HZ)):
             if not self.step(tick):
                 return False
-            if np.max(np.abs(self.arm_positions() - path[-1])) < 2e-3:
+            if np.max(np.abs(self.arm_positions() - end)) < 2e-3:
                 break
         return True
 
@@ -353,6 +293,25 @@ class PandaArm:
             if abs(self.finger_width() - width) < 1e-3:
                 break
         return True
+
+    def move_fingers(self, width: float, force_n: float, tick: Tick | None = None, max_s: float = 1.2
+                     ) -> tuple[float, bool, bool] | None:
+        """Drive the fingers to opening ``width`` with at most ``force_n`` squeeze, as GripperCommand
+        does: returns (opening reached, stalled before the goal, goal reached), None if aborted.
+        Stalled: the opening stopped changing short of the goal (an object between the fingers)."""
+        goal = float(np.clip(width, 0.0, MAX_FINGER_WIDTH_M))
+        self._finger_force = max(float(force_n), 1.0) / 2.0
+        self._command_fingers(goal, self._finger_force)
+        history: list[float] = []
+        for i in range(int(max_s * SIM_HZ)):
+            if not self.step(tick):
+                return None
+            history.append(self.finger_width())
+            if abs(history[-1] - goal) < 1e-3:
+                return history[-1], False, True
+            if i > 30 and abs(history[-13] - history[-1]) < 1e-4:
+                return history[-1], True, False
+        return self.finger_width(), False, abs(self.finger_width() - goal) < 1e-3
 
     def close_gripper(self, force_n: float = 40.0, tick: Tick | None = None, max_s: float = 1.2) -> bool:
         """Close with ``force_n`` total squeeze until the width stops decreasing (contact) or closed.

@@ -22,12 +22,15 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
-from core.cell import Box, PhaseCallback, PickOutcome, PickTarget, StepCallback, TargetError
+from core.arm import ArmDescription, GripperResult, TrajectoryResult
+from core.cell import Box, Fixture, LiftPlanner, PhaseCallback, PickOutcome, PickTarget, StepCallback, TargetError
 from core.frames import RGBDFrame
 from core.grasp import PickPlan
+from core.trajectory import JointTrajectory, PickMotion
+from manipulation.motion import ArmReach
 from sim.camera import EGL_GUARD, CameraConfig, quiet_native_stdout, render, try_load_egl
-from sim.executor import execute_pick
-from sim.robot import DT, IKResult, PandaArm
+from sim.executor import START_TOLERANCE_RAD, execute_pick, first_arm_contact
+from sim.robot import DT, IKResult, PandaArm, panda_description
 from sim.scene import (
     TABLE_HEIGHT,
     BuiltScene,
@@ -83,6 +86,7 @@ class SimWorld:
         self._arm: PandaArm | None = None
         self.objects: list[SceneObject] = []
         self._captures = 0
+        self._reach: ArmReach | None = None
         self.use_egl = False
         self._executor: ThreadPoolExecutor | None = ThreadPoolExecutor(1, thread_name_prefix="sim-world")
         self._thread_ident = self._executor.submit(threading.get_ident).result()
@@ -181,6 +185,31 @@ class SimWorld:
     @property
     def tray(self) -> TrayRegion:
         return self._require()[0].tray
+
+    @_on_sim_thread
+    def fixtures(self) -> tuple[Fixture, ...]:
+        """The table top and the tray's floor and four walls as solid world boxes."""
+        scene, _ = self._require()
+        (lx, ly, _), (hx, hy, _) = p.getAABB(scene.table_body, -1, physicsClientId=self._client)
+        out = [Fixture("table", "table", (lx, ly, TABLE_HEIGHT - 0.05), (hx, hy, TABLE_HEIGHT))]
+        tray = scene.tray
+        cx, cy = float(tray.center[0]), float(tray.center[1])
+        ix, iy = (float(v) for v in tray.inner_half_extents)
+        ox, oy = (float(v) for v in tray.outer_half_extents)
+        floor, top = float(tray.floor_z), float(tray.top_z)
+        out.append(Fixture("tray/floor", "tray", (cx - ox, cy - oy, TABLE_HEIGHT), (cx + ox, cy + oy, floor)))
+        for name, lo_xy, hi_xy in (
+            ("tray/wall-x", (cx - ox, cy - oy), (cx - ix, cy + oy)),
+            ("tray/wall+x", (cx + ix, cy - oy), (cx + ox, cy + oy)),
+            ("tray/wall-y", (cx - ox, cy - oy), (cx + ox, cy - iy)),
+            ("tray/wall+y", (cx - ox, cy + iy), (cx + ox, cy + oy)),
+        ):
+            out.append(Fixture(name, "tray", (lo_xy[0], lo_xy[1], TABLE_HEIGHT), (hi_xy[0], hi_xy[1], top)))
+        return tuple(out)
+
+    def describe_arm(self) -> ArmDescription:
+        """The Panda as motion planning needs it (its base stands at the world origin)."""
+        return panda_description()
 
     def named_regions(self) -> dict[str, Box]:
         """World-frame boxes (lo, hi) that queries can name ("in the tray"), for the detector."""
@@ -342,11 +371,12 @@ class SimWorld:
         with self._lock:
             return self._require()[1].solve_ik(pose, first_ok=first_ok)
 
-    @_on_sim_thread
     def reachability_check(self, pose: npt.ArrayLike) -> tuple[bool, str]:
-        """Can the gripper (panda_grasptarget) reach this 4x4 pose? Does not disturb the sim."""
-        with self._lock:
-            return self._require()[1].reachability_check(pose)
+        """Can the arm reach this grasp pose and its pre-grasp pose, clear of the fixtures? Answered
+        by the motion stack from the arm's URDF (``manipulation.motion.ArmReach``), as for any arm."""
+        if self._reach is None:
+            self._reach = ArmReach(self.describe_arm(), self.fixtures(), self.table_height)
+        return self._reach(pose)
 
     @_on_sim_thread
     def step(self, n: int = 1) -> None:
@@ -357,6 +387,64 @@ class SimWorld:
 
     def robot_description(self) -> Path:
         return panda_urdf_path()
+
+    # ------------------------------------------------------------------ the controller face (core.arm.Arm)
+    @_on_sim_thread
+    def follow_trajectory(
+        self, trajectory: JointTrajectory, *, guarded: bool = False, stop: threading.Event | None = None
+    ) -> TrajectoryResult:
+        """Run a joint trajectory as a trajectory controller does (``PandaArm.run_trajectory``).
+        Rejected, before anything moves, when it names other joints or does not start where the arm
+        is. guarded: stop at the first contact of the forearm, wrist, hand or fingers with anything,
+        and hold there."""
+        with self._lock:
+            scene, arm = self._require()
+            names = tuple(arm.joint_names()[:7])
+            if tuple(trajectory.joint_names) != names:
+                return TrajectoryResult("rejected", arm.arm_positions(), f"the trajectory names {trajectory.joint_names}, "
+                                        f"the arm's joints are {names}")
+            offset = float(np.max(np.abs(trajectory.start - arm.arm_positions())))
+            if offset > START_TOLERANCE_RAD:
+                return TrajectoryResult("rejected", arm.arm_positions(),
+                                        f"the trajectory starts {offset:.3f} rad from where the arm is")
+            others = [b for b in (scene.table_body, scene.tray_body, *scene.object_bodies)]
+            contact: list[str] = []
+            started = arm.sim_time_s
+
+            def tick() -> bool:
+                if stop is not None and stop.is_set():
+                    return False
+                if guarded:
+                    hit = first_arm_contact(arm, others)
+                    if hit is not None:
+                        contact.append(hit)
+                        return False
+                return True
+
+            done = arm.run_trajectory(trajectory, tick=tick)
+            elapsed = arm.sim_time_s - started
+            if done:
+                return TrajectoryResult("succeeded", arm.arm_positions(), "", elapsed)
+            arm.hold_here()
+            if contact:
+                return TrajectoryResult("contact", arm.arm_positions(), contact[0], elapsed)
+            return TrajectoryResult("stopped", arm.arm_positions(), "stopped", elapsed)
+
+    @_on_sim_thread
+    def command_gripper(self, width_m: float, max_effort_n: float, *, stop: threading.Event | None = None) -> GripperResult:
+        """Drive the fingers to ``width_m`` with at most ``max_effort_n`` (GripperCommand's goal)."""
+        with self._lock:
+            _, arm = self._require()
+            result = arm.move_fingers(width_m, max_effort_n, tick=lambda: not (stop is not None and stop.is_set()))
+            if result is None:
+                return GripperResult(arm.finger_width(), False, False)
+            return GripperResult(*result)
+
+    @_on_sim_thread
+    def stop_motion(self) -> None:
+        """Hold the arm where it is now."""
+        with self._lock:
+            self._require()[1].hold_here()
 
     def target_object(self, target: PickTarget) -> int:
         """The sim object under the target's mask (the most common ground-truth id there).
@@ -379,27 +467,31 @@ class SimWorld:
         self,
         plan: PickPlan,
         target: PickTarget,
+        motion: PickMotion,
         *,
         on_step: StepCallback | None = None,
         on_phase: PhaseCallback | None = None,
         stop: threading.Event | None = None,
+        lift_from: LiftPlanner | None = None,
     ) -> PickOutcome:
-        """WorkCell: run the plan on the object under the target's mask (or, ``target.any_object``, on
+        """WorkCell: run the motion on the object under the target's mask (or, ``target.any_object``, on
         whichever object the fingers close on); see :meth:`execute_on_object`."""
-        return self.execute_on_object(plan, self.target_object(target), on_step=on_step, on_phase=on_phase, stop=stop,
-                                      any_object=target.any_object)
+        return self.execute_on_object(plan, self.target_object(target), motion, on_step=on_step, on_phase=on_phase,
+                                      stop=stop, any_object=target.any_object, lift_from=lift_from)
 
     @_on_sim_thread
     def execute_on_object(
         self,
         plan: PickPlan,
         target_object_id: int,
+        motion: PickMotion,
         on_step: StepCallback | None = None,
         on_phase: PhaseCallback | None = None,
         stop: threading.Event | None = None,
         any_object: bool = False,
+        lift_from: LiftPlanner | None = None,
     ) -> PickOutcome:
-        """Run a pick/place plan on object ``target_object_id``; the outcome comes from physics.
+        """Run ``motion`` (planned for ``plan``) on object ``target_object_id``; the outcome comes from physics.
         ``any_object``: the pick may take another object instead, when the fingers close on it and
         not on the target (``PickOutcome.picked_object`` says which was taken).
         Callbacks run on the world's thread: they may call this world's methods, but must not wait
@@ -414,7 +506,9 @@ class SimWorld:
                 scene.tray,
                 plan,
                 target_object_id,
+                motion,
                 on_step=on_step,
+                lift_from=lift_from,
                 on_phase=on_phase,
                 stop=stop,
                 other_objects=(

@@ -9,8 +9,10 @@ import pytest
 
 from core.cell import PickOutcome
 from core.grasp import PICK_PHASES, GraspCandidate, PickPlan
+from manipulation.motion import PickMotionError
 from sim import ExecutionStep, SceneSpec, SimWorld
 from sim.oracle import oracle_plan, oracle_top_down_grasp
+from tests.support.cells import fixtures_only_motion
 
 
 def _world(*names: str) -> SimWorld:
@@ -28,7 +30,8 @@ def test_top_down_pick_into_tray(name: str) -> None:
         # the grasp frame (PandaGripper.tip_offset), would press on the table, where the executor's
         # guarded approach stops short of the grasp. Raise it so the tips clear the table by ~4 mm.
         offset = 0.0065 if "jenga" in name else 0.0
-        out = w.execute_on_object(oracle_plan(w, 0, height_offset_m=offset), 0, on_step=steps.append, on_phase=phases.append)
+        plan = oracle_plan(w, 0, height_offset_m=offset)
+        out = w.execute_on_object(plan, 0, fixtures_only_motion(w, plan), on_step=steps.append, on_phase=phases.append)
         assert out.success, out
         assert out.grasped and out.held_after_carry and out.in_tray and out.failed_phase is None
         assert out.failure is None
@@ -40,7 +43,8 @@ def test_top_down_pick_into_tray(name: str) -> None:
         # the other objects were not disturbed much
         assert np.linalg.norm(w.object_pose(1)[:2, 3] - w.objects[1].pose[:2, 3]) < 0.02
         # a second pick goes to another free slot
-        out2 = w.execute_on_object(oracle_plan(w, 1), 1)
+        plan2 = oracle_plan(w, 1)
+        out2 = w.execute_on_object(plan2, 1, fixtures_only_motion(w, plan2))
         assert out2.success, out2
         assert np.linalg.norm(out2.object_final_position[:2] - out.object_final_position[:2]) > 0.03
     finally:
@@ -51,7 +55,8 @@ def test_top_down_pick_into_tray(name: str) -> None:
 def test_grasping_air_fails_at_grasp_or_lift() -> None:
     w = _world("red_cube_small")
     try:
-        out = w.execute_on_object(oracle_plan(w, 0, height_offset_m=0.10), 0)
+        plan = oracle_plan(w, 0, height_offset_m=0.10)
+        out = w.execute_on_object(plan, 0, fixtures_only_motion(w, plan))
         assert not out.success and not out.grasped and not out.in_tray
         assert out.failed_phase in ("grasp", "lift"), out
         assert out.failure in ("nothing_grasped", "slipped_on_lift")
@@ -60,15 +65,15 @@ def test_grasping_air_fails_at_grasp_or_lift() -> None:
         w.close()
 
 
-def test_unreachable_place_fails_at_carry_without_moving() -> None:
+def test_unreachable_place_has_no_motion_and_nothing_moves() -> None:
     w = _world("red_cube_small")
     try:
         before = w.joint_positions()
         plan = PickPlan(grasp=oracle_top_down_grasp(w, 0), place_position=np.array([1.8, 0.0, 0.2]))
-        out = w.execute_on_object(plan, 0)
-        assert not out.success and out.failed_phase == "carry" and out.failure == "no_ik"
-        assert out.reason.startswith("no IK solution")
-        assert out.sim_seconds == 0.0 and np.array_equal(before, w.joint_positions())
+        with pytest.raises(PickMotionError) as refused:
+            fixtures_only_motion(w, plan)
+        assert refused.value.phase == "carry" and "out of reach" in refused.value.reason, refused.value.reason
+        assert np.array_equal(before, w.joint_positions())
     finally:
         w.close()
 
@@ -84,7 +89,8 @@ def test_stop_event_stops_the_pick() -> None:
             if s.sim_time_s > 0.5:
                 stop.set()
 
-        out = w.execute_on_object(oracle_plan(w, 0), 0, on_step=on_step, stop=stop)
+        plan = oracle_plan(w, 0)
+        out = w.execute_on_object(plan, 0, fixtures_only_motion(w, plan), on_step=on_step, stop=stop)
         assert not out.success and out.failed_phase == "approach" and out.reason == "stopped by operator"
         assert out.failure == "stopped"
     finally:
@@ -96,7 +102,9 @@ def test_pick_from_worker_thread() -> None:
     w = _world("orange_cube_medium")
     try:
         result: list[PickOutcome] = []
-        t = threading.Thread(target=lambda: result.append(w.execute_on_object(oracle_plan(w, 0), 0)))
+        plan = oracle_plan(w, 0)
+        motion = fixtures_only_motion(w, plan)
+        t = threading.Thread(target=lambda: result.append(w.execute_on_object(plan, 0, motion)))
         t.start()
         t.join(60)
         assert result and result[0].success
@@ -118,7 +126,7 @@ def test_free_motion_into_a_neighbour_fails_as_collision_on_approach() -> None:
     w = _world("red_cube_small", "blue_box_medium")
     try:
         plan = PickPlan(grasp=_grasp_over_the_box(w), place_position=w.place_position(), pre_grasp_distance=0.01)
-        out = w.execute_on_object(plan, 0)
+        out = w.execute_on_object(plan, 0, fixtures_only_motion(w, plan))
         assert not out.success and out.failed_phase == "approach", out
         assert out.failure == "collision_on_approach" and "collision on approach" in out.reason
     finally:
@@ -133,7 +141,7 @@ def test_guarded_approach_stops_on_a_neighbour_and_closes_there() -> None:
     try:
         box_before = w.object_center(1)
         plan = PickPlan(grasp=_grasp_over_the_box(w), place_position=w.place_position())
-        out = w.execute_on_object(plan, 0)
+        out = w.execute_on_object(plan, 0, fixtures_only_motion(w, plan))
         assert not out.success and out.failed_phase == "grasp" and out.failure == "nothing_grasped", out
         assert "not the target" in out.reason and "short on contact" in out.reason, out.reason
         assert float(np.linalg.norm(w.object_center(1)[:2] - box_before[:2])) < 0.05  # let go, not thrown
@@ -149,7 +157,11 @@ def test_guarded_approach_that_touches_the_table_still_picks() -> None:
     try:
         grasp = oracle_top_down_grasp(w, 0)
         grasp.pose[2, 3] = 0.0
-        out = w.execute_on_object(PickPlan(grasp=grasp, place_position=w.place_position()), 0)
+        plan = PickPlan(grasp=grasp, place_position=w.place_position())
+        with pytest.raises(PickMotionError, match="table"):
+            fixtures_only_motion(w, plan)  # the check before motion refuses a grasp into the table...
+        # ...and the sim's guarded approach, given such a motion anyway, stops on the contact it senses
+        out = w.execute_on_object(plan, 0, fixtures_only_motion(w, plan, without=("table",)))
         assert out.success, out
         assert "short on contact" in out.reason and "placed in the tray" in out.reason, out.reason
     finally:
@@ -164,7 +176,7 @@ def test_fingers_closing_on_another_object(any_object: bool) -> None:
     w = _world("red_cube_small", "blue_box_medium")
     try:
         plan = PickPlan(grasp=oracle_top_down_grasp(w, 1), place_position=w.place_position())
-        out = w.execute_on_object(plan, 0, any_object=any_object)
+        out = w.execute_on_object(plan, 0, fixtures_only_motion(w, plan), any_object=any_object)
         if any_object:
             assert out.success and out.picked_object == 1 and "took it instead" in out.reason, out
             assert "blue_box" in out.target_label and w.tray.contains_xy(w.object_center(1))

@@ -1,5 +1,6 @@
-"""Kinematic reachability as the planner sees it: the sim arm's IK (converges, within joint limits),
-the arm's clearance from the table and the tray, and an out-of-reach object refused by the planner."""
+"""Kinematic reachability as the grasp planner sees it, from the motion stack: IK on the arm's URDF
+(converges, within joint limits), the arm's clearance from the table and the tray, and an out-of-reach
+object refused by the planner."""
 
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ def test_top_down_pose_in_front_is_reachable(world):
 def test_pose_beyond_the_arm_is_refused_by_ik(world):
     before = world.joint_positions()
     ok, why = world.reachability_check(pose_matrix([1.3, 0.0, 0.03], DOWN))
-    assert not ok and ("IK" in why), why
+    assert not ok and "out of reach" in why, why
     assert np.array_equal(before, world.joint_positions())  # the check leaves the sim untouched
 
 
@@ -45,7 +46,7 @@ def test_low_side_grasp_refused_when_the_arm_would_touch_the_table(world):
     # a horizontal approach toward +x at 1.5 cm: the wrist has to dip to the table
     rot = np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
     ok, why = world.reachability_check(pose_matrix([0.35, 0.0, 0.015], rot))
-    assert not ok and ("table" in why or "IK" in why), why
+    assert not ok and ("table" in why or "out of reach" in why), why
 
 
 def test_planner_refuses_an_unreachable_object_with_the_ik_reason(world):
@@ -53,7 +54,7 @@ def test_planner_refuses_an_unreachable_object_with_the_ik_reason(world):
     grasps = plan_grasps(far, table_points(center=(0.95, 0.0)), 0.0, reachability=world.reachability_check)
     assert grasps and not any(g.valid for g in grasps)
     asked = [g for g in grasps if g.score_parts["reach"] == 0.0]
-    assert asked and all("IK" in str(g.refusal) for g in asked)
+    assert asked and all("out of reach" in str(g.refusal) for g in asked)
     near = box_surface([0.5, 0.0, 0.025], 0.05)
     best = plan_grasps(near, table_points(), 0.0, reachability=world.reachability_check)[0]
     assert best.valid and best.score_parts["reach"] == 1.0

@@ -1,4 +1,5 @@
-"""Crafted work cells for the console tests, and a way to hold a call so a second command can race it."""
+"""Crafted work cells for the console tests, a way to hold a call so a second command can race it, and
+the motion a sim test runs."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from console.session import Session
+    from core.grasp import PickPlan
+    from core.trajectory import PickMotion
     from sim import SimWorld
 
 # A crafted, uncluttered scene: one object per category that the default backend can tell apart by
@@ -54,3 +57,16 @@ def hold_execution(session: Session) -> tuple[threading.Event, threading.Event]:
     """Hold the session's next pick at its start (a sim pick takes well under a second of wall time,
     too short to send a second command into reliably)."""
     return hold_call(session.cell, "execute")
+
+
+def fixtures_only_motion(world: SimWorld, plan: PickPlan, *, without: tuple[str, ...] = ()) -> PickMotion:
+    """The motion the pipeline would plan for ``plan`` from where the world's arm is, against the
+    fixtures alone (no observed scene; ``without`` names fixtures to leave out): what a test of the
+    sim's execution needs, whatever the objects around the target."""
+    from manipulation.motion import CollisionScene, PickMotionPlanner, RobotModel
+
+    arm = world.describe_arm()
+    robot = RobotModel(arm)
+    fixtures = [f for f in world.fixtures() if f.name not in without]
+    scene = CollisionScene(robot, fixtures, table_height=world.table_height)
+    return PickMotionPlanner(robot, scene).plan(plan, world.joint_positions()[: len(arm.joint_names)])
