@@ -378,7 +378,9 @@ def _execute(ctx: PlanContext, world: SimWorld, offer: Offer, target: GraspTarge
         except TargetError as exc:
             att.failure, att.phase, att.reason = "target_not_object", "planning", str(exc)
             return None
-        outcome = ctx.pipeline.execute(plan, target)
+        check = ctx.pipeline.plan_motion(plan, target)
+        att.ms["motion"] = check.timings_ms.get("total", 0.0)
+        outcome = ctx.pipeline.execute(plan, target, check=check)
         att.executed = True
         att.success = bool(outcome.success)
         att.failure = None if outcome.success else (outcome.failure or "unknown")

@@ -22,6 +22,7 @@ def summarize(rounds: list[dict[str, Any]], planner: str) -> dict[str, Any]:
     objects = sum(r["objects"] for r in rs)
     plan_ms = [a["ms"]["plan"] for a in atts if "plan" in a["ms"]]
     perceive_ms = [a["ms"]["perceive"] for a in atts if "perceive" in a["ms"]]
+    motion_ms = [a["ms"]["motion"] for a in atts if "motion" in a["ms"]]
     queries = [q for r in rs for q in r["queries"]]
     out: dict[str, Any] = {
         "planner": planner,
@@ -41,6 +42,7 @@ def summarize(rounds: list[dict[str, Any]], planner: str) -> dict[str, Any]:
         "plan_ms_median": _pct(plan_ms, 50),
         "plan_ms_p90": _pct(plan_ms, 90),
         "perceive_ms_median": _pct(perceive_ms, 50),
+        "motion_ms_median": _pct(motion_ms, 50),
         "round_wall_s_mean": float(np.mean([r["wall_s"] for r in rs])) if rs else None,
     }
     if queries:
