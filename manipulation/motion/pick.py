@@ -8,7 +8,9 @@ the line down to the release; the gripper opens; the line up; a free motion home
 A parallel gripper turned 180 degrees about its approach axis holds the same way, and where an
 object lands in the tray does not depend on its yaw, so the grasp and the release are tried in those
 variants (least wrist turn first): the first variant whose every segment is reachable and clear wins,
-so a joint limit does not sink a good grasp. Otherwise the failure that got furthest is reported.
+so a joint limit does not sink a good grasp. The carry is a straight line in every variant before any
+variant may carry by a free motion (a sampled path swings the held object about). Otherwise the
+failure that got furthest is reported.
 """
 
 from __future__ import annotations
@@ -40,11 +42,14 @@ DEFAULT_SPEED_SCALE = 0.5
 class MotionConfig:
     """How fast a pick moves. speed_scale scales the joint velocity limits (and, squared, the
     acceleration limits); the line speeds cap the gripper's speed on the straight lines near objects
-    (in and up) and over the tray."""
+    (in and up) and over the tray, and the line acceleration its acceleration on every line."""
 
     speed_scale: float = DEFAULT_SPEED_SCALE
     approach_speed_mps: float = 0.25
     carry_speed_mps: float = 0.5
+    line_acceleration_mps2: float = 1.0
+    """The gripper's acceleration cap on the straight lines: a light object held by friction slips
+    out of a hand that jolts it."""
     place_hover_m: float = 0.05
     approach_step_m: float = 0.01
     line_step_m: float = 0.02
@@ -136,18 +141,23 @@ class PickMotionPlanner:
         started = time.perf_counter()
         q0 = np.asarray(q_start, dtype=np.float64)
         worst: PickMotionError | None = None
-        for r_grasp, r_place in self._variants(plan):
-            try:
-                paths, grasp_pose, place_pose = self._paths(plan, q0, r_grasp, r_place)
-            except PickMotionError as failure:
-                if worst is None or PICK_PHASES.index(failure.phase) > PICK_PHASES.index(worst.phase):
-                    worst = failure
-                continue
-            planned = time.perf_counter()
-            motion = self._timed(paths, plan, grasp_pose, place_pose)
-            timed = time.perf_counter()
-            motion.timings_ms.update(plan=(planned - started) * 1e3, time=(timed - planned) * 1e3)
-            return motion
+        # A carry as a straight line swings the held object least; a free carry only when no variant
+        # has that line.
+        for free_carry in (False, True):
+            for r_grasp, r_place in self._variants(plan):
+                try:
+                    paths, grasp_pose, place_pose = self._paths(plan, q0, r_grasp, r_place, free_carry=free_carry)
+                except PickMotionError as failure:
+                    if worst is None or PICK_PHASES.index(failure.phase) > PICK_PHASES.index(worst.phase):
+                        worst = failure
+                    continue
+                planned = time.perf_counter()
+                motion = self._timed(paths, plan, grasp_pose, place_pose)
+                timed = time.perf_counter()
+                motion.timings_ms.update(plan=(planned - started) * 1e3, time=(timed - planned) * 1e3)
+                return motion
+            if worst is not None and worst.phase != "carry":
+                break
         assert worst is not None
         raise worst
 
@@ -177,7 +187,7 @@ class PickMotionPlanner:
         except MotionPlanningError as error:
             raise PickMotionError(phase, str(error)) from None
 
-    def _paths(self, plan: PickPlan, q0: FloatArray, r_grasp: FloatArray, r_place: FloatArray
+    def _paths(self, plan: PickPlan, q0: FloatArray, r_grasp: FloatArray, r_place: FloatArray, *, free_carry: bool
                ) -> tuple[list[_Path], FloatArray, FloatArray]:
         cfg = self.config
         robot = self.robot
@@ -210,7 +220,9 @@ class PickMotionPlanner:
                 rows.append(down.waypoints[1:])
             carry_waypoints = np.vstack(rows)
             carry_kind: SegmentKind = "line"
-        except MotionPlanningError:
+        except MotionPlanningError as error:
+            if not free_carry:
+                raise PickMotionError("carry", str(error)) from None
             at_hover = robot.solve_ik_any(hover_pose, [q_lift, robot.home])
             if not at_hover.ok:
                 raise PickMotionError("carry", f"the pose over the tray is {at_hover.reason}") from None
@@ -247,6 +259,7 @@ class PickMotionPlanner:
                 speed_scale=self.config.speed_scale, max_cartesian_speed=path.cap_mps,
                 gripper_position=position if path.cap_mps is not None else None,
                 position_limits=(robot.urdf_lower, robot.urdf_upper),
+                max_cartesian_acceleration=self.config.line_acceleration_mps2 if path.cap_mps is not None else None,
             )
             segments.append(MotionSegment(path.phase, path.kind, trajectory, guarded=path.guarded, label=path.label))
         return PickMotion(
@@ -271,5 +284,6 @@ class PickMotionPlanner:
             speed_scale=self.config.speed_scale, max_cartesian_speed=self.config.approach_speed_mps,
             gripper_position=lambda qq: robot.gripper_pose(qq)[:3, 3],
             position_limits=(robot.urdf_lower, robot.urdf_upper),
+            max_cartesian_acceleration=self.config.line_acceleration_mps2,
         )
         return MotionSegment("lift", "line", trajectory, label="up with the object")

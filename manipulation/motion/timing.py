@@ -66,18 +66,20 @@ def time_path(
     max_cartesian_speed: float | None = None,
     gripper_position: Callable[[FloatArray], FloatArray] | None = None,
     position_limits: tuple[npt.ArrayLike, npt.ArrayLike] | None = None,
+    max_cartesian_acceleration: float | None = None,
 ) -> JointTrajectory:
     """A trajectory through ``waypoints`` (rows of joint positions), at rest at both ends.
 
     speed_scale in (0, 1] scales the velocity limits and (squared) the acceleration limits.
-    max_cartesian_speed (m/s), with ``gripper_position`` (joints -> gripper position), caps the
-    gripper's speed along the path. position_limits (lower, upper): a cubic spline through sparse,
+    max_cartesian_speed (m/s) and max_cartesian_acceleration (m/s^2), with ``gripper_position``
+    (joints -> gripper position), cap the gripper's speed and acceleration along the path: what
+    keeps a held object in the fingers. position_limits (lower, upper): a cubic spline through sparse,
     unevenly spaced waypoints can bulge past them, and past a joint limit a waypoint sits near; when
     it does, the path is timed again through the polyline's dense samples, which it then follows.
     """
     path = np.asarray(waypoints, dtype=np.float64)
     trajectory = _time_once(joint_names, path, max_velocity, max_acceleration, speed_scale, max_cartesian_speed,
-                            gripper_position)
+                            gripper_position, max_cartesian_acceleration)
     if position_limits is None:
         return trajectory
     lower, upper = (np.asarray(v, dtype=np.float64) for v in position_limits)
@@ -85,7 +87,7 @@ def time_path(
         return trajectory
     dense = _densify(_dedupe(path), DENSIFY_STEP_RAD)
     return _time_once(joint_names, dense, max_velocity, max_acceleration, speed_scale, max_cartesian_speed,
-                      gripper_position)
+                      gripper_position, max_cartesian_acceleration)
 
 
 def _time_once(
@@ -96,6 +98,7 @@ def _time_once(
     speed_scale: float,
     max_cartesian_speed: float | None,
     gripper_position: Callable[[FloatArray], FloatArray] | None,
+    max_cartesian_acceleration: float | None = None,
 ) -> JointTrajectory:
     if not 0.0 < speed_scale <= 1.0:
         raise ValueError(f"speed scale must be in (0, 1], got {speed_scale}")
@@ -115,7 +118,7 @@ def _time_once(
         toppra_constraint.JointAccelerationConstraint(np.column_stack([-amax, amax])),
     ]
     gridpoints = np.linspace(0.0, 1.0, int(np.clip(8 * len(path_q), 50, 400)))
-    instance = toppra_algorithm.TOPPRA(constraints, path, gridpoints=gridpoints, parametrizer="ParametrizeConstAccel")
+    instance = toppra_algorithm.TOPPRA(constraints, path, gridpoints=gridpoints, parametrizer="ParametrizeSpline")
     result = instance.compute_trajectory(0.0, 0.0)
     if result is None:
         raise TimingError("TOPP-RA found no timing within the joint limits for this path")
@@ -135,11 +138,15 @@ def _time_once(
     k = max(1.0, over_v, float(np.sqrt(over_a)))
     if duration < MIN_SEGMENT_S:
         k = max(k, MIN_SEGMENT_S / max(duration, 1e-6))
-    if max_cartesian_speed is not None and gripper_position is not None:
+    if gripper_position is not None and (max_cartesian_speed is not None or max_cartesian_acceleration is not None):
         xyz = np.array([gripper_position(q) for q in positions])
-        speed = np.linalg.norm(np.diff(xyz, axis=0), axis=1) / np.diff(times)
-        peak = float(speed.max()) if len(speed) else 0.0
-        k = max(k, peak / max_cartesian_speed)
+        dt = np.diff(times)
+        velocity = np.diff(xyz, axis=0) / dt[:, None]
+        if max_cartesian_speed is not None and len(velocity):
+            k = max(k, float(np.linalg.norm(velocity, axis=1).max()) / max_cartesian_speed)
+        if max_cartesian_acceleration is not None and len(velocity) > 1:
+            accel = np.diff(velocity, axis=0) / ((dt[1:] + dt[:-1]) / 2.0)[:, None]
+            k = max(k, float(np.sqrt(np.linalg.norm(accel, axis=1).max() / max_cartesian_acceleration)))
     if k > 1.0:
         times, positions, velocities, accelerations = _stretch(times, positions, velocities, accelerations, k)
     return JointTrajectory(names, times, positions, velocities, accelerations)
