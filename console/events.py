@@ -29,6 +29,7 @@ EventKind = Literal[
     "grasps",
     "selection",
     "adjusted",
+    "motion",
     "phase",
     "joints",
     "camera",
@@ -137,6 +138,17 @@ class GraspAdjusted:
 
 
 @dataclass(frozen=True, kw_only=True)
+class MotionChecked:
+    """The selected grasp's whole motion was planned and checked (its preview is in
+    ``snapshot().motion``); ``ok`` False when it is refused, and Execute then refuses it too."""
+
+    grasp: int
+    ok: bool
+    message: str = ""
+    kind: Literal["motion"] = field(default="motion", init=False)
+
+
+@dataclass(frozen=True, kw_only=True)
 class PhaseStarted:
     """The running pick entered ``phase``."""
 
@@ -190,6 +202,7 @@ SessionEvent = (
     | GraspsPlanned
     | GraspSelected
     | GraspAdjusted
+    | MotionChecked
     | PhaseStarted
     | JointsMoved
     | CameraUpdated
@@ -207,6 +220,7 @@ EVENT_TYPES: tuple[type[SessionEvent], ...] = (
     GraspsPlanned,
     GraspSelected,
     GraspAdjusted,
+    MotionChecked,
     PhaseStarted,
     JointsMoved,
     CameraUpdated,

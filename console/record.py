@@ -13,11 +13,12 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from console.snapshot import EpisodeRecord
-from core.cell import PickOutcome
+from console.snapshot import EpisodeRecord, MotionPreview
+from core.cell import ExecutionStep, PickOutcome, StepCallback
 from core.detection import DetectionResult, QueryParse
 from core.frames import RGBDFrame
 from core.grasp import GraspCandidate
+from pipeline.motion import MotionCheck
 from recordings import SessionRecorder
 
 
@@ -70,6 +71,31 @@ class SessionRecord:
         if self.recorder is not None:
             self.recorder.log_chosen_grasp(grasp)
             self.recorder.log_scores({"selected_grasp": grasp.score})
+
+    def motion(self, check: MotionCheck, grasp_index: int, verdict: str) -> None:
+        """A checked motion of the selected grasp: the whole plan and the twin's verdict."""
+        if self.recorder is not None:
+            self.recorder.log_motion(check.to_dict() | {"grasp_index": int(grasp_index)}, verdict, ok=check.ok)
+
+    def with_planned_joints(self, on_step: StepCallback, preview: MotionPreview) -> StepCallback:
+        """``on_step`` that first records the planned joints of ``preview`` on the sim clock from the
+        pick's first step, so a replay shows the planned motion beside the executed one. Without a
+        recording, or a preview without samples, ``on_step`` itself."""
+        recorder = self.recorder
+        if recorder is None or not preview.has_samples:
+            return on_step
+        logged = False
+
+        def step(execution: ExecutionStep) -> None:
+            nonlocal logged
+            if not logged:
+                logged = True
+                recorder.log_planned_joints(
+                    preview.joint_names, preview.times_s, preview.positions, start_sim_time_s=execution.sim_time_s
+                )
+            on_step(execution)
+
+        return step
 
     def joint_state(self, names: list[str], positions: npt.NDArray[np.float64], sim_time_s: float,
                     gripper_width: float) -> None:

@@ -10,6 +10,10 @@ Rules:
   message, never raced.
 - A failed step leaves the session as it was before that step (a bad query keeps the last
   detections; a refused grasp keeps the selection), and the session keeps working.
+- The selected grasp's whole motion is planned and checked (``PickPipeline.plan_motion``) as soon as
+  the grasp is selected, on a worker of the session's own, so the operator sees the verdict (and the
+  GUI its ghost arm) before anything moves; a newer selection supersedes it and Stop discards it.
+  Execute runs exactly that checked motion, and refuses a motion the check refused.
 """
 
 from __future__ import annotations
@@ -17,8 +21,10 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import wait as wait_futures
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from types import MappingProxyType
 
@@ -37,6 +43,7 @@ from console.events import (
     GraspSelected,
     GraspsPlanned,
     Idle,
+    MotionChecked,
     PickFinished,
     Refused,
     SceneChanged,
@@ -54,10 +61,10 @@ from console.guards import (
     text_problem,
 )
 from console.record import SessionRecord
-from console.snapshot import CameraView, CellDescription, EpisodeRecord, SessionSnapshot
+from console.snapshot import CameraView, CellDescription, EpisodeRecord, MotionPreview, SessionSnapshot
 from console.tracking import ObjectTracker
 from console.watching import LiveFeed, PickPacer, PickWatcher
-from core.cell import PickOutcome, TargetError, WorkCell
+from core.cell import ExecutionStep, PickOutcome, TargetError, WorkCell
 from core.detection import Detection, DetectionResult
 from core.frames import RGBDFrame
 from core.grasp import GraspCandidate, PickPhase, PickPlan
@@ -65,6 +72,7 @@ from manipulation import PlanError
 from perception import Detector, QueryError, make_encoder, parse_query
 from pipeline import GraspSet, PickPipeline
 from pipeline.declutter import DEFAULT_MAX_CONSECUTIVE_FAILURES
+from pipeline.motion import MotionCheck
 from recordings import SessionRecorder
 from recordings.recovery import default_record_path
 from sim import SceneSpec, SimWorld
@@ -72,7 +80,9 @@ from sim import SceneSpec, SimWorld
 __all__ = [
     "BUSY_MESSAGES",
     "HISTORY_LENGTH",
+    "MOTION_WAIT_S",
     "EpisodeRecord",
+    "MotionPreview",
     "Session",
     "SessionConfig",
     "SessionError",
@@ -86,6 +96,36 @@ BUSY_MESSAGES: dict[BusyCommand, str] = {
     "execute": "Executing: planning the pick...",
     "new scene": "Building the scene...",
 }
+MOTION_WAIT_S = 30.0
+"""Execute waits at most this long for the selected grasp's motion preview still being planned, and
+runs that checked motion, rather than planning the same motion a second time."""
+
+
+@dataclass(frozen=True)
+class _MotionRequest:
+    """One motion preview to plan: for ``grasp`` (index ``grasp_index`` of ``grasp_set``), valid only
+    while the session's motion generation is still ``generation`` and Stop was not pressed since
+    ``stop_generation``."""
+
+    generation: int
+    stop_generation: int
+    grasp_index: int
+    grasp: GraspCandidate
+    grasp_set: GraspSet
+    pipeline: PickPipeline
+    context: str = ""
+    """What the status line said of the selection: the verdict's message starts with it."""
+
+
+@dataclass(frozen=True)
+class _CheckedMotion:
+    """A planned and checked motion with what it was planned for: the plan Execute then runs (the
+    very plan the check was made on) and the grasp it belongs to."""
+
+    check: MotionCheck
+    plan: PickPlan
+    grasp: GraspCandidate
+    preview: MotionPreview
 
 
 @dataclass
@@ -138,6 +178,14 @@ class Session:
         self._stop = threading.Event()
         self._stop_generation = 0  # Stop bumps it: a detect or plan that started before is discarded
         self._planning = 0  # grasp plans running (outside the busy slot)
+        # The selected grasp's motion preview: planned on a worker of its own, newest selection first.
+        # Every change of the selected grasp bumps the generation; a result for an older one is dropped.
+        self._motion_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="motion-preview")
+        self._motion_future: Future[None] | None = None
+        self._motion_generation = 0
+        self._motion: _CheckedMotion | None = None
+        self._motion_target: GraspCandidate | None = None
+        """The grasp the current motion generation is (being) planned for; None: no preview asked."""
 
         self._cell_factory = cell_factory or self._sim_cell
         self.cell: WorkCell = cell if cell is not None else self._cell_factory(self.config.seed)
@@ -205,8 +253,10 @@ class Session:
         with self._lock:
             if event.message:
                 self._status = event.message
-                self._status_is_error = isinstance(event, Refused) or (
-                    isinstance(event, GraspAdjusted) and not event.valid
+                self._status_is_error = (
+                    isinstance(event, Refused)
+                    or (isinstance(event, GraspAdjusted) and not event.valid)
+                    or (isinstance(event, MotionChecked) and not event.ok)
                 )
         self._subscribers.publish(event)
 
@@ -306,6 +356,9 @@ class Session:
                 table_height=self._fixed.table_height,
                 recording=self._record.path,
                 pick_speed=self._pacer.speed,
+                fixtures=self._fixed.fixtures,
+                motion=None if self._motion is None else self._motion.preview,
+                motion_planning=self._motion_target is not None and self._motion is None,
             )
 
     # ------------------------------------------------------------------ scene
@@ -365,6 +418,96 @@ class Session:
         self.selected_grasp_index = None
         self.grasp_adjusted = False
         self._grasp_set = None
+        self._forget_motion()
+
+    # ------------------------------------------------------------------ motion preview
+    def _forget_motion(self) -> None:
+        """The selected grasp changed (or went): its preview, and any still being planned, no longer
+        applies. Under the lock."""
+        self._motion_generation += 1
+        self._motion = None
+        self._motion_target = None
+
+    def _ask_motion(self) -> _MotionRequest | None:
+        """Forget the old preview and ask for the selected grasp's (None when no valid grasp is
+        selected). Under the lock; the caller submits the request (:meth:`_submit_motion`) once it
+        has published the selection, so the verdict always comes after it."""
+        self._forget_motion()
+        grasp, index, grasp_set = self.selected_grasp, self.selected_grasp_index, self._grasp_set
+        if grasp is None or index is None or grasp_set is None or not grasp.valid:
+            return None
+        self._motion_target = grasp
+        return _MotionRequest(self._motion_generation, self._stop_generation, index, grasp, grasp_set, self.pipeline)
+
+    def _submit_motion(self, request: _MotionRequest | None, context: str = "") -> None:
+        """Plan the requested preview on the motion worker (off the caller's thread): a request that
+        a newer selection superseded meanwhile costs nothing there. context: the selection's status
+        message, which the verdict's message goes on from."""
+        if request is None:
+            return
+        with self._lock:
+            if request.generation != self._motion_generation:
+                return
+            self._motion_future = self._motion_worker.submit(self._plan_motion, replace(request, context=context))
+
+    def _current(self, request: _MotionRequest) -> bool:
+        return request.generation == self._motion_generation
+
+    def _plan_motion(self, request: _MotionRequest) -> None:
+        """Plan and check one requested motion; keep (and record, and publish) the verdict only when
+        its grasp is still the selected one and Stop was not pressed meanwhile."""
+        with self._lock:
+            if not self._current(request):
+                return
+        try:
+            plan = request.pipeline.make_plan(request.grasp)
+            check = request.pipeline.plan_motion(plan, request.grasp_set.target)
+        except PlanError as exc:
+            self._motion_failed(request, f"Cannot plan this pick: {exc}")
+            return
+        except Exception as exc:  # a bug, or the cell went with a new scene: said, never raised into a worker
+            self._motion_failed(request, f"Motion planning failed: {type(exc).__name__}: {exc}")
+            return
+        preview = MotionPreview.of(check, request.grasp_index, grasp_width=request.grasp.width)
+        with self._lock:
+            if not self._current(request):
+                return
+            if self._stop_generation != request.stop_generation:
+                self._motion_target = None
+                stopped = True
+            else:
+                self._motion = _CheckedMotion(check, plan, request.grasp, preview)
+                stopped = False
+        if stopped:
+            self._fail("Stopped: motion planning was cancelled by Stop; its result was discarded.")
+            return
+        self._record.motion(check, request.grasp_index, preview.verdict)
+        tail = "Press Execute." if check.ok else "Choose another grasp, or adjust this one."
+        message = " ".join(part for part in (request.context, f"{preview.verdict}.", tail) if part)
+        self._publish(MotionChecked(grasp=request.grasp_index, ok=check.ok, message=message))
+
+    def _motion_failed(self, request: _MotionRequest, message: str) -> None:
+        with self._lock:
+            if not self._current(request):
+                return
+            self._motion_target = None
+        self._fail(message)
+
+    def wait_for_motion(self, timeout_s: float = MOTION_WAIT_S) -> bool:
+        """Block until no motion preview is being planned (False on timeout): for Execute, which runs
+        the preview's checked motion, and for tests."""
+        with self._lock:
+            future = self._motion_future
+        if future is None:
+            return True
+        done, _ = wait_futures([future], timeout=timeout_s)
+        return bool(done)
+
+    def _selected_motion(self, grasp: GraspCandidate) -> _CheckedMotion | None:
+        """The checked motion of ``grasp`` when it is still the selected grasp's preview."""
+        with self._lock:
+            motion = self._motion
+        return motion if motion is not None and motion.grasp is grasp else None
 
     def new_scene(self, seed: int | None = None) -> None:
         """Replace the work cell with a freshly seeded one (a random seed when None)."""
@@ -380,6 +523,7 @@ class Session:
                 self._clear_selection()
                 self._tracker.reset()
                 self._object_ids = {}
+            self.wait_for_motion()  # a preview being planned on the old cell finishes before it closes
             # Close first: only one live sim world per process gets the (faster) EGL renderer.
             self.cell.close()
             try:
@@ -396,6 +540,7 @@ class Session:
         self._publish(SceneChanged(seed=seed, message=f"New scene (seed {seed})."))
 
     def _set_cell(self, cell: WorkCell) -> None:
+        self.pipeline.close()  # its twin and motion caches were the old cell's
         self.cell = cell
         self.pipeline = PickPipeline(cell, self.detector)
         fixed = CellDescription.of(cell)
@@ -550,23 +695,27 @@ class Session:
             self.selected_grasp_index = best
             self.grasp_adjusted = False
             self._grasp_set = grasp_set
+            motion = self._ask_motion()
         self._record.grasps(grasps)
         if best is not None:
             self._record.chosen_grasp(grasps[best])
         self._log_event(f"select detection {index} (proposal {target_id}, score {detection.score:.2f})")
         valid = sum(g.valid for g in grasps)
+        context = ""
         if best is not None:
             self._log_event(f"select grasp {best} (the best valid): {grasps[best].summary()}")
-            message = (
+            context = (
                 f"Detection {index} selected: {valid} of {len(grasps)} grasps valid; the best (#{best}, score "
-                f"{grasps[best].score:.2f}) is selected ({grasp_set.plan_ms:.0f} ms). Press Execute, or choose another."
+                f"{grasps[best].score:.2f}) is selected ({grasp_set.plan_ms:.0f} ms)."
             )
+            message = f"{context} Press Execute, or choose another."
         else:
             reason = grasps[0].refusal if grasps else "no candidates could be generated"
             message = f"Detection {index} selected, but no grasp is valid: {reason}"
         self._publish(
             GraspsPlanned(detection=index, valid=valid, total=len(grasps), selected=best, message=message)
         )
+        self._submit_motion(motion, context)
         return grasps
 
     def select_grasp(self, index: int) -> GraspCandidate:
@@ -585,13 +734,18 @@ class Session:
             self.selected_grasp = grasp
             self.selected_grasp_index = index
             self.grasp_adjusted = False
+            # The grasp already selected keeps its preview (or the one being planned for it).
+            motion = None if grasp is self._motion_target else self._ask_motion()
         self._record.chosen_grasp(grasp)
         self._log_event(f"select grasp {index}: {grasp.summary()}")
         if grasp.valid:
-            message = f"Grasp {index} selected (score {grasp.score:.2f}). Press Execute."
+            context = f"Grasp {index} selected (score {grasp.score:.2f})."
+            message = f"{context} Press Execute."
         else:
+            context = ""
             message = f"Grasp {index} selected but refused: {grasp.refusal}"
         self._publish(GraspSelected(grasp=index, valid=grasp.valid, message=message))
+        self._submit_motion(motion, context)
         return grasp
 
     def adjust_grasp(self, pose: npt.ArrayLike, *, log: bool = True) -> GraspCandidate:
@@ -620,17 +774,31 @@ class Session:
             self.grasps[index] = adjusted
             self.selected_grasp = adjusted
             self.grasp_adjusted = True
+            # While dragging (log False) the preview is only dropped: a motion per pose of a drag
+            # would keep the planner busy with poses already left; the drag's end asks for one.
+            motion = self._ask_motion() if log else None
+            if not log:
+                self._forget_motion()
         if log:
-            self.log_adjustment(before.pose, adjusted)
+            self._log_adjustment(before.pose, adjusted)
         state = f"valid, score {adjusted.score:.2f}" if adjusted.valid else f"refused: {adjusted.refusal}"
         self._publish(GraspAdjusted(grasp=index, valid=adjusted.valid, message=f"Adjusted grasp {index}: {state}."))
+        self._submit_motion(motion, f"Adjusted grasp {index}: {state}.")
         return adjusted
 
     def log_adjustment(self, from_pose: npt.ArrayLike, to: GraspCandidate | None = None) -> None:
-        """Record an operator adjustment (from pose -> to pose, with the new verdict).
+        """Record an operator adjustment (from pose -> to pose, with the new verdict), and plan the
+        motion preview of the grasp where the drag left it.
 
         to: the adjusted grasp (default: the selected one; nothing is logged when none is).
         """
+        self._log_adjustment(from_pose, to)
+        with self._lock:
+            motion = self._ask_motion() if self._motion_target is not self.selected_grasp else None
+        if motion is not None:
+            self._submit_motion(motion, f"Adjusted grasp {motion.grasp_index} (score {motion.grasp.score:.2f}).")
+
+    def _log_adjustment(self, from_pose: npt.ArrayLike, to: GraspCandidate | None = None) -> None:
         to = to if to is not None else self.selected_grasp
         if to is None:
             return
@@ -649,12 +817,13 @@ class Session:
         with self._lock:
             self._stop_generation += 1
             busy, planning = self._busy, self._planning
+            motion_planning = self._motion_target is not None and self._motion is None
         if busy == "execute":
             self._stop.set()
             self._log_event("stop requested")
             self._publish(StatusChanged(message="Stopping..."))
-        elif busy == "detect" or planning:
-            what = "detection" if busy == "detect" else "grasp planning"
+        elif busy == "detect" or planning or motion_planning:
+            what = "detection" if busy == "detect" else "grasp planning" if planning else "motion planning"
             self._log_event(f"stop requested during {what}")
             self._publish(StatusChanged(message=f"Stopping: the running {what} will be discarded..."))
 
@@ -670,15 +839,22 @@ class Session:
             raise self._fail("Nothing selected: detect an object and select a grasp before Execute.")
         if not grasp.valid:
             raise self._fail(f"Grasp refused: {grasp.refusal}")
-        with self._lock:
-            self._planning += 1
-        try:
-            plan: PickPlan = self.pipeline.make_plan(grasp)
-        except PlanError as exc:
-            raise self._fail(f"Cannot plan this pick: {exc}") from None
-        finally:
+        self.wait_for_motion()  # the preview being planned for this grasp is the motion to run
+        motion = self._selected_motion(grasp)
+        if motion is not None and not motion.check.ok:
+            raise self._fail(f"Motion refused: {motion.check.reason}")
+        if motion is not None:
+            plan: PickPlan = motion.plan
+        else:
             with self._lock:
-                self._planning -= 1
+                self._planning += 1
+            try:
+                plan = self.pipeline.make_plan(grasp)
+            except PlanError as exc:
+                raise self._fail(f"Cannot plan this pick: {exc}") from None
+            finally:
+                with self._lock:
+                    self._planning -= 1
         self._check_stop(generation, "the pick (before the arm moved)")
         with self._long_command("execute"):
             self._stop.clear()
@@ -687,10 +863,14 @@ class Session:
             execute_step = self._record.step
             object_id = self._object_ids.get(detection.proposal.proposal_id)
             watcher = self._watcher()
+            on_step: Callable[[ExecutionStep], None] = watcher.step
+            if motion is not None:  # the replay shows the planned joints beside the executed ones
+                on_step = self._record.with_planned_joints(watcher.step, motion.preview)
             started = time.perf_counter()
             try:
                 outcome = self.pipeline.execute(
-                    plan, grasp_set.target, on_step=watcher.step, on_phase=watcher.phase, stop=self._stop
+                    plan, grasp_set.target, check=None if motion is None else motion.check,
+                    on_step=on_step, on_phase=watcher.phase, stop=self._stop,
                 )
             except TargetError as exc:
                 raise self._fail(f"Cannot execute: {exc}.") from None
@@ -790,5 +970,9 @@ class Session:
 
     # ------------------------------------------------------------------ shutdown
     def close(self) -> None:
+        with self._lock:
+            self._forget_motion()
+        self._motion_worker.shutdown(wait=True, cancel_futures=True)
         self._record.close()
+        self.pipeline.close()
         self.cell.close()

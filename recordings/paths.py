@@ -3,7 +3,8 @@
 The recorder (:mod:`recordings.recorder`), the reader (:mod:`recordings.reader`), the bag export
 (:mod:`ros.bag_export`) and the tests name an entity only through this module, so a path is spelled
 once. The hierarchy follows Rerun's examples: everything in 3D under ``world`` (camera, scene, objects,
-grasps, robot), everything about the operator's session under ``session``::
+grasps, robot), everything about the operator's session under ``session``, the motion planned for a
+pick under ``plan``::
 
     world                                   ViewCoordinates RIGHT_HAND_Z_UP + the annotation context (static)
     world/camera                            Transform3D (cam_to_world) + Pinhole (camera_xyz RDF)
@@ -29,6 +30,9 @@ grasps, robot), everything about the operator's session under ``session``::
     session/scores/<name>                   Scalars (pick_success: 1 / 0 per executed pick)
     session/episode                         TextDocument: JSON of one executed pick (the replay summary)
     session/outcome                         TextDocument: JSON of the outcome
+    plan/motion                             TextDocument: JSON of a checked motion (the whole plan, the verdict)
+    plan/verdict                            TextLog: the verdict in words (WARN when the motion is refused)
+    plan/joints/<name>                      Scalars: the planned joints on sim_time, from the executed pick's start
 
 Paths are written without a leading ``/``, as the reader reports them.
 """
@@ -62,6 +66,11 @@ PICK_SUCCESS = "session/scores/pick_success"
 EPISODE = "session/episode"
 OUTCOME = "session/outcome"
 
+PLAN = "plan"
+PLANNED_MOTION = "plan/motion"
+MOTION_VERDICT = "plan/verdict"
+PLANNED_JOINTS = "plan/joints"
+
 
 def object_entity(object_id: int) -> str:
     """``world/objects/<id>``: one object's cloud and box live under it (<id>: the console's track id)."""
@@ -84,6 +93,11 @@ def joint_entity(joint_name: str) -> str:
     return f"{JOINTS}/{joint_name}"
 
 
+def planned_joint_entity(joint_name: str) -> str:
+    """``plan/joints/<name>``: one joint's planned position, on the executed pick's sim time."""
+    return f"{PLANNED_JOINTS}/{joint_name}"
+
+
 def score_entity(name: str) -> str:
     """``session/scores/<name>``: a score logged per step (detection, grasp, pick success)."""
     return f"{SCORES}/{name}"
@@ -97,3 +111,8 @@ def is_object_entity(path: str) -> bool:
 def is_joint_entity(path: str) -> bool:
     """True for ``world/robot/joints/<name>``."""
     return path.startswith(JOINTS + "/")
+
+
+def is_planned_joint_entity(path: str) -> bool:
+    """True for ``plan/joints/<name>``."""
+    return path.startswith(PLANNED_JOINTS + "/")

@@ -13,6 +13,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
+
+from core.trajectory import JointTrajectory, TrajectoryError
 from recordings import paths
 from recordings.recovery import (
     RecordingScan,
@@ -74,6 +78,11 @@ class Recording:
             except json.JSONDecodeError:
                 out.append({"raw": text})
         return out
+
+    @property
+    def verdicts(self) -> list[str]:
+        """The verdict of every checked motion (``plan/verdict``), in order."""
+        return list(self.texts.get(paths.MOTION_VERDICT, []))
 
     @property
     def outcome(self) -> dict[str, Any] | None:
@@ -286,6 +295,109 @@ class Episode:
         )
 
 
+@dataclass(frozen=True)
+class PlannedSegment:
+    """One timed piece of a recorded motion (``core.trajectory.MotionSegment`` as JSON came back)."""
+
+    phase: str
+    kind: str
+    trajectory: JointTrajectory
+    guarded: bool = False
+    label: str = ""
+
+
+@dataclass(frozen=True)
+class PlannedMotion:
+    """A checked motion as the console recorded it (``plan/motion``): the verdict and the plan.
+
+    ok / reason / kind / phase: the check's verdict (``pipeline.motion.MotionCheck``). verdict: the
+    sentence the operator was shown. grasp_index: the grasp it was planned for. segments: the
+    planned motion (empty when none was found). close_after / open_after: the segments after
+    which the gripper closed and opened.
+    """
+
+    ok: bool
+    reason: str
+    verdict: str
+    kind: str | None
+    phase: str | None
+    grasp_index: int | None
+    segments: tuple[PlannedSegment, ...]
+    close_after: int | None = None
+    open_after: int | None = None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return self.segments[0].trajectory.joint_names if self.segments else ()
+
+    @property
+    def duration_s(self) -> float:
+        return float(sum(s.trajectory.duration_s for s in self.segments))
+
+    def samples(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """Every planned sample, segment after segment: (times from the motion's start (N,), joint
+        positions (N, J)); a segment's first sample repeats the time of the one before's last."""
+        if not self.segments:
+            return np.zeros(0), np.zeros((0, 0))
+        times, rows, offset = [], [], 0.0
+        for segment in self.segments:
+            times.append(offset + segment.trajectory.times_s)
+            rows.append(segment.trajectory.positions)
+            offset += segment.trajectory.duration_s
+        return np.concatenate(times), np.vstack(rows)
+
+    @staticmethod
+    def from_json(payload: dict[str, Any], verdict: str = "") -> PlannedMotion:
+        motion = payload.get("motion")
+        segments: list[PlannedSegment] = []
+        close_after = open_after = None
+        if isinstance(motion, dict):
+            for item in motion.get("segments", []):
+                segments.append(
+                    PlannedSegment(
+                        phase=str(item["phase"]),
+                        kind=str(item["kind"]),
+                        trajectory=JointTrajectory.from_dict(item["trajectory"]),
+                        guarded=bool(item.get("guarded", False)),
+                        label=str(item.get("label", "")),
+                    )
+                )
+            close_after, open_after = motion.get("close_after"), motion.get("open_after")
+        grasp_index = payload.get("grasp_index")
+        return PlannedMotion(
+            ok=bool(payload.get("ok", False)),
+            reason=str(payload.get("reason", "")),
+            verdict=verdict,
+            kind=payload.get("kind"),
+            phase=payload.get("phase"),
+            grasp_index=None if grasp_index is None else int(grasp_index),
+            segments=tuple(segments),
+            close_after=None if close_after is None else int(close_after),
+            open_after=None if open_after is None else int(open_after),
+            timings_ms={str(k): float(v) for k, v in dict(payload.get("timings_ms") or {}).items()},
+        )
+
+    def line(self) -> str:
+        plan = f"{len(self.segments)} segments, {self.duration_s:.1f} s" if self.segments else "no motion"
+        grasp = "" if self.grasp_index is None else f"grasp #{self.grasp_index}: "
+        return f"{grasp}{self.verdict or ('clear' if self.ok else 'refused: ' + self.reason)} ({plan})"
+
+
+def read_motions(source: str | Path | Recording, *, allow_incomplete: bool = False) -> list[PlannedMotion]:
+    """Every checked motion of a recording, in order, each with the verdict the operator was shown."""
+    recording = source if isinstance(source, Recording) else read_recording(source, allow_incomplete=allow_incomplete)
+    texts = recording.texts.get(paths.PLANNED_MOTION, [])
+    verdicts = recording.verdicts
+    motions = []
+    for i, text in enumerate(texts):
+        try:
+            motions.append(PlannedMotion.from_json(json.loads(text), verdicts[i] if i < len(verdicts) else ""))
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError, TrajectoryError) as exc:
+            raise RecordingError(f"{recording.path}: a planned motion record is not valid ({exc})") from exc
+    return motions
+
+
 def read_episodes(source: str | Path | Recording, *, allow_incomplete: bool = False) -> list[Episode]:
     """The executed picks of a recording, in order (a path or an already-read Recording)."""
     recording = source if isinstance(source, Recording) else read_recording(source, allow_incomplete=allow_incomplete)
@@ -302,6 +414,7 @@ def summarize_recording(recording: Recording, *, verbose: bool = False) -> str:
     """Human-readable summary: the episodes (query, object, grasp, outcome, timings); with verbose,
     also the entities, every query and every operator event."""
     episodes = read_episodes(recording)
+    motions = read_motions(recording)
     header = [
         f"recording {recording.path}"
         + (
@@ -310,7 +423,8 @@ def summarize_recording(recording: Recording, *, verbose: bool = False) -> str:
             else f"  (incomplete: no footer, read up to its last whole message; `pick-console recover {recording.path}` "
             "writes a complete copy)"
         ),
-        f"  {len(episodes)} episode(s), {len(recording.query_texts)} quer(ies), {len(recording.events)} event(s)",
+        f"  {len(episodes)} episode(s), {len(recording.query_texts)} quer(ies), {len(recording.events)} event(s), "
+        f"{len(motions)} checked motion(s) ({sum(not m.ok for m in motions)} refused)",
     ]
     header += [f"  {episode.line()}" for episode in episodes]
     if not verbose:
@@ -330,6 +444,8 @@ def summarize_recording(recording: Recording, *, verbose: bool = False) -> str:
     events = recording.events
     lines.append(f"  events ({len(events)}):")
     lines += [f"    {e}" for e in events]
+    lines.append(f"  checked motions ({len(motions)}):")
+    lines += [f"    {m.line()}" for m in motions]
     outcome = recording.outcome
     lines.append("  last outcome: " + (json.dumps(outcome, sort_keys=True) if outcome is not None else "none"))
     return "\n".join(lines)

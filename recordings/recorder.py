@@ -5,12 +5,15 @@ test and a console) can live in one process.
 
 Timelines
     ``step`` (sequence): advanced by one for every logged operator step — each ``log_frame``,
-    ``log_query``, ``log_detections``, ``log_grasps``, ``log_chosen_grasp``, ``log_event`` and
-    ``log_outcome`` call gets its own step, so the file holds a total order of what happened.
+    ``log_query``, ``log_detections``, ``log_grasps``, ``log_chosen_grasp``, ``log_motion``,
+    ``log_event`` and ``log_outcome`` call gets its own step, so the file holds a total order of what
+    happened.
     ``sim_time`` (duration, seconds): joint states, the arm's joint transforms and the live camera
     frames during execution carry the simulator's clock on this second timeline; they share the
     current ``step`` value (the Execute step) rather than advancing it. Play them back on ``sim_time``
-    to watch a pick (the arm moving, the object carried into the tray in the camera).
+    to watch a pick (the arm moving, the object carried into the tray in the camera). The motion
+    that was planned for the pick is on it too (``log_planned_joints``), from the pick's first step,
+    beside the executed joints.
 
 Object ids and colours: boxes, 2D boxes and segments are keyed by the console's persistent object
 (track) id; their class id is ``track id + CLASS_ID_OFFSET`` (0 is the background) and one
@@ -177,6 +180,8 @@ class SessionRecorder:
             self.stream.save(self.path)
         self.stream.log(paths.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self.stream.log(paths.WORLD, self.annotation_context(), static=True)
+        self._planned_series: set[str] = set()
+        """Planned joints whose series name is logged (once, static)."""
         self._robot_joints: dict[str, Any] = {}
         """Joint name -> rerun.urdf.UrdfJoint for the moving joints of the logged arm (log_robot)."""
         self._live_logged = False
@@ -216,9 +221,15 @@ class SessionRecorder:
                 rrb.Spatial3DView(origin=paths.WORLD, name="Scene", contents=[f"+ /{paths.WORLD}/**", f"- /{paths.CAMERA_DEPTH}"]),
                 rrb.Vertical(
                     rrb.Spatial2DView(origin=paths.CAMERA_IMAGE, name="Camera"),
-                    rrb.TimeSeriesView(origin=paths.JOINTS, name="Joints"),
+                    # Executed and planned joints in one plot: where the arm left the plan shows.
+                    rrb.TimeSeriesView(
+                        origin="/", name="Joints (executed, planned)",
+                        contents=[f"+ /{paths.JOINTS}/**", f"+ /{paths.PLANNED_JOINTS}/**"],
+                    ),
                     rrb.TimeSeriesView(origin=paths.SCORES, name="Scores"),
-                    rrb.TextLogView(origin=paths.EVENTS, name="Events"),
+                    rrb.TextLogView(
+                        origin="/", name="Events", contents=[f"+ /{paths.EVENTS}", f"+ /{paths.MOTION_VERDICT}"],
+                    ),
                 ),
                 column_shares=[3, 2],
             ),
@@ -376,6 +387,47 @@ class SessionRecorder:
                                 show_labels=True),
                 rr.AnyValues(summary=candidate.summary()),
             )
+
+    def log_motion(self, motion: dict[str, Any], verdict: str, *, ok: bool) -> None:
+        """A planned and checked motion (``pipeline.motion.MotionCheck.to_dict()``, plus what it was
+        for, e.g. its grasp index) as JSON at ``plan/motion``, and its verdict in words at
+        ``plan/verdict`` (level WARN when the motion was refused): each check its own step."""
+        payload = json.dumps(motion, default=_json_default, sort_keys=True)
+        with self._lock:
+            self._next_step()
+            self.stream.log(paths.PLANNED_MOTION, rr.TextDocument(payload, media_type="text/plain"))
+            self.stream.log(paths.MOTION_VERDICT, rr.TextLog(str(verdict), level="INFO" if ok else "WARN"))
+
+    def log_planned_joints(
+        self,
+        names: Sequence[str],
+        times_s: npt.ArrayLike,
+        positions: npt.ArrayLike,
+        *,
+        start_sim_time_s: float,
+    ) -> None:
+        """The planned joints (``positions`` (N, J) of ``names`` at ``times_s`` (N,) from the motion's
+        start) under ``plan/joints/<name>`` on ``sim_time`` from ``start_sim_time_s`` (the executed
+        pick's first step), all at the current ``step``: a replay plots them beside the executed
+        joints. The plan's times leave out the gripper's closing and opening, so later phases of
+        the executed pick lag the plan by that much."""
+        times = np.asarray(times_s, dtype=np.float64).reshape(-1)
+        q = np.asarray(positions, dtype=np.float64).reshape(len(times), -1)
+        if q.shape[1] != len(names):
+            raise ValueError(f"{len(names)} joint names but {q.shape[1]} planned columns")
+        if not len(times):
+            return
+        with self._lock:
+            if self._closed:
+                raise RuntimeError(f"recorder for {self.path} is closed")
+            sim = rr.TimeColumn("sim_time", duration=float(start_sim_time_s) + times)
+            step = rr.TimeColumn("step", sequence=np.full(len(times), max(self._step, 0), dtype=np.int64))
+            for column, name in enumerate(names):
+                entity = paths.planned_joint_entity(name)
+                if entity not in self._planned_series:
+                    self._planned_series.add(entity)
+                    self.stream.log(entity, rr.SeriesLines(names=f"{name} (planned)", widths=1.0), static=True)
+                self.stream.send_columns(entity, indexes=[step, sim], columns=rr.Scalars.columns(scalars=q[:, column]))
 
     def log_joint_state(
         self,

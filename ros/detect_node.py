@@ -28,10 +28,8 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import numpy.typing as npt
 from geometry_msgs.msg import PoseStamped
 from pick_console_interfaces.msg import DetectorStats
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
@@ -43,10 +41,9 @@ from tf2_msgs.msg import TFMessage
 from vision_msgs.msg import Detection2DArray, Detection3DArray
 from visualization_msgs.msg import MarkerArray
 
-from core.cell import Box, PhaseCallback, PickOutcome, PickTarget, StepCallback
+from core.cell import Box, Fixture
 from core.detection import DetectionResult
 from core.frames import RGBDFrame
-from core.grasp import PickPlan
 from perception import Detector, QueryError
 from pipeline import PickPipeline
 from ros import conversions as cv
@@ -71,10 +68,39 @@ from ros.sync import LATCHED_QOS, FrameAssembler, FrameSet, LatestSlot, camera_q
 WARN_PERIOD_S = 5.0
 
 
-class TopicFixtureCell:
-    """The work-cell face of the detection node: fixture boxes and named regions from ``cell/fixtures``,
-    and no arm (the arm methods raise). It lets the node ground queries through the same
-    :class:`pipeline.PickPipeline` as the console."""
+class NoFrameError(RuntimeError):
+    """The node's camera was asked for a frame before one was assembled from its subscriptions."""
+
+
+class LatestFrameCamera:
+    """The camera face of the detection node (:class:`core.cell.Camera`): the latest frame assembled
+    from its image, depth, camera info and pose subscriptions. Thread-safe."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._frame: RGBDFrame | None = None
+
+    def put(self, frame: RGBDFrame) -> None:
+        """The newest assembled frame (what the next :meth:`capture` returns)."""
+        with self._lock:
+            self._frame = frame
+
+    def capture(self) -> RGBDFrame:
+        """The latest assembled frame; :class:`NoFrameError` when none has arrived yet."""
+        with self._lock:
+            frame = self._frame
+        if frame is None:
+            raise NoFrameError(
+                f"no camera frame has arrived yet: the detection node assembles its frames from {RGB_TOPIC}, "
+                f"{DEPTH_TOPIC}, {CAMERA_INFO_TOPIC} and the camera pose ({CAMERA_POSE_TOPIC} or tf)"
+            )
+        return frame
+
+
+class TopicFixtures:
+    """The layout face of the detection node (:class:`core.cell.CellLayout`): fixture boxes to mask
+    out and regions queries can name, from ``cell/fixtures``. The table's height and the fixtures'
+    solid boxes are unknown to it (NaN, none): the detector finds the table plane itself."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
@@ -89,11 +115,10 @@ class TopicFixtureCell:
 
     @property
     def table_height(self) -> float:
-        """Unknown (NaN): the node only detects; the detector finds the table plane itself."""
         return float("nan")
 
-    def capture(self) -> RGBDFrame:
-        raise NotImplementedError("the detection node's frames come from its subscriptions")
+    def fixtures(self) -> tuple[Fixture, ...]:
+        return ()
 
     def fixture_boxes(self) -> tuple[Box, ...]:
         with self._lock:
@@ -103,34 +128,31 @@ class TopicFixtureCell:
         with self._lock:
             return dict(self._regions)
 
-    def reachability_check(self, pose: npt.ArrayLike) -> tuple[bool, str]:
-        raise NotImplementedError("the detection node has no arm")
 
-    def place_position(self) -> npt.NDArray[np.float64]:
-        raise NotImplementedError("the detection node has no arm")
+class TopicCell:
+    """What the detection node grounds queries over: a camera and a layout, no arm. A detect-only
+    cell of :class:`pipeline.PickPipeline` (planning or executing on it is refused by the pipeline),
+    so the node detects exactly as the console does."""
 
-    def joint_names(self) -> list[str]:
-        return []
+    def __init__(self, camera: LatestFrameCamera, layout: TopicFixtures) -> None:
+        self.camera = camera
+        self.layout = layout
 
-    def joint_positions(self) -> npt.NDArray[np.float64]:
-        return np.zeros(0)
+    def capture(self) -> RGBDFrame:
+        return self.camera.capture()
 
-    def robot_description(self) -> Path:
-        raise NotImplementedError("the detection node has no arm")
+    @property
+    def table_height(self) -> float:
+        return self.layout.table_height
 
-    def execute(
-        self,
-        plan: PickPlan,
-        target: PickTarget,
-        *,
-        on_step: StepCallback | None = None,
-        on_phase: PhaseCallback | None = None,
-        stop: threading.Event | None = None,
-    ) -> PickOutcome:
-        raise NotImplementedError("the detection node has no arm")
+    def fixtures(self) -> tuple[Fixture, ...]:
+        return self.layout.fixtures()
 
-    def close(self) -> None:
-        pass
+    def fixture_boxes(self) -> tuple[Box, ...]:
+        return self.layout.fixture_boxes()
+
+    def named_regions(self) -> dict[str, Box]:
+        return self.layout.named_regions()
 
 
 @dataclass
@@ -160,7 +182,9 @@ class DetectNode:
     ) -> None:
         self.node = node
         self.detector = detector
-        self.cell = TopicFixtureCell()
+        self.camera = LatestFrameCamera()
+        self.layout = TopicFixtures()
+        self.cell = TopicCell(self.camera, self.layout)
         self.pipeline = PickPipeline(self.cell, detector)
         self.assembler = FrameAssembler(slop_s=slop_s, world_frame=world_frame)
         self.slot: LatestSlot[FrameSet] = LatestSlot()
@@ -209,7 +233,7 @@ class DetectNode:
         node.create_subscription(PoseStamped, CAMERA_POSE_TOPIC, self.assembler.add_pose, sensor)
         node.create_subscription(TFMessage, TF_STATIC_TOPIC, self.assembler.add_tf, LATCHED_QOS)
         node.create_subscription(TFMessage, TF_TOPIC, self.assembler.add_tf, 10)
-        node.create_subscription(MarkerArray, FIXTURES_TOPIC, self.cell.update, LATCHED_QOS)
+        node.create_subscription(MarkerArray, FIXTURES_TOPIC, self.layout.update, LATCHED_QOS)
         node.create_subscription(String, QUERY_TOPIC, self._on_query, 10)
         self._stats_timer = node.create_timer(self.stats_period_s, self._publish_stats)
 
@@ -312,6 +336,7 @@ class DetectNode:
             self.frames_rejected += 1
             self.warn(_reason(str(exc)), f"frame {frames.stamp_ns / 1e9:.3f} refused: {exc}")
             return None
+        self.camera.put(frame)
         try:
             result = self.pipeline.detect(frame, query)
         except QueryError as exc:

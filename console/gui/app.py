@@ -17,6 +17,9 @@ Features:
   demand (View > Refused grasps, key G); the selected grasp thick, with its score parts; a
   transform gizmo on it, re-scored live while dragging (green valid, red refused with the reason),
   like MoveIt's IK-validity colouring.
+- The selected grasp's whole motion, planned and checked in the twin before anything moves, shown as a
+  translucent ghost arm; the Motion panel says the verdict, scrubs the ghost through the motion's
+  time and plays it once (Play).
 - Execute / Stop with a progress bar that follows the pick, New scene (seeded or random), Reset, a
   status line and the last episodes' outcomes with the recording step of each.
 - Keys: Enter in the query box detects, E executes, Esc stops, H shows the short help panel
@@ -56,6 +59,7 @@ from console.gui.panels import (
     EpisodesPanel,
     ExecutePanel,
     GraspPanel,
+    MotionPanel,
     QueryPanel,
     ScenePanel,
     StatusPanel,
@@ -70,7 +74,7 @@ from console.gui.scene_view import (
     camera_key,
 )
 from console.session import Session, SessionError
-from console.snapshot import SessionSnapshot
+from console.snapshot import MotionPreview, SessionSnapshot
 from core.grasp import PICK_PHASES
 
 if TYPE_CHECKING:
@@ -78,16 +82,16 @@ if TYPE_CHECKING:
 
 Part = Literal[
     "all", "status", "query", "lists", "camera", "cloud", "objects", "grasps", "grasp", "gizmo", "robot",
-    "fixtures", "episodes", "view",
+    "fixtures", "episodes", "view", "motion",
 ]
 """What a redraw covers: everything; the status line, progress and buttons; the query panel (history,
 threshold, parse); the detection and grasp lists and details; the camera image (panel and 3D); the
 scene cloud; the detections' 3D boxes; the grasp glyphs; the selected glyph alone (while it is
 dragged); the gizmo; the arm's joints (and the progress bar); table and tray; the episodes; the view
-settings."""
+settings; the motion preview (the Motion panel and the ghost arm)."""
 ALL_PARTS: frozenset[Part] = frozenset(
     ("status", "query", "lists", "camera", "cloud", "objects", "grasps", "gizmo", "robot", "fixtures", "episodes",
-     "view")
+     "view", "motion")
 )
 DEFAULT_PICK_SPEED = 2.0
 """A pick in the console runs at twice real time: quick, and slow enough that the page keeps up with
@@ -97,6 +101,8 @@ ROBOT_DRAW_PERIOD_S = 0.06
 browser re-render the 3D view, which (software WebGL) is what the page's main thread spends most on."""
 PHASE_NOMINAL_S = 2.0
 """Sim seconds a pick phase takes, about: the progress bar moves on within a phase by this."""
+PLAY_PERIOD_S = ROBOT_DRAW_PERIOD_S
+"""A playing motion preview poses the ghost this often (as often as the arm is drawn during a pick)."""
 MAX_QUEUED_COMMANDS = 4
 """Commands waiting for a worker beyond this are dropped with a message (a burst of clicks must
 not leave minutes of queued work behind)."""
@@ -110,21 +116,24 @@ def parts_for(event: SessionEvent) -> set[Part]:
     if kind == "camera":
         return {"camera"}
     if (event.kind == "busy" or event.kind == "idle") and event.command == "execute":
-        return {"status", "cloud", "gizmo"}  # the lighter cloud and no gizmo while the arm moves
-    if kind in ("busy", "idle", "status", "refused", "phase"):
+        return {"status", "cloud", "gizmo", "motion"}  # the lighter cloud, no gizmo and no ghost while the arm moves
+    if kind == "phase":
         return {"status"}
+    if kind in ("busy", "idle", "status", "refused", "motion"):
+        return {"status", "motion"}  # a refusal may end a motion being planned
     if kind == "threshold":
         return {"status", "query"}
     if kind == "adjusted":
-        return {"grasp", "lists", "status"}
+        return {"grasp", "lists", "status", "motion"}
     if kind == "detections":
-        return {"status", "query", "lists", "camera", "cloud", "objects", "grasps", "gizmo"}
+        return {"status", "query", "lists", "camera", "cloud", "objects", "grasps", "gizmo", "motion"}
     if kind == "grasps":
-        return {"status", "lists", "camera", "objects", "grasps", "gizmo"}
+        return {"status", "lists", "camera", "objects", "grasps", "gizmo", "motion"}
     if kind == "selection":
-        return {"status", "lists", "grasps", "gizmo"}
+        return {"status", "lists", "grasps", "gizmo", "motion"}
     if kind == "outcome":
-        return {"status", "query", "lists", "camera", "cloud", "objects", "grasps", "gizmo", "robot", "episodes"}
+        return {"status", "query", "lists", "camera", "cloud", "objects", "grasps", "gizmo", "robot", "episodes",
+                "motion"}
     return {"all"}
 
 
@@ -184,6 +193,7 @@ class ConsoleGui:
         self.status_panel = StatusPanel(gui)
         self.camera_panel = CameraPanel(gui, self)
         self.grasp_panel = GraspPanel(gui, self)
+        self.motion_panel = MotionPanel(gui, self)
         self.execute_panel = ExecutePanel(gui, self)
         self.view_panel = ViewPanel(gui, self)
         self.scene_panel = ScenePanel(gui, self, snapshot)
@@ -198,6 +208,11 @@ class ConsoleGui:
         """Clients looking through the camera (V toggles back to the table)."""
         self._progress: tuple[str, float, float] | None = None
         """The running pick's (phase, sim time the phase started, latest sim time), from its joint events."""
+        self._motion_lock = threading.Lock()
+        self._motion_shown: MotionPreview | None = None
+        """The motion preview on screen: a new one (another object) starts at its focus time."""
+        self._motion_time = 0.0
+        self._playing = False
         self.scene_view = SceneView(
             server, on_select_detection=self.select_detection, on_pixel=self.select_at_pixel, on_gizmo=self._on_gizmo
         )
@@ -294,6 +309,48 @@ class ConsoleGui:
 
     def set_pick_speed(self, speed: float | None) -> None:
         self._run(lambda: self.session.set_pick_speed(speed))
+
+    # ---------------------------------------------------------------- motion preview (GUI only)
+    def scrub_motion(self, time_s: float) -> None:
+        """Show the ghost at ``time_s`` into the motion preview on screen."""
+        with self._motion_lock:
+            if self._playing:
+                return  # the playing preview owns the time until it ends
+            self._motion_time = max(0.0, float(time_s))
+        self.request_redraw({"motion"})
+
+    def play_motion(self) -> None:
+        """Play the motion preview on screen once, at real time, on a thread of its own; it stops
+        when the preview changes (another grasp, a new plan, a pick)."""
+        with self._motion_lock:
+            preview = self._motion_shown
+            if preview is None or not preview.has_samples or self._playing:
+                return
+            self._playing = True
+        threading.Thread(target=self._play, args=(preview,), name="console-play-motion", daemon=True).start()
+
+    def _play(self, preview: MotionPreview) -> None:
+        started = time.monotonic()
+        try:
+            while not self._closed:
+                t = min(time.monotonic() - started, preview.duration_s)
+                with self._motion_lock:
+                    if self._motion_shown is not preview:
+                        return
+                    self._motion_time = t
+                self.scene_view.pose_ghost(preview, t)
+                self.request_redraw({"motion"})  # the slider and the caption follow
+                if t >= preview.duration_s:
+                    return
+                time.sleep(PLAY_PERIOD_S)
+        finally:
+            with self._motion_lock:
+                self._playing = False
+            self.request_redraw({"motion"})
+
+    @property
+    def motion_playing(self) -> bool:
+        return self._playing
 
     def warm_up(self) -> None:
         """Warm the session's models up in the background (the first Detect waits for it)."""
@@ -476,6 +533,9 @@ class ConsoleGui:
             with timed("episodes"):
                 self.episodes_panel.draw(snapshot)
                 self.scene_panel.draw(snapshot)
+        if "motion" in parts:
+            with timed("motion"):
+                self._draw_motion(snapshot)
         if "fixtures" in parts:
             with timed("fixtures"):
                 self.scene_view.draw_fixtures(snapshot)
@@ -529,6 +589,18 @@ class ConsoleGui:
             if camera is None or not camera.live:
                 self.scene_view.draw_camera(snapshot, annotated)
         self.camera_panel.draw(snapshot, annotated)
+
+    def _draw_motion(self, snapshot: SessionSnapshot) -> None:
+        """The Motion panel and the ghost arm, at the preview's time on screen (a new preview starts
+        at its focus: where a refused motion goes wrong, or where the fingers close)."""
+        preview = snapshot.motion
+        with self._motion_lock:
+            if preview is not self._motion_shown:
+                self._motion_shown = preview
+                self._motion_time = preview.focus_time_s if preview is not None else 0.0
+            time_s, playing = self._motion_time, self._playing
+        self.motion_panel.draw(snapshot, time_s, playing)
+        self.scene_view.draw_ghost(preview, time_s, visible=snapshot.busy != "execute")
 
     def _draw_status(self, snapshot: SessionSnapshot) -> None:
         self.status_panel.draw(snapshot, self.progress(snapshot))

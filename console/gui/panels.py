@@ -20,7 +20,7 @@ import numpy.typing as npt
 import viser
 from viser import _messages as vm
 
-from console.snapshot import EpisodeRecord, SessionSnapshot
+from console.snapshot import EpisodeRecord, MotionPreview, SessionSnapshot
 from core.grasp import PICK_PHASES, GraspCandidate
 from core.palette import colour_for_object
 
@@ -65,6 +65,11 @@ class ConsoleActions(Protocol):
     def reset(self) -> None: ...
 
     def set_pick_speed(self, speed: float | None) -> None: ...
+
+    # The motion preview: where in the planned motion the ghost arm is shown (the GUI's own).
+    def scrub_motion(self, time_s: float) -> None: ...
+
+    def play_motion(self) -> None: ...
 
     # View settings: they change what the GUI shows, never the session.
     def set_cloud_colours(self, mode: str) -> None: ...
@@ -371,6 +376,79 @@ class ExecutePanel:
         label = speed_label(snapshot.pick_speed)
         if self.speed.value != label:
             self.speed.value = label
+
+
+MOTION_TIME_STEP_S = 0.05
+"""The Motion panel's slider moves in steps of this many seconds of the planned motion."""
+
+
+def motion_text(snapshot: SessionSnapshot) -> str:
+    """What the Motion panel says: the verdict, or that a motion is being planned."""
+    preview = snapshot.motion
+    if preview is None:
+        return "Planning the motion and checking it in the twin..." if snapshot.motion_planning else ""
+    mark = "**Clear**" if preview.ok else "**Refused**"
+    text = f"{mark}: {preview.verdict}"
+    if preview.has_samples:
+        text += f" ({len(preview.joint_names)} joints, {preview.duration_s:.1f} s; the ghost arm shows it)"
+    return text
+
+
+def motion_caption(preview: MotionPreview, time_s: float) -> str:
+    """Where the ghost is: the phase of the planned motion at ``time_s``, and the gripper."""
+    if not preview.has_samples:
+        return ""
+    gripper = "holding" if preview.closed_at(time_s) else "open"
+    return f"t = {time_s:.2f} s of {preview.duration_s:.1f} s: {preview.phase_at(time_s)}, gripper {gripper}"
+
+
+class MotionPanel:
+    """The selected grasp's planned motion: its verdict, a slider through its time (the ghost arm
+    follows) and Play (once through, at real time). Hidden while there is no preview."""
+
+    def __init__(self, gui: viser.GuiApi, actions: ConsoleActions) -> None:
+        self.folder = gui.add_folder("Motion", expand_by_default=True, visible=False)
+        with self.folder:
+            self.verdict = gui.add_markdown("")
+            self.time = gui.add_slider(
+                "Motion time", 0.0, 1.0, MOTION_TIME_STEP_S, 0.0,
+                hint="scrub through the planned motion: the ghost arm shows where the arm will be",
+            )
+            self.play_button = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY,
+                                              hint="play the planned motion once with the ghost arm")
+            self.caption = gui.add_markdown("")
+
+        def on_time(event: viser.GuiEvent) -> None:
+            if _from_operator(event):
+                actions.scrub_motion(float(self.time.value))
+
+        self.time.on_update(on_time)
+        self.play_button.on_click(lambda _: actions.play_motion())
+
+    def draw(self, snapshot: SessionSnapshot, time_s: float, playing: bool) -> None:
+        """The verdict and the slider at ``time_s`` of the snapshot's preview (hidden with none)."""
+        preview = snapshot.motion
+        visible = preview is not None or snapshot.motion_planning
+        if self.folder.visible != visible:
+            self.folder.visible = visible
+        text = motion_text(snapshot)
+        if self.verdict.content != text:
+            self.verdict.content = text
+        scrubbable = preview is not None and preview.has_samples and snapshot.busy is None
+        duration = max(preview.duration_s, MOTION_TIME_STEP_S) if preview is not None and preview.has_samples else 1.0
+        if self.time.max != round(duration, 2):
+            self.time.max = round(duration, 2)
+        value = round(min(max(time_s, 0.0), duration), 2)
+        if self.time.value != value:
+            self.time.value = value
+        if self.time.disabled == scrubbable:
+            self.time.disabled = not scrubbable
+        play_disabled = not scrubbable or playing
+        if self.play_button.disabled != play_disabled:
+            self.play_button.disabled = play_disabled
+        caption = motion_caption(preview, time_s) if preview is not None else ""
+        if self.caption.content != caption:
+            self.caption.content = caption
 
 
 def speed_label(speed: float | None) -> str:

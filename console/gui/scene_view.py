@@ -1,4 +1,5 @@
-"""The console's 3D scene: point cloud, detection boxes, grasp glyphs and gizmo, the robot, table, tray, camera.
+"""The console's 3D scene: point cloud, detection boxes, grasp glyphs and gizmo, the robot and its
+ghost (the planned motion's preview), table, tray, camera.
 
 Drawn from a :class:`console.snapshot.SessionSnapshot`, incrementally: every part keeps the key of
 what it last sent (a content digest of its arrays, its ids, its selection) and sends nothing when the
@@ -11,9 +12,10 @@ coloured by their persistent (track) id, ``snapshot.object_id(detection)``.
 from __future__ import annotations
 
 import hashlib
+import threading
 from collections.abc import Callable, Hashable
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import cv2
 import numpy as np
@@ -23,7 +25,7 @@ import viser
 from trimesh.visual import ColorVisuals
 from viser.extras import ViserUrdf
 
-from console.snapshot import CameraView, SessionSnapshot
+from console.snapshot import CameraView, Fixture, MotionPreview, SessionSnapshot
 from core.geometry import (
     matrix_to_quat_xyzw,
     pose_matrix,
@@ -43,6 +45,9 @@ from core.palette import (
     grasp_score_colour,
 )
 from manipulation import PandaGripper
+
+if TYPE_CHECKING:
+    import yourdfpy
 
 IMAGE_PLANE_DEPTH_M = 0.10
 """How far in front of the camera the annotated image is drawn in 3D (clickable)."""
@@ -64,13 +69,11 @@ ARM_JOINTS = 7
 ROBOT_MESH_FACES_KEPT = 300
 ROBOT_MESH_RATIO = 16
 """Robot meshes with more faces than ROBOT_MESH_FACES_KEPT are drawn with 1/ROBOT_MESH_RATIO of them."""
-TABLE_FOOTPRINT_XY = ((-0.20, -0.80), (1.10, 0.80))
-"""The table top drawn under the scene (world x, y lo / hi): the sim cell's table (1.3 x 1.6 m centred
-at x = 0.45). The work cell interface gives its height only; a cell with another table still gets
-this slab at its height."""
-TABLE_THICKNESS_M = 0.05
-TRAY_WALL_M = 0.012
-TRAY_FLOOR_M = 0.008
+TABLE_TOP_GAP_M = 0.001
+"""The table is drawn a hair below its top: the cloud's table points lie on the top and stay visible."""
+GHOST_COLOUR_RGBA = (0.35, 0.70, 1.0, 0.35)
+"""The ghost arm (the planned motion's preview): light blue and see-through, so the real arm, the
+objects and the cloud show through it and it is never taken for the arm itself."""
 GRASP_THICKNESS_PX = 1.5
 SELECTED_GRASP_THICKNESS_PX = 4.0
 HOME_VIEW_POSITION = (1.20, -0.75, 1.00)
@@ -242,6 +245,25 @@ def lighten_meshes(scene: trimesh.Scene, *, above_faces: int = ROBOT_MESH_FACES_
     return faces
 
 
+def kinematic_copy(urdf: yourdfpy.URDF) -> yourdfpy.URDF:
+    """A second URDF of the same robot and the same (copied) visual meshes, with kinematics of its
+    own: posing it leaves ``urdf`` where it is. What the ghost arm is drawn from, without loading
+    and decimating the meshes a second time."""
+    import yourdfpy
+
+    copy = yourdfpy.URDF(robot=urdf.robot, build_scene_graph=True, load_meshes=False)
+    source = urdf.scene
+    for node in source.graph.nodes_geometry:
+        _, geometry = source.graph[node]
+        parent = source.graph.transforms.parents[node]
+        local, _ = source.graph.get(frame_to=node, frame_from=parent)
+        copy.scene.add_geometry(
+            source.geometry[geometry].copy(), geom_name=str(geometry), node_name=node, parent_node_name=parent,
+            transform=local,
+        )
+    return copy
+
+
 def _wxyz(rotation: npt.ArrayLike) -> npt.NDArray[np.float64]:
     return xyzw_to_wxyz(matrix_to_quat_xyzw(rotation))
 
@@ -288,6 +310,11 @@ class SceneView:
         self._camera: CameraView | None = None
         self._image_plane: viser.ImageHandle | None = None
         self._robot: ViserUrdf | None = None
+        self._ghost: ViserUrdf | None = None
+        self._ghost_root: viser.FrameHandle | None = None
+        self._ghost_lock = threading.Lock()
+        """The ghost is posed by the drawing thread and by a playing preview's thread."""
+        self._fixture_handles: dict[str, viser.BoxHandle] = {}
         self._keys: dict[str, Hashable] = {}
 
         self.scene.set_up_direction("+z")
@@ -355,7 +382,21 @@ class SceneView:
             self._robot = ViserUrdf(self.server, urdf, root_node_name="/world/robot")
         except Exception as exc:  # the console works without the robot drawing
             return f"robot model not drawn: {exc}"
+        try:
+            # The ghost is a second arm of the same (lightened) meshes, with kinematics of its own:
+            # posing it never moves the arm, from whichever thread it is posed.
+            self._ghost_root = self.scene.add_frame("/world/ghost", show_axes=False, visible=False)
+            self._ghost = ViserUrdf(
+                self.server, kinematic_copy(urdf), root_node_name="/world/ghost", mesh_color_override=GHOST_COLOUR_RGBA
+            )
+        except Exception as exc:  # the console works without the preview's ghost
+            return f"motion preview ghost not drawn: {exc}"
         return None
+
+    @property
+    def ghost_handle(self) -> viser.FrameHandle | None:
+        """The ghost arm's root node (None when the arm could not be drawn)."""
+        return self._ghost_root
 
     def draw_robot(self, positions: npt.NDArray[np.float64]) -> bool:
         if self._robot is None or len(positions) <= ARM_JOINTS:
@@ -370,47 +411,74 @@ class SceneView:
             self._robot.update_cfg(cfg)
         return True
 
-    # ---------------------------------------------------------------- fixtures
-    def draw_fixtures(self, snapshot: SessionSnapshot) -> bool:
-        """The table and the tray as solid boxes in the colours the camera sees them in; any other
-        named region as a thin wireframe."""
-        key = (round(snapshot.table_height, 4), tuple(sorted((n, tuple(map(tuple, b))) for n, b in snapshot.regions.items())))
-        if not self._changed("fixtures", key):
+    # ---------------------------------------------------------------- ghost (motion preview)
+    def draw_ghost(self, preview: MotionPreview | None, time_s: float, *, visible: bool = True) -> bool:
+        """The preview's ghost arm at ``time_s`` into the planned motion; hidden when there is no
+        preview with samples (or ``visible`` is False: while the real arm runs)."""
+        show = visible and preview is not None and preview.has_samples
+        sent = False
+        if self._ghost_root is not None and self._changed("ghost_visible", show):
+            self._ghost_root.visible = show
+            sent = True
+        if show and preview is not None:
+            sent = self.pose_ghost(preview, time_s) or sent
+        return sent
+
+    def pose_ghost(self, preview: MotionPreview, time_s: float) -> bool:
+        """Pose the ghost at ``time_s`` into ``preview`` (any thread): the planned joints, the fingers
+        open, or closed to the grasp's width while they hold the object."""
+        if self._ghost is None or not preview.has_samples:
             return False
-        (x0, y0), (x1, y1) = TABLE_FOOTPRINT_XY
-        top = snapshot.table_height - 0.001  # a hair below the surface: the cloud's table points lie on top
-        self.scene.add_box(
-            "/world/fixtures/table",
-            color=TABLE_COLOUR,
-            dimensions=(x1 - x0, y1 - y0, TABLE_THICKNESS_M),
-            position=((x0 + x1) / 2, (y0 + y1) / 2, top - TABLE_THICKNESS_M / 2),
-            cast_shadow=False,
-        )
-        for name, (lo, hi) in snapshot.regions.items():
-            lo_a, hi_a = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
-            lo_a[2] = max(lo_a[2], snapshot.table_height)
-            if name == "tray":
-                self._draw_tray(lo_a, hi_a)
-            else:
-                self.scene.add_box(
-                    f"/world/fixtures/{name}", color=TRAY_COLOUR, dimensions=hi_a - lo_a, wireframe=True,
-                    position=(lo_a + hi_a) / 2.0,
-                )
+        arm = np.asarray(preview.positions_at(time_s), dtype=np.float64)[:ARM_JOINTS]
+        finger = preview.grasp_width / 2.0 if preview.closed_at(time_s) else self.gripper.max_width / 2.0
+        cfg = np.append(arm, finger)
+        with self._ghost_lock:
+            if not self._changed("ghost_pose", digest(np.round(cfg, 5))):
+                return False
+            with self.server.atomic():  # one pose, one 3D frame (as the arm's)
+                self._ghost.update_cfg(cfg)
         return True
 
-    def _draw_tray(self, lo: npt.NDArray[np.float64], hi: npt.NDArray[np.float64]) -> None:
-        size = hi - lo
-        centre = (lo + hi) / 2.0
-        parts = {
-            "floor": ((size[0], size[1], TRAY_FLOOR_M), (centre[0], centre[1], lo[2] + TRAY_FLOOR_M / 2)),
-            "wall_x0": ((TRAY_WALL_M, size[1], size[2]), (lo[0] + TRAY_WALL_M / 2, centre[1], centre[2])),
-            "wall_x1": ((TRAY_WALL_M, size[1], size[2]), (hi[0] - TRAY_WALL_M / 2, centre[1], centre[2])),
-            "wall_y0": ((size[0], TRAY_WALL_M, size[2]), (centre[0], lo[1] + TRAY_WALL_M / 2, centre[2])),
-            "wall_y1": ((size[0], TRAY_WALL_M, size[2]), (centre[0], hi[1] - TRAY_WALL_M / 2, centre[2])),
-        }
-        for part, (dimensions, position) in parts.items():
-            self.scene.add_box(f"/world/fixtures/tray/{part}", color=TRAY_COLOUR, dimensions=dimensions,
-                               position=position, cast_shadow=False)
+    # ---------------------------------------------------------------- fixtures
+    def draw_fixtures(self, snapshot: SessionSnapshot) -> bool:
+        """The cell's fixtures (table, tray floor and walls) as solid boxes in the colours the camera
+        sees them in; a named region that no fixture draws as a thin wireframe. A cell that knows no
+        fixtures gets none: the view draws the cell it is given, never a guess of it."""
+        fixture_kinds = {f.kind for f in snapshot.fixtures}
+        regions = {n: b for n, b in snapshot.regions.items() if n not in fixture_kinds}
+        key = (
+            round(snapshot.table_height, 4),
+            tuple((f.name, f.kind, f.lo, f.hi) for f in snapshot.fixtures),
+            tuple(sorted((n, tuple(map(tuple, b))) for n, b in regions.items())),
+        )
+        if not self._changed("fixtures", key):
+            return False
+        for handle in self._fixture_handles.values():
+            handle.remove()
+        self._fixture_handles = {}
+        for fixture in snapshot.fixtures:
+            self._fixture_handles[fixture.name] = self._draw_fixture(fixture)
+        for name, (lo, hi) in regions.items():
+            lo_a, hi_a = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+            if np.isfinite(snapshot.table_height):
+                lo_a[2] = max(lo_a[2], snapshot.table_height)
+            self._fixture_handles[f"region/{name}"] = self.scene.add_box(
+                f"/world/fixtures/regions/{name}", color=TRAY_COLOUR, dimensions=hi_a - lo_a, wireframe=True,
+                position=(lo_a + hi_a) / 2.0, cast_shadow=False,
+            )
+        return True
+
+    def _draw_fixture(self, fixture: Fixture) -> viser.BoxHandle:
+        lo, hi = np.asarray(fixture.lo, dtype=np.float64), np.asarray(fixture.hi, dtype=np.float64)
+        if fixture.kind == "table":
+            hi[2] -= TABLE_TOP_GAP_M
+        return self.scene.add_box(
+            f"/world/fixtures/{fixture.name}",
+            color=TABLE_COLOUR if fixture.kind == "table" else TRAY_COLOUR,
+            dimensions=np.maximum(hi - lo, 1e-4),
+            position=(lo + hi) / 2.0,
+            cast_shadow=False,
+        )
 
     # ---------------------------------------------------------------- camera
     def draw_camera(self, snapshot: SessionSnapshot, annotated: npt.NDArray[np.uint8]) -> bool:

@@ -13,6 +13,7 @@ import pytest
 from console import Session, SessionConfig
 from core.cell import PickOutcome, PickTarget
 from core.grasp import PickPlan, same_grasp
+from core.trajectory import PickMotion
 from recordings import read_episodes
 from tests.support.cells import crafted_world, hold_execution
 
@@ -73,10 +74,10 @@ def test_declutter_never_repeats_a_failed_grasp(tmp_path: Path) -> None:
     tried: list[np.ndarray] = []
     original = world.execute
 
-    def first_one_slips(plan: PickPlan, target: PickTarget, **kwargs: Any) -> PickOutcome:
+    def first_one_slips(plan: PickPlan, target: PickTarget, motion: PickMotion, **kwargs: Any) -> PickOutcome:
         tried.append(np.array(plan.grasp.pose, dtype=np.float64))
         if len(tried) > 1:
-            return original(plan, target, **kwargs)
+            return original(plan, target, motion, **kwargs)
         return PickOutcome(success=False, grasped=False, held_after_carry=False, in_tray=False,
                            failed_phase="lift", reason="slipped on lift (test)", failure="slipped_on_lift",
                            object_final_position=world.object_center(world.target_object(target)))

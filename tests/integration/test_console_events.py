@@ -24,6 +24,7 @@ from console.events import (
     GraspsPlanned,
     Idle,
     JointsMoved,
+    MotionChecked,
     PhaseStarted,
     PickFinished,
     Refused,
@@ -94,7 +95,9 @@ def test_detect_select_execute_publishes_typed_events(session: Session) -> None:
     outcome = session.execute()
     log.unsubscribe()
 
-    kinds = [kind for kind, _ in groupby(e.kind for e in log.events)]  # runs of joints collapse to one
+    # Runs of joints collapse to one; the motion verdicts come from the motion worker, after the
+    # selection they are for (checked below).
+    kinds = [kind for kind, _ in groupby(e.kind for e in log.events if e.kind != "motion")]
     assert kinds[:5] == ["busy", "idle", "detections", "grasps", "selection"]
     assert kinds[5] == "busy" and kinds[-2:] == ["idle", "outcome"]
     assert set(kinds[6:-2]) == {"phase", "joints", "camera"}
@@ -116,6 +119,10 @@ def test_detect_select_execute_publishes_typed_events(session: Session) -> None:
     first = joints[0]
     assert len(first.names) == len(first.positions) and not first.positions.flags.writeable
     assert [j.sim_time_s for j in joints] == sorted(j.sim_time_s for j in joints)
+    checked = log.of(MotionChecked)
+    assert checked and checked[-1].grasp == index and checked[-1].ok, [c.message for c in checked]
+    assert "Motion planned and checked" in checked[-1].message
+    assert log.events.index(checked[-1]) < log.events.index(busy[1])  # the verdict came before the pick
     finished = log.of(PickFinished)[0]
     assert finished.episode == 0 and finished.success == outcome.success and finished.failure == outcome.failure
     assert session.status == finished.message

@@ -194,6 +194,31 @@ def test_pointcloud_round_trip() -> None:
     assert ids.tolist() == [3, 4]
 
 
+def test_the_detection_nodes_camera_gives_the_latest_frame_or_says_none_came() -> None:
+    from pipeline import PickPipeline
+    from ros.detect_node import LatestFrameCamera, NoFrameError, TopicCell, TopicFixtures
+
+    camera, layout = LatestFrameCamera(), TopicFixtures()
+    cell = TopicCell(camera, layout)
+    with pytest.raises(NoFrameError, match="no camera frame has arrived yet"):
+        cell.capture()
+    k = CameraIntrinsics(width=4, height=3, fx=2.0, fy=2.0, cx=2.0, cy=1.5)
+    frames = [RGBDFrame(rgb=np.full((3, 4, 3), i, np.uint8), depth=np.ones((3, 4), np.float32), intrinsics=k,
+                        cam_to_world=np.eye(4)) for i in (1, 2)]
+    for frame in frames:
+        camera.put(frame)
+    assert cell.capture() is frames[-1]
+    # The layout: regions and masks from cell/fixtures; no table height, no solid fixtures.
+    assert np.isnan(cell.table_height) and cell.fixtures() == () and cell.fixture_boxes() == ()
+    regions = {"tray": ((0.1, 0.2, 0.0), (0.3, 0.4, 0.1))}
+    layout.update(cv.fixture_markers((((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)),), regions, 1))
+    assert layout.received and set(cell.named_regions()) == {"tray"} and len(cell.fixture_boxes()) == 1
+    # A pipeline over it detects only: planning asks for an arm it does not have.
+    pipeline = PickPipeline(cell)
+    with pytest.raises(RuntimeError, match="no arm"):
+        _ = pipeline.arm_cell
+
+
 def test_fixture_markers_round_trip() -> None:
     boxes = (((0.0, 0.0, 0.0), (1.0, 2.0, 3.0)),)
     regions = {"tray": ((0.1, 0.2, 0.0), (0.3, 0.4, 0.1))}
@@ -203,11 +228,16 @@ def test_fixture_markers_round_trip() -> None:
 
 
 def test_the_ros_cells_are_work_cells() -> None:
-    from core.cell import WorkCell
+    from core.cell import Camera, CellLayout, PickingArm, SensingCell, WorkCell
     from ros.camera_cell import RosCameraCell
-    from ros.detect_node import TopicFixtureCell
+    from ros.detect_node import LatestFrameCamera, TopicCell, TopicFixtures
 
-    assert isinstance(TopicFixtureCell(), WorkCell)
+    camera, layout = LatestFrameCamera(), TopicFixtures()
+    cell = TopicCell(camera, layout)
+    # The detection node's cell is a camera and a layout, and no arm at all.
+    assert isinstance(camera, Camera) and isinstance(layout, CellLayout)
+    assert isinstance(cell, SensingCell)
+    assert not isinstance(cell, PickingArm) and not isinstance(cell, WorkCell)
     for name in ("capture", "fixture_boxes", "named_regions", "reachability_check", "place_position",
                  "joint_names", "joint_positions", "robot_description", "execute", "close", "table_height"):
         assert hasattr(RosCameraCell, name), name
