@@ -221,11 +221,11 @@ class PickMotionPlanner:
             carry_waypoints = np.vstack(rows)
             carry_kind: SegmentKind = "line"
         except MotionPlanningError as error:
-            if not free_carry:
-                raise PickMotionError("carry", str(error)) from None
             at_hover = robot.solve_ik_any(hover_pose, [q_lift, robot.home])
             if not at_hover.ok:
                 raise PickMotionError("carry", f"the pose over the tray is {at_hover.reason}") from None
+            if not free_carry:
+                raise PickMotionError("carry", str(error)) from None
             carry_waypoints = self._free("carry", q_lift, at_hover.positions, "the carry", "held", held_w)
             carry_kind = "free"
         q_hover = carry_waypoints[-1]
