@@ -86,6 +86,7 @@ class RobotModel:
         self.base = pin.SE3(base[:3, :3].copy(), base[:3, 3].copy())
         self.base_inverse = self.base.inverse()
         self._finger_upper = np.asarray(self.model.upperPositionLimit, dtype=np.float64)[self.other_q]
+        self._restart_seeds: list[FloatArray] | None = None
 
     # ------------------------------------------------------------------ configurations
     def full_configuration(self, q: npt.ArrayLike, gripper_width_m: float | None = None) -> FloatArray:
@@ -145,6 +146,8 @@ class RobotModel:
         """Seeds tried after the caller's: home with the last joint (the wrist's turn) moved a
         quarter and a half turn either way, then a fixed set of spread configurations. Damped least
         squares stalls against a joint limit; a seed on the other side of it does not."""
+        if self._restart_seeds is not None:
+            return self._restart_seeds
         seeds = []
         for turn in (np.pi / 2, -np.pi / 2, np.pi, -np.pi):
             seed = self.home.copy()
@@ -153,6 +156,7 @@ class RobotModel:
         rng = np.random.default_rng(0)
         half = (self.upper - self.lower) / 2.0
         seeds.extend(np.clip(self.home + rng.uniform(-0.5, 0.5, (4, len(self.home))) * half, self.lower, self.upper))
+        self._restart_seeds = seeds
         return seeds
 
     def solve_ik_any(self, pose: npt.ArrayLike, seeds: list[FloatArray]) -> IKSolution:
