@@ -97,13 +97,14 @@ from benchmarks.clutter_targets import (
 from benchmarks.runner import map_items
 from core.cell import TargetError
 from core.frames import RGBDFrame
-from core.grasp import GraspCandidate
+from core.grasp import GraspCandidate, PickPlan
 from manipulation import DEFAULT_MIN_SCORE, GraspPlanner, PlanError
 from perception import Detector, make_encoder
 from perception.depth_scale import DEFAULT_DEPTH_SCALE
 from perception.models.registry import DEFAULT_SPEC
 from pipeline import GraspTarget, PickPipeline
 from pipeline.declutter import DEFAULT_MAX_CONSECUTIVE_FAILURES, ClearingPolicy, ClearingStop
+from pipeline.motion import MotionCheck
 from sim import CameraConfig, SceneSpec, SimWorld
 from sim.floating_hand import (
     FreeHandCell,
@@ -337,6 +338,9 @@ class Attempt:
     approach_deg: float | None = None
     refusals: dict[str, int] = field(default_factory=dict)
     """Our planner's refused candidates by reason (the 4 commonest), when the attempt found no grasp."""
+    motion_refusals: list[str] = field(default_factory=list)
+    """Grasps whose motion was refused before the arm moved (no motion, or the twin), in order, each
+    replaced by the next best: the reasons."""
     ms: dict[str, float] = field(default_factory=dict)
 
 
@@ -355,8 +359,18 @@ def _settle_and_clear(world: SimWorld, present: list[int]) -> list[int]:
     return removed
 
 
+def _checked_motion(ctx: PlanContext, offer: Offer, target: GraspTarget) -> tuple[PickPlan, MotionCheck] | str:
+    """The plan and its checked motion for an arm offer, or why there is none (the plan refused)."""
+    min_score = ctx.config.min_score if ctx.planner == "ours" else 0.0
+    try:
+        plan = ctx.pipeline.make_plan(offer.grasp, min_score=min_score)
+    except PlanError as exc:
+        return str(exc)
+    return plan, ctx.pipeline.plan_motion(plan, target)
+
+
 def _execute(ctx: PlanContext, world: SimWorld, offer: Offer, target: GraspTarget, present: list[int],
-             att: Attempt) -> int | None:
+             att: Attempt, checked: tuple[PickPlan, MotionCheck] | str | None = None) -> int | None:
     """Run the offer with the configured hand; fills ``att``; returns the object id lifted (None: none)."""
     names = [o.entry.name for o in world.objects]
     t0 = time.perf_counter()
@@ -366,19 +380,17 @@ def _execute(ctx: PlanContext, world: SimWorld, offer: Offer, target: GraspTarge
             att.executed = True
             att.success, att.failure, att.phase, att.reason = out.success, out.failure, out.failed_phase, out.reason
             return held if out.success else None
-        try:
-            # our planner's offers already meet --min-score; a baseline's grasps carry its own scores
-            min_score = ctx.config.min_score if ctx.planner == "ours" else 0.0
-            plan = ctx.pipeline.make_plan(offer.grasp, min_score=min_score)
-        except PlanError as exc:
-            att.failure, att.phase, att.reason = "plan_refused", "planning", str(exc)
+        # our planner's offers already meet --min-score; a baseline's grasps carry its own scores
+        checked = checked if checked is not None else _checked_motion(ctx, offer, target)
+        if isinstance(checked, str):
+            att.failure, att.phase, att.reason = "plan_refused", "planning", checked
             return None
+        plan, check = checked
         try:
             judged = world.target_object(target.pick_target)
         except TargetError as exc:
             att.failure, att.phase, att.reason = "target_not_object", "planning", str(exc)
             return None
-        check = ctx.pipeline.plan_motion(plan, target)
         att.ms["motion"] = check.timings_ms.get("total", 0.0)
         outcome = ctx.pipeline.execute(plan, target, check=check)
         att.executed = True
@@ -489,6 +501,29 @@ def run_round(item: RoundItem) -> dict[str, Any]:
                     end = ROUND_ENDS[stop]
                     break
                 continue
+            checked: tuple[PickPlan, MotionCheck] | str | None = None
+            while offer is not None and cfg.hand == "arm":
+                checked = _checked_motion(ctx, offer, targets[offer.target])
+                if isinstance(checked, str) or checked[1].ok:
+                    break
+                # refused before the arm moved: not an attempt; the next best grasp instead
+                att.motion_refusals.append(f"{checked[1].kind}: {checked[1].reason}")
+                policy.refuse(offer.grasp)
+                offer, checked = policy.choose(offers, lambda o: o.grasp), None
+            if offer is None:
+                att.failure, att.phase = "no_grasp", "planning"
+                att.reason = f"every offered grasp's motion was refused ({len(att.motion_refusals)})"
+                if cfg.targets != "query":
+                    end = "no_grasp"
+                    end_detail = {"targets": att.targets, "offers": att.offers, "reason": att.reason}
+                    attempts.append(att)
+                    break
+                attempts.append(att)
+                stop = policy.record(False)
+                if stop is not None:
+                    end = ROUND_ENDS[stop]
+                    break
+                continue
             target = targets[offer.target]
             g = offer.grasp
             att.grasp = g.summary()
@@ -496,7 +531,7 @@ def run_round(item: RoundItem) -> dict[str, Any]:
             att.approach_deg = round(float(np.degrees(np.arccos(np.clip(-g.pose[2, 2], -1.0, 1.0)))), 1)
             truth = majority_object(frame, target.pick_target.mask)
             att.target_object = names[truth] if truth is not None else None
-            lifted = _execute(ctx, world, offer, target, present, att)
+            lifted = _execute(ctx, world, offer, target, present, att, checked)
             if lifted is not None:
                 att.lifted_object = names[lifted]
                 remove_object(world, lifted)

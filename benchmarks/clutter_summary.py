@@ -43,6 +43,7 @@ def summarize(rounds: list[dict[str, Any]], planner: str) -> dict[str, Any]:
         "plan_ms_p90": _pct(plan_ms, 90),
         "perceive_ms_median": _pct(perceive_ms, 50),
         "motion_ms_median": _pct(motion_ms, 50),
+        "motion_refusals": sum(len(a.get("motion_refusals", [])) for a in atts),
         "round_wall_s_mean": float(np.mean([r["wall_s"] for r in rs])) if rs else None,
     }
     if queries:

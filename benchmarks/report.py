@@ -516,6 +516,21 @@ TEMPLATE = """
 
     `--plan-only` times the planners alone: every target, several runs each, caches cleared, no physics. @plan_only
 
+    ## Motion: planned, checked, timed
+    `benchmarks.twin`: on seeded scenes, each object's best valid grasp goes through the pipeline's `plan_motion`
+    (plan, time, twin check) as the console runs it; **valid refused** is the share the twin refused, **valid without
+    a motion** the share no motion was found for. Bad motions are made by the benchmark, planned blind to part of
+    the cell (so nothing avoided it), then checked by the pipeline's twin against the whole cell and the observed
+    scene: **bad refused**. **whole pick ms**: planning, timing and checking a whole pick's motion, beside the grasp
+    planner's time on the same targets. @motion_twin
+
+    By kind of bad motion: @motion_twin_kinds
+
+    The pick and clutter benchmarks on the same held-out seeds, before the motion stack (the sim's own IK loop) and
+    after it (planned joint trajectories, checked in the twin, run by the sim's trajectory controller): @motion_pick
+
+    @motion_clutter
+
     ## Clutter removal
     `benchmarks.clutter` runs VGN / GIGA's clutter-removal protocol on our pipeline in pybullet: each round is a seeded
     scene of random held-out objects, heaped (`pile`) or stood apart (`packed`), with the protocol's `dex` depth
@@ -620,9 +635,34 @@ TEMPLATE = """
     """
 
 
+MOTION_PICK = ("motion-pick-k1-before.json", "motion-pick-k1-after.json", "motion-pick-k6-before.json",
+               "motion-pick-k6-after.json")
+MOTION_CLUTTER = (("motion-clutter-pile-before.json", "before"), ("motion-clutter-pile-after.json", "after"),
+                  ("motion-clutter-packed-before.json", "before"), ("motion-clutter-packed-after.json", "after"))
+TWIN = ("twin.json",)
+
+
+def motion(res: Results) -> Blocks:
+    twin = [[f"`{name}`", f"{d['scenes']} x K={d['objects']} ({d['seed']}-{d['seed'] + d['scenes'] - 1})",
+             f"{num(d['bad_refused_rate'])} ({d['bad_motions']})", f"{num(d['valid_refused_rate'])} ({d['valid_grasps']})",
+             num(d["valid_no_motion_rate"]),
+             f"{ms(d['whole_pick_plan_ms_median'])} ({ms(d['whole_pick_plan_ms_p90'])})", ms(d["grasp_plan_ms_median"])]
+            for name, d in res.present(TWIN)]
+    kinds = [[kind, str(v["made"]), num(v["refused_rate"])]
+             for _, d in res.present(TWIN) for kind, v in d["bad_by_kind"].items()]
+    clutter_rows = clutter_table(res, MOTION_CLUTTER, ("scene", "rounds", "gsr", "dr", "cleared", "plan", "round",
+                                                      "failures"))
+    return {"motion_twin": [*table(["file", "scenes (seeds)", "bad refused (motions)", "valid refused (grasps)",
+                                    "valid without a motion", "whole pick ms median (p90)", "grasp plan ms median"],
+                                   twin), *sources(res, TWIN)],
+            "motion_twin_kinds": table(["bad motion", "made", "refused"], kinds),
+            "motion_pick": pick_table(res, MOTION_PICK),
+            "motion_clutter": clutter_rows}
+
+
 def render(res: Results) -> str:
     """The page, from the results: the same results always give the same text."""
-    blocks = {k: v for build in (detection, picking, cgn_audit, clutter, the_rest) for k, v in build(res).items()}
+    blocks = {k: v for build in (detection, picking, motion, cgn_audit, clutter, the_rest) for k, v in build(res).items()}
     rest = [n for n in res.files if n not in res.used and n not in res.inputs]
     blocks["others"] = ["## Other results files", "", "Not in a table yet:", *sources(res, rest)] if rest else []
     out: Lines = []

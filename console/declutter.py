@@ -112,7 +112,8 @@ def clear_table(
         except SessionError:
             if stopped():
                 break
-            limit = policy.record(False, grasp)  # refused before the arm moved: choose again without it
+            policy.refuse(grasp)  # refused before the arm moved: choose again without it
+            continue
         else:
             picks += 1
             if outcome.failure == "stopped":

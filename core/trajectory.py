@@ -154,6 +154,8 @@ class PickMotion:
     place_pose: FloatArray
     speed_scale: float = 1.0
     timings_ms: dict[str, float] = field(default_factory=dict)
+    held_width_m: float | None = None
+    """The fingers' opening while they hold the object (the grasp's width less the squeeze)."""
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -192,4 +194,5 @@ class PickMotion:
             "place_pose": np.asarray(self.place_pose).tolist(),
             "speed_scale": self.speed_scale,
             "timings_ms": dict(self.timings_ms),
+            "held_width_m": self.held_width_m,
         }

@@ -12,6 +12,9 @@ watches are the rules the benchmark measures:
 - **Stop after repeated failures.** ``max_consecutive_failures`` failed attempts in a row end the run
   (the clutter protocol's rule: a scene that defeats the planner twice in a row will not be cleared by
   trying it forever).
+- **A refusal is not an attempt.** A grasp whose motion was refused before the arm moved (no motion
+  found, or the check in the twin refused it) is never offered again, but counts neither as an attempt
+  nor as a failure: nothing was tried, and the next grasp is chosen at once.
 - **A bounded run.** At most ``max_attempts`` attempts when set.
 
 What counts as "nothing left to try" (an empty table, no detection, no grasp offered) is the caller's
@@ -51,6 +54,8 @@ class ClearingPolicy:
     max_consecutive_failures: int = DEFAULT_MAX_CONSECUTIVE_FAILURES
     max_attempts: int | None = None
     failed_poses: list[FloatArray] = field(default_factory=list)
+    refused_poses: list[FloatArray] = field(default_factory=list)
+    refusals: int = 0
     attempts: int = 0
     successes: int = 0
     consecutive_failures: int = 0
@@ -62,8 +67,13 @@ class ClearingPolicy:
             raise ValueError(f"max_attempts must be at least 1 (or None), got {self.max_attempts}")
 
     def failed_before(self, grasp: GraspCandidate) -> bool:
-        """True when ``grasp`` repeats a grasp that failed earlier in this run."""
-        return any(same_grasp(grasp.pose, failed) for failed in self.failed_poses)
+        """True when ``grasp`` repeats a grasp that failed or was refused earlier in this run."""
+        return any(same_grasp(grasp.pose, failed) for failed in (*self.failed_poses, *self.refused_poses))
+
+    def refuse(self, grasp: GraspCandidate) -> None:
+        """Remember a grasp refused before the arm moved: never offered again, not an attempt."""
+        self.refusals += 1
+        self.refused_poses.append(np.array(grasp.pose, dtype=np.float64, copy=True))
 
     def choose(self, offers: Sequence[OfferT], grasp_of: Callable[[OfferT], GraspCandidate]) -> OfferT | None:
         """The best-scored offer whose grasp has not failed before (ties: the first offered), or None
@@ -81,8 +91,8 @@ class ClearingPolicy:
         return best
 
     def record(self, success: bool, grasp: GraspCandidate | None = None) -> ClearingStop | None:
-        """Count one attempt (executed, or refused before the arm moved: both are failures unless it
-        succeeded) and return why the run must end now, if it must. A failed grasp is remembered."""
+        """Count one executed attempt and return why the run must end now, if it must. A failed grasp
+        is remembered."""
         self.attempts += 1
         if success:
             self.successes += 1

@@ -47,10 +47,12 @@ Rules, and why:
   already touching at the URDF's zero pose or the arm's home pose, fingers open or closed (such pairs
   touch by construction, as the two fingers do when closed), computed once per twin.
 - Fingers: the joints of the URDF outside the planning group (the Panda's two finger joints) are set
-  to half the opening each, ``gripper_width_m`` or the arm's widest, for the whole motion. While they
-  hold the object (after segment ``motion.close_after`` until ``motion.open_after``) they close only
-  as far as the object's width, which the twin does not know: the opening it was told is the widest
-  they can be, so a finger contact it finds then may come a few millimetres early, and none is missed.
+  to half the opening each, ``gripper_width_m`` or the arm's widest. While they hold the object
+  (after segment ``motion.close_after`` until ``motion.open_after``) they are at the motion's
+  ``held_width_m`` (when it says) and are checked against the fixtures only: closed on the object,
+  they are inside the space it takes and may brush the neighbours it rises past. On a guarded segment
+  (the approach's last line) the fingers' first contact with the scene is where the move would stop:
+  within ``GUARDED_STOP_MAX_M`` of the grasp the fingers close there, further short it is refused.
   The held object is a box attached to the gripper (the target's points at the grasp, in the gripper
   frame, their 5th to 95th percentiles less a few millimetres of depth noise), checked against the
   fixtures and the scene from the carry on; not on the lift, which raises it straight off the table
@@ -103,6 +105,9 @@ MAX_COMPOUND_SHAPES = 16
 """pybullet keeps only the first 16 shapes given to ``createCollisionShapeArray`` (silently)."""
 MAX_BODY_LINKS = 127
 """pybullet keeps only the first 128 links (base included) given to ``createMultiBody`` (silently)."""
+GUARDED_STOP_MAX_M = 0.015
+"""A guarded approach whose fingers first touch the scene this close to the grasp closes there; further
+short, the pick would miss the target or push a neighbour, and is refused."""
 HELD_SHRINK_M = 0.003
 """The held object's box is this much smaller each side than its points' extent: depth noise widens it."""
 REBUILDS_BEFORE_RESET = 200
@@ -350,6 +355,8 @@ class TwinCheck:
         )
         # The gripper: the movable joints outside the planning group (the Panda's two fingers).
         self._gripper_joints = tuple(j for n, j in self._joint_index.items() if n not in self.arm.joint_names)
+        # The links the gripper's joints move: the fingers, which a guarded approach may stop on.
+        self._finger_links = frozenset(self._gripper_joints)
 
     def _find_self_pairs(self) -> frozenset[tuple[int, int]]:
         """Link pairs checked for self-collision: not adjacent, not touching at the zero or home pose."""
@@ -611,9 +618,15 @@ class TwinCheck:
             i for i in range(motion.close_after + 1, motion.open_after + 1) if motion.segments[i].phase != "lift"
         }
         previous_end = q_start
+        holding = set(range(motion.close_after + 1, motion.open_after + 1))
         for i, segment in enumerate(motion.segments):
             traj = segment.trajectory
             during = f"the {segment.phase}"
+            held_width = motion.held_width_m if i in holding and motion.held_width_m is not None else width
+            for j in self._gripper_joints:
+                if j not in joints:
+                    each = float(np.clip(held_width / 2.0, self._lower[j], self._upper[j]))
+                    p.resetJointState(robot, j, each, 0.0, physicsClientId=c)
             jump = np.abs(traj.positions[0] - previous_end)
             if jump.max() > JOIN_TOLERANCE_RAD:
                 k = int(np.argmax(jump))
@@ -630,13 +643,24 @@ class TwinCheck:
                 if k >= limit_at:
                     break
                 p.resetJointStatesMultiDof(robot, joints, q[k, :, None].tolist(), physicsClientId=c)
-                hit = self._contact()
+                hit = self._contact(guarded=segment.guarded, holding=i in holding)
+                if hit is not None and hit[1] == "guard":
+                    # The guarded move stops at its first contact and the fingers close there: fine
+                    # just short of the grasp, a miss or a push on a neighbour further up.
+                    short = self._short_of_grasp(np.asarray(motion.grasp_pose, dtype=np.float64))
+                    if short <= GUARDED_STOP_MAX_M:
+                        break
+                    t = float(times[k])
+                    reason = (f"the approach would stop {short * 100:.1f} cm short of the grasp, a finger on an "
+                              f"object in the scene {t:.2f} s into {during}")
+                    return _Problem("collision", reason, i, segment.phase, t)
                 if hit is None and held is not None and i in carrying:
                     held_hit = self._held_contact(held)
                     hit = None if held_hit is None else (held_hit, "collision")
                 if hit is not None:
                     t = float(times[k])
-                    return _Problem(hit[1], f"{hit[0]} {t:.2f} s into {during}", i, segment.phase, t)
+                    kind: TwinVerdictKind = "self_collision" if hit[1] == "self_collision" else "collision"
+                    return _Problem(kind, f"{hit[0]} {t:.2f} s into {during}", i, segment.phase, t)
             if limit_at < q.shape[0]:
                 fine = JointTrajectory(names, times, q, np.zeros_like(q), np.zeros_like(q))
                 text = (
@@ -650,7 +674,9 @@ class TwinCheck:
                     return _Problem("reach", reason, i, segment.phase, traj.duration_s)
         return None
 
-    def _contact(self) -> tuple[str, Literal["collision", "self_collision"]] | None:
+    def _contact(
+        self, *, guarded: bool = False, holding: bool = False
+    ) -> tuple[str, Literal["collision", "self_collision", "guard"]] | None:
         """What the arm touches at its present joints, in words, or None.
 
         One collision detection pass finds the candidate pairs (broad phase and all); each is confirmed
@@ -670,6 +696,20 @@ class TwinCheck:
                 self_pairs.add((min(link_a, link_b), max(link_a, link_b)))
             else:
                 obstacle_pairs.add((body_b, link_a, link_b))
+        if holding:
+            # Closed on the object, the fingers are inside the space it takes; they may brush the
+            # neighbours it rises past. The fixtures stay checked, and the object itself is.
+            voxel_bodies = {o.body for o in self._voxels}
+            obstacle_pairs = {(b, link, o) for b, link, o in obstacle_pairs
+                              if not (b in voxel_bodies and link in self._finger_links)}
+        if guarded:
+            voxel_bodies = {o.body for o in self._voxels}
+            touching = [(b, link) for b, link, _ in obstacle_pairs if b in voxel_bodies and link in self._finger_links]
+            obstacle_pairs = {(b, link, o) for b, link, o in obstacle_pairs
+                              if not (b in voxel_bodies and link in self._finger_links)}
+            guard_hit = any(p.getClosestPoints(robot, b, 0.0, linkIndexA=link, physicsClientId=c) for b, link in touching)
+        else:
+            guard_hit = False
         deepest: tuple[float, str] | None = None
         for obstacle in (self._fixtures, *self._voxels):
             if obstacle is None:
@@ -695,6 +735,8 @@ class TwinCheck:
                     deepest = (distance, text)
         if deepest is not None:
             return deepest[1], "collision"
+        if guard_hit:
+            return "a finger would touch an object in the scene", "guard"
         for a, b in sorted(self_pairs):
             if (a, b) not in self._self_pairs:
                 continue
@@ -707,6 +749,11 @@ class TwinCheck:
                     )
                 return f"{words_b} would hit {words_a}", "self_collision"
         return None
+
+    def _short_of_grasp(self, grasp: FloatArray) -> float:
+        """How far the gripper frame, as the arm stands now, is from the grasp along the approach."""
+        state = p.getLinkState(self._robot, self._gripper_link, computeForwardKinematics=True, physicsClientId=self.client)
+        return float(max(0.0, (grasp[:3, 3] - np.asarray(state[4], dtype=np.float64)) @ grasp[:3, 2]))
 
     def _reach_miss(self, joints: list[int], q: FloatArray, goal: FloatArray) -> str | None:
         """How far the gripper frame at joints ``q`` is from ``goal``, in words; None within tolerance."""

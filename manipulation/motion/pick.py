@@ -71,6 +71,11 @@ def _with_rotation(position: npt.ArrayLike, rotation: FloatArray) -> FloatArray:
     return pose
 
 
+def _held_width(plan: PickPlan) -> float:
+    """The fingers' opening on the object: its width, squeezed a little."""
+    return max(0.0, float(plan.grasp.width) - 0.005)
+
+
 @dataclass
 class _Path:
     phase: PickPhase
@@ -192,7 +197,7 @@ class PickMotionPlanner:
         cfg = self.config
         robot = self.robot
         open_w = plan.open_width
-        held_w = max(0.0, float(plan.grasp.width) - 0.005)
+        held_w = _held_width(plan)
         grasp_pose = _with_rotation(plan.grasp.pose[:3, 3], r_grasp)
         pre_pose = _with_rotation(grasp_pose[:3, 3] - r_grasp[:, 2] * plan.pre_grasp_distance, r_grasp)
         lift_pose = _with_rotation(grasp_pose[:3, 3] + np.array([0.0, 0.0, plan.lift_height]), r_grasp)
@@ -264,7 +269,7 @@ class PickMotionPlanner:
             segments.append(MotionSegment(path.phase, path.kind, trajectory, guarded=path.guarded, label=path.label))
         return PickMotion(
             segments=tuple(segments), close_after=1, open_after=4, grasp_pose=grasp_pose, place_pose=place_pose,
-            speed_scale=self.config.speed_scale,
+            speed_scale=self.config.speed_scale, held_width_m=_held_width(plan),
         )
 
     def lift_from(self, q_now: npt.ArrayLike, height_m: float, gripper_width_m: float) -> MotionSegment | None:

@@ -7,8 +7,9 @@ skin (within a voxel of the target's own points) and the table's surface are dro
 the hand must reach the target, and the table is already a box.
 
 Each check asks one set of collision pairs: ``free`` (every link against everything, a margin kept
-from the observed scene), ``near`` (the straight lines by the target: no margin; the fingers and hand
-may come close to the target's neighbours but not into them), ``held`` (carrying: the fingers hold
+from the observed scene), ``near`` (the guarded line in to the grasp: no margin, and the fingers are
+not checked against the observed scene: the guarded move stops at their first contact, and the twin
+judges how far short of the grasp that is), ``held`` (carrying: the fingers hold
 the object, so they are not checked against the observed scene) and ``reach`` (is a grasp pose
 reachable: the arm without its fingers against the fixtures, with a margin).
 """
@@ -131,6 +132,8 @@ class CollisionScene:
                     if link in base and self.fixture_kind.get(obstacle) == "table":
                         continue
                     if obstacle == self.observed_id and (mode == "reach" or (mode == "held" and link in gripper)):
+                        continue
+                    if obstacle == self.observed_id and mode == "near" and link in fingers:
                         continue
                     if mode == "reach" and link in fingers:
                         continue

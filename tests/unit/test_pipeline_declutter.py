@@ -56,6 +56,16 @@ def test_a_success_remembers_nothing_and_resets_the_failure_count() -> None:
     assert len(policy.failed_poses) == 2  # the two failed grasps, not the success
 
 
+def test_a_refused_grasp_is_never_offered_again_and_is_not_an_attempt() -> None:
+    policy = ClearingPolicy(max_consecutive_failures=1)
+    refused, other = grasp(0.5, 0.9), grasp(0.6, 0.4)
+    for _ in range(3):  # refusals never end a run: nothing was tried
+        policy.refuse(refused)
+    assert policy.attempts == 0 and policy.consecutive_failures == 0 and policy.refusals == 3
+    assert policy.stop_reason() is None
+    assert policy.choose([refused, other], itself) is other
+
+
 def test_runs_end_after_the_consecutive_failures_or_the_attempt_limit() -> None:
     policy = ClearingPolicy(max_consecutive_failures=3)
     assert [policy.record(False) for _ in range(3)] == [None, None, "repeated failures"]

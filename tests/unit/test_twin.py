@@ -252,7 +252,8 @@ def test_the_target_may_be_touched_but_the_same_points_as_an_obstacle_refuse(
     verdict = twin.check(motion, scene(obstacles=target, target=np.zeros((0, 3))), HOME, gripper_width_m=narrow)
     assert verdict.kind == "collision", verdict.reason
     assert verdict.segment == 1 and verdict.phase == "approach"
-    assert "a finger would hit an object in the scene" in verdict.reason
+    # the approach is guarded: its fingers would meet the object well short of the grasp
+    assert "short of the grasp, a finger on an object in the scene" in verdict.reason
 
 
 def test_an_arm_folding_onto_itself_is_refused(twin: TwinCheck, waypoints: Waypoints) -> None:
