@@ -8,6 +8,7 @@ order in operator words, and the twin must never touch another pybullet client.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from dataclasses import replace
 
 import numpy as np
 import numpy.typing as npt
@@ -369,3 +370,24 @@ if __name__ == "__main__":
     print(f"  median check {np.median(same):.1f} ms (same scene), {np.median(moved):.1f} ms (new scene each check)")
     check.close()
     k.close()
+
+
+def test_a_guarded_approach_may_end_on_a_neighbour_just_short_of_the_grasp(
+    twin: TwinCheck, waypoints: Waypoints
+) -> None:
+    motion = pick(waypoints)
+    grasp = waypoints.grasp_pose
+    # a 2 x 2 cm neighbour under one finger, 1.5 cm outside the target's side
+    finger = grasp[:3, 3] + grasp[:3, 1] * 0.05
+
+    def neighbour(height: float) -> FloatArray:
+        return box_surface((finger[0], finger[1], height / 2.0), (0.02, 0.02, height), spacing=0.004)
+
+    low = twin.check(motion, scene(obstacles=neighbour(0.03)), HOME)
+    assert low.ok, low.reason  # the fingers first touch it within the guard's reach of the grasp: they close there
+    unguarded = replace(motion, segments=tuple(replace(s, guarded=False) for s in motion.segments))
+    touched = twin.check(unguarded, scene(obstacles=neighbour(0.03)), HOME)
+    assert not touched.ok and "finger" in touched.reason, touched.reason  # the same line unguarded: a collision
+    tall = twin.check(motion, scene(obstacles=neighbour(0.09)), HOME)
+    assert not tall.ok and tall.phase == "approach"
+    assert "short of the grasp" in tall.reason, tall.reason
