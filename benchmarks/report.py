@@ -531,6 +531,9 @@ TEMPLATE = """
 
     @motion_clutter
 
+    The grasp planner's time with the reachability check of each (pybullet's IK before, the motion stack's after),
+    `--plan-only`, back to back: @motion_plan_speed
+
     ## Clutter removal
     `benchmarks.clutter` runs VGN / GIGA's clutter-removal protocol on our pipeline in pybullet: each round is a seeded
     scene of random held-out objects, heaped (`pile`) or stood apart (`packed`), with the protocol's `dex` depth
@@ -640,6 +643,7 @@ MOTION_PICK = ("motion-pick-k1-before.json", "motion-pick-k1-after.json", "motio
 MOTION_CLUTTER = (("motion-clutter-pile-before.json", "before"), ("motion-clutter-pile-after.json", "after"),
                   ("motion-clutter-packed-before.json", "before"), ("motion-clutter-packed-after.json", "after"))
 TWIN = ("twin.json",)
+MOTION_PLAN_SPEED = ("motion-plan-speed-before.json", "motion-plan-speed-after.json")
 
 
 def motion(res: Results) -> Blocks:
@@ -650,6 +654,9 @@ def motion(res: Results) -> Blocks:
             for name, d in res.present(TWIN)]
     kinds = [[kind, str(v["made"]), num(v["refused_rate"])]
              for _, d in res.present(TWIN) for kind, v in d["bad_by_kind"].items()]
+    plan_speed = [[first(name, i), named(r), str(r["plans"]),
+                   " / ".join(ms(r[f"plan_ms_{k}"]) for k in ("median", "p90", "min"))]
+                  for name, d in res.present(MOTION_PLAN_SPEED) for i, r in enumerate(d["results"])]
     clutter_rows = clutter_table(res, MOTION_CLUTTER, ("scene", "rounds", "gsr", "dr", "cleared", "plan", "round",
                                                       "failures"))
     return {"motion_twin": [*table(["file", "scenes (seeds)", "bad refused (motions)", "valid refused (grasps)",
@@ -657,6 +664,8 @@ def motion(res: Results) -> Blocks:
                                    twin), *sources(res, TWIN)],
             "motion_twin_kinds": table(["bad motion", "made", "refused"], kinds),
             "motion_pick": pick_table(res, MOTION_PICK),
+            "motion_plan_speed": [*table(["file", "planner", "plans", "plan ms median / p90 / min"], plan_speed),
+                                  *sources(res, MOTION_PLAN_SPEED)],
             "motion_clutter": clutter_rows}
 
 
