@@ -85,6 +85,24 @@ def _note_signals() -> None:
         signal.signal(signum, handler)
 
 
+def _terminate_as_interrupt() -> None:
+    """Make SIGTERM stop a command as Ctrl+C does (call after ``rclpy.init``): it is what ``ros2
+    launch``, systemd and container runtimes send, and rclpy's own handlers leave it to the default,
+    which a process spinning in native code does not act on promptly. The handler rclpy.init left
+    in place runs first (it shuts the contexts down); then the spin loop is interrupted."""
+    import signal
+
+    previous = signal.getsignal(signal.SIGTERM)
+
+    def handler(num: int, frame: Any) -> None:
+        _SIGNALLED[0] = True
+        if callable(previous) and previous not in (signal.SIG_DFL, signal.SIG_IGN):
+            previous(num, frame)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
+
+
 def _signalled() -> bool:
     return _SIGNALLED[0]
 
@@ -133,6 +151,7 @@ def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) 
     context = Context()
     _note_signals()
     rclpy.init(context=context)
+    _terminate_as_interrupt()
     detector = None
     try:
         node = rclpy.create_node("pick_console_sim", context=context)
@@ -219,6 +238,7 @@ def run_detect(options: DetectOptions, *, ready: Callable[[str], None] | None = 
     context = Context()
     _note_signals()
     rclpy.init(context=context)
+    _terminate_as_interrupt()
     try:
         node = rclpy.create_node("pick_console_detect", context=context)
         logic = DetectNode(
@@ -276,6 +296,7 @@ def run_pick(options: PickOptions, *, out: Callable[[str], None] = print) -> int
     context = Context()
     _note_signals()
     rclpy.init(context=context)
+    _terminate_as_interrupt()
     try:
         node = rclpy.create_node("pick_console_pick_client", context=context)
         client = ActionClient(node, Pick, PICK_ACTION)
