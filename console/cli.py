@@ -12,6 +12,7 @@ Every flag is checked before anything slow starts; a bad one is a one-line messa
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import subprocess
@@ -31,6 +32,7 @@ from access import (
     tls_problem,
     token_problem,
 )
+from core.trajectory import DEFAULT_SPEED_SCALE
 from ros.cli import SUBCOMMANDS as ROS_SUBCOMMANDS
 from ros.cli import add_camera_option, camera_cell_factory
 
@@ -110,6 +112,9 @@ def build_serve_parser() -> argparse.ArgumentParser:
         ),
     )
     parser.add_argument("--threshold", type=float, default=None, help="detection score threshold in [0, 1] (default: the backend's)")
+    parser.add_argument("--speed-scale", type=float, default=DEFAULT_SPEED_SCALE, metavar="S",
+                        help="the arm's motion speed as a share of its joint velocity limits (and, squared, its "
+                             f"acceleration limits), in (0, 1] (default {DEFAULT_SPEED_SCALE})")
     parser.add_argument("--record", type=Path, default=None, help="recording file (default runs/session-<time>.rrd)")
     parser.add_argument("--no-record", action="store_true", help="do not write a recording")
     parser.add_argument("--graspable-only", action="store_true", help="only place objects the gripper can hold")
@@ -133,6 +138,8 @@ def serve_problem(args: argparse.Namespace, environ: dict[str, str] | os._Enviro
         return f"--threshold must be in [0, 1], got {args.threshold}", None
     if args.seed < 0:
         return f"--seed must be non-negative, got {args.seed}", None
+    if not (math.isfinite(args.speed_scale) and 0.0 < args.speed_scale <= 1.0):
+        return f"--speed-scale must be in (0, 1], got {args.speed_scale}", None
     if args.seed > MAX_SEED:
         return f"--seed must be at most {MAX_SEED}, got {args.seed}", None
     if not 1 <= args.max_viewers <= 256:
@@ -212,6 +219,7 @@ def _serve(argv: list[str]) -> int:
         num_objects=args.objects,
         model=args.model,
         threshold=args.threshold,
+        speed_scale=args.speed_scale,
         record_path=record_path,
         record=not args.no_record,
         graspable_only=args.graspable_only,

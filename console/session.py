@@ -68,7 +68,9 @@ from core.cell import ExecutionStep, PickOutcome, TargetError, WorkCell
 from core.detection import Detection, DetectionResult
 from core.frames import RGBDFrame
 from core.grasp import GraspCandidate, PickPhase, PickPlan
+from core.trajectory import DEFAULT_SPEED_SCALE
 from manipulation import PlanError
+from manipulation.motion import MotionConfig
 from perception import Detector, QueryError, make_encoder, parse_query
 from pipeline import GraspSet, PickPipeline
 from pipeline.declutter import DEFAULT_MAX_CONSECUTIVE_FAILURES
@@ -149,6 +151,9 @@ class SessionConfig:
     pick_speed: float | None = None
     """At most this many sim seconds per wall second while the arm moves, so that a pick can be
     watched (:class:`console.watching.PickPacer`); None: as fast as the cell runs."""
+    speed_scale: float = DEFAULT_SPEED_SCALE
+    """The arm's planned speed: the share of its joint velocity limits (and, squared, its
+    acceleration limits) its trajectories are timed for (``manipulation.motion.MotionConfig``)."""
 
 
 class Session:
@@ -195,7 +200,7 @@ class Session:
                 encoder, threshold=self.config.threshold
             )
         self.detector = detector
-        self.pipeline = PickPipeline(self.cell, detector)
+        self.pipeline = PickPipeline(self.cell, detector, motion=MotionConfig(speed_scale=self.config.speed_scale))
         if recorder is None and self.config.record:
             path = self.config.record_path or default_record_path()
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -542,7 +547,7 @@ class Session:
     def _set_cell(self, cell: WorkCell) -> None:
         self.pipeline.close()  # its twin and motion caches were the old cell's
         self.cell = cell
-        self.pipeline = PickPipeline(cell, self.detector)
+        self.pipeline = PickPipeline(cell, self.detector, motion=MotionConfig(speed_scale=self.config.speed_scale))
         fixed = CellDescription.of(cell)
         with self._lock:
             self._fixed = fixed

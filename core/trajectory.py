@@ -19,6 +19,10 @@ from core.grasp import PickPhase
 
 FloatArray = npt.NDArray[np.float64]
 
+DEFAULT_SPEED_SCALE = 0.5
+"""Trajectories are timed for this share of the joint velocity limits (and, squared, of the
+acceleration limits) unless told otherwise."""
+
 SegmentKind = Literal["free", "line"]
 """How a segment was planned: a free motion (sampling planner, any path that keeps clear) or a
 straight line of the gripper (approach, lift, place), checked pose by pose."""

@@ -8,7 +8,8 @@ Typical use, as the pick pipeline does it::
     motion = PickMotionPlanner(robot, scene).plan(plan, cell.joint_positions()[:7])
 """
 
-from manipulation.motion.pick import DEFAULT_SPEED_SCALE, ArmReach, MotionConfig, PickMotionError, PickMotionPlanner
+from core.trajectory import DEFAULT_SPEED_SCALE
+from manipulation.motion.pick import ArmReach, MotionConfig, PickMotionError, PickMotionPlanner
 from manipulation.motion.planner import MotionPlanner, MotionPlanningError, line_poses
 from manipulation.motion.robot import IKSolution, RobotModel
 from manipulation.motion.scene import CheckMode, Collision, CollisionScene

@@ -27,7 +27,7 @@ from core.arm import ArmDescription
 from core.cell import Fixture
 from core.geometry import rotation_about_z
 from core.grasp import PICK_PHASES, PickPhase, PickPlan
-from core.trajectory import MotionSegment, PickMotion, SegmentKind
+from core.trajectory import DEFAULT_SPEED_SCALE, MotionSegment, PickMotion, SegmentKind
 from manipulation.motion.planner import LinePlan, MotionPlanner, MotionPlanningError
 from manipulation.motion.robot import RobotModel
 from manipulation.motion.scene import CheckMode, CollisionScene
@@ -35,7 +35,6 @@ from manipulation.motion.timing import time_path
 
 FloatArray = npt.NDArray[np.float64]
 
-DEFAULT_SPEED_SCALE = 0.5
 
 
 @dataclass(frozen=True)
@@ -53,6 +52,10 @@ class MotionConfig:
     place_hover_m: float = 0.05
     approach_step_m: float = 0.01
     line_step_m: float = 0.02
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.speed_scale) and 0.0 < self.speed_scale <= 1.0):
+            raise ValueError(f"speed scale must be in (0, 1], got {self.speed_scale}")
 
 
 class PickMotionError(RuntimeError):

@@ -28,7 +28,7 @@ def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str
 def test_help_explains_flags_without_loading_the_stack() -> None:
     done = run_cli("--help", timeout=30)
     assert done.returncode == 0
-    for flag in ("--seed", "--objects", "--model", "--port", "--record", "--threshold"):
+    for flag in ("--seed", "--objects", "--model", "--port", "--record", "--threshold", "--speed-scale"):
         assert flag in done.stdout
     assert "replay" in done.stdout and "--camera {sim,ros}" in done.stdout and "ros-sim" in done.stdout
     probe = subprocess.run(
@@ -51,6 +51,9 @@ def test_the_ros_bridge_commands_are_pick_console_subcommands(command: str, caps
         (["--objects", "0"], "--objects must be between 1 and 10"),
         (["--threshold", "1.5"], "--threshold must be in [0, 1]"),
         (["--seed", "-3"], "--seed must be non-negative"),
+        (["--speed-scale", "0"], "--speed-scale must be in (0, 1]"),
+        (["--speed-scale", "1.5"], "--speed-scale must be in (0, 1]"),
+        (["--speed-scale", "nan"], "--speed-scale must be in (0, 1]"),
     ],
 )
 def test_bad_arguments_are_refused_clearly(args: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:

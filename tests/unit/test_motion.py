@@ -13,6 +13,7 @@ from core.grasp import GraspCandidate, PickPlan
 from core.trajectory import JointTrajectory
 from manipulation.motion import (
     CollisionScene,
+    MotionConfig,
     MotionPlanner,
     MotionPlanningError,
     PickMotionError,
@@ -143,3 +144,15 @@ def test_a_grasp_into_the_table_has_no_motion(robot: RobotModel) -> None:
     with pytest.raises(PickMotionError) as refused:
         PickMotionPlanner(robot, scene).plan(plan, robot.home)
     assert refused.value.phase == "approach" and "table" in refused.value.reason
+
+
+def test_the_speed_scale_times_the_same_pick_slower(robot: RobotModel) -> None:
+    scene = CollisionScene(robot, (TABLE,), table_height=0.0)
+    plan = PickPlan(grasp=_grasp(), place_position=PLACE)
+    fast = PickMotionPlanner(robot, scene, MotionConfig(speed_scale=1.0)).plan(plan, robot.home)
+    slow = PickMotionPlanner(robot, scene, MotionConfig(speed_scale=0.25)).plan(plan, robot.home)
+    assert slow.speed_scale == 0.25 and slow.duration_s > fast.duration_s
+    for segment in slow.segments:
+        assert np.all(np.abs(segment.trajectory.velocities) <= robot.max_velocity * 0.25 + 1e-9)
+    with pytest.raises(ValueError, match="speed scale"):
+        MotionConfig(speed_scale=0.0)
