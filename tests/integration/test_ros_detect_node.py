@@ -109,8 +109,11 @@ class Graph:
             self.pub_pose.publish(PoseStamped(header=cv.make_header(self.stamp, "world"), pose=cv.pose_msg(self.frame.cam_to_world)))
         if info:
             self.pub_info.publish(info_msg)
-            # the info (latched by real drivers) must be in before the images: topics are not ordered
-            wait_until(lambda: self.logic.assembler.info is not None, 10, "the camera info")
+            # the info (latched by real drivers) must be in before the images: topics are not ordered,
+            # and an earlier test's info (another size) must not meet this frame's images
+            stamp = self.stamp
+            wait_until(lambda: (info := self.logic.assembler.info) is not None and cv.stamp_ns(info.header.stamp) >= stamp,
+                       10, "the camera info")
         time.sleep(0.05)
         self.pub_depth.publish(depth_msg)
         self.pub_rgb.publish(rgb_msg)
@@ -232,7 +235,7 @@ def test_latest_frame_wins_and_drops_are_counted(graph: Graph) -> None:
         logic.pipeline.detect = original  # type: ignore[method-assign]
     wait_until(lambda: any(s.frames_dropped >= 3 for s in graph.stats), 10, "a stats message counting the drops")
     last = graph.stats[-1]
-    assert last.frames_processed >= 3 and last.query == QUERY
+    assert last.frames_processed >= 2 and last.query == QUERY  # at least the held frame and the newest
     summary = logic.stats_summary()
     assert int(summary["frames_dropped"]) >= 3 and float(summary["latency_ms_median"]) > 0
     # The latency's breakdown accounts for it: transport + wait in the slot + processing, per frame
