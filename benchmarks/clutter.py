@@ -487,20 +487,6 @@ def run_round(item: RoundItem) -> dict[str, Any]:
                     att.failure, att.phase = "no_grasp", "planning"
                     att.reason = error or ("every offered grasp failed before in this round" if offers
                                            else "no executable grasp offered")
-            if offer is None:
-                if cfg.targets != "query":
-                    end = "no_grasp"  # the protocol: a round ends when no grasp is proposed
-                    if not targets:
-                        end = "no_target"
-                    end_detail = {"targets": att.targets, "offers": att.offers, "reason": att.reason,
-                                  "refusals": att.refusals}
-                    break
-                attempts.append(att)
-                stop = policy.record(False)
-                if stop is not None:
-                    end = ROUND_ENDS[stop]
-                    break
-                continue
             checked: tuple[PickPlan, MotionCheck] | str | None = None
             while offer is not None and cfg.hand == "arm":
                 checked = _checked_motion(ctx, offer, targets[offer.target])
@@ -510,13 +496,18 @@ def run_round(item: RoundItem) -> dict[str, Any]:
                 att.motion_refusals.append(f"{checked[1].kind}: {checked[1].reason}")
                 policy.refuse(offer.grasp)
                 offer, checked = policy.choose(offers, lambda o: o.grasp), None
+                if offer is None:
+                    att.failure, att.phase = "no_grasp", "planning"
+                    att.reason = f"every offered grasp's motion was refused ({len(att.motion_refusals)})"
             if offer is None:
-                att.failure, att.phase = "no_grasp", "planning"
-                att.reason = f"every offered grasp's motion was refused ({len(att.motion_refusals)})"
                 if cfg.targets != "query":
-                    end = "no_grasp"
-                    end_detail = {"targets": att.targets, "offers": att.offers, "reason": att.reason}
-                    attempts.append(att)
+                    end = "no_grasp"  # the protocol: a round ends when no grasp is proposed
+                    if not targets:
+                        end = "no_target"
+                    end_detail = {"targets": att.targets, "offers": att.offers, "reason": att.reason,
+                                  "refusals": att.refusals}
+                    if att.motion_refusals:
+                        attempts.append(att)  # not executed, but its refused motions are the round's log
                     break
                 attempts.append(att)
                 stop = policy.record(False)

@@ -10,7 +10,6 @@ every limit.
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -20,6 +19,7 @@ import toppra.algorithm as toppra_algorithm
 import toppra.constraint as toppra_constraint
 
 from core.trajectory import JointTrajectory
+from manipulation.motion.planner import densify
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -34,14 +34,6 @@ class TimingError(RuntimeError):
 
 
 DENSIFY_STEP_RAD = 0.05
-
-
-def _densify(waypoints: FloatArray, step: float) -> FloatArray:
-    rows = [waypoints[0]]
-    for a, b in itertools.pairwise(waypoints):
-        n = max(1, int(np.ceil(float(np.max(np.abs(b - a))) / step)))
-        rows.extend(a + (b - a) * (i / n) for i in range(1, n + 1))
-    return np.vstack(rows)
 
 
 def _dedupe(waypoints: FloatArray) -> FloatArray:
@@ -85,7 +77,7 @@ def time_path(
     lower, upper = (np.asarray(v, dtype=np.float64) for v in position_limits)
     if np.all(trajectory.positions >= lower) and np.all(trajectory.positions <= upper):
         return trajectory
-    dense = _densify(_dedupe(path), DENSIFY_STEP_RAD)
+    dense = densify(_dedupe(path), DENSIFY_STEP_RAD)
     return _time_once(joint_names, dense, max_velocity, max_acceleration, speed_scale, max_cartesian_speed,
                       gripper_position, max_cartesian_acceleration)
 
