@@ -21,6 +21,9 @@ import websockets.sync.client
 import zstandard
 from viser import _messages as vm
 
+OPEN_TIMEOUT_S = 30.0
+"""How long the websocket handshake may take: the console builds its panels and scene for a client
+before it answers, which on two loaded cores has taken longer than ten seconds."""
 SUBPROTOCOL = f"viser-v{viser.__version__}"
 
 
@@ -73,7 +76,7 @@ class RawClient:
         self.url = url
         self.connection = websockets.sync.client.connect(
             url, subprotocols=[websockets.Subprotocol(SUBPROTOCOL)], additional_headers=headers,
-            max_size=None, open_timeout=10, compression=None, ssl=ssl_context,
+            max_size=None, open_timeout=OPEN_TIMEOUT_S, compression=None, ssl=ssl_context,
         )
         self.types: list[str] = []
         self.messages: list[dict[str, Any]] = []
