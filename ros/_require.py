@@ -11,8 +11,13 @@ INSTALL_HINT = (
 
 # (module, what provides it): rclpy and the stock messages come from the extra's wheels; the rest from
 # the build script.
-_WHEEL_MODULES = ("rclpy", "rclpy.action", "sensor_msgs.msg", "geometry_msgs.msg", "std_msgs.msg", "visualization_msgs.msg")
-_BUILT_MODULES = ("vision_msgs.msg", "tf2_msgs.msg", "pick_console_interfaces.action", "pick_console_interfaces.msg")
+_WHEEL_MODULES = (
+    "rclpy", "rclpy.action", "sensor_msgs.msg", "geometry_msgs.msg", "std_msgs.msg", "visualization_msgs.msg",
+    "trajectory_msgs.msg",
+)
+_BUILT_MODULES = (
+    "vision_msgs.msg", "tf2_msgs.msg", "control_msgs.action", "pick_console_interfaces.action", "pick_console_interfaces.msg",
+)
 
 
 class RosUnavailable(RuntimeError):

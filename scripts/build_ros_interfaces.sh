@@ -4,6 +4,7 @@
 #
 #   vision_msgs              the Detection2DArray / Detection3DArray subset of vision_msgs 4.1.1 (not on PyPI)
 #   tf2_msgs                 TFMessage (not on PyPI)
+#   control_msgs             the FollowJointTrajectory / GripperCommand subset of control_msgs 6.8.0 (not on PyPI)
 #   pick_console_interfaces  our Pick action and DetectorStats message
 #
 # Needs the ros extra installed first (`pip install -e '.[ros]'`: rclpy, the message wheels and the rosidl
@@ -26,9 +27,9 @@ VENV=${VENV:-$ROOT/.venv}
 PY=$VENV/bin/python
 FORCE=0
 [[ "${1:-}" == "--force" ]] && FORCE=1
-PACKAGES=(vision_msgs tf2_msgs pick_console_interfaces)
+PACKAGES=(vision_msgs tf2_msgs control_msgs pick_console_interfaces)
 
-if ! "$PY" -c "import rclpy, rosidl_generator_py, geometry_msgs.msg, action_msgs.msg" 2>/dev/null; then
+if ! "$PY" -c "import rclpy, rosidl_generator_py, geometry_msgs.msg, trajectory_msgs.msg, action_msgs.msg" 2>/dev/null; then
   echo "error: the ROS 2 wheels are not in $VENV; install them first: $PY -m pip install -e '.[ros]'" >&2
   exit 2
 fi
@@ -106,12 +107,15 @@ done
 "$PY" - <<'PYEOF'
 from rclpy.type_support import check_for_type_support
 
+from control_msgs.action import FollowJointTrajectory, GripperCommand
+from control_msgs.msg import JointTolerance
 from pick_console_interfaces.action import Pick
 from pick_console_interfaces.msg import DetectorStats
 from tf2_msgs.msg import TFMessage
 from vision_msgs.msg import Detection2DArray, Detection3DArray
 
-for cls in (Detection2DArray, Detection3DArray, TFMessage, DetectorStats, Pick):
+for cls in (Detection2DArray, Detection3DArray, TFMessage, JointTolerance, FollowJointTrajectory, GripperCommand,
+            DetectorStats, Pick):
     check_for_type_support(cls)
-print("==> ROS 2 interfaces ready: vision_msgs, tf2_msgs, pick_console_interfaces")
+print("==> ROS 2 interfaces ready: vision_msgs, tf2_msgs, control_msgs, pick_console_interfaces")
 PYEOF
