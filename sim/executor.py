@@ -23,7 +23,7 @@ finger contacts, the object's height and its final resting place against the tra
 from __future__ import annotations
 
 import threading
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 
 import numpy as np
 import numpy.typing as npt
@@ -62,13 +62,27 @@ def body_name(client: int, body: int) -> str:
     return name or f"body {body}"
 
 
-def first_arm_contact(arm: PandaArm, bodies: list[int]) -> str | None:
+def held_bodies(arm: PandaArm, candidates: Collection[int]) -> set[int]:
+    """The ``candidates`` both fingers touch: what the gripper holds."""
+    touching = [
+        {int(c[2]) for c in p.getContactPoints(bodyA=arm.body_id, linkIndexA=link, physicsClientId=arm.client)}
+        for link in FINGER_JOINTS
+    ]
+    return touching[0] & touching[1] & set(candidates)
+
+
+def first_arm_contact(arm: PandaArm, bodies: list[int], *, holdable: Collection[int] = ()) -> str | None:
     """The first contact of the arm's forearm, wrist, hand or fingers with one of ``bodies`` above
-    COLLISION_FORCE_N, in words; None when there is none. What a real arm senses as a contact."""
+    COLLISION_FORCE_N, in words; None when there is none. What a real arm senses as a contact.
+
+    holdable: the bodies the gripper may hold (the objects, not the table): while the fingers hold
+    one of them, their contacts are what holding it feels like (the object, and the table it is
+    lifted from), so only the other links count."""
+    fingers = set(FINGER_JOINTS) if holdable and held_bodies(arm, holdable) else set()
     for body in bodies:
         for c in p.getContactPoints(bodyA=arm.body_id, bodyB=body, physicsClientId=arm.client):
             link, force = c[3], c[9]
-            if link >= COLLISION_WATCH_FIRST_LINK and force > COLLISION_FORCE_N:
+            if link >= COLLISION_WATCH_FIRST_LINK and link not in fingers and force > COLLISION_FORCE_N:
                 where = np.round(np.array(c[5]), 3).tolist()
                 return f"link {link} touched {body_name(arm.client, body)} at {where} ({force:.1f} N)"
     return None
@@ -359,7 +373,7 @@ def execute_pick(
         run.check(arm.hold(0.5, tick=run.tick))
         lo, hi = run.object_aabb()
         centre = (lo + hi) / 2.0
-        in_tray = bool(tray.contains_xy(centre, margin=0.01) and lo[2] < tray.top_z and hi[2] < tray.top_z + 0.15)
+        in_tray = tray.holds(lo, hi)
         if not in_tray:
             return outcome(PLACE, f"missed the tray: object rests at {np.round(centre, 3).tolist()}", "missed_tray")
         run.done(RETREAT)

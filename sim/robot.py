@@ -118,6 +118,11 @@ class PandaArm:
         states = p.getJointStates(self.body_id, list(ARM_JOINTS + FINGER_JOINTS), physicsClientId=self.client)
         return np.array([s[0] for s in states])
 
+    def joint_velocities(self) -> FloatArray:
+        """Velocities (rad/s, m/s), in the order of :meth:`joint_positions`."""
+        states = p.getJointStates(self.body_id, list(ARM_JOINTS + FINGER_JOINTS), physicsClientId=self.client)
+        return np.array([s[1] for s in states])
+
     def arm_positions(self) -> FloatArray:
         return self.joint_positions()[:7]
 

@@ -171,6 +171,13 @@ class TrayRegion:
         d = np.abs(np.asarray(xy, dtype=np.float64)[:2] - self.center[:2])
         return bool(d[0] <= self.outer_half_extents[0] - margin and d[1] <= self.outer_half_extents[1] - margin)
 
+    def holds(self, lo: npt.ArrayLike, hi: npt.ArrayLike) -> bool:
+        """Whether an object with this world AABB rests in the tray: its centre inside the footprint,
+        its bottom below the rim and its top not far above it (not balanced on a wall)."""
+        lo_a, hi_a = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+        centre = (lo_a + hi_a) / 2.0
+        return bool(self.contains_xy(centre, margin=0.01) and lo_a[2] < self.top_z and hi_a[2] < self.top_z + 0.15)
+
 
 @dataclass
 class BuiltScene:

@@ -361,6 +361,11 @@ class SimWorld:
             return self._require()[1].joint_positions()
 
     @_on_sim_thread
+    def joint_velocities(self) -> FloatArray:
+        with self._lock:
+            return self._require()[1].joint_velocities()
+
+    @_on_sim_thread
     def ee_pose(self) -> FloatArray:
         with self._lock:
             return self._require()[1].ee_pose()
@@ -391,12 +396,21 @@ class SimWorld:
     # ------------------------------------------------------------------ the controller face (core.arm.Arm)
     @_on_sim_thread
     def follow_trajectory(
-        self, trajectory: JointTrajectory, *, guarded: bool = False, stop: threading.Event | None = None
+        self,
+        trajectory: JointTrajectory,
+        *,
+        guarded: bool = False,
+        stop: threading.Event | None = None,
+        on_tick: Callable[[float], None] | None = None,
+        while_holding: bool = False,
     ) -> TrajectoryResult:
         """Run a joint trajectory as a trajectory controller does (``PandaArm.run_trajectory``).
         Rejected, before anything moves, when it names other joints or does not start where the arm
         is. guarded: stop at the first contact of the forearm, wrist, hand or fingers with anything,
-        and hold there."""
+        and hold there. while_holding: a guarded move ignores the fingers' contacts while they hold
+        something (``sim.executor.first_arm_contact``). on_tick: called on the world's thread after
+        every physics step with the time into the trajectory (a controller's update loop: publish
+        state, check tolerances, pace to the wall clock); it may set ``stop``."""
         with self._lock:
             scene, arm = self._require()
             names = tuple(arm.joint_names()[:7])
@@ -412,10 +426,12 @@ class SimWorld:
             started = arm.sim_time_s
 
             def tick() -> bool:
+                if on_tick is not None:
+                    on_tick(arm.sim_time_s - started)
                 if stop is not None and stop.is_set():
                     return False
                 if guarded:
-                    hit = first_arm_contact(arm, others)
+                    hit = first_arm_contact(arm, others, holdable=scene.object_bodies if while_holding else ())
                     if hit is not None:
                         contact.append(hit)
                         return False
@@ -431,11 +447,26 @@ class SimWorld:
             return TrajectoryResult("stopped", arm.arm_positions(), "stopped", elapsed)
 
     @_on_sim_thread
-    def command_gripper(self, width_m: float, max_effort_n: float, *, stop: threading.Event | None = None) -> GripperResult:
-        """Drive the fingers to ``width_m`` with at most ``max_effort_n`` (GripperCommand's goal)."""
+    def command_gripper(
+        self,
+        width_m: float,
+        max_effort_n: float,
+        *,
+        stop: threading.Event | None = None,
+        on_tick: Callable[[float], None] | None = None,
+    ) -> GripperResult:
+        """Drive the fingers to ``width_m`` with at most ``max_effort_n`` (GripperCommand's goal).
+        on_tick: as for :meth:`follow_trajectory`."""
         with self._lock:
             _, arm = self._require()
-            result = arm.move_fingers(width_m, max_effort_n, tick=lambda: not (stop is not None and stop.is_set()))
+            started = arm.sim_time_s
+
+            def tick() -> bool:
+                if on_tick is not None:
+                    on_tick(arm.sim_time_s - started)
+                return not (stop is not None and stop.is_set())
+
+            result = arm.move_fingers(width_m, max_effort_n, tick=tick)
             if result is None:
                 return GripperResult(arm.finger_width(), False, False)
             return GripperResult(*result)
