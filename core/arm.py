@@ -19,9 +19,10 @@ from core.trajectory import JointTrajectory
 
 FloatArray = npt.NDArray[np.float64]
 
-TrajectoryStatus = Literal["succeeded", "contact", "stopped", "rejected"]
+TrajectoryStatus = Literal["succeeded", "contact", "stopped", "rejected", "aborted"]
 """How a trajectory ended: ran to its end; a guarded segment met contact and the arm holds there;
-the stop request halted it; the arm refused it before moving (the reason says why)."""
+the stop request halted it; the arm refused it before moving; the controller gave up on it midway
+or never answered (a tolerance broken, a timeout, the arm gone). The reason says why."""
 
 
 @dataclass(frozen=True)

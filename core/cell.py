@@ -44,13 +44,15 @@ FailureKind = Literal[
     "stopped",
     "no_motion",
     "refused_by_check",
+    "arm_fault",
 ]
 """Why a pick failed, in pick order: no IK for some phase pose; the arm touched another object, the
 table or the tray on its way to the pre-grasp pose (or the hand knocked the target before closing);
 the fingers closed on nothing, or on something other than the target; the object
 slipped out on the lift, was dropped during the carry, or did not end up in the tray; the operator
 stopped the run; no collision-free motion was found; the check before motion (the twin) refused the
-planned motion. The last two happen before the arm moves."""
+planned motion (these two happen before the arm moves); the arm's controller gave up on a motion
+midway or stopped answering (a tolerance broken, a timeout, the arm gone)."""
 FAILURE_KINDS: tuple[FailureKind, ...] = get_args(FailureKind)
 
 
@@ -173,6 +175,39 @@ class PreviewCamera(Protocol):
     def capture_preview(self, scale: float) -> RGBDFrame:
         """A frame of the camera's view at ``scale`` times its resolution (0 < scale <= 1), for
         display only: true colour, intrinsics scaled to match, depth without sensor noise."""
+        ...
+
+
+@dataclass(frozen=True)
+class CellStatus:
+    """Whether a cell answers now, and what is missing when it does not (in words, for the operator)."""
+
+    ok: bool
+    reason: str = ""
+
+
+@runtime_checkable
+class ReportsHealth(Protocol):
+    """A cell in another process (a ROS 2 graph, hardware) that can vanish and come back.
+
+    Optional beside :class:`WorkCell`: a cell without it (the in-process sim) is always there.
+    """
+
+    def status(self) -> CellStatus:
+        """Whether the cell's camera and arm answer now (cheap: called about once a second)."""
+        ...
+
+
+@runtime_checkable
+class BoundedWorkspace(Protocol):
+    """A cell whose gripper must stay inside a box (a real arm's safety limit).
+
+    Optional beside :class:`WorkCell`: the pipeline's motion check refuses a motion that leaves it,
+    so the operator sees why before anything moves.
+    """
+
+    def workspace_violation(self, motion: PickMotion) -> str | None:
+        """The first waypoint of ``motion`` whose gripper leaves the workspace, in words; None when none does."""
         ...
 
 

@@ -22,6 +22,8 @@ FloatArray = npt.NDArray[np.float64]
 DEFAULT_SPEED_SCALE = 0.5
 """Trajectories are timed for this share of the joint velocity limits (and, squared, of the
 acceleration limits) unless told otherwise."""
+HARDWARE_SPEED_SCALE = 0.25
+"""The default for an arm driven through its own controllers (``--arm ros``): a real arm starts slow."""
 
 SegmentKind = Literal["free", "line"]
 """How a segment was planned: a free motion (sampling planner, any path that keeps clear) or a

@@ -15,13 +15,17 @@ from pipeline.pick import (
     merge_results,
     split_queries,
 )
+from pipeline.sensed import ComposedCell, SensedConfig, execute_sensed
 
 __all__ = [
     "MAX_QUERIES_AT_ONCE",
     "QUERY_SEPARATOR",
+    "ComposedCell",
     "GraspSet",
     "GraspTarget",
     "PickPipeline",
+    "SensedConfig",
+    "execute_sensed",
     "merge_results",
     "split_queries",
 ]

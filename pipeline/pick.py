@@ -30,7 +30,16 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
-from core.cell import PhaseCallback, PickingArm, PickOutcome, PickTarget, SensingCell, StepCallback, WorkCell
+from core.cell import (
+    BoundedWorkspace,
+    PhaseCallback,
+    PickingArm,
+    PickOutcome,
+    PickTarget,
+    SensingCell,
+    StepCallback,
+    WorkCell,
+)
 from core.detection import Detection, DetectionResult, QueryParse
 from core.frames import RGBDFrame
 from core.grasp import GraspCandidate, PickPlan
@@ -354,6 +363,10 @@ class PickPipeline:
         if not verdict.ok:
             return MotionCheck(motion, False, verdict.reason, kind="refused_by_check", phase=verdict.phase,
                                timings_ms=timings)
+        if isinstance(self.cell, BoundedWorkspace):
+            outside = self.cell.workspace_violation(motion)
+            if outside is not None:
+                return MotionCheck(motion, False, outside, kind="refused_by_check", timings_ms=timings)
         return MotionCheck(motion, True, f"planned and checked: {motion.duration_s:.1f} s, clear", timings_ms=timings)
 
     def _lift_from(self, target: GraspTarget):  # -> LiftPlanner
