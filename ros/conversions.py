@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Mapping, Sequence
+from typing import get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -32,12 +33,12 @@ from vision_msgs.msg import (
 )
 from visualization_msgs.msg import Marker, MarkerArray
 
-from core.cell import Box
+from core.cell import Box, Fixture, FixtureKind
 from core.detection import DetectionResult
 from core.frames import CameraIntrinsics, RGBDFrame
 from core.geometry import matrix_to_quat_xyzw, pose_matrix, quat_xyzw_to_matrix
 from core.palette import colour_for_object
-from ros.names import FIXTURE_NAMESPACE, REGION_NAMESPACE, WORLD_FRAME
+from ros.names import FIXTURE_NAMESPACE, REGION_NAMESPACE, SOLID_NAMESPACE, WORLD_FRAME
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -392,9 +393,12 @@ def detection_markers(result: DetectionResult, header: Header, world_to_camera: 
 
 
 # ---------------------------------------------------------------------------------------------- fixtures
-def fixture_markers(boxes: Sequence[Box], regions: Mapping[str, Box], ns: int) -> MarkerArray:
-    """The cell's fixture boxes (namespace 'fixture') and named regions (namespace 'region', the name in
-    ``text``) as world-frame axis-aligned CUBE markers."""
+def fixture_markers(
+    boxes: Sequence[Box], regions: Mapping[str, Box], ns: int, solids: Sequence[Fixture] = ()
+) -> MarkerArray:
+    """The cell's fixture boxes (namespace 'fixture'), named regions (namespace 'region', the name in
+    ``text``) and solid fixtures (namespace 'solid', ``kind:name`` in ``text``: what motion keeps clear
+    of) as world-frame axis-aligned CUBE markers."""
     header = make_header(ns, WORLD_FRAME)
     markers = [_delete_all(header)]
 
@@ -412,7 +416,25 @@ def fixture_markers(boxes: Sequence[Box], regions: Mapping[str, Box], ns: int) -
         markers.append(cube(FIXTURE_NAMESPACE, index, lo, hi, "", 0.15))
     for index, (name, (lo, hi)) in enumerate(sorted(regions.items())):
         markers.append(cube(REGION_NAMESPACE, index, lo, hi, name, 0.05))
+    for index, fixture in enumerate(solids):
+        markers.append(cube(SOLID_NAMESPACE, index, fixture.lo, fixture.hi, f"{fixture.kind}:{fixture.name}", 0.0))
     return MarkerArray(markers=markers)
+
+
+def solids_from_fixture_markers(msg: MarkerArray) -> tuple[Fixture, ...]:
+    """The solid fixtures of a :func:`fixture_markers` array (unknown kinds are skipped)."""
+    out: list[Fixture] = []
+    for marker in msg.markers:
+        if marker.action != Marker.ADD or marker.type != Marker.CUBE or marker.ns != SOLID_NAMESPACE:
+            continue
+        kind, _, name = str(marker.text).partition(":")
+        if kind not in get_args(FixtureKind) or not name:
+            continue
+        p, s = marker.pose.position, marker.scale
+        lo = (p.x - s.x / 2.0, p.y - s.y / 2.0, p.z - s.z / 2.0)
+        hi = (p.x + s.x / 2.0, p.y + s.y / 2.0, p.z + s.z / 2.0)
+        out.append(Fixture(name=name, kind=kind, lo=lo, hi=hi))  # type: ignore[arg-type]  # checked above
+    return tuple(out)
 
 
 def boxes_from_fixture_markers(msg: MarkerArray) -> tuple[tuple[Box, ...], dict[str, Box]]:

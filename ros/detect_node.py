@@ -98,27 +98,34 @@ class LatestFrameCamera:
 
 
 class TopicFixtures:
-    """The layout face of the detection node (:class:`core.cell.CellLayout`): fixture boxes to mask
-    out and regions queries can name, from ``cell/fixtures``. The table's height and the fixtures'
-    solid boxes are unknown to it (NaN, none): the detector finds the table plane itself."""
+    """A cell's layout (:class:`core.cell.CellLayout`) from ``cell/fixtures``: fixture boxes to mask
+    out, regions queries can name, and the solid table and tray. The table's height is the top of the
+    'table' solid; NaN while there is none (the detector then finds the table plane itself)."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._boxes: tuple[Box, ...] = ()
         self._regions: dict[str, Box] = {}
+        self._solids: tuple[Fixture, ...] = ()
         self.received = False
+        self.updated = threading.Event()
 
     def update(self, msg: MarkerArray) -> None:
         boxes, regions = cv.boxes_from_fixture_markers(msg)
+        solids = cv.solids_from_fixture_markers(msg)
         with self._lock:
-            self._boxes, self._regions, self.received = boxes, regions, True
+            self._boxes, self._regions, self._solids, self.received = boxes, regions, solids, True
+        self.updated.set()
 
     @property
     def table_height(self) -> float:
-        return float("nan")
+        with self._lock:
+            tops = [f.hi[2] for f in self._solids if f.kind == "table"]
+        return float(max(tops)) if tops else float("nan")
 
     def fixtures(self) -> tuple[Fixture, ...]:
-        return ()
+        with self._lock:
+            return self._solids
 
     def fixture_boxes(self) -> tuple[Box, ...]:
         with self._lock:

@@ -21,7 +21,8 @@ TF_TOPIC = "tf"
 TF_STATIC_TOPIC = "tf_static"
 FIXTURES_TOPIC = "cell/fixtures"
 """visualization_msgs/MarkerArray, transient local: namespace ``fixture`` holds the world-frame boxes
-perception masks out (robot links, tray walls), namespace ``region`` the boxes queries can name."""
+perception masks out (robot links, tray walls), namespace ``region`` the boxes queries can name,
+namespace ``solid`` the table and tray as the solid boxes motion keeps clear of (``kind:name``)."""
 SCENE_TOPIC = "cell/scene"
 """std_msgs/String (JSON, transient local): the sim scene's seed and size, so a console on the stream
 can check that its own arm sim is the same scene."""
@@ -39,6 +40,7 @@ PICK_ACTION = "pick"
 
 FIXTURE_NAMESPACE = "fixture"
 REGION_NAMESPACE = "region"
+SOLID_NAMESPACE = "solid"
 
 
 def absolute(topic: str) -> str:

@@ -70,7 +70,7 @@ class SimPublisher:
         world: SimWorld,
         *,
         rate_hz: float = 15.0,
-        joint_rate_hz: float = 30.0,
+        joint_rate_hz: float = 50.0,
         always_render: bool = False,
         scene: Mapping[str, Any] | None = None,
     ) -> None:
@@ -86,8 +86,12 @@ class SimPublisher:
         self._cached_key: float | None = None
         self._last_frame_wall = 0.0
         self._tf_published_for: bytes | None = None
+        self._camera_transform: Any = None
+        self._static: dict[str, Any] = {}
         self.frames_published = 0
         self.renders = 0
+        self.render_seconds = 0.0
+        """How long a render takes (a running average; 0 before the first)."""
         self.joint_names = list(world.joint_names())
 
         self._rgb = node.create_publisher(Image, RGB_TOPIC, SENSOR_QOS)
@@ -98,12 +102,17 @@ class SimPublisher:
         self._tf_static = node.create_publisher(TFMessage, TF_STATIC_TOPIC, LATCHED_QOS)
         self._fixtures = node.create_publisher(MarkerArray, FIXTURES_TOPIC, LATCHED_QOS)
         self._scene = node.create_publisher(String, SCENE_TOPIC, LATCHED_QOS)
-        self._scene.publish(String(data=json.dumps(dict(scene or {}), sort_keys=True)))
+        self._scene_info = dict(scene or {})
+        self._scene_revision = 0
+        self.publish_scene()
         self.publish_fixtures()
 
         group = MutuallyExclusiveCallbackGroup()
         self._camera_timer = node.create_timer(1.0 / self.rate_hz, self._on_camera_timer, callback_group=group)
-        self._joint_timer = node.create_timer(1.0 / float(joint_rate_hz), self._on_joint_timer, callback_group=group)
+        # its own group: joint states keep their rate while a camera frame is being published
+        self._joint_timer = node.create_timer(
+            1.0 / float(joint_rate_hz), self._on_joint_timer, callback_group=MutuallyExclusiveCallbackGroup()
+        )
 
     # ------------------------------------------------------------------ helpers
     def _now_ns(self) -> int:
@@ -115,10 +124,13 @@ class SimPublisher:
         with self._lock:
             if not self.always_render and self._cached is not None and self._cached_key == key:
                 return self._cached
+        started = time.monotonic()
         frame = self.world.render()
+        took = time.monotonic() - started
         with self._lock:
             self._cached, self._cached_key = frame, key
             self.renders += 1
+            self.render_seconds = took if self.renders == 1 else 0.7 * self.render_seconds + 0.3 * took
         return frame
 
     def publish_frame(self, frame: RGBDFrame, ns: int | None = None) -> int:
@@ -130,9 +142,8 @@ class SimPublisher:
         key = np.asarray(frame.cam_to_world, dtype=np.float64).tobytes()
         if key != self._tf_published_for:
             self._tf_published_for = key
-            self._tf_static.publish(
-                TFMessage(transforms=[cv.transform_stamped(frame.cam_to_world, WORLD_FRAME, CAMERA_FRAME, ns)])
-            )
+            self._camera_transform = cv.transform_stamped(frame.cam_to_world, WORLD_FRAME, CAMERA_FRAME, ns)
+            self._publish_static()
         self._pose.publish(pose)
         self._info.publish(info)
         self._depth.publish(depth)
@@ -142,17 +153,55 @@ class SimPublisher:
             self._last_frame_wall = time.monotonic()
         return ns
 
-    def publish_joints(self, names: list[str], positions: np.ndarray, ns: int | None = None) -> None:
+    def add_static_transform(self, pose: np.ndarray, parent: str, child: str) -> None:
+        """Latch ``child``'s pose in ``parent`` on ``tf_static`` beside the camera's (one message holds
+        every static transform, as tf2's static broadcaster sends them: a latched topic keeps the last)."""
+        self._static[child] = cv.transform_stamped(pose, parent, child, self._now_ns())
+        self._publish_static()
+
+    def _publish_static(self) -> None:
+        transforms = list(self._static.values())
+        if self._camera_transform is not None:
+            transforms.append(self._camera_transform)
+        self._tf_static.publish(TFMessage(transforms=transforms))
+
+    def publish_joints(
+        self, names: list[str], positions: np.ndarray, ns: int | None = None, *, velocities: np.ndarray | None = None
+    ) -> None:
         ns = self._now_ns() if ns is None else int(ns)
         self._joints.publish(
-            JointState(header=cv.make_header(ns, ""), name=list(names), position=[float(v) for v in positions])
+            JointState(
+                header=cv.make_header(ns, ""), name=list(names), position=[float(v) for v in positions],
+                velocity=[] if velocities is None else [float(v) for v in velocities],
+            )
         )
+
+    def publish_frame_if_due(self) -> bool:
+        """A camera frame when one is due at ``rate_hz`` (called from the sim's thread while the arm
+        moves); whether one was published."""
+        with self._lock:
+            due = time.monotonic() - self._last_frame_wall >= 1.0 / self.rate_hz
+        if due:
+            self.publish_frame(self._frame())
+        return due
+
+    def publish_scene(self) -> None:
+        """``cell/scene``: the scene's seed and size, and each object's centre now (the sim's ground
+        truth, for benchmarks that judge a pick run from another process)."""
+        objects = []
+        for i, o in enumerate(self.world.objects):
+            lo, hi = self.world.object_aabb(i)
+            objects.append({"name": o.entry.name, "center": [round(float(v), 4) for v in (lo + hi) / 2.0],
+                            "in_tray": self.world.tray.holds(lo, hi)})
+        self._scene_revision += 1
+        extra = {"objects": objects, "revision": self._scene_revision}
+        self._scene.publish(String(data=json.dumps(self._scene_info | extra, sort_keys=True)))
 
     def publish_fixtures(self) -> None:
         """The cell's fixture boxes (at the arm's current joints) and named regions, latched."""
         boxes = self.world.fixture_boxes()
         regions = self.world.named_regions()
-        self._fixtures.publish(cv.fixture_markers(boxes, regions, self._now_ns()))
+        self._fixtures.publish(cv.fixture_markers(boxes, regions, self._now_ns(), self.world.fixtures()))
 
     # ------------------------------------------------------------------ timers
     def _on_camera_timer(self) -> None:
@@ -167,7 +216,7 @@ class SimPublisher:
         if self._picking:
             return
         try:
-            self.publish_joints(self.joint_names, self.world.joint_positions())
+            self.publish_joints(self.joint_names, self.world.joint_positions(), velocities=self.world.joint_velocities())
         except RuntimeError as exc:
             self.node.get_logger().warning(f"joint states: {exc}")
 
@@ -179,6 +228,7 @@ class SimPublisher:
         self._picking = False
         try:
             self.publish_fixtures()
+            self.publish_scene()
         except RuntimeError as exc:
             self.node.get_logger().warning(f"fixtures: {exc}")
 
@@ -186,7 +236,4 @@ class SimPublisher:
         """The executor's step report (runs on the sim's thread): joint states, and a camera frame
         whenever one is due at ``rate_hz``."""
         self.publish_joints(step.joint_names, step.joint_positions)
-        with self._lock:
-            due = time.monotonic() - self._last_frame_wall >= 1.0 / self.rate_hz
-        if due:
-            self.publish_frame(self._frame())
+        self.publish_frame_if_due()
