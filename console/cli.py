@@ -32,9 +32,9 @@ from access import (
     tls_problem,
     token_problem,
 )
-from core.trajectory import DEFAULT_SPEED_SCALE
+from core.trajectory import DEFAULT_SPEED_SCALE, HARDWARE_SPEED_SCALE
 from ros.cli import SUBCOMMANDS as ROS_SUBCOMMANDS
-from ros.cli import add_camera_option, camera_cell_factory
+from ros.cli import add_camera_option, arm_problem, camera_cell_factory
 
 from .guards import MAX_SEED, number_problem, text_problem
 
@@ -112,9 +112,10 @@ def build_serve_parser() -> argparse.ArgumentParser:
         ),
     )
     parser.add_argument("--threshold", type=float, default=None, help="detection score threshold in [0, 1] (default: the backend's)")
-    parser.add_argument("--speed-scale", type=float, default=DEFAULT_SPEED_SCALE, metavar="S",
+    parser.add_argument("--speed-scale", type=float, default=None, metavar="S",
                         help="the arm's motion speed as a share of its joint velocity limits (and, squared, its "
-                             f"acceleration limits), in (0, 1] (default {DEFAULT_SPEED_SCALE})")
+                             f"acceleration limits), in (0, 1] (default {DEFAULT_SPEED_SCALE}; "
+                             f"{HARDWARE_SPEED_SCALE} with --arm ros)")
     parser.add_argument("--record", type=Path, default=None, help="recording file (default runs/session-<time>.rrd)")
     parser.add_argument("--no-record", action="store_true", help="do not write a recording")
     parser.add_argument("--graspable-only", action="store_true", help="only place objects the gripper can hold")
@@ -138,8 +139,12 @@ def serve_problem(args: argparse.Namespace, environ: dict[str, str] | os._Enviro
         return f"--threshold must be in [0, 1], got {args.threshold}", None
     if args.seed < 0:
         return f"--seed must be non-negative, got {args.seed}", None
+    if args.speed_scale is None:
+        args.speed_scale = HARDWARE_SPEED_SCALE if getattr(args, "arm", "sim") == "ros" else DEFAULT_SPEED_SCALE
     if not (math.isfinite(args.speed_scale) and 0.0 < args.speed_scale <= 1.0):
         return f"--speed-scale must be in (0, 1], got {args.speed_scale}", None
+    if (problem := arm_problem(args)) is not None:
+        return problem, None
     if args.seed > MAX_SEED:
         return f"--seed must be at most {MAX_SEED}, got {args.seed}", None
     if not 1 <= args.max_viewers <= 256:

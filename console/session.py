@@ -64,7 +64,7 @@ from console.record import SessionRecord
 from console.snapshot import CameraView, CellDescription, EpisodeRecord, MotionPreview, SessionSnapshot
 from console.tracking import ObjectTracker
 from console.watching import LiveFeed, PickPacer, PickWatcher
-from core.cell import ExecutionStep, PickOutcome, TargetError, WorkCell
+from core.cell import CellStatus, ExecutionStep, PickOutcome, ReportsHealth, TargetError, WorkCell
 from core.detection import Detection, DetectionResult
 from core.frames import RGBDFrame
 from core.grasp import GraspCandidate, PickPhase, PickPlan
@@ -99,6 +99,8 @@ BUSY_MESSAGES: dict[BusyCommand, str] = {
     "new scene": "Building the scene...",
 }
 MOTION_WAIT_S = 30.0
+HEALTH_PERIOD_S = 1.0
+"""How often a cell in another process (``core.cell.ReportsHealth``) is asked whether it is there."""
 """Execute waits at most this long for the selected grasp's motion preview still being planned, and
 runs that checked motion, rather than planning the same motion a second time."""
 
@@ -242,6 +244,32 @@ class Session:
         self._joint_positions: npt.NDArray[np.float64] = np.zeros(0)
         self._capture()
         self._record.robot(self._fixed.robot_description, self._fixed.joint_names, self._joint_positions)
+        self.cell_status = CellStatus(True)
+        self._closing = threading.Event()
+        self._health = threading.Thread(target=self._watch_health, name="cell-health", daemon=True)
+        self._health.start()
+
+    def _watch_health(self) -> None:
+        """Say on the status line when a cell in another process goes and when it is back; commands
+        meanwhile fail on their own bounded waits, so none of them hangs."""
+        while not self._closing.wait(HEALTH_PERIOD_S):
+            cell = self.cell
+            if not isinstance(cell, ReportsHealth):
+                continue
+            try:
+                status = cell.status()
+            except Exception as exc:  # a broken check must not end the watch
+                status = CellStatus(False, f"its status check failed: {exc}")
+            if status == self.cell_status:
+                continue
+            was_ok, self.cell_status = self.cell_status.ok, status
+            if not status.ok:
+                self._log_event(f"cell gone: {status.reason}", "WARN")
+                self._publish(Refused(message=f"The cell is gone ({status.reason}). The console waits for it; "
+                                              "nothing will move until it is back."))
+            elif not was_ok:
+                self._log_event("cell back")
+                self._publish(StatusChanged(message="The cell is back. Detect again before picking."))
 
     # ------------------------------------------------------------------ events and state
     @property
@@ -975,6 +1003,7 @@ class Session:
 
     # ------------------------------------------------------------------ shutdown
     def close(self) -> None:
+        self._closing.set()
         with self._lock:
             self._forget_motion()
         self._motion_worker.shutdown(wait=True, cancel_futures=True)

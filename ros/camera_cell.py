@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,7 @@ import rclpy
 from geometry_msgs.msg import PoseStamped
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import String
@@ -57,25 +59,24 @@ class CameraStreamError(RuntimeError):
     """No usable frame arrived from the camera topics in time (the message says what to check)."""
 
 
-class RosCameraCell:
-    """Camera from ROS 2 topics, everything else from ``delegate`` (a :class:`sim.SimWorld`, closed with this cell).
+class RosCameraStream:
+    """:class:`core.cell.Camera` from the camera topics on ``node`` (whose executor the caller spins):
+    ``capture()`` returns the latest synchronised frame.
 
     timeout_s: how long ``capture`` waits for a frame. max_age_s: a frame older than this (by arrival)
-    is not returned; ``capture`` waits for a newer one. namespace: where the camera topics live.
+    is not returned; ``capture`` waits for a newer one. on_scene: called with ``cell/scene``'s JSON.
     """
 
     def __init__(
         self,
-        delegate: SimWorld,
+        node: Node,
         *,
         timeout_s: float = 10.0,
         max_age_s: float = 2.0,
-        namespace: str = "",
-        node_name: str = "pick_console_camera",
         slop_s: float = 0.0,
         best_effort: bool = False,
+        on_scene: Callable[[dict[str, object]], None] | None = None,
     ) -> None:
-        self.delegate = delegate
         self.timeout_s = float(timeout_s)
         self.max_age_s = float(max_age_s)
         self._cond = threading.Condition()
@@ -84,39 +85,22 @@ class RosCameraCell:
         self.frames_received = 0
         self.frames_rejected = 0
         self.scene: dict[str, object] = {}
+        self._on_scene_cb = on_scene
         self._assembler = FrameAssembler(slop_s=slop_s)
-        self._context = Context()
-        rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
-        try:
-            self._node = rclpy.create_node(node_name, namespace=namespace or None, context=self._context)
-            self.log = self._node.get_logger()
-            sensor = camera_qos(best_effort=best_effort)
-            self._node.create_subscription(Image, RGB_TOPIC, self._on_rgb, sensor)
-            self._node.create_subscription(Image, DEPTH_TOPIC, self._on_depth, sensor)
-            self._node.create_subscription(CameraInfo, CAMERA_INFO_TOPIC, self._assembler.add_info, sensor)
-            self._node.create_subscription(PoseStamped, CAMERA_POSE_TOPIC, self._assembler.add_pose, sensor)
-            self._node.create_subscription(TFMessage, TF_STATIC_TOPIC, self._assembler.add_tf, LATCHED_QOS)
-            self._node.create_subscription(TFMessage, TF_TOPIC, self._assembler.add_tf, 10)
-            self._node.create_subscription(String, SCENE_TOPIC, self._on_scene, LATCHED_QOS)
-            self._executor = SingleThreadedExecutor(context=self._context)
-            self._executor.add_node(self._node)
-        except BaseException:
-            self._context.try_shutdown()
-            raise
-        self._thread = threading.Thread(target=self._spin, name="ros-camera-cell", daemon=True)
-        self._thread.start()
+        sensor = camera_qos(best_effort=best_effort)
+        node.create_subscription(Image, RGB_TOPIC, self._on_rgb, sensor)
+        node.create_subscription(Image, DEPTH_TOPIC, self._on_depth, sensor)
+        node.create_subscription(CameraInfo, CAMERA_INFO_TOPIC, self._assembler.add_info, sensor)
+        node.create_subscription(PoseStamped, CAMERA_POSE_TOPIC, self._assembler.add_pose, sensor)
+        node.create_subscription(TFMessage, TF_STATIC_TOPIC, self._assembler.add_tf, LATCHED_QOS)
+        node.create_subscription(TFMessage, TF_TOPIC, self._assembler.add_tf, 10)
+        node.create_subscription(String, SCENE_TOPIC, self._on_scene, LATCHED_QOS)
 
-    # ------------------------------------------------------------------ ROS side
-    def _spin(self) -> None:
-        try:
-            while self._context.ok():
-                self._executor.spin_once(timeout_sec=0.1)
-        except ExternalShutdownException:
-            pass
-        except Exception as exc:  # keep the console alive; capture() reports the stream as gone
-            with self._cond:
-                self._last_error = f"ROS executor stopped: {type(exc).__name__}: {exc}"
-                self._cond.notify_all()
+    def fail(self, reason: str) -> None:
+        """The stream is gone (its executor stopped): ``capture`` says why."""
+        with self._cond:
+            self._last_error = reason
+            self._cond.notify_all()
 
     def _accept(self, frames: FrameSet | None) -> None:
         if frames is None:
@@ -146,22 +130,13 @@ class RosCameraCell:
         except json.JSONDecodeError:
             return
         self.scene = dict(scene) if isinstance(scene, dict) else {}
-        seed = self.scene.get("seed")
-        own = getattr(getattr(self.delegate, "spec", None), "seed", None)
-        if seed is not None and own is not None and seed != own:
-            self.log.warning(
-                f"the camera stream shows sim scene seed {seed}, this console's arm sim is seed {own}: "
-                "detections will not match the objects the arm can pick"
-            )
+        if self._on_scene_cb is not None:
+            self._on_scene_cb(self.scene)
 
-    # ------------------------------------------------------------------ WorkCell
-    @property
-    def table_height(self) -> float:
-        return self.delegate.table_height
-
-    @property
-    def sim_time_s(self) -> float:
-        return self.delegate.sim_time_s
+    def frame_age_s(self) -> float:
+        """Seconds since the latest frame arrived (inf when none has)."""
+        with self._cond:
+            return float("inf") if self._latest is None else time.monotonic() - self._latest[0]
 
     def capture(self) -> RGBDFrame:
         """The latest synchronised frame from the topics (waits up to ``timeout_s`` for a fresh one)."""
@@ -180,6 +155,83 @@ class RosCameraCell:
             f"within {self.timeout_s:.0f} s ({why}): is `pick-console ros-sim` (or a camera) running on this "
             "ROS_DOMAIN_ID?"
         )
+
+
+class RosCameraCell:
+    """Camera from ROS 2 topics, everything else from ``delegate`` (a :class:`sim.SimWorld`, closed with this cell).
+
+    timeout_s: how long ``capture`` waits for a frame. max_age_s: a frame older than this (by arrival)
+    is not returned; ``capture`` waits for a newer one. namespace: where the camera topics live.
+    """
+
+    def __init__(
+        self,
+        delegate: SimWorld,
+        *,
+        timeout_s: float = 10.0,
+        max_age_s: float = 2.0,
+        namespace: str = "",
+        node_name: str = "pick_console_camera",
+        slop_s: float = 0.0,
+        best_effort: bool = False,
+    ) -> None:
+        self.delegate = delegate
+        self._context = Context()
+        rclpy.init(context=self._context, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            self._node = rclpy.create_node(node_name, namespace=namespace or None, context=self._context)
+            self.log = self._node.get_logger()
+            self.stream = RosCameraStream(
+                self._node, timeout_s=timeout_s, max_age_s=max_age_s, slop_s=slop_s, best_effort=best_effort,
+                on_scene=self._on_scene,
+            )
+            self._executor = SingleThreadedExecutor(context=self._context)
+            self._executor.add_node(self._node)
+        except BaseException:
+            self._context.try_shutdown()
+            raise
+        self._thread = threading.Thread(target=self._spin, name="ros-camera-cell", daemon=True)
+        self._thread.start()
+
+    @property
+    def frames_received(self) -> int:
+        return self.stream.frames_received
+
+    @property
+    def scene(self) -> dict[str, object]:
+        return self.stream.scene
+
+    # ------------------------------------------------------------------ ROS side
+    def _spin(self) -> None:
+        try:
+            while self._context.ok():
+                self._executor.spin_once(timeout_sec=0.1)
+        except ExternalShutdownException:
+            pass
+        except Exception as exc:  # keep the console alive; capture() reports the stream as gone
+            self.stream.fail(f"ROS executor stopped: {type(exc).__name__}: {exc}")
+
+    def _on_scene(self, scene: dict[str, object]) -> None:
+        seed = scene.get("seed")
+        own = getattr(getattr(self.delegate, "spec", None), "seed", None)
+        if seed is not None and own is not None and seed != own:
+            self.log.warning(
+                f"the camera stream shows sim scene seed {seed}, this console's arm sim is seed {own}: "
+                "detections will not match the objects the arm can pick"
+            )
+
+    # ------------------------------------------------------------------ WorkCell
+    @property
+    def table_height(self) -> float:
+        return self.delegate.table_height
+
+    @property
+    def sim_time_s(self) -> float:
+        return self.delegate.sim_time_s
+
+    def capture(self) -> RGBDFrame:
+        """The latest synchronised frame from the topics (waits up to ``timeout_s`` for a fresh one)."""
+        return self.stream.capture()
 
     def fixture_boxes(self) -> tuple[Box, ...]:
         return self.delegate.fixture_boxes()

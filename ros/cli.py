@@ -70,10 +70,18 @@ def build_sim_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
     parser.add_argument("--objects", type=int, default=6, help="objects on the table (1-10, default 6)")
     parser.add_argument("--graspable-only", action="store_true", help="only objects the gripper can hold")
+    parser.add_argument("--entries", default=None, metavar="NAMES",
+                        help="comma-separated catalog names to place, in order, instead of a drawn set (overrides --objects)")
     parser.add_argument("--rate", type=_positive, default=15.0, help="camera frames per second (default 15)")
-    parser.add_argument("--joint-rate", type=_positive, default=30.0, help="joint states per second at rest (default 30)")
+    parser.add_argument("--joint-rate", type=_positive, default=50.0, help="joint states per second at rest (default 50)")
     parser.add_argument("--always-render", action="store_true", help="render every frame (default: only when the sim moved)")
     parser.add_argument("--no-pick", action="store_true", help="do not serve the pick action (no model is loaded)")
+    parser.add_argument("--no-controllers", action="store_true",
+                        help="do not serve the arm's FollowJointTrajectory and GripperCommand actions")
+    parser.add_argument("--arm-config", type=Path, default=None,
+                        help="YAML naming the controllers and joints (default: MoveIt's Panda names, see docs/ros.md)")
+    parser.add_argument("--no-realtime", action="store_true",
+                        help="run the arm's goals as fast as the sim computes (default: in step with the wall clock)")
     parser.add_argument("--tiny-renderer", action="store_true", help="render on the CPU tiny renderer instead of EGL")
     parser.add_argument("--duration", type=_positive, default=None, help="stop after this many seconds (default: Ctrl+C)")
     _model_options(parser)
@@ -124,6 +132,18 @@ def build_pick_parser() -> argparse.ArgumentParser:
         "--grasp-pose", nargs=7, metavar=("X", "Y", "Z", "QX", "QY", "QZ", "QW"), default=None,
         help="grasp override: gripper pose in the world frame (checked and scored like any candidate)",
     )
+    parser.add_argument(
+        "--arm", choices=("action", "ros"), default="action",
+        help="'action': send the goal to ros-sim's /pick action (default); 'ros': run the pipeline here, on the "
+             "camera topics, and drive the arm's controllers (FollowJointTrajectory, GripperCommand) itself; the "
+             "outcome then comes from the sensors",
+    )
+    parser.add_argument("--arm-config", type=Path, default=None, metavar="FILE",
+                        help="with --arm ros: YAML naming the controllers, joints and frames (default: MoveIt's Panda)")
+    parser.add_argument("--speed-scale", type=float, default=None, metavar="S",
+                        help="with --arm ros: the share of the joint limits the motion is timed for, in (0, 1] "
+                             "(default 0.25)")
+    _model_options(parser)
     return parser
 
 
@@ -158,16 +178,34 @@ def _ros_sim(argv: list[str]) -> int:
     if not 1 <= args.objects <= 10:
         print(f"error: --objects must be between 1 and 10, got {args.objects}", file=sys.stderr)
         return 2
+    entries = tuple(n.strip() for n in args.entries.split(",") if n.strip()) if args.entries else None
+    if entries is not None:
+        from sim import CATALOG
+
+        known = {e.name for e in CATALOG}
+        unknown = [n for n in entries if n not in known]
+        if unknown or not 1 <= len(entries) <= 10:
+            print(f"error: --entries must name 1-10 catalog objects; unknown: {unknown}", file=sys.stderr)
+            return 2
     if (code := _missing()) is not None:
         return code
     from ros.launch import SimOptions, print_ready, run_sim
 
     options = SimOptions(
-        seed=args.seed, objects=args.objects, graspable_only=args.graspable_only, rate_hz=args.rate,
+        seed=args.seed, objects=args.objects, graspable_only=args.graspable_only, entries=entries, rate_hz=args.rate,
         joint_rate_hz=args.joint_rate, always_render=args.always_render, pick=not args.no_pick, model=args.model,
         threshold=args.threshold, threads=args.threads, duration_s=args.duration,
-        use_egl=False if args.tiny_renderer else None,
+        use_egl=False if args.tiny_renderer else None, controllers=not args.no_controllers,
+        arm_config=str(args.arm_config) if args.arm_config else None, realtime=not args.no_realtime,
     )
+    if options.arm_config is not None:
+        from ros.arm_config import ArmConfigError, load_arm_config
+
+        try:
+            load_arm_config(options.arm_config)
+        except ArmConfigError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     return run_sim(options, ready=print_ready)
 
 
@@ -194,13 +232,23 @@ def _ros_pick(argv: list[str]) -> int:
         return args
     if (code := _missing()) is not None:
         return code
-    from ros.launch import PickOptions, run_pick
+    from ros.launch import PickOptions, run_pick, run_pick_here
 
     options = PickOptions(
         query=args.query, timeout_s=args.timeout, server_timeout_s=args.server_timeout,
         cancel_after_phase=args.cancel_after_phase, grasp_pose=_pose7(args.grasp_pose) if args.grasp_pose else None,
+        arm_config=str(args.arm_config) if args.arm_config else None, speed_scale=args.speed_scale,
+        model=args.model, threshold=args.threshold, threads=args.threads,
     )
-    return run_pick(options, out=lambda line: print(line, flush=True))
+    if args.arm != "ros":
+        return run_pick(options, out=lambda line: print(line, flush=True))
+    problem = arm_problem(argparse.Namespace(arm="ros", camera="ros", arm_config=args.arm_config))
+    if problem is None and args.speed_scale is not None and not 0.0 < args.speed_scale <= 1.0:
+        problem = f"--speed-scale must be in (0, 1], got {args.speed_scale}"
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
+    return run_pick_here(options, out=lambda line: print(line, flush=True))
 
 
 def _export(argv: list[str]) -> int:
@@ -254,9 +302,39 @@ def add_camera_option(parser: argparse.ArgumentParser) -> None:
         help=(
             "where camera frames come from: 'sim' renders them (default); 'ros' takes the latest synchronised "
             "frame from the ROS 2 camera topics (e.g. `pick-console ros-sim --seed N` with the same --seed and "
-            "--objects); the arm stays the console's own sim (needs the ros extra)"
+            "--objects); the arm stays the console's own sim unless --arm ros (needs the ros extra)"
         ),
     )
+    parser.add_argument(
+        "--arm",
+        choices=("sim", "ros"),
+        default="sim",
+        help=(
+            "what moves: 'sim' the console's own sim arm (default); 'ros' an arm's ROS 2 controllers "
+            "(FollowJointTrajectory, GripperCommand, /joint_states), e.g. `pick-console ros-sim` or a real "
+            "arm's ros2_control stack; needs --camera ros; picks are judged from the sensors; "
+            "--speed-scale defaults to 0.25"
+        ),
+    )
+    parser.add_argument("--arm-config", type=Path, default=None, metavar="FILE",
+                        help="with --arm ros: YAML naming the arm's controllers, joints and frames (default: MoveIt's "
+                             "Panda names; see docs/ros.md)")
+
+
+def arm_problem(args: argparse.Namespace) -> str | None:
+    """Why ``--arm`` / ``--arm-config`` cannot be used as given (None when they can)."""
+    if getattr(args, "arm", "sim") != "ros":
+        return "--arm-config needs --arm ros" if getattr(args, "arm_config", None) is not None else None
+    if getattr(args, "camera", "sim") != "ros":
+        return "--arm ros needs --camera ros: the arm's cell is seen through its own camera, not the console's sim"
+    if args.arm_config is not None:
+        from ros.arm_config import ArmConfigError, load_arm_config
+
+        try:
+            load_arm_config(args.arm_config)
+        except ArmConfigError as exc:
+            return str(exc)
+    return None
 
 
 def camera_cell_factory(args: argparse.Namespace) -> Callable[[int], WorkCell] | None:
@@ -276,6 +354,17 @@ def camera_cell_factory(args: argparse.Namespace) -> Callable[[int], WorkCell] |
     from sim import SceneSpec, SimWorld
 
     default_discovery()
+    if getattr(args, "arm", "sim") == "ros":
+        from ros.arm_config import load_arm_config
+        from ros.cell import RosCell
+
+        arm_config = load_arm_config(getattr(args, "arm_config", None))
+
+        def ros_cell(seed: int) -> WorkCell:
+            del seed  # the scene is whatever the arm's cell holds
+            return RosCell(arm_config)
+
+        return ros_cell
     first = [True]
 
     def factory(seed: int) -> WorkCell:

@@ -119,8 +119,10 @@ class SimOptions:
     seed: int = 0
     objects: int = 6
     graspable_only: bool = False
+    entries: tuple[str, ...] | None = None
+    """Catalog names to place instead of a drawn set (``sim.SceneSpec.entries``)."""
     rate_hz: float = 15.0
-    joint_rate_hz: float = 30.0
+    joint_rate_hz: float = 50.0
     always_render: bool = False
     pick: bool = True
     model: str | None = None
@@ -129,6 +131,12 @@ class SimOptions:
     threads: int | None = None
     duration_s: float | None = None
     use_egl: bool | None = None
+    controllers: bool = True
+    """Serve FollowJointTrajectory and GripperCommand on the arm (``ros.controllers``)."""
+    arm_config: str | None = None
+    """The controllers' and joints' names (``ros.arm_config``); None: MoveIt's Panda names."""
+    realtime: bool = True
+    """Run the arm's goals in step with the wall clock (False: as fast as the sim computes)."""
 
 
 def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) -> int:
@@ -146,7 +154,8 @@ def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) 
     from sim import SceneSpec, SimWorld
 
     _threads(options.threads)
-    spec = SceneSpec(seed=options.seed, num_objects=options.objects, graspable_only=options.graspable_only)
+    spec = SceneSpec(seed=options.seed, num_objects=options.objects, graspable_only=options.graspable_only,
+                     entries=options.entries)
     world = SimWorld(spec, use_egl=options.use_egl)
     context = Context()
     _note_signals()
@@ -161,6 +170,14 @@ def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) 
             node, world, rate_hz=options.rate_hz, joint_rate_hz=options.joint_rate_hz,
             always_render=options.always_render, scene=scene,
         )
+        controllers = None
+        if options.controllers:
+            from ros.arm_config import load_arm_config
+            from ros.controllers import SimArmControllers
+
+            arm_config = load_arm_config(options.arm_config)
+            publisher.add_static_transform(world.describe_arm().base_pose, arm_config.world_frame, arm_config.base_frame)
+            controllers = SimArmControllers(node, world, publisher, arm_config, realtime=options.realtime)
         if options.pick:
             encoder = make_encoder(options.model)
             detector = Detector(encoder) if options.threshold is None else Detector(encoder, threshold=options.threshold)
@@ -174,6 +191,8 @@ def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) 
             f"ros-sim ready: seed {options.seed}, {len(world.objects)} objects "
             f"({', '.join(scene['names'])}), camera at {options.rate_hz:g} Hz on /camera/color/image_raw"
             + (", pick action on /pick" if options.pick else "")
+            + (f", controllers on /{controllers.config.trajectory_action} and /{controllers.config.gripper_action}"
+               if controllers is not None else "")
             + f" (ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})"
         )
         node.get_logger().info(message)
@@ -275,6 +294,13 @@ class PickOptions:
     cancel_after_phase: str | None = None
     grasp_pose: tuple[float, ...] | None = None
     """x y z qx qy qz qw (world frame) to override the grasp."""
+    arm_config: str | None = None
+    """``run_pick_here``: the arm's controller names (``ros.arm_config``)."""
+    speed_scale: float | None = None
+    """``run_pick_here``: None: ``core.trajectory.HARDWARE_SPEED_SCALE``."""
+    model: str | None = None
+    threshold: float | None = None
+    threads: int | None = None
 
 
 def run_pick(options: PickOptions, *, out: Callable[[str], None] = print) -> int:
@@ -348,6 +374,102 @@ def run_pick(options: PickOptions, *, out: Callable[[str], None] = print) -> int
         return 0 if result.success else 1
     finally:
         context.try_shutdown()
+
+
+def run_pick_here(options: PickOptions, *, out: Callable[[str], None] = print) -> int:
+    """``pick-console ros-pick QUERY --arm ros``: the console's pipeline in this process, on the camera
+    topics, driving the arm's controllers; prints each phase and the outcome from the sensors (JSON).
+    Ctrl+C / SIGTERM stop the arm (its goals are cancelled) before the command ends.
+
+    Exit status: 0 when the pick succeeded, 1 when it failed or was stopped, 2 when the cell did not answer.
+    """
+    require_ros()
+    default_discovery()
+    from core.cell import TargetError
+    from core.geometry import pose_from_xyzw
+    from core.trajectory import HARDWARE_SPEED_SCALE
+    from manipulation import PlanError
+    from manipulation.motion import MotionConfig
+    from perception import Detector, QueryError, make_encoder
+    from pipeline import PickPipeline
+    from ros.arm_config import load_arm_config
+    from ros.cell import ArmUnavailable, CameraStreamError, RosCell
+
+    _threads(options.threads)
+    stop = threading.Event()
+    import signal
+
+    def on_signal(num: int, frame: Any) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+        out("stopping the arm")
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        cell = RosCell(load_arm_config(options.arm_config), wait_s=options.server_timeout_s)
+    except (ArmUnavailable, CameraStreamError) as exc:
+        out(f"error: {exc} (start `pick-console ros-sim`, or the arm's driver and camera)")
+        return 2
+    encoder = make_encoder(options.model)
+    detector = Detector(encoder) if options.threshold is None else Detector(encoder, threshold=options.threshold)
+    speed = options.speed_scale if options.speed_scale is not None else HARDWARE_SPEED_SCALE
+    pipeline = PickPipeline(cell, detector, motion=MotionConfig(speed_scale=speed))
+    phases: list[str] = []
+
+    def finish(payload: dict[str, Any], code: int) -> int:
+        out(json.dumps(payload | {"feedback": phases}, sort_keys=True))
+        return code
+
+    try:
+        try:
+            queries = pipeline.parse_queries(options.query)
+        except QueryError as exc:
+            return finish({"success": False, "failed_phase": "detect", "failure": "bad_goal", "reason": str(exc)}, 1)
+        if len(queries) != 1:
+            return finish({"success": False, "failed_phase": "detect", "failure": "bad_goal",
+                           "reason": "a pick names one object: one query, no ';'"}, 1)
+        frame = pipeline.observe()
+        result = pipeline.detect(frame, queries[0])
+        if result.best is None:
+            return finish({"success": False, "failed_phase": "detect", "failure": "no_detection",
+                           "reason": f"nothing matches '{queries[0]}' above the threshold {result.threshold:.2f}"}, 1)
+        target = pipeline.target_from_detection(frame, result, result.best)
+        grasps = pipeline.plan(frame, target)
+        if options.grasp_pose is not None:
+            x, y, z, qx, qy, qz, qw = (float(v) for v in options.grasp_pose)
+            grasp = pipeline.rescore(grasps, pose_from_xyzw([x, y, z], [qx, qy, qz, qw]))
+            chosen = [grasp] if grasp.valid else []
+        else:
+            chosen = grasps.valid()[:1]
+        if not chosen:
+            return finish({"success": False, "failed_phase": "plan", "failure": "no_valid_grasp",
+                           "reason": f"no valid grasp among {len(grasps.candidates)} candidates"}, 1)
+        plan = pipeline.make_plan(chosen[0])
+        check = pipeline.plan_motion(plan, target)
+        out(f"motion: {check.reason}")
+        if stop.is_set():
+            return finish({"success": False, "failed_phase": "plan", "failure": "stopped",
+                           "reason": "stopped before the arm moved"}, 1)
+
+        def on_phase(phase: str) -> None:
+            phases.append(phase)
+            out(f"phase {phase}")
+            if options.cancel_after_phase == phase:
+                out("canceling")
+                stop.set()
+
+        outcome = pipeline.execute(plan, target, check=check, on_phase=on_phase, stop=stop)
+        return finish(outcome.to_dict() | {"target_label": outcome.target_label}, 0 if outcome.success else 1)
+    except (ArmUnavailable, CameraStreamError) as exc:
+        return finish({"success": False, "failure": "cell_gone", "reason": str(exc)}, 2)
+    except (PlanError, TargetError) as exc:
+        return finish({"success": False, "failed_phase": "plan", "failure": "no_valid_grasp", "reason": str(exc)}, 1)
+    finally:
+        pipeline.close()
+        detector.close()
+        cell.close()
 
 
 def result_to_dict(result: Any) -> dict[str, Any]:
