@@ -45,147 +45,31 @@ import os
 import sys
 import time
 from collections import Counter, defaultdict
-from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, cast, get_args
+from typing import cast
 
 import numpy as np
 
-from baselines.contact_graspnet import CGN_VERSION, ContactGraspNetPlanner
-from baselines.heuristic_grasps import plan_heuristic_grasps
+from baselines.contact_graspnet import CGN_VERSION
 from benchmarks._report import write_report
-from core.cell import FailureKind
-from core.frames import RGBDFrame
-from manipulation import DEFAULT_MIN_SCORE, GraspCandidate, GraspPlanner, PlanError
-from pipeline import GraspSet, GraspTarget, PickPipeline
-from sim import CATALOG, SceneSpec, SimWorld
+from benchmarks.pick_trials import (
+    PLANNER_FNS,
+    PLANNERS,
+    PlannerName,
+    Planners,
+    PlanRequest,
+    Trial,
+    TrialFailure,
+    choose,
+    ground_truth_targets,
+    scene_specs,
+)
+from manipulation import DEFAULT_MIN_SCORE, PlanError
+from sim import SceneSpec, SimWorld
 
-PlannerName = Literal["ours", "heuristic", "cgn", "heuristic_checked", "cgn_checked"]
-PLANNERS: tuple[PlannerName, ...] = get_args(PlannerName)
-TrialFailure = Literal["no_grasp", "plan_refused", "unknown"] | FailureKind
-"""Why a trial failed: the planner offered no executable grasp, make_pick_plan refused it, or the
-cell's failure kind (``unknown``: the cell reported a failed pick without one)."""
-
-
-@dataclass
-class Planners:
-    """The planners one benchmark process holds, and with them every cache and model they keep:
-    our :class:`GraspPlanner` (every scene's pipeline plans with it) and Contact-GraspNet (its network
-    loads on first use)."""
-
-    grasp_planner: GraspPlanner = field(default_factory=GraspPlanner)
-    cgn: ContactGraspNetPlanner = field(default_factory=ContactGraspNetPlanner)
-
-    def pipeline(self, world: SimWorld) -> PickPipeline:
-        """The console's pick pipeline over this scene's cell (no detector: targets come from masks)."""
-        return PickPipeline(world, planner=self.grasp_planner)
-
-
-@dataclass(frozen=True)
-class PlanRequest:
-    """What every planner gets for one target: the same frame and clouds (``GraspTarget``: the
-    ground-truth mask back-projected, the rest of the frame with the fixtures masked out and thinned
-    by the pipeline), through the same pipeline and cell."""
-
-    planners: Planners
-    pipeline: PickPipeline
-    frame: RGBDFrame
-    target: GraspTarget
-    object_id: int
-
-
-def ground_truth_targets(pipeline: PickPipeline, world: SimWorld, frame: RGBDFrame, seed: int) -> dict[int, GraspTarget]:
-    """Every graspable object of the world's scene as a target, from its ground-truth mask in
-    ``frame`` (built before anything moves, so every target sees the scene as rendered)."""
-    assert frame.segmentation is not None, "the sim's frames carry the ground-truth segmentation"
-    return {
-        obj.object_id: pipeline.target_from_mask(frame, frame.segmentation == obj.object_id, seed=seed,
-                                                 label=obj.entry.name)
-        for obj in world.objects
-        if obj.entry.graspable
-    }
-
-
-# ----------------------------------------------------------------------------------------- planners
-def _ours(req: PlanRequest) -> list[GraspCandidate]:
-    return req.pipeline.plan(req.frame, req.target, object_id=req.object_id).candidates
-
-
-def _heuristic(req: PlanRequest) -> list[GraspCandidate]:
-    return plan_heuristic_grasps(req.target.object_points, req.target.scene_points, req.pipeline.cell.table_height,
-                                 object_id=req.object_id)
-
-
-def _cgn(req: PlanRequest) -> list[GraspCandidate]:
-    return req.planners.cgn.plan(req.target.object_points, req.target.scene_points, object_id=req.object_id)
-
-
-def _checked(base: Callable[[PlanRequest], list[GraspCandidate]]) -> Callable[[PlanRequest], list[GraspCandidate]]:
-    """A baseline's candidates, in the baseline's order, through our checks (the pipeline's rescore,
-    same viewpoint and reachability as ours); refused ones dropped."""
-
-    def run(req: PlanRequest) -> list[GraspCandidate]:
-        proposed = GraspSet(req.target, base(req), req.pipeline.viewpoint(req.frame), 0.0)
-        out = []
-        for g in proposed.candidates:
-            if req.pipeline.rescore(proposed, g.pose, object_id=req.object_id).valid:
-                out.append(GraspCandidate(pose=g.pose, width=g.width, approach=g.approach, score=g.score,
-                                          score_parts=g.score_parts, refusal=None, object_id=g.object_id))
-        return out
-
-    return run
-
-
-PLANNER_FNS: dict[PlannerName, Callable[[PlanRequest], list[GraspCandidate]]] = {
-    "ours": _ours,
-    "heuristic": _heuristic,
-    "cgn": _cgn,
-    "heuristic_checked": _checked(_heuristic),
-    "cgn_checked": _checked(_cgn),
-}
-
-
-def choose(grasps: list[GraspCandidate], min_score: float) -> GraspCandidate | None:
-    """The top-ranked grasp that may be executed (valid, and at or above the score threshold)."""
-    for g in grasps:
-        if g.valid and g.score >= min_score:
-            return g
-    return None
-
-
-# ----------------------------------------------------------------------------------------- scenes
-def scene_specs(n: int, seed: int, k: int) -> list[SceneSpec]:
-    graspable = [e.name for e in CATALOG if e.graspable]
-    if k == 1:
-        perm = np.random.default_rng(seed).permutation(len(graspable))
-        return [SceneSpec(seed=seed + i, entries=(graspable[int(perm[i % len(perm)])],)) for i in range(n)]
-    return [SceneSpec(seed=seed + i, num_objects=k, graspable_only=True) for i in range(n)]
-
-
-@dataclass
-class Trial:
-    scene_seed: int
-    target: int
-    entry: str
-    category: str
-    planner: PlannerName
-    plan_ms: float
-    n_candidates: int
-    n_valid: int
-    success: bool = False
-    grasped: bool = False
-    failure: TrialFailure | None = None
-    failed_phase: str | None = None
-    reason: str = ""
-    sim_seconds: float = 0.0
-    wall_seconds: float = 0.0
-    grasp: str = ""
-    motion_ms: float = 0.0
-    """Planning, timing and the twin check of the whole pick's motion."""
-    motion: str = ""
-    """The motion check's verdict: "clear", or its kind and reason."""
+__all__ = ["PLANNERS", "PlannerName", "Planners", "Trial", "TrialFailure", "choose", "ground_truth_targets",
+           "main", "run_scene", "scene_specs", "summarize"]
 
 
 def time_scene(spec: SceneSpec, planners: list[PlannerName], kit: Planners | None = None,
@@ -338,7 +222,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trials", action="store_true", help="include every trial in the JSON")
     parser.add_argument("--plan-only", action="store_true",
                         help="only time the planners (3 runs per target, caches cleared), no physics")
+    parser.add_argument("--cell", choices=("sim", "ros", "both"), default="sim",
+                        help="where the arm runs: 'sim' in this process (default); 'ros' a ros-sim process per pick, "
+                             "driven through FollowJointTrajectory and GripperCommand (planner 'ours' only; needs the "
+                             "ros extra); 'both' each target on both paths, compared")
     args = parser.parse_args(argv)
+    if args.cell != "sim" and (args.planner.split(",") != ["ours"] or args.plan_only or args.workers > 1):
+        parser.error("--cell ros/both runs planner 'ours' only, one worker, with physics")
     command = "python -m benchmarks.pick " + " ".join(argv if argv is not None else sys.argv[1:])
     planners = parse_planners(args.planner)
     kit = Planners()
@@ -375,7 +265,9 @@ def main(argv: list[str] | None = None) -> int:
                     unavailable[p] = why
     runnable: list[PlannerName] = [p for p in planners if p not in unavailable]
     specs = scene_specs(args.scenes, args.seed, args.objects)
+    load_start = [round(v, 2) for v in os.getloadavg()]
     trials: list[dict] = []
+    ros_trials: list[dict] = []
     started = time.perf_counter()
     if args.workers > 1:
         with ProcessPoolExecutor(args.workers) as pool:
@@ -385,8 +277,15 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"[pick] scene {i + 1}/{len(specs)}", file=sys.stderr, flush=True)
     else:
         for i, s in enumerate(specs):
-            trials.extend(run_scene(s, runnable, args.min_score, kit))
+            if args.cell in ("sim", "both"):
+                trials.extend(run_scene(s, runnable, args.min_score, kit))
+            if args.cell in ("ros", "both"):
+                from benchmarks.pick_ros import run_scene_ros
+
+                ros_trials.extend(run_scene_ros(s, args.min_score, kit))
             print(f"[pick] scene {i + 1}/{len(specs)}", file=sys.stderr, flush=True)
+    if args.cell == "ros":
+        trials, ros_trials = ros_trials, []
     results: list[dict[str, object]] = [
         {"planner": p, "available": False, "reason": unavailable[p]} if p in unavailable
         else {**summarize(trials, p), "available": True, **({"notes": notes[p]} if p in notes else {})}
@@ -400,12 +299,26 @@ def main(argv: list[str] | None = None) -> int:
         "min_score": args.min_score,
         "wall_seconds": round(time.perf_counter() - started, 1),
         "cpu_count": os.cpu_count(),
+        "load_average_start": load_start,
+        "load_average_end": [round(v, 2) for v in os.getloadavg()],
         "results": results,
     }
+    if args.cell != "sim":
+        from benchmarks.pick_ros import agreement, pair_differences
+
+        ros = ros_trials or trials
+        ros_result: dict[str, object] = {**summarize(ros, "ours"), "cell": "ros", "available": True, **agreement(ros)}
+        payload["cell"] = args.cell
+        if args.cell == "both":
+            ros_result["differs_from_sim"] = pair_differences(trials, ros_trials)
+            results[0]["cell"] = "sim"
+            results.append(ros_result)
+        else:
+            results[0] = ros_result
     if args.trials:
-        payload["trials"] = trials
-    keys = ("planner", "available", "reason", "picks", "pick_success_rate", "grasp_success_rate", "plan_ms_median",
-            "failures_by_kind")
+        payload["trials"] = trials + ros_trials
+    keys = ("planner", "cell", "available", "reason", "picks", "pick_success_rate", "grasp_success_rate",
+            "plan_ms_median", "failures_by_kind", "sensed_vs_physics_agreement")
     # stdout gets the headline numbers; the file gets everything (trials included).
     write_report({"results": [{k: r[k] for k in keys if k in r} for r in results]}, None)
     write_report(payload, args.json, echo=False)

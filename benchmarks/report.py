@@ -584,6 +584,20 @@ TEMPLATE = """
     `benchmarks.ros_pick`: per seed, one ground-truth query picked twice on fresh copies of the scene, through the
     console session and through the ROS action; both outcomes come from physics. @ros_pick
 
+    ## ROS 2 arm: the console driving an arm through its controllers
+    `benchmarks.pick --cell both`: every target of each seeded scene picked twice, in process (the console's pipeline
+    on the in-process sim, judged by physics) and through ROS 2 (a `pick-console ros-sim` per pick in its own process,
+    the same pipeline here driving it through FollowJointTrajectory and GripperCommand, judged by physics in `ros-sim`
+    and, separately, by the sensors). Same grasp planner, same masks, same frames. @ros_arm_pick
+
+    `benchmarks.ros_stop`: Stop while the arm moves (the console's own client cancels the FollowJointTrajectory goal;
+    `ros-sim` runs in step with the wall clock), then how soon every arm joint is at rest, in sim time as the controller
+    measures it and in wall time as the joint states arrive here. @ros_stop
+
+    `benchmarks.outcome`: the sensors' verdict (`pipeline.sensed`: the gripper's result, the fingers' width, a second
+    look with the camera) against physics' on the same in-process picks; `--grasp-offset-m` moves each grasp sideways,
+    so that the failure rules are exercised too. @outcome
+
     ## Console view: the operator's view in the browser
     `benchmarks.console_view` runs the console on the browser tests' crafted scene and headless Chromium opens it.
 
@@ -669,9 +683,41 @@ def motion(res: Results) -> Blocks:
             "motion_clutter": clutter_rows}
 
 
+ROS_ARM_PICK = ("ros-arm-pick-k1.json", "ros-arm-pick-k6.json")
+ROS_STOP = ("ros-stop.json",)
+OUTCOME = ("outcome-k1.json", "outcome-k6.json", "outcome-k1-offset.json", "outcome-k6-offset.json")
+ROS_STOP_METRICS: tuple[Metric, ...] = (
+    ("stops measured / made", 0, ("measured", "stops")),
+    ("cancel received -> at rest, sim ms, median / worst", "ms", ("sim_ms_median", "sim_ms_worst")),
+    ("Stop -> a joint state at rest arrives here, wall ms, median / worst", "ms", ("wall_ms_median", "wall_ms_worst")),
+    ("fastest joint at Stop, rad/s, median", 2, ("speed_at_stop_rad_s_median",)))
+
+
+def ros_arm(res: Results) -> Blocks:
+    picks = []
+    for name, d in res.present(ROS_ARM_PICK):
+        by_cell = {r.get("cell"): r for r in d["results"]}
+        sim, ros = by_cell.get("sim") or {}, by_cell.get("ros") or {}
+        picks.append([f"`{name}`", f"{d['scenes']} x K={d['objects']} ({d['seed']}-{d['seed'] + d['scenes'] - 1})",
+                      f"{num(sim.get('pick_success_rate'))} ({num(sim.get('picks'))})",
+                      f"{num(ros.get('pick_success_rate'))} ({num(ros.get('picks'))})",
+                      num(len(ros.get("differs_from_sim") or [])), num(ros.get("sensed_vs_physics_agreement")),
+                      counts(ros.get("failures_by_kind"))])
+    outcome = [[f"`{name}`", f"{d['scenes']} x K={d['objects']}", num(d.get("grasp_offset_m"), 2), num(d["picks"]),
+                num(d["physics_success_rate"]), num(d["sensed_success_rate"]), num(d["agreement"]),
+                num(d["grasp_agreement"]), counts(d.get("sensed_failures_by_kind"))]
+               for name, d in res.present(OUTCOME)]
+    return {"ros_arm_pick": [*table(["file", "scenes (seeds)", "in process: success (picks)", "through ROS: success (picks)",
+                                     "targets that differ", "sensors agree with physics", "ROS failures"], picks),
+                             *sources(res, ROS_ARM_PICK)],
+            "ros_stop": [*facts(res, [("`ros-stop.json`", "ros-stop.json")], ROS_STOP_METRICS), *sources(res, ROS_STOP)],
+            "outcome": [*table(["file", "scenes", "grasp offset m", "picks", "physics success", "sensed success",
+                                "agreement", "grasp agreement", "sensed failures"], outcome), *sources(res, OUTCOME)]}
+
+
 def render(res: Results) -> str:
     """The page, from the results: the same results always give the same text."""
-    blocks = {k: v for build in (detection, picking, motion, cgn_audit, clutter, the_rest) for k, v in build(res).items()}
+    blocks = {k: v for build in (detection, picking, motion, cgn_audit, clutter, the_rest, ros_arm) for k, v in build(res).items()}
     rest = [n for n in res.files if n not in res.used and n not in res.inputs]
     blocks["others"] = ["## Other results files", "", "Not in a table yet:", *sources(res, rest)] if rest else []
     out: Lines = []

@@ -35,7 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from benchmarks._report import write_report
-from benchmarks.pick import choose, ground_truth_targets, scene_specs
+from benchmarks.pick_trials import choose, ground_truth_targets, scene_specs
 from core.cell import Fixture
 from core.grasp import GraspCandidate, PickPlan
 from core.trajectory import MotionSegment, PickMotion
