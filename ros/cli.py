@@ -1,10 +1,11 @@
 """The ROS 2 subcommands of ``pick-console`` and the ``--camera ros`` hook (the ``ros`` extra).
 
-    pick-console ros-sim [--seed N] [--objects K] [--rate HZ] [--no-pick] ...   sim camera + arm + /pick action
+    pick-console ros-sim [--seed N] [--objects K] [--rate HZ] [--no-pick] ...   sim camera + controllers + /pick action
     pick-console ros-detect [--query Q] [--model NAME] ...                       the detection node
     pick-console ros-pick QUERY [--cancel-after-phase PHASE] ...                 send one Pick goal, print the result
     pick-console export FILE.rrd --bag OUT                                       a recording as a ROS 2 bag (MCAP)
-    pick-console --camera ros ...                                                the console on the ROS camera stream
+    pick-console ros-pick QUERY --arm ros [--arm-config F] ...                  the pipeline here, driving the arm's controllers
+    pick-console --camera ros [--arm ros] ...                                    the console on the ROS camera (and arm)
 
 ``console.cli`` takes these from here (:data:`SUBCOMMANDS`, :func:`add_camera_option`,
 :func:`camera_cell_factory`); they live in ros/ because they are the bridge's own command lines, and
@@ -63,8 +64,10 @@ def build_sim_parser() -> argparse.ArgumentParser:
         prog="pick-console ros-sim",
         description=(
             "Publish a seeded sim work cell on ROS 2: rgb8 image, 32FC1 depth, camera info, camera pose and "
-            "/tf_static, /joint_states, /cell/fixtures; and serve the /pick action (pick_console_interfaces/"
-            "action/Pick) on the same sim, so picks move what the camera sees."
+            "/tf_static, /joint_states, /cell/fixtures; serve the arm's controllers as ros2_control does "
+            "(FollowJointTrajectory on /panda_arm_controller/follow_joint_trajectory, GripperCommand on "
+            "/panda_hand_controller/gripper_cmd: what `pick-console --camera ros --arm ros` drives); and serve "
+            "the /pick action (pick_console_interfaces/action/Pick) on the same sim, so picks move what the camera sees."
         ),
     )
     parser.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
