@@ -230,7 +230,11 @@ def _serve(argv: list[str]) -> int:
         graspable_only=args.graspable_only,
     )
     model = f"model '{args.model}'" if args.model else "the default model"
-    print(f"Building the work cell (seed {args.seed}, {args.objects} objects) and loading {model}...", flush=True)
+    if getattr(args, "arm", "sim") == "ros":
+        print(f"Connecting to the cell on ROS 2 (its camera, layout and arm's controllers) and loading {model}...",
+              flush=True)
+    else:
+        print(f"Building the work cell (seed {args.seed}, {args.objects} objects) and loading {model}...", flush=True)
     try:
         session = Session(config, cell_factory=camera_cell_factory(args))
     except ModelLoadError as exc:

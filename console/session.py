@@ -64,7 +64,7 @@ from console.record import SessionRecord
 from console.snapshot import CameraView, CellDescription, EpisodeRecord, MotionPreview, SessionSnapshot
 from console.tracking import ObjectTracker
 from console.watching import LiveFeed, PickPacer, PickWatcher
-from core.cell import CellStatus, ExecutionStep, PickOutcome, ReportsHealth, TargetError, WorkCell
+from core.cell import CellStatus, CellUnavailable, ExecutionStep, PickOutcome, ReportsHealth, TargetError, WorkCell
 from core.detection import Detection, DetectionResult
 from core.frames import RGBDFrame
 from core.grasp import GraspCandidate, PickPhase, PickPlan
@@ -99,10 +99,10 @@ BUSY_MESSAGES: dict[BusyCommand, str] = {
     "new scene": "Building the scene...",
 }
 MOTION_WAIT_S = 30.0
-HEALTH_PERIOD_S = 1.0
-"""How often a cell in another process (``core.cell.ReportsHealth``) is asked whether it is there."""
 """Execute waits at most this long for the selected grasp's motion preview still being planned, and
 runs that checked motion, rather than planning the same motion a second time."""
+HEALTH_PERIOD_S = 1.0
+"""How often a cell in another process (``core.cell.ReportsHealth``) is asked whether it is there."""
 
 
 @dataclass(frozen=True)
@@ -260,7 +260,8 @@ class Session:
                 status = cell.status()
             except Exception as exc:  # a broken check must not end the watch
                 status = CellStatus(False, f"its status check failed: {exc}")
-            if status == self.cell_status:
+            if status.ok == self.cell_status.ok:  # said once: the reason's wording (an age) changes every second
+                self.cell_status = status
                 continue
             was_ok, self.cell_status = self.cell_status.ok, status
             if not status.ok:
@@ -270,6 +271,17 @@ class Session:
             elif not was_ok:
                 self._log_event("cell back")
                 self._publish(StatusChanged(message="The cell is back. Detect again before picking."))
+
+    def _cell_gone(self) -> str | None:
+        """Why a cell in another process does not answer now (None: it does, or it is in-process)."""
+        cell = self.cell
+        if not isinstance(cell, ReportsHealth):
+            return None
+        try:
+            status = cell.status()
+        except Exception as exc:
+            return f"its status check failed: {exc}"
+        return None if status.ok else status.reason
 
     # ------------------------------------------------------------------ events and state
     @property
@@ -630,7 +642,13 @@ class Session:
         with self._long_command("detect"):
             with self._warm_lock:  # a warm-up still running finishes first (it shares the models)
                 pass
-            frame = self._capture()
+            gone = self._cell_gone()
+            if gone is not None:  # its last frame may still look fresh: not one to pick from
+                raise self._fail(f"Cannot detect: the cell is gone ({gone}). Detect again once it is back.")
+            try:
+                frame = self._capture()
+            except CellUnavailable as exc:
+                raise self._fail(f"Cannot detect: {exc}") from None
             self._record.query(query, parse_query(queries[0]) if len(queries) == 1 else None)
             self._log_event(f"detect query={query!r}")
             try:
@@ -889,6 +907,9 @@ class Session:
                 with self._lock:
                     self._planning -= 1
         self._check_stop(generation, "the pick (before the arm moved)")
+        gone = self._cell_gone()
+        if gone is not None:
+            raise self._fail(f"Cannot execute: the cell is gone ({gone}). Nothing moved.")
         with self._long_command("execute"):
             self._stop.clear()
             self._check_stop(generation, "the pick (before the arm moved)")
@@ -906,6 +927,8 @@ class Session:
                     on_step=on_step, on_phase=watcher.phase, stop=self._stop,
                 )
             except TargetError as exc:
+                raise self._fail(f"Cannot execute: {exc}.") from None
+            except CellUnavailable as exc:  # gone between the check above and the first goal
                 raise self._fail(f"Cannot execute: {exc}.") from None
             wall = time.perf_counter() - started
             label = f"proposal {detection.proposal.proposal_id}"

@@ -186,6 +186,11 @@ class CellStatus:
     reason: str = ""
 
 
+class CellUnavailable(RuntimeError):
+    """A cell in another process (:class:`ReportsHealth`) does not answer now: its camera or its arm
+    is gone. The message says what is missing, for the operator; the session says it and goes on."""
+
+
 @runtime_checkable
 class ReportsHealth(Protocol):
     """A cell in another process (a ROS 2 graph, hardware) that can vanish and come back.

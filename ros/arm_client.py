@@ -42,6 +42,7 @@ from tf2_msgs.msg import TFMessage
 from trajectory_msgs.msg import JointTrajectoryPoint
 
 from core.arm import ArmDescription, GripperResult, TrajectoryResult
+from core.cell import CellUnavailable
 from core.trajectory import JointTrajectory
 from ros import conversions as cv
 from ros.arm_config import ArmConfig
@@ -56,7 +57,7 @@ FRESH_STATE_TIMEOUT_S = 1.0
 Codes = FollowJointTrajectory.Result
 
 
-class ArmUnavailable(RuntimeError):
+class ArmUnavailable(CellUnavailable):
     """The arm's controllers or joint states are not there (the message says what is missing)."""
 
 
@@ -66,7 +67,7 @@ class RosArm:
     :class:`core.arm.ArmDescription`); the base pose comes from ``/tf_static`` when it is published."""
 
     def __init__(
-        self, node: Node, config: ArmConfig, describe: ArmDescription, *, max_state_age_s: float = 1.0
+        self, node: Node, config: ArmConfig, describe: ArmDescription, *, max_state_age_s: float = 2.0
     ) -> None:
         self.node = node
         self.config = config

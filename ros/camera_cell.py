@@ -35,7 +35,17 @@ from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
 from core.arm import ArmDescription
-from core.cell import Box, Fixture, LiftPlanner, PhaseCallback, PickOutcome, PickTarget, StepCallback, TargetError
+from core.cell import (
+    Box,
+    CellUnavailable,
+    Fixture,
+    LiftPlanner,
+    PhaseCallback,
+    PickOutcome,
+    PickTarget,
+    StepCallback,
+    TargetError,
+)
 from core.frames import RGBDFrame
 from core.grasp import PickPlan
 from core.trajectory import PickMotion
@@ -55,7 +65,7 @@ from sim import SimWorld
 FloatArray = npt.NDArray[np.float64]
 
 
-class CameraStreamError(RuntimeError):
+class CameraStreamError(CellUnavailable):
     """No usable frame arrived from the camera topics in time (the message says what to check)."""
 
 
