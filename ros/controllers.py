@@ -18,7 +18,8 @@ arm the same way (names from :class:`ros.arm_config.ArmConfig`):
   opening), ``max_effort`` the squeeze (N); the result says where the fingers stopped, whether they
   stalled on something and whether they reached the goal. A stall succeeds (holding an object is a stall).
 - A contact reflex, as the Panda's own: a trajectory whose arm meets something (forearm to fingers,
-  while the fingers hold nothing; forearm to hand while they do) stops there, aborted with
+  while the fingers hold nothing; forearm to hand while they do; a contact the goal started in does
+  not count, so that the arm can move away from it) stops there, aborted with
   PATH_TOLERANCE_VIOLATED and an ``error_string`` that starts with :data:`CONTACT_PREFIX`. That is how
   a guarded approach ends on any arm that stops on contact.
 

@@ -71,18 +71,33 @@ def held_bodies(arm: PandaArm, candidates: Collection[int]) -> set[int]:
     return touching[0] & touching[1] & set(candidates)
 
 
-def first_arm_contact(arm: PandaArm, bodies: list[int], *, holdable: Collection[int] = ()) -> str | None:
+def arm_contacts(arm: PandaArm, bodies: list[int]) -> set[tuple[int, int]]:
+    """The (link, body) pairs of the arm's forearm to fingers touching one of ``bodies`` now, above
+    COLLISION_FORCE_N."""
+    return {
+        (int(c[3]), body)
+        for body in bodies
+        for c in p.getContactPoints(bodyA=arm.body_id, bodyB=body, physicsClientId=arm.client)
+        if c[3] >= COLLISION_WATCH_FIRST_LINK and c[9] > COLLISION_FORCE_N
+    }
+
+
+def first_arm_contact(
+    arm: PandaArm, bodies: list[int], *, holdable: Collection[int] = (), ignore: Collection[tuple[int, int]] = ()
+) -> str | None:
     """The first contact of the arm's forearm, wrist, hand or fingers with one of ``bodies`` above
     COLLISION_FORCE_N, in words; None when there is none. What a real arm senses as a contact.
 
     holdable: the bodies the gripper may hold (the objects, not the table): while the fingers hold
     one of them, their contacts are what holding it feels like (the object, and the table it is
-    lifted from), so only the other links count."""
+    lifted from), so only the other links count. ignore: (link, body) pairs not to count (the
+    contacts a motion started in: moving away from them is how the arm gets free)."""
     fingers = set(FINGER_JOINTS) if holdable and held_bodies(arm, holdable) else set()
     for body in bodies:
         for c in p.getContactPoints(bodyA=arm.body_id, bodyB=body, physicsClientId=arm.client):
             link, force = c[3], c[9]
-            if link >= COLLISION_WATCH_FIRST_LINK and link not in fingers and force > COLLISION_FORCE_N:
+            if (link >= COLLISION_WATCH_FIRST_LINK and link not in fingers and force > COLLISION_FORCE_N
+                    and (link, body) not in ignore):
                 where = np.round(np.array(c[5]), 3).tolist()
                 return f"link {link} touched {body_name(arm.client, body)} at {where} ({force:.1f} N)"
     return None

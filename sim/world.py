@@ -29,7 +29,7 @@ from core.grasp import PickPlan
 from core.trajectory import JointTrajectory, PickMotion
 from manipulation.motion import ArmReach
 from sim.camera import EGL_GUARD, CameraConfig, quiet_native_stdout, render, try_load_egl
-from sim.executor import START_TOLERANCE_RAD, execute_pick, first_arm_contact
+from sim.executor import START_TOLERANCE_RAD, arm_contacts, execute_pick, first_arm_contact
 from sim.robot import DT, IKResult, PandaArm, panda_description
 from sim.scene import (
     TABLE_HEIGHT,
@@ -406,8 +406,8 @@ class SimWorld:
     ) -> TrajectoryResult:
         """Run a joint trajectory as a trajectory controller does (``PandaArm.run_trajectory``).
         Rejected, before anything moves, when it names other joints or does not start where the arm
-        is. guarded: stop at the first contact of the forearm, wrist, hand or fingers with anything,
-        and hold there. while_holding: a guarded move ignores the fingers' contacts while they hold
+        is. guarded: stop at the first contact of the forearm, wrist, hand or fingers with anything
+        (but the contacts it started in), and hold there. while_holding: a guarded move ignores the fingers' contacts while they hold
         something (``sim.executor.first_arm_contact``). on_tick: called on the world's thread after
         every physics step with the time into the trajectory (a controller's update loop: publish
         state, check tolerances, pace to the wall clock); it may set ``stop``."""
@@ -424,6 +424,8 @@ class SimWorld:
             others = [b for b in (scene.table_body, scene.tray_body, *scene.object_bodies)]
             contact: list[str] = []
             started = arm.sim_time_s
+            # A guarded move that starts in contact (the lift after a guarded stop) must be able to leave it.
+            started_in = arm_contacts(arm, others) if guarded else set()
 
             def tick() -> bool:
                 if on_tick is not None:
@@ -431,7 +433,8 @@ class SimWorld:
                 if stop is not None and stop.is_set():
                     return False
                 if guarded:
-                    hit = first_arm_contact(arm, others, holdable=scene.object_bodies if while_holding else ())
+                    hit = first_arm_contact(arm, others, holdable=scene.object_bodies if while_holding else (),
+                                            ignore=started_in)
                     if hit is not None:
                         contact.append(hit)
                         return False

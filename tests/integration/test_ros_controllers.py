@@ -269,14 +269,58 @@ def _line(arm: Any, delta: np.ndarray, seconds: float) -> Any:
     return JointTrajectory(tuple(JOINTS), np.array([0.0, seconds]), np.vstack([q0, q0 + delta]), zeros, zeros)
 
 
-def test_a_goal_past_its_time_is_cancelled_and_reported(ros_arm: Any) -> None:
-    """The controller settles after the last point; a margin shorter than that times the goal out."""
-    started = time.monotonic()
-    result = ros_arm.follow_trajectory(_line(ros_arm, np.array([0.2, 0, 0, 0, 0, 0, 0]), 1.0))
-    assert result.status == "aborted" and "no result within" in result.reason, result
-    assert time.monotonic() - started < 10.0, "the wait is bounded"
-    back = ros_arm.follow_trajectory(_line(ros_arm, np.array([-0.2, 0, 0, 0, 0, 0, 0]), 1.0))
-    assert back.status in ("succeeded", "aborted")
+def test_a_goal_past_its_time_is_cancelled_and_reported(client: Client) -> None:
+    """A controller that never answers (a plain server here, which runs until it is cancelled):
+    the console's client cancels the goal after its duration plus the margin, and says so."""
+    import rclpy
+    from control_msgs.action import FollowJointTrajectory
+    from rclpy.action.server import ActionServer, CancelResponse, ServerGoalHandle
+    from rclpy.callback_groups import ReentrantCallbackGroup
+    from rclpy.context import Context
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from ros.arm_client import RosArm
+    from ros.arm_config import ArmConfig
+    from ros.cell import arm_description
+
+    cancelled = threading.Event()
+
+    def execute(goal_handle: ServerGoalHandle) -> Any:
+        deadline = time.monotonic() + 15.0
+        while not goal_handle.is_cancel_requested and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if goal_handle.is_cancel_requested:
+            cancelled.set()
+            goal_handle.canceled()
+        else:
+            goal_handle.abort()
+        return FollowJointTrajectory.Result()
+
+    # The stalling controller lives on a node and executor of its own: its execute callback blocks.
+    context = Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("stalling_controller", context=context)
+    ActionServer(node, FollowJointTrajectory, "stalling_controller/follow_joint_trajectory",
+                 execute_callback=execute, callback_group=ReentrantCallbackGroup(),
+                 cancel_callback=lambda _handle: CancelResponse.ACCEPT)  # type: ignore[arg-type,return-value]
+    executor = MultiThreadedExecutor(num_threads=2, context=context)
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        config = ArmConfig(arm_controller="stalling_controller", goal_timeout_margin_s=0.3)
+        arm = RosArm(client.node, config, arm_description(config))
+        arm.wait_until_available(15.0)
+        started = time.monotonic()
+        result = arm.follow_trajectory(_line(arm, np.array([0.2, 0, 0, 0, 0, 0, 0]), 0.5))
+        took = time.monotonic() - started
+    finally:
+        context.try_shutdown()
+        spinner.join(timeout=5.0)
+    assert result.status == "aborted" and "no result within 0.8 s" in result.reason, result
+    assert cancelled.is_set(), "the goal was cancelled on the controller"
+    assert 0.8 <= took < 5.0, f"waited {took:.1f} s"
 
 
 def test_stop_motion_cancels_the_running_goal(ros_arm: Any) -> None:
