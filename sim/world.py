@@ -48,6 +48,7 @@ FloatArray = npt.NDArray[np.float64]
 __all__ = ["SimWorld", "panda_urdf_path"]
 
 _Method = TypeVar("_Method", bound=Callable[..., Any])
+_Result = TypeVar("_Result")
 
 
 def _on_sim_thread(method: _Method) -> _Method:
@@ -392,6 +393,16 @@ class SimWorld:
 
     def robot_description(self) -> Path:
         return panda_urdf_path()
+
+    @_on_sim_thread
+    def run_in_sim(self, fn: Callable[[int, int], _Result]) -> _Result:
+        """``fn(client, robot_body)`` run on the world's thread under its lock, its result returned: for
+        sim-side tools that add bodies to the scene or read link states (``calibration.sim``'s board on
+        the hand). What ``fn`` adds is not an object of the scene (no ground-truth id, no segmentation
+        label); :meth:`reset` removes it."""
+        with self._lock:
+            scene, _ = self._require()
+            return fn(self._client, scene.robot_body)
 
     # ------------------------------------------------------------------ the controller face (core.arm.Arm)
     @_on_sim_thread
