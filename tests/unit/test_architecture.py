@@ -37,12 +37,13 @@ PACKAGES = (
     "access",
     "console",
     "ros",
+    "calibration",
     "training",
     "baselines",
     "benchmarks",
     "examples",
 )
-RUNTIME = ("core", "perception", "manipulation", "pipeline", "sim", "recordings", "access", "console", "ros")
+RUNTIME = ("core", "perception", "manipulation", "pipeline", "sim", "recordings", "access", "console", "ros", "calibration")
 OFF_RUNTIME = ("training", "baselines", "tests", "benchmarks", "examples")
 NO_SIM_OR_GUI = ("sim", "console", "viser", "pybullet", "pybullet_data", "pybullet_utils")
 NOT_FROM_ACCESS = ("console", "pipeline", "sim", "perception", "manipulation", "recordings", "ros")

@@ -1,0 +1,139 @@
+"""``python -m calibration``: hand-eye calibration from the command line (today: eye-to-hand in the sim)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+from calibration.board import BoardSpec
+
+if TYPE_CHECKING:
+    from calibration.sim import SimCalibrationResult
+
+DESCRIPTION = """\
+Eye-to-hand calibration: where is the fixed camera in the robot's base frame?
+
+--sim builds a seeded sim cell (the camera's eye and target jittered by the seed, so every seed has its
+own ground truth), puts a ChArUco board on the Panda's hand, moves the arm through --poses reachable
+views that face the camera, detects the board in each RGB frame (PnP on its corners), and solves with
+every OpenCV hand-eye method (TSAI, PARK, HORAUD, ANDREFF, DANIILIDIS, SHAH, LI) plus a joint
+reprojection refinement. The method whose pairs agree best (smallest RMS spread of the implied board
+mount) is chosen and compared with the sim's true camera pose.
+"""
+
+EPILOG = """\
+examples:
+  python -m calibration --sim --seed 900 --poses 15 --json runs/calibration-900.json
+  python -m calibration --sim --seed 3 --poses 8 --no-refine     # closed-form methods only
+
+The JSON holds translation_error_mm and rotation_error_deg (chosen method against the truth), every
+method's residuals and errors, the chosen method, the poses planned and used, each station's corner
+count and PnP error, the camera pose (4x4, OpenCV camera -> robot base) estimated and true, and timings.
+Exit status 0 on a solved calibration, 1 when fewer than 3 views were usable, 2 on bad arguments.
+"""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m calibration", description=DESCRIPTION, epilog=EPILOG,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sim", action="store_true", required=True,
+                        help="calibrate the sim's camera (the only source today)")
+    parser.add_argument("--seed", type=int, default=0, help="scene, camera jitter and view selection (default 0)")
+    parser.add_argument("--poses", type=int, default=15, help="board poses to visit, 3-60 (default 15)")
+    parser.add_argument("--json", type=Path, default=None, help="write the result here (default: stdout only)")
+    parser.add_argument("--no-refine", action="store_true", help="skip the joint reprojection refinement")
+    parser.add_argument("--camera-jitter", type=float, default=0.05, metavar="M",
+                        help="how far (m, per axis) the seed moves the camera's eye and target (default 0.05)")
+    parser.add_argument("--tiny-renderer", action="store_true", help="render with pybullet's CPU renderer, not EGL")
+    return parser
+
+
+def _matrix(m: npt.NDArray[np.float64]) -> list[list[float]]:
+    return [[round(float(v), 9) for v in row] for row in m]
+
+
+def result_json(result: SimCalibrationResult) -> dict[str, Any]:
+    """The JSON document of a :class:`calibration.sim.SimCalibrationResult`."""
+    cal = result.calibration
+    used = [s for s in result.stations if s.detection is not None]
+    return {
+        "source": "sim",
+        "seed": result.config.seed,
+        "translation_error_mm": round(result.translation_error_mm, 4),
+        "rotation_error_deg": round(result.rotation_error_deg, 5),
+        "method": cal.method,
+        "poses_requested": result.config.poses,
+        "poses_planned": len(result.stations),
+        "poses_used": cal.pairs,
+        "methods": {
+            m.method: {
+                "translation_error_mm": round(result.method_errors[m.method][0], 4),
+                "rotation_error_deg": round(result.method_errors[m.method][1], 5),
+                "residual_translation_median_mm": round(m.translation_median_mm, 4),
+                "residual_translation_max_mm": round(m.translation_max_mm, 4),
+                "residual_translation_rms_mm": round(m.translation_rms_mm, 4),
+                "residual_rotation_median_deg": round(m.rotation_median_deg, 5),
+                "residual_rotation_max_deg": round(m.rotation_max_deg, 5),
+                "reprojection_rms_px": None if m.reprojection_rms_px is None else round(m.reprojection_rms_px, 4),
+            }
+            for m in cal.methods
+        },
+        "failed_methods": list(cal.failed_methods),
+        "stations": [
+            {
+                "corners": None if s.detection is None else s.detection.corner_count,
+                "pnp_reprojection_px": None if s.detection is None else round(s.detection.reprojection_error_px, 4),
+                "pnp_translation_error_mm": None if s.pnp_translation_error_mm is None else round(s.pnp_translation_error_mm, 4),
+                "pnp_rotation_error_deg": None if s.pnp_rotation_error_deg is None else round(s.pnp_rotation_error_deg, 5),
+            }
+            for s in result.stations
+        ],
+        "stations_without_board": len(result.stations) - len(used),
+        "camera_in_base": _matrix(cal.camera_in_base),
+        "truth_camera_in_base": _matrix(result.truth_camera_in_base),
+        "board_in_gripper": _matrix(cal.board_in_gripper),
+        "truth_board_in_gripper": _matrix(result.truth_board_in_gripper),
+        "board": asdict(result.config.board),
+        "camera": {"eye": list(result.camera.eye), "target": list(result.camera.target),
+                   "width": result.camera.width, "height": result.camera.height, "fov_deg": result.camera.fov_deg},
+        "timing_s": {k: round(v, 3) for k, v in result.timing_s.items()},
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if not 3 <= args.poses <= 60:
+        print("--poses must be between 3 and 60", file=sys.stderr)
+        return 2
+    from calibration.sim import SimCalibrationConfig, run_sim_calibration
+    from calibration.solve import CalibrationError
+
+    config = SimCalibrationConfig(seed=args.seed, poses=args.poses, board=BoardSpec(), refine=not args.no_refine,
+                                  camera_jitter_m=args.camera_jitter, use_egl=False if args.tiny_renderer else None)
+    try:
+        result = run_sim_calibration(config)
+    except CalibrationError as error:
+        print(f"calibration failed: {error}", file=sys.stderr)
+        return 1
+    document = result_json(result)
+    text = json.dumps(document, indent=2)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(text + "\n")
+    print(f"seed {args.seed}: {document['method']} from {document['poses_used']} poses: "
+          f"{document['translation_error_mm']:.3f} mm, {document['rotation_error_deg']:.4f} deg "
+          f"({document['timing_s']['total_s']:.1f} s)")
+    for name, m in document["methods"].items():
+        reprojection = m["reprojection_rms_px"]
+        print(f"  {name:<12} error {m['translation_error_mm']:8.3f} mm {m['rotation_error_deg']:8.4f} deg   "
+              f"residual rms {m['residual_translation_rms_mm']:7.3f} mm, median {m['residual_rotation_median_deg']:.4f} deg"
+              + ("" if reprojection is None else f", reprojection {reprojection:.3f} px"))
+    return 0

@@ -1,0 +1,414 @@
+"""Eye-to-hand calibration in the sim: a ChArUco board on the Panda's hand, seen by the fixed camera.
+
+The board is a thin box whose front face carries :meth:`calibration.board.BoardSpec.image` as a texture
+(a mesh with its own UVs, so a texel maps to board metres exactly), held on the hand by a fixed
+constraint and kept out of every collision. Its mount (the board in the gripper frame, ``mount``)
+puts the board in the plane of the gripper's approach (z) and closing (y) axes, beyond the finger
+tips, its printed face toward the gripper's +x.
+
+Stations: board centres on rays of the camera's view at 0.5-0.8 m, each board turned to face the
+camera, then tilted about both of its in-plane axes (``tilt_deg``, alternating signs so that every
+axis is excited) and rolled about its normal; kept when the Panda reaches it (``RobotModel`` IK from
+the arm's URDF), the whole board projects inside the image and faces the camera. The views are chosen
+from the camera's nominal pose (what an operator knows roughly); the calibration itself never reads
+it. The arm moves between stations on straight joint lines timed by TOPP-RA (``time_path``), checked
+sample by sample to keep the gripper and the board above the table and the tray: free space above the
+table needs no collision planner (no twin check, no OMPL), which a cell with obstacles there would.
+
+Each station: the trajectory, a settle, a capture (the sim applies its depth noise only; the RGB the
+corners come from is the renderer's), the corners and PnP, and the gripper's pose by forward
+kinematics of the measured joints. The answer is compared with the ground truth (the camera's
+``cam_to_world`` and the robot's base pose in pybullet).
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+import pybullet as p
+
+from calibration.board import BoardDetection, BoardSpec, detect_board
+from calibration.solve import EyeToHandResult, PosePair, invert, rotation_angle_deg, solve_eye_to_hand
+from core.frames import RGBDFrame
+from core.geometry import pose_from_xyzw, pose_to_xyzw
+from manipulation.motion import RobotModel, time_path
+from sim.camera import CameraConfig
+from sim.scene import SceneSpec
+from sim.world import SimWorld
+
+FloatArray = npt.NDArray[np.float64]
+
+HAND_LINK = 8
+"""pybullet link index of ``panda_hand`` (the constraint's parent; the mount is given in the gripper frame)."""
+GRIPPER_LINK = 11
+BOARD_THICKNESS_M = 0.004
+BOARD_MASS_KG = 0.05
+BOARD_OFFSET_M = 0.03
+"""The board's squares start this far beyond the gripper frame's origin (between the finger tips), along +z."""
+MIN_HEIGHT_M = 0.12
+"""Gripper and board corners stay this high above the table on every path (above the tray's walls)."""
+SETTLE_STEPS = 120
+IMAGE_MARGIN_PX = 12
+MAX_TRIES_PER_POSE = 40
+
+
+@dataclass(frozen=True)
+class SimCalibrationConfig:
+    """One sim calibration run. seed: the scene, the camera's jitter and the stations. poses: how many
+    stations (at most 15 is the target). camera_jitter_m: the seed moves the camera's eye and target by
+    up to this on each axis, so that every seed has its own ground truth. tilt_deg: (min, max) tilt
+    about each in-plane board axis; roll_deg: max roll about the normal. distance_m: board centre's
+    distance from the camera (min, max)."""
+
+    seed: int = 0
+    poses: int = 15
+    board: BoardSpec = field(default_factory=BoardSpec)
+    camera_jitter_m: float = 0.05
+    tilt_deg: tuple[float, float] = (15.0, 35.0)
+    roll_deg: float = 40.0
+    distance_m: tuple[float, float] = (0.5, 0.8)
+    speed_scale: float = 0.5
+    refine: bool = True
+    use_egl: bool | None = None
+
+    def __post_init__(self) -> None:
+        if not 3 <= self.poses <= 60:
+            raise ValueError("poses must be in [3, 60]")
+
+
+@dataclass(frozen=True)
+class Station:
+    """One captured view: the gripper in the base (FK of the measured joints), the detection (None
+    when the board was not found) and the PnP pose's error against the sim's truth."""
+
+    gripper_in_base: FloatArray
+    detection: BoardDetection | None
+    pnp_translation_error_mm: float | None
+    pnp_rotation_error_deg: float | None
+
+
+@dataclass(frozen=True)
+class SimCalibrationResult:
+    """The calibration, the truth, the errors of the chosen method and of every method."""
+
+    config: SimCalibrationConfig
+    camera: CameraConfig
+    calibration: EyeToHandResult
+    truth_camera_in_base: FloatArray
+    truth_board_in_gripper: FloatArray
+    translation_error_mm: float
+    rotation_error_deg: float
+    method_errors: dict[str, tuple[float, float]]
+    stations: tuple[Station, ...]
+    timing_s: dict[str, float]
+
+
+def board_mount(spec: BoardSpec) -> FloatArray:
+    """The board frame in the gripper frame: board x along gripper z (away from the hand), board y along
+    gripper y, so the board's z (into the board) is the gripper's -x and its face looks along +x."""
+    mount = np.eye(4)
+    mount[:3, :3] = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    mount[:3, 3] = (0.0, -spec.size_m[1] / 2.0, BOARD_OFFSET_M)
+    return mount
+
+
+def board_centre(spec: BoardSpec) -> FloatArray:
+    w, h = spec.size_m
+    return np.array([w / 2.0, h / 2.0, 0.0])
+
+
+def board_outline(spec: BoardSpec) -> FloatArray:
+    """The four outer corners of the board (margin included), board frame, (4, 3)."""
+    w, h = spec.size_m
+    m = spec.margin_m
+    return np.array([[-m, -m, 0.0], [w + m, -m, 0.0], [w + m, h + m, 0.0], [-m, h + m, 0.0]])
+
+
+def jittered_camera(seed: int, jitter_m: float, base: CameraConfig | None = None) -> CameraConfig:
+    """The default camera with its eye and target moved by up to ``jitter_m`` per axis (seeded)."""
+    base = base or CameraConfig()
+    rng = np.random.default_rng([seed, 7411])
+    eye = np.asarray(base.eye) + rng.uniform(-jitter_m, jitter_m, 3)
+    target = np.asarray(base.target) + rng.uniform(-jitter_m, jitter_m, 3)
+    return replace(base, eye=tuple(float(v) for v in eye), target=tuple(float(v) for v in target))
+
+
+# ---------------------------------------------------------------------------------------- the board body
+
+
+def board_obj(spec: BoardSpec) -> str:
+    """The board as Wavefront OBJ text: a box whose front face (z = 0, normal -z) carries the whole
+    image (OBJ's texture v runs up the image), the other faces a white texel of the margin. A file,
+    not ``createVisualShape(vertices=...)``: the EGL renderer draws only meshes it loads from files."""
+    w, h = spec.size_m
+    m, t = spec.margin_m, BOARD_THICKNESS_M
+    x0, x1, y0, y1 = -m, w + m, -m, h + m
+    white = (0.2 * m / (w + 2 * m) + 1e-4, 1.0 - 0.2 * m / (h + 2 * m) - 1e-4)
+    lines = ["# ChArUco board: front face textured, board frame of calibration.board", "mtllib charuco.mtl",
+             "usemtl board"]
+    faces: list[str] = []
+    count = 0
+
+    def quad(corners: list[tuple[float, float, float]], normal: tuple[float, float, float],
+             uv: list[tuple[float, float]]) -> None:
+        nonlocal count
+        for (x, y, z), (tu, tv) in zip(corners, uv, strict=True):
+            lines.append(f"v {x:.6f} {y:.6f} {z:.6f}")
+            lines.append(f"vt {tu:.6f} {tv:.6f}")
+        lines.append(f"vn {normal[0]:.1f} {normal[1]:.1f} {normal[2]:.1f}")
+        n = count // 4 + 1
+        a, b, c, d = (count + i + 1 for i in range(4))
+        for tri in ((a, b, c), (a, c, d), (a, c, b), (a, d, c)):  # both windings: no face culled
+            faces.append("f " + " ".join(f"{i}/{i}/{n}" for i in tri))
+        count += 4
+
+    def face_uv(x: float, y: float) -> tuple[float, float]:
+        return (x - x0) / (x1 - x0), 1.0 - (y - y0) / (y1 - y0)
+
+    front = [(x0, y0, 0.0), (x1, y0, 0.0), (x1, y1, 0.0), (x0, y1, 0.0)]
+    quad(front, (0.0, 0.0, -1.0), [face_uv(x, y) for x, y, _ in front])
+    plain = [white] * 4
+    quad([(x0, y0, t), (x1, y0, t), (x1, y1, t), (x0, y1, t)], (0.0, 0.0, 1.0), plain)
+    quad([(x0, y0, 0.0), (x1, y0, 0.0), (x1, y0, t), (x0, y0, t)], (0.0, -1.0, 0.0), plain)
+    quad([(x0, y1, 0.0), (x1, y1, 0.0), (x1, y1, t), (x0, y1, t)], (0.0, 1.0, 0.0), plain)
+    quad([(x0, y0, 0.0), (x0, y1, 0.0), (x0, y1, t), (x0, y0, t)], (-1.0, 0.0, 0.0), plain)
+    quad([(x1, y0, 0.0), (x1, y1, 0.0), (x1, y1, t), (x1, y0, t)], (1.0, 0.0, 0.0), plain)
+    return "\n".join([*lines, *faces]) + "\n"
+
+
+def attach_board(world: SimWorld, spec: BoardSpec, texture_dir: Path) -> int:
+    """Add the board to the world, fixed to the hand at :func:`board_mount`; returns its body id."""
+    texture_path = texture_dir / "charuco.png"
+    cv2.imwrite(str(texture_path), cv2.cvtColor(spec.image(), cv2.COLOR_GRAY2BGR))
+    mesh_path = texture_dir / "charuco.obj"
+    mesh_path.write_text(board_obj(spec))
+    # The texture comes with the mesh's material: the EGL plugin keeps textures of its own, and an id from
+    # p.loadTexture given to changeVisualShape shows another body's texture there.
+    (texture_dir / "charuco.mtl").write_text("newmtl board\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nmap_Kd charuco.png\n")
+    mount = board_mount(spec)
+    w, h = spec.size_m
+
+    def build(client: int, robot: int) -> int:
+        visual = p.createVisualShape(p.GEOM_MESH, fileName=str(mesh_path), physicsClientId=client)
+        collision = p.createCollisionShape(
+            p.GEOM_BOX, halfExtents=[w / 2 + spec.margin_m, h / 2 + spec.margin_m, BOARD_THICKNESS_M / 2],
+            collisionFramePosition=[w / 2, h / 2, BOARD_THICKNESS_M / 2], physicsClientId=client)
+        gripper = _link_frame(client, robot, GRIPPER_LINK)
+        position, quat = pose_to_xyzw(gripper @ mount)
+        body = p.createMultiBody(BOARD_MASS_KG, collision, visual, list(position), list(quat), physicsClientId=client)
+        p.setCollisionFilterGroupMask(body, -1, 0, 0, physicsClientId=client)
+        hand_com = _link_com(client, robot, HAND_LINK)
+        in_hand = invert(hand_com) @ gripper @ mount
+        frame_position, frame_quat = pose_to_xyzw(in_hand)
+        constraint = p.createConstraint(robot, HAND_LINK, body, -1, p.JOINT_FIXED, [0.0, 0.0, 0.0],
+                                        list(frame_position), [0.0, 0.0, 0.0], list(frame_quat), [0.0, 0.0, 0.0, 1.0],
+                                        physicsClientId=client)
+        p.changeConstraint(constraint, maxForce=2000.0, physicsClientId=client)
+        return body
+
+    return world.run_in_sim(build)
+
+
+def _link_frame(client: int, robot: int, link: int) -> FloatArray:
+    state = p.getLinkState(robot, link, computeForwardKinematics=True, physicsClientId=client)
+    return pose_from_xyzw(state[4], state[5])
+
+
+def _link_com(client: int, robot: int, link: int) -> FloatArray:
+    state = p.getLinkState(robot, link, computeForwardKinematics=True, physicsClientId=client)
+    return pose_from_xyzw(state[0], state[1])
+
+
+def body_pose_in_sim(world: SimWorld, body: int) -> FloatArray:
+    def read(client: int, _robot: int) -> FloatArray:
+        position, quat = p.getBasePositionAndOrientation(body, physicsClientId=client)
+        return pose_from_xyzw(position, quat)
+
+    return world.run_in_sim(read)
+
+
+def robot_base_pose(world: SimWorld) -> FloatArray:
+    """The robot's base link frame in the world (pybullet reports the base's inertial frame; the URDF
+    frame is that times the inverse of the link's inertial offset)."""
+
+    def read(client: int, robot: int) -> FloatArray:
+        position, quat = p.getBasePositionAndOrientation(robot, physicsClientId=client)
+        info = p.getDynamicsInfo(robot, -1, physicsClientId=client)
+        return pose_from_xyzw(position, quat) @ invert(pose_from_xyzw(info[3], info[4]))
+
+    return world.run_in_sim(read)
+
+
+# ---------------------------------------------------------------------------------------- stations
+
+
+def _rotation(axis: FloatArray, angle_deg: float) -> FloatArray:
+    r, _ = cv2.Rodrigues(np.asarray(axis, dtype=np.float64).reshape(3, 1) * np.radians(angle_deg))
+    return np.asarray(r, dtype=np.float64)
+
+
+def facing_board_pose(centre_world: FloatArray, camera_position: FloatArray, spec: BoardSpec) -> FloatArray:
+    """Board pose (board -> world) with its centre at ``centre_world``, its face toward the camera and
+    its x axis (the gripper's approach) pointing away from the robot's base."""
+    facing = camera_position - centre_world
+    facing /= np.linalg.norm(facing)
+    z = -facing  # board z points into the board, away from the camera
+    outward = np.array([centre_world[0], centre_world[1], 0.0])
+    outward = outward / max(np.linalg.norm(outward), 1e-9)
+    x = outward - np.dot(outward, z) * z
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([x, y, z])
+    pose[:3, 3] = centre_world - pose[:3, :3] @ board_centre(spec)
+    return pose
+
+
+def _in_view(spec: BoardSpec, board_in_world: FloatArray, frame_cam_to_world: FloatArray, width: int, height: int,
+             fx: float, fy: float, cx: float, cy: float) -> bool:
+    points = board_outline(spec) @ board_in_world[:3, :3].T + board_in_world[:3, 3]
+    in_camera = (points - frame_cam_to_world[:3, 3]) @ frame_cam_to_world[:3, :3]
+    if np.any(in_camera[:, 2] < 0.2):
+        return False
+    u = fx * in_camera[:, 0] / in_camera[:, 2] + cx
+    v = fy * in_camera[:, 1] / in_camera[:, 2] + cy
+    m = IMAGE_MARGIN_PX
+    return bool(np.all((u > m) & (u < width - 1 - m) & (v > m) & (v < height - 1 - m)))
+
+
+def _path_clear(robot: RobotModel, start: FloatArray, goal: FloatArray, mount: FloatArray, spec: BoardSpec,
+                table_height: float) -> bool:
+    outline = board_outline(spec)
+    for s in np.linspace(0.0, 1.0, 16):
+        gripper = robot.gripper_pose(start + s * (goal - start))
+        corners = outline @ (gripper @ mount)[:3, :3].T + (gripper @ mount)[:3, 3]
+        if gripper[2, 3] < table_height + MIN_HEIGHT_M or np.min(corners[:, 2]) < table_height + MIN_HEIGHT_M:
+            return False
+    return True
+
+
+def plan_stations(robot: RobotModel, frame: RGBDFrame, config: SimCalibrationConfig, start: FloatArray,
+                  table_height: float) -> list[FloatArray]:
+    """Joint configurations of up to ``config.poses`` stations, in visiting order (see the module)."""
+    rng = np.random.default_rng([config.seed, 9127])
+    spec = config.board
+    mount = board_mount(spec)
+    mount_inverse = invert(mount)
+    intr = frame.intrinsics
+    cam = frame.cam_to_world
+    stations: list[FloatArray] = []
+    current = np.asarray(start, dtype=np.float64)
+    lo, hi = config.tilt_deg
+    for index in range(config.poses):
+        # Alternate the tilts' signs over the stations (+ +, - +, + -, - -) so that every axis turns both ways.
+        sign_x = 1.0 if index % 2 == 0 else -1.0
+        sign_y = 1.0 if (index // 2) % 2 == 0 else -1.0
+        for _ in range(MAX_TRIES_PER_POSE):
+            u = rng.uniform(0.3, 0.7) * intr.width
+            v = rng.uniform(0.3, 0.7) * intr.height
+            ray = np.array([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0])
+            ray /= np.linalg.norm(ray)
+            centre = cam[:3, 3] + cam[:3, :3] @ ray * rng.uniform(*config.distance_m)
+            board = facing_board_pose(centre, cam[:3, 3], spec)
+            tilt = (_rotation(np.array([1.0, 0.0, 0.0]), sign_x * rng.uniform(lo, hi))
+                    @ _rotation(np.array([0.0, 1.0, 0.0]), sign_y * rng.uniform(lo, hi))
+                    @ _rotation(np.array([0.0, 0.0, 1.0]), rng.uniform(-config.roll_deg, config.roll_deg)))
+            turned = np.eye(4)
+            turned[:3, :3] = board[:3, :3] @ tilt
+            turned[:3, 3] = centre - turned[:3, :3] @ board_centre(spec)
+            facing = cam[:3, 3] - centre
+            if np.dot(-turned[:3, 2], facing / np.linalg.norm(facing)) < np.cos(np.radians(55.0)):
+                continue
+            if not _in_view(spec, turned, cam, intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy):
+                continue
+            solution = robot.solve_ik_any(turned @ mount_inverse, [current])
+            if not solution.ok or not robot.within_limits(solution.positions):
+                continue
+            if not _path_clear(robot, current, solution.positions, mount, spec, table_height):
+                continue
+            stations.append(solution.positions)
+            current = solution.positions
+            break
+    return stations
+
+
+# ---------------------------------------------------------------------------------------- the run
+
+
+def run_sim_calibration(config: SimCalibrationConfig) -> SimCalibrationResult:
+    """Build the world, attach the board, visit the stations, detect, solve, compare with the truth."""
+    timing: dict[str, float] = {}
+    started = time.perf_counter()
+    camera = jittered_camera(config.seed, config.camera_jitter_m)
+    world = SimWorld(SceneSpec(seed=config.seed, num_objects=0), camera, use_egl=config.use_egl)
+    try:
+        with tempfile.TemporaryDirectory(prefix="charuco-") as texture_dir:
+            board_body = attach_board(world, config.board, Path(texture_dir))
+            world.step(SETTLE_STEPS)
+            robot = RobotModel(world.describe_arm())
+            base_world = robot_base_pose(world)
+            first = world.capture()
+            timing["setup_s"] = time.perf_counter() - started
+            t0 = time.perf_counter()
+            stations_q = plan_stations(robot, first, config, world.joint_positions()[:7], world.table_height)
+            timing["plan_s"] = time.perf_counter() - t0
+            names = robot.arm.joint_names
+            stations: list[Station] = []
+            pairs: list[PosePair] = []
+            t_move = t_detect = 0.0
+            for goal in stations_q:
+                t0 = time.perf_counter()
+                start = world.joint_positions()[:7]
+                trajectory = time_path(names, np.vstack([start, goal]), robot.max_velocity, robot.max_acceleration,
+                                       speed_scale=config.speed_scale)
+                outcome = world.follow_trajectory(trajectory)
+                if outcome.status != "succeeded":
+                    raise RuntimeError(f"the move to a station failed: {outcome.status} {outcome.reason}")
+                world.step(SETTLE_STEPS)
+                q = world.joint_positions()[:7]
+                gripper_in_base = invert(robot.arm.base_pose) @ robot.gripper_pose(q)
+                frame = world.capture()
+                t_move += time.perf_counter() - t0
+                t0 = time.perf_counter()
+                detection = detect_board(config.board, frame)
+                t_detect += time.perf_counter() - t0
+                truth = invert(frame.cam_to_world) @ body_pose_in_sim(world, board_body)
+                if detection is None:
+                    stations.append(Station(gripper_in_base, None, None, None))
+                    continue
+                stations.append(Station(
+                    gripper_in_base, detection,
+                    float(np.linalg.norm(detection.board_in_camera[:3, 3] - truth[:3, 3]) * 1000.0),
+                    rotation_angle_deg(detection.board_in_camera, truth),
+                ))
+                pairs.append(PosePair(gripper_in_base, detection.board_in_camera, detection.object_points,
+                                      detection.image_points))
+            timing["move_and_capture_s"] = t_move
+            timing["detect_s"] = t_detect
+            t0 = time.perf_counter()
+            result = solve_eye_to_hand(pairs, first.intrinsics, refine=config.refine)
+            timing["solve_s"] = time.perf_counter() - t0
+            truth_camera = invert(base_world) @ first.cam_to_world
+            gripper_world = _gripper_world(world)
+            truth_mount = invert(gripper_world) @ body_pose_in_sim(world, board_body)
+    finally:
+        world.close()
+    timing["total_s"] = time.perf_counter() - started
+    errors = {m.method: _errors(m.camera_in_base, truth_camera) for m in result.methods}
+    translation, rotation = _errors(result.camera_in_base, truth_camera)
+    return SimCalibrationResult(config, camera, result, truth_camera, truth_mount, translation, rotation, errors,
+                                tuple(stations), timing)
+
+
+def _gripper_world(world: SimWorld) -> FloatArray:
+    return world.run_in_sim(lambda client, robot: _link_frame(client, robot, GRIPPER_LINK))
+
+
+def _errors(estimate: FloatArray, truth: FloatArray) -> tuple[float, float]:
+    return float(np.linalg.norm(estimate[:3, 3] - truth[:3, 3]) * 1000.0), rotation_angle_deg(estimate, truth)
