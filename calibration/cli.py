@@ -52,6 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-refine", action="store_true", help="skip the joint reprojection refinement")
     parser.add_argument("--camera-jitter", type=float, default=0.05, metavar="M",
                         help="how far (m, per axis) the seed moves the camera's eye and target (default 0.05)")
+    parser.add_argument("--rgb-noise", type=float, default=0.0, metavar="STD",
+                        help="add Gaussian noise (grey levels) to each RGB frame before detection, a stress test; "
+                             "the sim's camera noises only its depth (default 0)")
     parser.add_argument("--tiny-renderer", action="store_true", help="render with pybullet's CPU renderer, not EGL")
     return parser
 
@@ -67,6 +70,7 @@ def result_json(result: SimCalibrationResult) -> dict[str, Any]:
     return {
         "source": "sim",
         "seed": result.config.seed,
+        "rgb_noise_std": result.config.rgb_noise_std,
         "translation_error_mm": round(result.translation_error_mm, 4),
         "rotation_error_deg": round(result.rotation_error_deg, 5),
         "method": cal.method,
@@ -117,7 +121,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from calibration.solve import CalibrationError
 
     config = SimCalibrationConfig(seed=args.seed, poses=args.poses, board=BoardSpec(), refine=not args.no_refine,
-                                  camera_jitter_m=args.camera_jitter, use_egl=False if args.tiny_renderer else None)
+                                  camera_jitter_m=args.camera_jitter, rgb_noise_std=args.rgb_noise, use_egl=False if args.tiny_renderer else None)
     try:
         result = run_sim_calibration(config)
     except CalibrationError as error:

@@ -64,7 +64,8 @@ class SimCalibrationConfig:
     stations (at most 15 is the target). camera_jitter_m: the seed moves the camera's eye and target by
     up to this on each axis, so that every seed has its own ground truth. tilt_deg: (min, max) tilt
     about each in-plane board axis; roll_deg: max roll about the normal. distance_m: board centre's
-    distance from the camera (min, max)."""
+    distance from the camera (min, max). rgb_noise_std: Gaussian noise (grey levels) added to each
+    frame's RGB before detection, a stress test: the sim's camera itself noises the depth only."""
 
     seed: int = 0
     poses: int = 15
@@ -76,10 +77,13 @@ class SimCalibrationConfig:
     speed_scale: float = 0.5
     refine: bool = True
     use_egl: bool | None = None
+    rgb_noise_std: float = 0.0
 
     def __post_init__(self) -> None:
         if not 3 <= self.poses <= 60:
             raise ValueError("poses must be in [3, 60]")
+        if self.rgb_noise_std < 0.0:
+            raise ValueError("rgb_noise_std must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -362,6 +366,7 @@ def run_sim_calibration(config: SimCalibrationConfig) -> SimCalibrationResult:
             stations: list[Station] = []
             pairs: list[PosePair] = []
             t_move = t_detect = 0.0
+            noise = np.random.default_rng([config.seed, 5303])
             for goal in stations_q:
                 t0 = time.perf_counter()
                 start = world.joint_positions()[:7]
@@ -374,6 +379,8 @@ def run_sim_calibration(config: SimCalibrationConfig) -> SimCalibrationResult:
                 q = world.joint_positions()[:7]
                 gripper_in_base = invert(robot.arm.base_pose) @ robot.gripper_pose(q)
                 frame = world.capture()
+                if config.rgb_noise_std > 0.0:
+                    frame = replace(frame, rgb=_noisy(frame.rgb, config.rgb_noise_std, noise))
                 t_move += time.perf_counter() - t0
                 t0 = time.perf_counter()
                 detection = detect_board(config.board, frame)
@@ -404,6 +411,11 @@ def run_sim_calibration(config: SimCalibrationConfig) -> SimCalibrationResult:
     translation, rotation = _errors(result.camera_in_base, truth_camera)
     return SimCalibrationResult(config, camera, result, truth_camera, truth_mount, translation, rotation, errors,
                                 tuple(stations), timing)
+
+
+def _noisy(rgb: npt.NDArray[np.uint8], std: float, rng: np.random.Generator) -> npt.NDArray[np.uint8]:
+    noisy = rgb.astype(np.float64) + rng.normal(0.0, std, rgb.shape)
+    return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
 
 
 def _gripper_world(world: SimWorld) -> FloatArray:

@@ -1,0 +1,169 @@
+"""Hand-eye calibration (calibration/): every solver on synthetic pose pairs with a known answer, the
+reprojection refinement, the ChArUco board's image, its detection and PnP pose in a view warped by a
+known homography, and the CLI's argument checks."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from calibration.board import BoardSpec, board_pose, detect_board, detect_corners
+from calibration.cli import build_parser, main
+from calibration.solve import (
+    HAND_EYE_METHODS,
+    REFINED_METHOD,
+    ROBOT_WORLD_METHODS,
+    CalibrationError,
+    PosePair,
+    invert,
+    rotation_angle_deg,
+    solve_eye_to_hand,
+)
+from core.frames import CameraIntrinsics, RGBDFrame
+
+INTRINSICS = CameraIntrinsics(640, 480, 461.0, 461.0, 319.5, 239.5)
+
+
+def _pose(rng: np.random.Generator, rotation_std: float, translation: np.ndarray, translation_std: float) -> np.ndarray:
+    rotation, _ = cv2.Rodrigues(rng.normal(size=3) * rotation_std)
+    out = np.eye(4)
+    out[:3, :3] = rotation
+    out[:3, 3] = translation + rng.normal(size=3) * translation_std
+    return out
+
+
+def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """OpenCV camera -> world, looking from eye at target, world z up."""
+    z = (target - eye) / np.linalg.norm(target - eye)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    out = np.eye(4)
+    out[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    out[:3, 3] = eye
+    return out
+
+
+def _scene(seed: int, n: int, corner_noise_px: float) -> tuple[list[PosePair], np.ndarray, np.ndarray]:
+    """n stations of a board on a gripper seen by a fixed camera, with the corners projected and noised and
+    the board pose from PnP on them (as the sim's run makes its pairs). Returns (pairs, camera, mount)."""
+    rng = np.random.default_rng(seed)
+    camera = _look_at(np.array([0.95, 0.02, 0.9]), np.array([0.45, 0.0, 0.0]))
+    mount = _pose(rng, 0.3, np.array([0.0, -0.1, 0.03]), 0.01)
+    spec = BoardSpec()
+    pairs = []
+    while len(pairs) < n:
+        centre = np.array([0.55, 0.0, 0.35]) + rng.uniform(-0.1, 0.1, 3)
+        facing = _look_at(centre, camera[:3, 3])  # board z toward the camera...
+        board = facing @ np.diag([1.0, -1.0, -1.0, 1.0])  # ...flipped: board z into the board
+        tilt = _pose(rng, 0.45, np.zeros(3), 0.0)
+        board[:3, :3] = board[:3, :3] @ tilt[:3, :3]
+        gripper = board @ invert(mount)
+        board_in_camera = invert(camera) @ gripper @ mount
+        points = spec.corners_m @ board_in_camera[:3, :3].T + board_in_camera[:3, 3]
+        if np.any(points[:, 2] < 0.2):
+            continue
+        pixels = np.column_stack([INTRINSICS.fx * points[:, 0] / points[:, 2] + INTRINSICS.cx,
+                                  INTRINSICS.fy * points[:, 1] / points[:, 2] + INTRINSICS.cy])
+        pixels += rng.normal(0.0, corner_noise_px, pixels.shape)
+        detection = board_pose(spec, np.arange(len(pixels)), pixels, INTRINSICS)
+        assert detection is not None
+        pairs.append(PosePair(gripper, detection.board_in_camera, detection.object_points, detection.image_points))
+    return pairs, camera, mount
+
+
+def test_every_method_recovers_an_exact_camera_pose() -> None:
+    pairs, camera, mount = _scene(seed=1, n=10, corner_noise_px=0.0)
+    result = solve_eye_to_hand(pairs, INTRINSICS)
+    names = {m.method for m in result.methods}
+    assert names == {n for n, _ in HAND_EYE_METHODS} | {n for n, _ in ROBOT_WORLD_METHODS} | {REFINED_METHOD}
+    for method in result.methods:
+        assert np.linalg.norm(method.camera_in_base[:3, 3] - camera[:3, 3]) < 1e-4, method.method
+        assert rotation_angle_deg(method.camera_in_base, camera) < 1e-3, method.method
+        assert method.translation_max_mm < 0.1 and method.rotation_max_deg < 1e-2
+    assert np.linalg.norm(result.board_in_gripper[:3, 3] - mount[:3, 3]) < 1e-4
+    assert result.pairs == 10 and result.failed_methods == ()
+
+
+def test_noisy_corners_stay_within_the_target_and_the_refinement_is_chosen() -> None:
+    pairs, camera, _ = _scene(seed=2, n=15, corner_noise_px=0.3)
+    result = solve_eye_to_hand(pairs, INTRINSICS)
+    assert np.linalg.norm(result.camera_in_base[:3, 3] - camera[:3, 3]) * 1000.0 < 2.0
+    assert rotation_angle_deg(result.camera_in_base, camera) < 0.2
+    # The refinement minimises the reprojection error the choice is made on.
+    refined = result.by_method(REFINED_METHOD)
+    assert result.method == REFINED_METHOD
+    assert refined.reprojection_rms_px is not None and refined.reprojection_rms_px < 0.4
+    assert all(m.reprojection_rms_px is not None and m.reprojection_rms_px >= refined.reprojection_rms_px - 1e-9
+               for m in result.methods)
+
+
+def test_without_corners_the_smallest_spread_is_chosen() -> None:
+    pairs, camera, _ = _scene(seed=3, n=12, corner_noise_px=0.2)
+    bare = [PosePair(p.gripper_in_base, p.board_in_camera) for p in pairs]
+    result = solve_eye_to_hand(bare)
+    assert REFINED_METHOD not in {m.method for m in result.methods}
+    assert result.by_method(result.method).translation_rms_mm == min(m.translation_rms_mm for m in result.methods)
+    assert np.linalg.norm(result.camera_in_base[:3, 3] - camera[:3, 3]) * 1000.0 < 5.0
+
+
+def test_too_few_pairs_are_refused() -> None:
+    pairs, _, _ = _scene(seed=4, n=2, corner_noise_px=0.0)
+    with pytest.raises(CalibrationError, match="at least 3"):
+        solve_eye_to_hand(pairs)
+
+
+def test_board_image_maps_pixels_to_metres_exactly() -> None:
+    spec = BoardSpec()
+    image = spec.image()
+    assert image.shape == (5 * 120 + 2 * spec.margin_px, 7 * 120 + 2 * spec.margin_px)
+    ids, points = detect_corners(spec, image)
+    assert len(ids) == (spec.squares_x - 1) * (spec.squares_y - 1)
+    expected = spec.board_to_pixel(spec.corners_m[ids, :2])
+    assert np.abs(points - expected).max() < 0.05
+    assert np.allclose(spec.pixel_to_board(expected), spec.corners_m[ids, :2])
+
+
+def test_detection_in_a_warped_view_gives_the_board_pose() -> None:
+    spec = BoardSpec()
+    rotation, _ = cv2.Rodrigues(np.array([0.35, -0.3, 0.4]))
+    truth = np.eye(4)
+    truth[:3, :3] = rotation
+    truth[:3, 3] = (-0.12, -0.08, 0.6)
+    # Board metres -> camera pixels is K [r1 r2 t]; board image pixels -> board metres is a scale and shift.
+    to_pixels = INTRINSICS.matrix @ np.column_stack([truth[:3, 0], truth[:3, 1], truth[:3, 3]])
+    s, m = spec.metres_per_pixel, spec.margin_px
+    image_to_board = np.array([[s, 0.0, (0.5 - m) * s], [0.0, s, (0.5 - m) * s], [0.0, 0.0, 1.0]])
+    gray = cv2.warpPerspective(spec.image(), to_pixels @ image_to_board, (INTRINSICS.width, INTRINSICS.height),
+                               flags=cv2.INTER_AREA, borderValue=(90,))
+    rgb = np.repeat(gray[:, :, None], 3, axis=2).astype(np.uint8)
+    frame = RGBDFrame(rgb, np.full((480, 640), np.nan, dtype=np.float32), INTRINSICS, np.eye(4))
+    detection = detect_board(spec, frame)
+    assert detection is not None and detection.corner_count >= 20
+    assert detection.reprojection_error_px < 0.3
+    assert np.linalg.norm(detection.board_in_camera[:3, 3] - truth[:3, 3]) * 1000.0 < 1.5
+    assert rotation_angle_deg(detection.board_in_camera, truth) < 0.3
+
+
+def test_a_blank_image_has_no_board() -> None:
+    spec = BoardSpec()
+    frame = RGBDFrame(np.full((480, 640, 3), 200, dtype=np.uint8), np.zeros((480, 640), dtype=np.float32),
+                      INTRINSICS, np.eye(4))
+    assert detect_board(spec, frame) is None
+
+
+def test_board_spec_checks_its_fields() -> None:
+    with pytest.raises(ValueError, match="smaller"):
+        BoardSpec(marker_m=0.05)
+    with pytest.raises(ValueError, match="dictionary"):
+        BoardSpec(dictionary="DICT_NOPE")
+
+
+def test_cli_help_and_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
+    help_text = build_parser().format_help()
+    for word in ("--sim", "--seed", "--poses", "--json", "translation_error_mm", "DANIILIDIS"):
+        assert word in help_text
+    assert main(["--sim", "--poses", "2"]) == 2
+    assert "--poses" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--seed", "3"])  # --sim is required: the only source today
