@@ -10,8 +10,8 @@ Stations: board centres on rays of the camera's view at 0.5-0.8 m, each board tu
 camera, then tilted about both of its in-plane axes (``tilt_deg``, alternating signs so that every
 axis is excited) and rolled about its normal; kept when the Panda reaches it (``RobotModel`` IK from
 the arm's URDF), the whole board projects inside the image and faces the camera. The views are chosen
-from the camera's nominal pose (what an operator knows roughly); the calibration itself never reads
-it. The arm moves between stations on straight joint lines timed by TOPP-RA (``time_path``), checked
+from the camera's nominal pose (the cell's default camera, before the seed's jitter: what an operator
+knows roughly); neither that nor the true pose reaches the solver. The arm moves between stations on straight joint lines timed by TOPP-RA (``time_path``), checked
 sample by sample to keep the gripper and the board above the table and the tray: free space above the
 table needs no collision planner (no twin check, no OMPL), which a cell with obstacles there would.
 
@@ -35,8 +35,8 @@ import pybullet as p
 
 from calibration.board import BoardDetection, BoardSpec, detect_board
 from calibration.solve import EyeToHandResult, PosePair, invert, rotation_angle_deg, solve_eye_to_hand
-from core.frames import RGBDFrame
-from core.geometry import pose_from_xyzw, pose_to_xyzw
+from core.frames import CameraIntrinsics
+from core.geometry import opengl_view_to_cam_to_world, pose_from_xyzw, pose_to_xyzw
 from manipulation.motion import RobotModel, time_path
 from sim.camera import CameraConfig
 from sim.scene import SceneSpec
@@ -54,7 +54,10 @@ BOARD_OFFSET_M = 0.03
 MIN_HEIGHT_M = 0.12
 """Gripper and board corners stay this high above the table on every path (above the tray's walls)."""
 SETTLE_STEPS = 120
-IMAGE_MARGIN_PX = 12
+IMAGE_MARGIN_PX = 30
+"""Planned views keep the board's outline this far inside the image: the nominal camera is a few cm off."""
+NOMINAL_CAMERA = CameraConfig()
+"""The camera as the operator knows it before calibrating: the cell's default, which the seed's jitter moves."""
 MAX_TRIES_PER_POSE = 40
 
 
@@ -297,15 +300,15 @@ def _path_clear(robot: RobotModel, start: FloatArray, goal: FloatArray, mount: F
     return True
 
 
-def plan_stations(robot: RobotModel, frame: RGBDFrame, config: SimCalibrationConfig, start: FloatArray,
-                  table_height: float) -> list[FloatArray]:
-    """Joint configurations of up to ``config.poses`` stations, in visiting order (see the module)."""
+def plan_stations(robot: RobotModel, nominal_camera: FloatArray, intr: CameraIntrinsics, config: SimCalibrationConfig,
+                  start: FloatArray, table_height: float) -> list[FloatArray]:
+    """Joint configurations of up to ``config.poses`` stations, in visiting order (see the module).
+    nominal_camera: the camera's pose as the operator roughly knows it (OpenCV camera -> world)."""
     rng = np.random.default_rng([config.seed, 9127])
     spec = config.board
     mount = board_mount(spec)
     mount_inverse = invert(mount)
-    intr = frame.intrinsics
-    cam = frame.cam_to_world
+    cam = nominal_camera
     stations: list[FloatArray] = []
     current = np.asarray(start, dtype=np.float64)
     lo, hi = config.tilt_deg
@@ -358,9 +361,11 @@ def run_sim_calibration(config: SimCalibrationConfig) -> SimCalibrationResult:
             robot = RobotModel(world.describe_arm())
             base_world = robot_base_pose(world)
             first = world.capture()
+            nominal = world.run_in_sim(lambda client, _robot: opengl_view_to_cam_to_world(NOMINAL_CAMERA.view_matrix(client)))
             timing["setup_s"] = time.perf_counter() - started
             t0 = time.perf_counter()
-            stations_q = plan_stations(robot, first, config, world.joint_positions()[:7], world.table_height)
+            stations_q = plan_stations(robot, nominal, first.intrinsics, config, world.joint_positions()[:7],
+                                       world.table_height)
             timing["plan_s"] = time.perf_counter() - t0
             names = robot.arm.joint_names
             stations: list[Station] = []

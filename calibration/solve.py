@@ -114,9 +114,11 @@ def invert(transform: npt.ArrayLike) -> FloatArray:
 
 
 def rotation_angle_deg(r_a: npt.ArrayLike, r_b: npt.ArrayLike) -> float:
-    """Geodesic angle between two rotations (degrees)."""
+    """Geodesic angle between two rotations (degrees); atan2 of the axis part and the trace keeps
+    small angles exact, where arccos of the trace alone loses them below a few thousandths of a degree."""
     r = np.asarray(r_a, dtype=np.float64)[:3, :3].T @ np.asarray(r_b, dtype=np.float64)[:3, :3]
-    return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0))))
+    axis = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    return float(np.degrees(np.arctan2(np.linalg.norm(axis), np.trace(r) - 1.0)))
 
 
 def project_rotation(m: npt.ArrayLike) -> FloatArray:
