@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from calibration.board import BoardSpec
+from calibration.solve import rotation_angle_deg
 
 if TYPE_CHECKING:
     from calibration.sim import SimCalibrationResult
@@ -63,6 +64,19 @@ def _matrix(m: npt.NDArray[np.float64]) -> list[list[float]]:
     return [[round(float(v), 9) for v in row] for row in m]
 
 
+def view_spread(result: SimCalibrationResult) -> dict[str, float]:
+    """How diverse the used views were: the largest rotation between two gripper poses, the median
+    one, and the span of the gripper positions (mm); hand-eye needs rotations about several axes."""
+    poses = [s.gripper_in_base for s in result.stations if s.detection is not None]
+    angles = [rotation_angle_deg(a, b) for i, a in enumerate(poses) for b in poses[i + 1:]]
+    positions = np.array([g[:3, 3] for g in poses]) if poses else np.zeros((1, 3))
+    return {
+        "max_pairwise_rotation_deg": round(max(angles, default=0.0), 2),
+        "median_pairwise_rotation_deg": round(float(np.median(angles)) if angles else 0.0, 2),
+        "position_span_mm": round(float(np.linalg.norm(positions.max(0) - positions.min(0))) * 1000.0, 1),
+    }
+
+
 def result_json(result: SimCalibrationResult) -> dict[str, Any]:
     """The JSON document of a :class:`calibration.sim.SimCalibrationResult`."""
     cal = result.calibration
@@ -101,6 +115,9 @@ def result_json(result: SimCalibrationResult) -> dict[str, Any]:
             for s in result.stations
         ],
         "stations_without_board": len(result.stations) - len(used),
+        "views": view_spread(result),
+        "board_mount_error_mm": round(float(np.linalg.norm(
+            cal.board_in_gripper[:3, 3] - result.truth_board_in_gripper[:3, 3])) * 1000.0, 4),
         "camera_in_base": _matrix(cal.camera_in_base),
         "truth_camera_in_base": _matrix(result.truth_camera_in_base),
         "board_in_gripper": _matrix(cal.board_in_gripper),
