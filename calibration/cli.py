@@ -25,9 +25,10 @@ Eye-to-hand calibration: where is the fixed camera in the robot's base frame?
 --sim builds a seeded sim cell (the camera's eye and target jittered by the seed, so every seed has its
 own ground truth), puts a ChArUco board on the Panda's hand, moves the arm through --poses reachable
 views that face the camera, detects the board in each RGB frame (PnP on its corners), and solves with
-every OpenCV hand-eye method (TSAI, PARK, HORAUD, ANDREFF, DANIILIDIS, SHAH, LI) plus a joint
-reprojection refinement. The method whose pairs agree best (smallest RMS spread of the implied board
-mount) is chosen and compared with the sim's true camera pose.
+every OpenCV hand-eye method (TSAI, PARK, HORAUD, ANDREFF, DANIILIDIS, SHAH, LI) plus REPROJECTION, a
+joint refinement of the camera pose and the board's mount on every corner. Each method is scored by the
+spread of the board mount its pairs imply and by the corners' RMS reprojection error; the smallest
+reprojection error is chosen and compared with the sim's true camera pose.
 """
 
 EPILOG = """\
@@ -49,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="calibrate the sim's camera (the only source today)")
     parser.add_argument("--seed", type=int, default=0, help="scene, camera jitter and view selection (default 0)")
     parser.add_argument("--poses", type=int, default=15, help="board poses to visit, 3-60 (default 15)")
-    parser.add_argument("--json", type=Path, default=None, help="write the result here (default: stdout only)")
+    parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the result here (default: stdout only)")
     parser.add_argument("--no-refine", action="store_true", help="skip the joint reprojection refinement")
     parser.add_argument("--camera-jitter", type=float, default=0.05, metavar="M",
                         help="how far (m, per axis) the seed moves the camera's eye and target (default 0.05)")

@@ -94,6 +94,11 @@ class EyeToHandResult:
     pairs: int
     failed_methods: tuple[str, ...] = ()
 
+    def camera_in_world(self, base_in_world: npt.ArrayLike) -> FloatArray:
+        """The camera's pose in the world (OpenCV camera -> world, a frame's ``cam_to_world``), given
+        the robot base's pose there (``ArmDescription.base_pose``)."""
+        return np.asarray(base_in_world, dtype=np.float64) @ self.camera_in_base
+
     def by_method(self, name: str) -> MethodResult:
         for result in self.methods:
             if result.method == name:

@@ -83,6 +83,9 @@ def test_every_method_recovers_an_exact_camera_pose() -> None:
         assert method.translation_max_mm < 0.1 and method.rotation_max_deg < 1e-2
     assert np.linalg.norm(result.board_in_gripper[:3, 3] - mount[:3, 3]) < 1e-4
     assert result.pairs == 10 and result.failed_methods == ()
+    base = np.eye(4)
+    base[:3, 3] = (0.1, -0.2, 0.05)
+    assert np.allclose(result.camera_in_world(base), base @ camera, atol=1e-6)
 
 
 def test_noisy_corners_stay_within_the_target_and_the_refinement_is_chosen() -> None:
