@@ -415,9 +415,11 @@ def phrasings_for(color: str | None, category: str, synonyms: dict[str, tuple[st
 
 
 GENERIC_WORDS: frozenset[str] = frozenset(
-    {"the", "a", "an", "one", "ones", "object", "objects", "thing", "things", "something", "item", "it", "that", "this"}
+    {"the", "a", "an", "one", "ones", "object", "objects", "thing", "things", "thingy", "something", "item", "it",
+     "that", "this", "these", "those", "my", "your", "our", "his", "her", "their"}
 )
-"""Words that name no category: a query made only of these and colour words ("the red one") names a colour."""
+"""Words that name no category (articles, determiners, possessives, generic nouns): a query made only of
+these and colour words ("the red one", "my blue thing") names a colour."""
 
 
 SIZE_WORDS: frozenset[str] = frozenset(
@@ -438,6 +440,97 @@ def category_head(phrase: str) -> str:
     _, rest = split_colour_words(phrase)
     words = [w for w in re.findall(r"[\w'-]+", rest.lower()) if w not in SIZE_WORDS and w not in HEAD_GENERIC_WORDS]
     return " ".join(words)
+
+
+USE_NOUNS: dict[str, str] = {
+    "plushie": "teddy bear",
+    "plush": "teddy bear",
+    "bath toy": "duck",
+    "drinking vessel": "mug",
+    "tin": "cylinder",
+}
+"""Operator words that name a catalog category by what the object is or is used for, where no category
+name or trained synonym is part of the word (so :func:`known_name` cannot find one). Words only, written
+from general usage; no held-out synonym or held-out phrasing word may be added here (that would grade
+the rule on its own answers)."""
+
+DIMINUTIVE_SUFFIXES: tuple[str, ...] = ("ling", "lette", "let", "ette", "kin", "sie", "sy", "ies", "ie", "ey", "y", "es", "s", "-ish", "ish")
+"""Endings an operator adds to a name ("cuppy", "duckie", "boxlet", "cubey", "legos"): :func:`known_name`
+reads a word with one of them as the name it was built from."""
+
+
+def catalog_names() -> dict[str, frozenset[str]]:
+    """Every name a catalog category goes by (its own name, trained synonyms, :data:`USE_NOUNS`) -> the
+    categories it names ("block" names cube and jenga block)."""
+    names = {n: set(cs) for n, cs in _category_names(TRAIN_SYNONYMS).items()}
+    for n, c in USE_NOUNS.items():
+        names.setdefault(n, set()).add(c)
+    return {n: frozenset(cs) for n, cs in names.items()}
+
+
+def _word_stems(word: str) -> list[str]:
+    """The names a word may be a diminutive or plural of: suffix removed, then as is, with a doubled
+    final consonant undone ("cuppy" -> "cup"), with a final "e" or "y" restored ("cubey" -> "cube",
+    "teddie" -> "teddy"). Stems shorter than 3 letters are not tried."""
+    out: list[str] = []
+    for suffix in DIMINUTIVE_SUFFIXES:
+        if not word.endswith(suffix) or len(word) - len(suffix) < 3:
+            continue
+        stem = word[: -len(suffix)]
+        cands = [stem]
+        if len(stem) >= 4 and stem[-1] == stem[-2] and stem[-1] not in "aeiou":
+            cands.append(stem[:-1])
+        cands += [c + "e" for c in list(cands)] + [c + "y" for c in list(cands)]
+        out += [c for c in cands if len(c) >= 3]
+    return list(dict.fromkeys(out))
+
+
+def known_name(head: str, names: dict[str, frozenset[str]] | None = None) -> tuple[str, frozenset[str]] | None:
+    """(the catalog name a head ends with, the categories it names), or None.
+
+    A head (:func:`category_head`) names a catalog object when its last words are a name ("pizza box",
+    "shiny mug", "toothbrush cup": in an English compound the last noun says what the thing is, the
+    words before it are modifiers), or its last word is a diminutive or plural of one ("cuppy",
+    "duckie", "boxlet", "legos"; :data:`DIMINUTIVE_SUFFIXES`). The longest such name wins ("coffee mug"
+    over "mug"). A name followed by another noun is not found ("cup holder", "mug tree": the last noun
+    says what it is), nor a head whose last word names nothing in the catalog ("purple elephant").
+    """
+    names = catalog_names() if names is None else names
+    words = head.lower().split()
+    if not words:
+        return None
+    for start in range(len(words)):
+        tail = " ".join(words[start:])
+        if tail in names:
+            return tail, names[tail]
+    last = words[-1]
+    for stem in _word_stems(last):
+        if stem in names:
+            return stem, names[stem]
+    return None
+
+
+def grounded_phrase(phrase: str) -> str | None:
+    """The phrase a model should score when ``phrase``'s head carries words around a known name: its
+    colour words, its size words and the name (:func:`known_name`), e.g. "shiny red toothbrush cup" ->
+    "red cup", "my little cuppy" -> "little cup"; None when the head is a name as it stands ("red coffee
+    mug"), names no catalog object, has a modifier that names another category ("the cylindery block":
+    then the words are read as a whole, by the model), or there is no head ("the red one")."""
+    head = category_head(phrase)
+    if not head:
+        return None
+    found = known_name(head)
+    if found is None or found[0] == head:
+        return None
+    modifiers = head.split()[: -len(found[0].split())] if " ".join(head.split()[-len(found[0].split()):]) == found[0] else head.split()[:-1]
+    for word in modifiers:
+        other = known_name(word)
+        if other is not None and not other[1] <= found[1]:
+            return None  # a modifier names another category ("cylindery block"): the model reads the whole head
+    colours, rest = split_colour_words(phrase)
+    colour_words = [w for w in re.findall(r"[\w-]+", phrase.lower()) if any(w in color_words(k) for k in colours)]
+    sizes = [w for w in re.findall(r"[\w'-]+", rest.lower()) if w in SIZE_WORDS]
+    return " ".join(dict.fromkeys([*sizes, *colour_words, found[0]]))
 
 
 NON_CATALOG_NOUNS: tuple[str, ...] = (

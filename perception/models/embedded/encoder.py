@@ -281,6 +281,29 @@ class EmbeddedEncoder:
         """
         tau = self.tau if tau is None else tau
         mode = self.calibration_mode if mode is None else mode
+        core = vocab.grounded_phrase(query)
+        if core is not None:
+            return self._grounded_truth(query, core, tau, mode)
+        return self._phrase_truth(query, tau, mode)
+
+    def _grounded_truth(self, query: str, core: str, tau: float, mode: CalibrationMode) -> npt.NDArray[np.float64]:
+        """The truth of a query with words around a known name (:func:`core.vocabulary.grounded_phrase`):
+        the name and colour words are the hard part (the truth of ``core``); the other words only
+        choose among the categories ``core`` allows ("timber block": jenga block over cube), through
+        the agreement of the query's colour-free words with the category names, relative to the best
+        allowed class. They never zero a class ``core`` fits best, and never choose a colour."""
+        t_core = self._phrase_truth(core, tau, mode)
+        allowed = t_core >= 0.5
+        if not allowed.any():
+            return t_core
+        _, rest = vocab.split_colour_words(query)
+        if not vocab.names_a_category(rest):
+            return t_core
+        agree = self.category_agreement(rest)
+        rel = np.exp(tau * np.minimum(agree - agree[allowed].max(), 0.0))
+        return t_core * rel
+
+    def _phrase_truth(self, query: str, tau: float, mode: CalibrationMode) -> npt.NDArray[np.float64]:
         if mode == "joint":
             return query_truth(self.query_agreement(query), tau)
         if mode != "factorised":
