@@ -669,8 +669,9 @@ class Session:
                 message = "No objects found on the table."
             else:
                 message = (
-                    f"Nothing matches '{result.parse.target_phrase}': best score {best:.2f} is below "
-                    f"the threshold {result.threshold:.2f} ({len(result.proposals)} objects seen)."
+                    f"Nothing matches '{result.parse.target_phrase}' (threshold {result.threshold:.2f}, "
+                    f"{len(result.proposals)} objects seen). "
+                    + (f"Closest: {result.closest_text()}." if result.closest else f"Best score {best:.2f}.")
                 )
             self._publish(DetectionsFound(query=query, count=0, message=message))
             return result

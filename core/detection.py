@@ -138,6 +138,14 @@ class DetectionResult:
     """How each relation was resolved (or why it could not be): for the GUI and the recording."""
     encoder_passes: int = 0
     """Image-encoder forward passes this result cost (shared by the results of one detect_many call)."""
+    closest: list[tuple[str, float]] = field(default_factory=list)
+    """When nothing clears the threshold: the proposals nearest the query, best first, each as (what the
+    model would call it, e.g. "red mug"; its score for the query), so the operator can rephrase. Empty
+    when something matched, nothing was seen or the model cannot name proposals."""
+
+    def closest_text(self) -> str:
+        """"red mug 0.31, blue cube 0.12" (empty when :attr:`closest` is)."""
+        return ", ".join(f"{name} {score:.2f}" for name, score in self.closest)
 
     @property
     def best(self) -> Detection | None:

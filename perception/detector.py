@@ -32,13 +32,29 @@ Unknown categories. An encoder with a closed vocabulary (a class bank: the embed
 what it was never trained on, and its calibrated score is relative to its bank, so a query for an
 unknown kind ("banana", "the purple elephant") could land on the nearest known class and pick it
 confidently. :class:`VocabularyCheck` reads the query's head noun (:func:`core.vocabulary.category_head`:
-colour, size and generic words removed) and compares it in MiniLM space with the bank's catalog names and
+colour, size and generic words removed); a head that ends with a catalog name, or a diminutive or plural
+of one (:func:`core.vocabulary.known_name`: "the shiny pizza box", "my cuppy") is known whatever words
+come before the name; any other head is compared it in MiniLM space with the bank's catalog names and
 with known unknowns (:data:`core.vocabulary.NON_CATALOG_NOUNS`, the bank's distractor and background
 names); nearer a known unknown (by :data:`core.vocabulary.UNKNOWN_MARGIN`) it is unknown: ``detect``
 raises :class:`~perception.query.UnknownCategoryError` with a message for the operator, and
 ``detect_many`` answers that query with no detection and the message in ``relation_notes``. Synonyms
 ("coffee cup") pass; a query that names only colour, size or position ("the blue object", "the biggest
 thing") has no head and always passes.
+
+Words around a known name. A head that ends with a catalog name after other words ("the toothbrush cup",
+"the small red bricky thing") is scored as the name: an encoder without a calibrated score sees
+:func:`core.vocabulary.grounded_phrase` (colour, size and the name: "red cup"); the embedded model's
+calibrated score takes the name and colour as the hard part and lets the other words only choose among
+the categories the name allows (:meth:`~perception.models.embedded.EmbeddedEncoder.query_truth`). So an
+unknown modifier cannot send the query to a distractor class ("toothbrush") and zero every score.
+
+Nothing matches. When no proposal clears the threshold, ``DetectionResult.closest`` names the proposals
+nearest the query, best first, each by what the model sees in it (its most probable colour x category
+class of the bank, or for an encoder without a bank the best of the catalog's "{colour} {category}"
+prompts) with its score for the query: ranked by that score (to two decimals), ties by how close the
+name is to the query in text space (so "the purple mug" with no purple mug in sight names the red mug
+first). :data:`CLOSEST_NAMED` of them.
 
 Contrast normalisation (``clahe=True``): the RGB image is equalised (CLAHE on the L channel of Lab)
 before crops are cut, for the low-light limits the seed lists; geometry and masks are unaffected.
@@ -94,6 +110,9 @@ DEFAULT_LOGIT_SCALE = 10.0
 """Inverse temperature for an encoder that states none."""
 
 ReferenceLookup = Callable[[str], ObjectProposal | None]
+
+CLOSEST_NAMED = 3
+"""How many proposals a no-match result names (``DetectionResult.closest``)."""
 
 
 def clahe_rgb(rgb: npt.NDArray[np.uint8], clip_limit: float = 2.0, tile: int = 8) -> npt.NDArray[np.uint8]:
@@ -232,8 +251,8 @@ class VocabularyCheck:
         """The operator message when ``phrase`` (a target phrase) names a kind the model does not
         know, else None."""
         head = vocab.category_head(phrase)
-        if not head:
-            return None
+        if not head or vocab.known_name(head) is not None:
+            return None  # no head, or one that ends with a catalog name ("the pizza box", "the cuppy")
         best_known, best_reject, _, reject_name = self.nearest(head)
         if best_known >= best_reject - self.margin:
             return None
@@ -412,6 +431,8 @@ class Detector:
             generic = self._generic_head_scores(crop_emb, words[:-1])
             if generic is not None:
                 return generic, generic
+        if not isinstance(self.encoder, CalibratedScorer):
+            phrase = vocab.grounded_phrase(phrase) or phrase  # the calibrated scorer reads the modifiers itself
         if isinstance(self.encoder, FrameLevelDetector) and not isinstance(crop_emb, np.ndarray):
             scores, _iou = self.encoder.proposal_scores(crop_emb, phrase)  # OWL: box scores matched to proposals
             return np.asarray(scores, np.float64), np.asarray(scores, np.float64)
@@ -585,9 +606,17 @@ class Detector:
             self._reference_lookup(frame, pset.proposals, prepared.features, regions=regions),
             regions,
         )
+        closest: list[tuple[str, float]] = []
+        t_closest = 0.0
+        if not kept and all_scores:
+            t1 = time.perf_counter()
+            closest = self.closest(parse.target_phrase, all_scores, pset.proposals, prepared.features)
+            t_closest = (time.perf_counter() - t1) * 1e3
         t = dict(prepared.timings_ms)
         t["encode"] = t.get("encode", 0.0) + text_ms
         t["text"] = text_ms
+        if closest:
+            t["closest"] = t_closest
         t["total"] = (time.perf_counter() - t_start) * 1e3
         return DetectionResult(
             parse=parse,
@@ -602,13 +631,58 @@ class Detector:
             all_scores=all_scores,
             relation_notes=notes,
             encoder_passes=prepared.encoder_passes,
+            closest=closest,
         )
+
+    def proposal_names(self, crop_emb: Any) -> list[str] | None:
+        """What the model would call each proposal: the prompt of its most probable bank class (the
+        embedded model: "red mug", or a background / distractor prompt), or for an encoder without a
+        bank the catalog's "{colour} {category}" prompt its crop is nearest. None when the features are
+        not crop embeddings (a frame-level backend)."""
+        if not isinstance(crop_emb, np.ndarray) or crop_emb.ndim != 2:
+            return None
+        if len(crop_emb) == 0:
+            return []
+        encoder = self.encoder
+        if isinstance(encoder, ClassBankPosterior) and isinstance(encoder.bank, dict):
+            classes = [c for c in encoder.bank.get("classes") or [] if isinstance(c, dict)]
+            p = np.asarray(encoder.class_posterior(crop_emb), dtype=np.float64)
+            if classes and p.shape[1] == len(classes):
+                return [str(classes[int(i)].get("prompt", "")) for i in np.argmax(p, axis=1)]
+        prompts = [text for text, _, _ in vocab.class_prompts()]
+        text_emb = np.asarray(self.encoder.embed_texts(prompts), dtype=np.float64)
+        cos = crop_emb.astype(np.float64) @ text_emb.T
+        return [prompts[int(i)] for i in np.argmax(cos, axis=1)]
+
+    def closest(
+        self, phrase: str, all_scores: list[Detection], proposals: list[ObjectProposal], crop_emb: Any
+    ) -> list[tuple[str, float]]:
+        """(name, score) of the proposals nearest the query, best first (see the module doc); one
+        entry per name, :data:`CLOSEST_NAMED` at most; [] when the model cannot name proposals."""
+        names = self.proposal_names(crop_emb)
+        if not names or len(names) != len(proposals):
+            return []
+        by_id = {p.proposal_id: n for p, n in zip(proposals, names, strict=True)}
+        unique = list(dict.fromkeys(names))
+        emb = np.asarray(self.encoder.embed_texts([phrase, *unique]), dtype=np.float64)
+        emb /= np.maximum(np.linalg.norm(emb, axis=1, keepdims=True), 1e-12)
+        text_sim = dict(zip(unique, (emb[1:] @ emb[0]).tolist(), strict=True))
+        best: dict[str, float] = {}
+        for d in all_scores:
+            name = by_id.get(d.proposal.proposal_id)
+            if name is not None and d.score > best.get(name, -1.0):
+                best[name] = d.score
+        ranked = sorted(best.items(), key=lambda kv: (round(kv[1], 2), text_sim[kv[0]]), reverse=True)
+        return [(n, float(s)) for n, s in ranked[:CLOSEST_NAMED]]
 
     def prefetch_texts(self, parses: list[QueryParse]) -> None:
         """Embed every phrase the queries will need (targets, references, background) in one batch."""
         texts = list(self.background_prompts)
         for parse in parses:
             texts.append(parse.target_phrase)
+            grounded = vocab.grounded_phrase(parse.target_phrase)
+            if grounded is not None and not isinstance(self.encoder, CalibratedScorer):
+                texts.append(grounded)
             for rel in parse.structured():
                 if rel.reference:
                     try:

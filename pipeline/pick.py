@@ -88,6 +88,8 @@ def merge_results(text: str, results: Sequence[DetectionResult]) -> DetectionRes
         timings_ms=timings,
         all_scores=[d for r in results for d in r.all_scores],
         relation_notes=[note for r in results for note in r.relation_notes],
+        # one query's nearest objects say nothing about another's: named only when every query missed
+        closest=sorted((c for r in results for c in r.closest), key=lambda c: -c[1])[:3] if not detections else [],
     )
 
 
