@@ -98,6 +98,7 @@ def test_threshold_one_matches_nothing_with_clear_status(tmp_path: Path) -> None
         result = s.detect("red cube")
         assert result.detections == []
         assert "Nothing matches 'red cube'" in s.status and "threshold 1.00" in s.status
+        assert "Closest: " in s.status and result.closest and result.closest_text() in s.status
         with pytest.raises(SessionError, match="Nothing selected"):
             s.execute()
     finally:
