@@ -22,9 +22,10 @@ import pkgutil
 import sys
 import threading
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
+import numpy.typing as npt
 import pybullet as p
 
 from core.frames import CameraIntrinsics, RGBDFrame
@@ -65,6 +66,23 @@ class CameraConfig:
                 self.fov_deg, self.width / self.height, self.near, self.far, physicsClientId=client
             )
         )
+
+
+def camera_pose(config: CameraConfig) -> npt.NDArray[np.float64]:
+    """Where ``config`` puts the camera: its ``cam_to_world`` (OpenCV camera frame -> world), the truth a
+    sim frame carries unless the world reports a calibrated pose instead."""
+    return opengl_view_to_cam_to_world(p.computeViewMatrix(config.eye, config.target, config.up))
+
+
+def camera_at(config: CameraConfig, cam_to_world: npt.ArrayLike) -> CameraConfig:
+    """``config`` with its pose replaced by ``cam_to_world`` (optics, noise and light kept): the eye at
+    the frame's origin, looking along its +z, its -y as up, so any rotation (roll included) renders."""
+    pose = np.asarray(cam_to_world, dtype=np.float64)
+    eye = pose[:3, 3]
+    target = eye + pose[:3, 2]
+    up = -pose[:3, 1]
+    return replace(config, eye=tuple(float(v) for v in eye), target=tuple(float(v) for v in target),
+                   up=tuple(float(v) for v in up))
 
 
 class EglGuard:

@@ -28,7 +28,7 @@ from core.frames import RGBDFrame
 from core.grasp import PickPlan
 from core.trajectory import JointTrajectory, PickMotion
 from manipulation.motion import ArmReach
-from sim.camera import EGL_GUARD, CameraConfig, quiet_native_stdout, render, try_load_egl
+from sim.camera import EGL_GUARD, CameraConfig, camera_pose, quiet_native_stdout, render, try_load_egl
 from sim.executor import START_TOLERANCE_RAD, arm_contacts, execute_pick, first_arm_contact
 from sim.robot import DT, IKResult, PandaArm, panda_description
 from sim.scene import (
@@ -77,9 +77,12 @@ class SimWorld:
     renderer used is in ``use_egl`` and in every frame's ``meta['renderer']``.
     """
 
-    def __init__(self, spec: SceneSpec, camera: CameraConfig | None = None, use_egl: bool | None = None) -> None:
+    def __init__(self, spec: SceneSpec, camera: CameraConfig | None = None, use_egl: bool | None = None,
+                 reported_camera_pose: npt.ArrayLike | None = None) -> None:
         self.spec = spec
         self.camera = camera or CameraConfig()
+        self._reported_camera_pose: FloatArray | None = None
+        self.report_camera_pose(reported_camera_pose)
         self._want_egl = use_egl
         self._lock = threading.RLock()
         self._client = -1
@@ -289,6 +292,35 @@ class SimWorld:
         return tuple(boxes)
 
     # ------------------------------------------------------------------ camera
+    @property
+    def true_camera_pose(self) -> FloatArray:
+        """Where the sim renders from (``cam_to_world``): the ground truth a calibration is judged against."""
+        return camera_pose(self.camera)
+
+    @property
+    def reported_camera_pose(self) -> FloatArray | None:
+        """The pose frames carry instead of the truth, or None when they carry the truth."""
+        return None if self._reported_camera_pose is None else self._reported_camera_pose.copy()
+
+    def report_camera_pose(self, cam_to_world: npt.ArrayLike | None) -> None:
+        """Stamp every frame from now on with ``cam_to_world`` (a calibration's answer, or a believed
+        pose) while still rendering from :attr:`true_camera_pose`, as a real camera driver reports the
+        extrinsic it was given; None goes back to the truth. Only frames change: physics, and the
+        outcome judged from it, never see this pose."""
+        if cam_to_world is None:
+            self._reported_camera_pose = None
+            return
+        pose = np.asarray(cam_to_world, dtype=np.float64)
+        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+            raise ValueError("a reported camera pose must be a finite 4x4 cam_to_world")
+        self._reported_camera_pose = pose.copy()
+
+    def _as_reported(self, frame: RGBDFrame) -> RGBDFrame:
+        if self._reported_camera_pose is None:
+            return frame
+        return replace(frame, cam_to_world=self._reported_camera_pose.copy(),
+                       meta={**frame.meta, "camera_pose": "reported"})
+
     def capture(self) -> RGBDFrame:
         """A fresh RGB-D frame (the WorkCell name for :meth:`render`)."""
         return self.render()
@@ -300,8 +332,8 @@ class SimWorld:
             # Noise is keyed on the capture count, so every capture of a round draws new noise and the
             # same seed replays the same sequence.
             self._captures += 1
-            return render(self._client, self.camera, scene.body_to_object, self.use_egl, arm.sim_time_s,
-                          capture_index=self._captures)
+            return self._as_reported(render(self._client, self.camera, scene.body_to_object, self.use_egl,
+                                            arm.sim_time_s, capture_index=self._captures))
 
     @_on_sim_thread
     def capture_preview(self, scale: float) -> RGBDFrame:
@@ -319,7 +351,7 @@ class SimWorld:
         )
         with self._lock:
             scene, arm = self._require()
-            return render(self._client, camera, scene.body_to_object, self.use_egl, arm.sim_time_s)
+            return self._as_reported(render(self._client, camera, scene.body_to_object, self.use_egl, arm.sim_time_s))
 
     # ------------------------------------------------------------------ tray
     @_on_sim_thread
