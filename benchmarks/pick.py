@@ -50,6 +50,7 @@ from pathlib import Path
 from typing import cast
 
 import numpy as np
+import numpy.typing as npt
 
 from baselines.contact_graspnet import CGN_VERSION
 from benchmarks._report import write_report
@@ -67,6 +68,9 @@ from benchmarks.pick_trials import (
 )
 from manipulation import DEFAULT_MIN_SCORE, PlanError
 from sim import SceneSpec, SimWorld
+from sim.camera import CameraConfig
+
+FloatArray = npt.NDArray[np.float64]
 
 __all__ = ["PLANNERS", "PlannerName", "Planners", "Trial", "TrialFailure", "choose", "ground_truth_targets",
            "main", "run_scene", "scene_specs", "summarize"]
@@ -101,8 +105,11 @@ def time_scene(spec: SceneSpec, planners: list[PlannerName], kit: Planners | Non
     return rows
 
 
-def run_scene(spec: SceneSpec, planners: list[PlannerName], min_score: float, kit: Planners | None = None) -> list[dict]:
-    """Every target x planner of one scene; returns Trial dicts.
+def run_scene(spec: SceneSpec, planners: list[PlannerName], min_score: float, kit: Planners | None = None, *,
+              camera: CameraConfig | None = None, reported_camera_pose: FloatArray | None = None) -> list[dict]:
+    """Every target x planner of one scene; returns Trial dicts. camera: where the sim's camera is
+    (default: the cell's); reported_camera_pose: the pose its frames carry instead of the truth (what
+    perception believes, e.g. a calibration's answer; default: the truth).
 
     Every target's clouds come from the first frame, before anything moves. Before each execution
     but the first the scene is rebuilt (``SimWorld.reset``: same seed, same state), then the plan is
@@ -111,7 +118,7 @@ def run_scene(spec: SceneSpec, planners: list[PlannerName], min_score: float, ki
     """
     kit = kit if kit is not None else Planners()
     trials: list[dict] = []
-    world = SimWorld(spec, use_egl=False)
+    world = SimWorld(spec, camera=camera, use_egl=False, reported_camera_pose=reported_camera_pose)
     try:
         pipeline = kit.pipeline(world)
         frame = world.render()

@@ -43,8 +43,8 @@ Exit status 0 on a solved calibration, 1 when fewer than 3 views were usable, 2 
 """
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m calibration", description=DESCRIPTION, epilog=EPILOG,
+def build_parser(prog: str = "python -m calibration") -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=prog, description=DESCRIPTION, epilog=EPILOG,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sim", action="store_true", required=True,
                         help="calibrate the sim's camera (the only source today)")
@@ -130,8 +130,8 @@ def result_json(result: SimCalibrationResult) -> dict[str, Any]:
     }
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def main(argv: Sequence[str] | None = None, prog: str = "python -m calibration") -> int:
+    args = build_parser(prog).parse_args(argv)
     if not 3 <= args.poses <= 60:
         print("--poses must be between 3 and 60", file=sys.stderr)
         return 2

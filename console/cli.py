@@ -3,6 +3,7 @@
     pick-console [--host H] [--port P] [--token T | --no-token] [--seed N] ...   start the console
     pick-console replay FILE.rrd [--summary [--verbose]] [--web [--bind ADDR]]   open / summarise a recording
     pick-console recover FILE.rrd [-o OUT] [--force]                            a complete copy of a cut-short file
+    pick-console calibrate --sim [--setup eye-to-hand|eye-in-hand] ...          measure the camera's pose (calibration.cli)
     pick-console ros-sim | ros-detect | ros-pick | export ...                   the ROS 2 bridge (ros.cli)
 
 Every flag is checked before anything slow starts; a bad one is a one-line message and exit status
@@ -70,6 +71,7 @@ def build_serve_parser() -> argparse.ArgumentParser:
         ),
         epilog=(
             "Replay a recording: pick-console replay FILE.rrd [--summary]. "
+            "Measure the camera's pose: pick-console calibrate --sim --camera-pose-out FILE, then --camera-pose FILE. "
             "Recover one cut short by a crash: pick-console recover FILE.rrd. "
             "ROS 2 (the ros extra): pick-console ros-sim | ros-detect | ros-pick QUERY | export FILE.rrd --bag OUT "
             "(each with --help)."
@@ -122,11 +124,28 @@ def build_serve_parser() -> argparse.ArgumentParser:
     parser.add_argument("--max-viewers", type=int, default=32, help="browser tabs connected at once, 1-256 (default 32)")
     parser.add_argument("--quiet", action="store_true", help="less viser logging")
     add_camera_option(parser)
+    parser.add_argument("--camera-pose", type=Path, default=None, metavar="FILE",
+                        help="the camera's pose from a calibration (the file `pick-console calibrate --camera-pose-out` "
+                             "writes); frames then carry it instead of the pose the cell reports, so perception "
+                             "places points where the calibration says the camera is (default: the cell's own)")
     return parser
 
 
 def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
+
+
+def camera_pose_problem(path: Path | None) -> str | None:
+    """Why ``--camera-pose`` cannot be used (None when it can, or is not given)."""
+    if path is None:
+        return None
+    from core.camera_pose import CameraPoseError, load_camera_pose
+
+    try:
+        load_camera_pose(path).cam_to_world  # noqa: B018 (a wrist camera's file has none: refuse it now)
+    except CameraPoseError as exc:
+        return f"--camera-pose: {exc}"
+    return None
 
 
 def serve_problem(args: argparse.Namespace, environ: dict[str, str] | os._Environ[str]) -> tuple[str | None, str | None]:
@@ -144,6 +163,8 @@ def serve_problem(args: argparse.Namespace, environ: dict[str, str] | os._Enviro
     if not (math.isfinite(args.speed_scale) and 0.0 < args.speed_scale <= 1.0):
         return f"--speed-scale must be in (0, 1], got {args.speed_scale}", None
     if (problem := arm_problem(args)) is not None:
+        return problem, None
+    if (problem := camera_pose_problem(args.camera_pose)) is not None:
         return problem, None
     if args.seed > MAX_SEED:
         return f"--seed must be at most {MAX_SEED}, got {args.seed}", None
@@ -235,11 +256,17 @@ def _serve(argv: list[str]) -> int:
               flush=True)
     else:
         print(f"Building the work cell (seed {args.seed}, {args.objects} objects) and loading {model}...", flush=True)
+    camera_pose = None
+    if args.camera_pose is not None:
+        from core.camera_pose import load_camera_pose
+
+        camera_pose = load_camera_pose(args.camera_pose)
+        print(f"Camera pose from {args.camera_pose}: {camera_pose.summary()}", flush=True)
     try:
-        session = Session(config, cell_factory=camera_cell_factory(args))
+        session = Session(config, cell_factory=camera_cell_factory(args), camera_pose=camera_pose)
     except ModelLoadError as exc:
         return _fail(str(exc))
-    except (OSError, RuntimeError) as exc:  # the recording could not be opened, no ROS camera stream, ...
+    except (OSError, RuntimeError, ValueError) as exc:  # the recording, no ROS camera stream, a cell without a pose, ...
         return _fail(f"could not start the session: {exc}")
     try:
         console = start_console(
@@ -382,9 +409,16 @@ def _recover(argv: list[str]) -> int:
     return 0
 
 
+def _calibrate(argv: list[str]) -> int:
+    from calibration.cli import main as calibrate_main
+
+    return calibrate_main(argv, prog="pick-console calibrate")
+
+
 SUBCOMMANDS: dict[str, Callable[[list[str]], int]] = {
     "replay": _replay,
     "recover": _recover,
+    "calibrate": _calibrate,
     **ROS_SUBCOMMANDS,  # ros-sim, ros-detect, ros-pick, export (each says what to install without the ros extra)
 }
 """``pick-console NAME ...`` runs ``SUBCOMMANDS[NAME](rest of argv)``; anything else starts the console."""

@@ -64,6 +64,7 @@ from console.record import SessionRecord
 from console.snapshot import CameraView, CellDescription, EpisodeRecord, MotionPreview, SessionSnapshot
 from console.tracking import ObjectTracker
 from console.watching import LiveFeed, PickPacer, PickWatcher
+from core.camera_pose import CameraPose, apply_camera_pose
 from core.cell import CellStatus, CellUnavailable, ExecutionStep, PickOutcome, ReportsHealth, TargetError, WorkCell
 from core.detection import Detection, DetectionResult
 from core.frames import RGBDFrame
@@ -175,9 +176,13 @@ class Session:
         detector: Detector | None = None,
         recorder: SessionRecorder | None = None,
         cell_factory: Callable[[int], WorkCell] | None = None,
+        camera_pose: CameraPose | None = None,
     ) -> None:
         """cell: the work cell to start on (default: ``cell_factory(config.seed)``). cell_factory:
-        builds the cell for a scene seed (New scene, Reset); default: a seeded ``sim.SimWorld``."""
+        builds the cell for a scene seed (New scene, Reset); default: a seeded ``sim.SimWorld``.
+        camera_pose: a calibration's answer (``--camera-pose FILE``), given to every cell the session
+        uses, so perception places points where the calibration says the camera is."""
+        self.camera_pose = camera_pose
         self.config = config or SessionConfig()
         self._lock = threading.RLock()
         self._busy: BusyCommand | None = None
@@ -194,8 +199,10 @@ class Session:
         self._motion_target: GraspCandidate | None = None
         """The grasp the current motion generation is (being) planned for; None: no preview asked."""
 
-        self._cell_factory = cell_factory or self._sim_cell
+        self._cell_factory = self._posed(cell_factory or self._sim_cell)
         self.cell: WorkCell = cell if cell is not None else self._cell_factory(self.config.seed)
+        if cell is not None and camera_pose is not None:
+            apply_camera_pose(cell, camera_pose)
         if detector is None:
             encoder = make_encoder(self.config.model)
             detector = Detector(encoder) if self.config.threshold is None else Detector(
@@ -407,6 +414,23 @@ class Session:
             )
 
     # ------------------------------------------------------------------ scene
+    def _posed(self, factory: Callable[[int], WorkCell]) -> Callable[[int], WorkCell]:
+        """``factory`` whose cells carry the session's camera pose (when it has one)."""
+        pose = self.camera_pose
+        if pose is None:
+            return factory
+
+        def build(seed: int) -> WorkCell:
+            cell = factory(seed)
+            try:
+                apply_camera_pose(cell, pose)
+            except BaseException:
+                cell.close()
+                raise
+            return cell
+
+        return build
+
     def _sim_cell(self, seed: int) -> WorkCell:
         spec = SceneSpec(seed=seed, num_objects=self.config.num_objects, graspable_only=self.config.graspable_only)
         return SimWorld(spec)

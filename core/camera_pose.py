@@ -16,9 +16,9 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any, Literal, Protocol, get_args, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
@@ -127,7 +127,7 @@ class CameraPose:
 
 def utc_now_iso() -> str:
     """Now, as the file's ``calibrated_at`` writes it."""
-    return datetime.now(timezone.utc).replace(microsecond=0).isoformat()
+    return datetime.now(UTC).replace(microsecond=0).isoformat()
 
 
 def camera_pose_from_dict(document: dict[str, Any], origin: str = "camera pose") -> CameraPose:
@@ -187,3 +187,21 @@ def save_camera_pose(path: str | Path, pose: CameraPose) -> Path:
     partial.write_text(json.dumps(pose.to_dict(), indent=2) + "\n")
     partial.replace(path)
     return path
+
+
+@runtime_checkable
+class ReportsCameraPose(Protocol):
+    """A cell whose frames can carry a given camera pose instead of the one it knows (``sim.SimWorld``,
+    the ROS camera cells): how a calibration's answer reaches perception."""
+
+    def report_camera_pose(self, cam_to_world: npt.ArrayLike | None) -> None:
+        """Stamp every frame from now on with ``cam_to_world``; None: the cell's own pose again."""
+        ...
+
+
+def apply_camera_pose(cell: object, pose: CameraPose) -> None:
+    """Make ``cell``'s frames carry ``pose``'s ``cam_to_world``; :class:`CameraPoseError` when the cell
+    cannot take one or the pose is not a fixed camera's."""
+    if not isinstance(cell, ReportsCameraPose):
+        raise CameraPoseError(f"this cell ({type(cell).__name__}) cannot take a camera pose from a file")
+    cell.report_camera_pose(pose.cam_to_world)

@@ -93,6 +93,7 @@ import numpy as np
 import numpy.typing as npt
 
 from core.arm import Arm, ArmDescription, GripperResult, TrajectoryResult
+from core.camera_pose import CameraPoseError, ReportsCameraPose
 from core.cell import (
     Box,
     Camera,
@@ -661,6 +662,13 @@ class ComposedCell:
         with self._lock:
             self._latest = frame
         return frame
+
+    def report_camera_pose(self, cam_to_world: npt.ArrayLike | None) -> None:
+        """Pass a camera pose to the camera (``core.camera_pose.ReportsCameraPose``); a camera that
+        cannot take one is a :class:`core.camera_pose.CameraPoseError`."""
+        if not isinstance(self.camera, ReportsCameraPose):
+            raise CameraPoseError(f"this cell's camera ({type(self.camera).__name__}) cannot take a camera pose")
+        self.camera.report_camera_pose(cam_to_world)
 
     # ------------------------------------------------------------------ layout
     @property

@@ -20,6 +20,7 @@ import json
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -97,6 +98,7 @@ class RosCameraStream:
         self.scene: dict[str, object] = {}
         self._on_scene_cb = on_scene
         self._assembler = FrameAssembler(slop_s=slop_s)
+        self._reported_pose: np.ndarray | None = None
         sensor = camera_qos(best_effort=best_effort)
         node.create_subscription(Image, RGB_TOPIC, self._on_rgb, sensor)
         node.create_subscription(Image, DEPTH_TOPIC, self._on_depth, sensor)
@@ -148,13 +150,26 @@ class RosCameraStream:
         with self._cond:
             return float("inf") if self._latest is None else time.monotonic() - self._latest[0]
 
+    def report_camera_pose(self, cam_to_world: npt.ArrayLike | None) -> None:
+        """Give every frame from now on ``cam_to_world`` (a calibration's answer, ``--camera-pose FILE``)
+        in place of the pose the topics carry; None: the topics' pose again."""
+        pose = None if cam_to_world is None else np.asarray(cam_to_world, dtype=np.float64).copy()
+        if pose is not None and (pose.shape != (4, 4) or not np.all(np.isfinite(pose))):
+            raise ValueError("a reported camera pose must be a finite 4x4 cam_to_world")
+        with self._cond:
+            self._reported_pose = pose
+
     def capture(self) -> RGBDFrame:
         """The latest synchronised frame from the topics (waits up to ``timeout_s`` for a fresh one)."""
         deadline = time.monotonic() + self.timeout_s
         with self._cond:
             while True:
                 if self._latest is not None and time.monotonic() - self._latest[0] <= self.max_age_s:
-                    return self._latest[1]
+                    frame = self._latest[1]
+                    if self._reported_pose is None:
+                        return frame
+                    return replace(frame, cam_to_world=self._reported_pose.copy(),
+                                   meta={**frame.meta, "camera_pose": "reported"})
                 left = deadline - time.monotonic()
                 if left <= 0:
                     break
@@ -242,6 +257,12 @@ class RosCameraCell:
     def capture(self) -> RGBDFrame:
         """The latest synchronised frame from the topics (waits up to ``timeout_s`` for a fresh one)."""
         return self.stream.capture()
+
+    def report_camera_pose(self, cam_to_world: npt.ArrayLike | None) -> None:
+        """Stamp the stream's frames with ``cam_to_world``, and the delegate sim's, which judges a pick
+        by comparing its own frame with the stream's."""
+        self.stream.report_camera_pose(cam_to_world)
+        self.delegate.report_camera_pose(cam_to_world)
 
     def fixture_boxes(self) -> tuple[Box, ...]:
         return self.delegate.fixture_boxes()

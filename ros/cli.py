@@ -86,6 +86,10 @@ def build_sim_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-realtime", action="store_true",
                         help="run the arm's goals as fast as the sim computes (default: in step with the wall clock)")
     parser.add_argument("--tiny-renderer", action="store_true", help="render on the CPU tiny renderer instead of EGL")
+    parser.add_argument("--camera-pose", type=Path, default=None, metavar="FILE",
+                        help="publish this calibration's camera pose (a `pick-console calibrate --camera-pose-out` file) "
+                             "on /tf_static and camera/pose, as a real cell publishes its calibration, while the sim "
+                             "renders from its own camera (default: the sim's true pose)")
     parser.add_argument("--duration", type=_positive, default=None, help="stop after this many seconds (default: Ctrl+C)")
     _model_options(parser)
     return parser
@@ -200,7 +204,16 @@ def _ros_sim(argv: list[str]) -> int:
         threshold=args.threshold, threads=args.threads, duration_s=args.duration,
         use_egl=False if args.tiny_renderer else None, controllers=not args.no_controllers,
         arm_config=str(args.arm_config) if args.arm_config else None, realtime=not args.no_realtime,
+        camera_pose=str(args.camera_pose) if args.camera_pose else None,
     )
+    if options.camera_pose is not None:
+        from core.camera_pose import CameraPoseError, load_camera_pose
+
+        try:
+            load_camera_pose(options.camera_pose).cam_to_world  # noqa: B018 (refuse a wrist camera's file now)
+        except CameraPoseError as exc:
+            print(f"error: --camera-pose: {exc}", file=sys.stderr)
+            return 2
     if options.arm_config is not None:
         from ros.arm_config import ArmConfigError, load_arm_config
 

@@ -137,6 +137,8 @@ class SimOptions:
     """The controllers' and joints' names (``ros.arm_config``); None: MoveIt's Panda names."""
     realtime: bool = True
     """Run the arm's goals in step with the wall clock (False: as fast as the sim computes)."""
+    camera_pose: str | None = None
+    """A camera-pose file whose pose the frames, ``camera/pose`` and ``/tf_static`` carry; None: the sim's truth."""
 
 
 def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) -> int:
@@ -157,6 +159,10 @@ def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) 
     spec = SceneSpec(seed=options.seed, num_objects=options.objects, graspable_only=options.graspable_only,
                      entries=options.entries)
     world = SimWorld(spec, use_egl=options.use_egl)
+    if options.camera_pose is not None:
+        from core.camera_pose import load_camera_pose
+
+        world.report_camera_pose(load_camera_pose(options.camera_pose).cam_to_world)
     context = Context()
     _note_signals()
     rclpy.init(context=context)
