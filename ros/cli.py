@@ -27,7 +27,7 @@ from core.grasp import PICK_PHASES
 if TYPE_CHECKING:
     from core.cell import WorkCell
 
-COMMANDS = ("ros-sim", "ros-detect", "ros-pick", "export")
+COMMANDS = ("ros-sim", "ros-detect", "ros-pick", "ros-camera-pose", "export")
 
 
 def _parse(parser: argparse.ArgumentParser, argv: list[str]) -> argparse.Namespace | int:
@@ -290,10 +290,49 @@ def _export(argv: list[str]) -> int:
     return 0
 
 
+def build_camera_pose_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pick-console ros-camera-pose",
+        description=(
+            "Publish a calibration's camera pose (the file `pick-console calibrate --camera-pose-out` writes) on "
+            "/tf_static as world -> the camera's optical frame, latched, as a real cell publishes its hand-eye "
+            "calibration; `pick-console --camera ros` and ros-detect read the camera's pose from there. Runs until "
+            "Ctrl+C or SIGTERM."
+        ),
+    )
+    parser.add_argument("file", type=Path, help="the camera-pose file (an eye-to-hand calibration)")
+    parser.add_argument("--world-frame", default="world", help="the parent frame (default: world)")
+    parser.add_argument("--camera-frame", default=None,
+                        help="the child frame: the camera driver's optical frame, the frame_id of its images "
+                             "(default: the file's camera_frame, camera_color_optical_frame)")
+    parser.add_argument("--duration", type=_positive, default=None, help="stop after this many seconds (default: Ctrl+C)")
+    return parser
+
+
+def _ros_camera_pose(argv: list[str]) -> int:
+    args = _parse(build_camera_pose_parser(), argv)
+    if isinstance(args, int):
+        return args
+    from core.camera_pose import CameraPoseError, load_camera_pose
+
+    try:
+        load_camera_pose(args.file).cam_to_world  # noqa: B018 (refuse a wrist camera's file before ROS starts)
+    except CameraPoseError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if (code := _missing()) is not None:
+        return code
+    from ros.launch import CameraPoseOptions, print_ready, run_camera_pose
+
+    return run_camera_pose(CameraPoseOptions(str(args.file), args.world_frame, args.camera_frame, args.duration),
+                           ready=print_ready)
+
+
 SUBCOMMANDS: dict[str, Callable[[list[str]], int]] = {
     "ros-sim": _ros_sim,
     "ros-detect": _ros_detect,
     "ros-pick": _ros_pick,
+    "ros-camera-pose": _ros_camera_pose,
     "export": _export,
 }
 """``pick-console NAME ARGS``: ``SUBCOMMANDS[NAME](ARGS)`` (merged into console.cli's table)."""

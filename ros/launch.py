@@ -504,3 +504,54 @@ def _json_safe(values: dict[str, Any]) -> dict[str, Any]:
 def print_ready(message: str) -> None:
     print(message, flush=True)
     sys.stdout.flush()
+
+
+@dataclass(frozen=True)
+class CameraPoseOptions:
+    path: str
+    world_frame: str = "world"
+    camera_frame: str | None = None
+    """The child frame; None: the file's ``camera_frame``."""
+    duration_s: float | None = None
+
+
+def run_camera_pose(options: CameraPoseOptions, *, ready: Callable[[str], None] | None = None) -> int:
+    """``pick-console ros-camera-pose FILE``: latch a calibration's camera pose on ``/tf_static`` as
+    ``world_frame -> camera_frame`` (the fixed camera's ``cam_to_world``), the transform the console's
+    ROS camera reads, until Ctrl+C / SIGTERM or ``duration_s``."""
+    require_ros()
+    default_discovery()
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from tf2_msgs.msg import TFMessage
+
+    from core.camera_pose import load_camera_pose
+    from ros import conversions as cv
+    from ros.names import TF_STATIC_TOPIC
+    from ros.sync import LATCHED_QOS
+
+    pose = load_camera_pose(options.path)
+    child = options.camera_frame or pose.camera_frame
+    context = Context()
+    _note_signals()
+    rclpy.init(context=context)
+    _terminate_as_interrupt()
+    try:
+        node = rclpy.create_node("pick_console_camera_pose", context=context)
+        publisher = node.create_publisher(TFMessage, TF_STATIC_TOPIC, LATCHED_QOS)
+        stamp = int(node.get_clock().now().nanoseconds)
+        publisher.publish(TFMessage(transforms=[cv.transform_stamped(pose.cam_to_world, options.world_frame, child, stamp)]))
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        message = (f"ros-camera-pose ready: {options.world_frame} -> {child} on /{TF_STATIC_TOPIC} from {options.path} "
+                   f"({pose.summary()}; ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')})")
+        node.get_logger().info(message)
+        if ready is not None:
+            ready(message)
+        _spin(executor, context, options.duration_s)
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+    finally:
+        context.try_shutdown()
+    return 0
