@@ -187,3 +187,22 @@ def test_new_scene_is_seeded(session: Session) -> None:
     assert (diff > 0).mean() < 1e-3
     with pytest.raises(SessionError, match="non-negative"):
         session.new_scene(-1)
+
+
+def test_a_calibrated_camera_pose_reaches_every_cell_the_session_builds(tmp_path: Path) -> None:
+    from core.camera_pose import CameraPose, utc_now_iso
+    from sim.camera import CameraConfig, camera_pose
+
+    believed = camera_pose(CameraConfig())
+    believed[:3, 3] += (0.01, 0.02, -0.01)
+    pose = CameraPose(setup="eye_to_hand", parent_frame="panda_link0", camera_in_parent=believed,
+                      parent_in_world=np.eye(4), method="REPROJECTION", poses_used=12, calibrated_at=utc_now_iso())
+    s = Session(SessionConfig(seed=3, num_objects=2, record=False), camera_pose=pose)
+    try:
+        np.testing.assert_allclose(frame_of(s).cam_to_world, believed)
+        assert not np.allclose(sim_of(s).true_camera_pose, believed, atol=1e-3)
+        s.new_scene(4)  # a new cell from the factory carries the same calibration
+        np.testing.assert_allclose(frame_of(s).cam_to_world, believed)
+        np.testing.assert_allclose(sim_of(s).render().cam_to_world, believed)
+    finally:
+        s.close()
