@@ -90,6 +90,9 @@ def build_sim_parser() -> argparse.ArgumentParser:
                         help="publish this calibration's camera pose (a `pick-console calibrate --camera-pose-out` file) "
                              "on /tf_static and camera/pose, as a real cell publishes its calibration, while the sim "
                              "renders from its own camera (default: the sim's true pose)")
+    parser.add_argument("--calibration-board", action="store_true",
+                        help="fix a ChArUco board to the hand (the one `pick-console calibrate` looks for), to "
+                             "calibrate the camera over ROS: `pick-console calibrate --arm ros`")
     parser.add_argument("--duration", type=_positive, default=None, help="stop after this many seconds (default: Ctrl+C)")
     _model_options(parser)
     return parser
@@ -204,7 +207,7 @@ def _ros_sim(argv: list[str]) -> int:
         threshold=args.threshold, threads=args.threads, duration_s=args.duration,
         use_egl=False if args.tiny_renderer else None, controllers=not args.no_controllers,
         arm_config=str(args.arm_config) if args.arm_config else None, realtime=not args.no_realtime,
-        camera_pose=str(args.camera_pose) if args.camera_pose else None,
+        camera_pose=str(args.camera_pose) if args.camera_pose else None, calibration_board=args.calibration_board,
     )
     if options.camera_pose is not None:
         from core.camera_pose import CameraPoseError, load_camera_pose

@@ -139,6 +139,8 @@ class SimOptions:
     """Run the arm's goals in step with the wall clock (False: as fast as the sim computes)."""
     camera_pose: str | None = None
     """A camera-pose file whose pose the frames, ``camera/pose`` and ``/tf_static`` carry; None: the sim's truth."""
+    calibration_board: bool = False
+    """Fix a ChArUco board (``calibration.board.BoardSpec``) to the hand, for ``pick-console calibrate --arm ros``."""
 
 
 def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) -> int:
@@ -163,6 +165,15 @@ def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) 
         from core.camera_pose import load_camera_pose
 
         world.report_camera_pose(load_camera_pose(options.camera_pose).cam_to_world)
+    board_dir = None
+    if options.calibration_board:
+        import tempfile
+
+        from calibration.board import BoardSpec
+        from calibration.sim import attach_board
+
+        board_dir = tempfile.TemporaryDirectory(prefix="ros-sim-charuco-")
+        attach_board(world, BoardSpec(), Path(board_dir.name))
     context = Context()
     _note_signals()
     rclpy.init(context=context)
@@ -213,6 +224,8 @@ def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) 
         if detector is not None:
             detector.close()
         world.close()
+        if board_dir is not None:
+            board_dir.cleanup()
     return 0
 
 
