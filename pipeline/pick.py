@@ -60,9 +60,10 @@ MAX_SCENE_POINTS = 60_000
 """Ground-truth targets: the rest of the frame is thinned to this many points for the planner."""
 WARM_UP_QUERY = "object"
 """What :meth:`PickPipeline.warm_up` detects: every object, so there is something to plan on."""
-WARM_UP_CATEGORY_QUERY = "the cube"
-"""A query with a category word, checked against the model's vocabulary by the warm-up (the check
-embeds the whole vocabulary the first time; "object" names no category)."""
+WARM_UP_CATEGORY_QUERY = "the gadget"
+"""A query naming a kind no catalog name ends with, checked against the model's vocabulary by the
+warm-up: such a word is looked up, and the first look-up embeds the whole vocabulary (a catalog name is
+known without one; "object" names no kind)."""
 
 
 def split_queries(text: str) -> list[str]:

@@ -281,8 +281,9 @@ def test_warm_up_runs_once_off_the_record(session: Session) -> None:
 
 
 def test_warm_up_leaves_the_first_detect_nothing_to_build(session: Session) -> None:
-    """The vocabulary check embeds the model's whole vocabulary the first time a query names a
-    category; warm-up does that, so the operator's first Detect embeds its own words only."""
+    """The vocabulary check embeds the model's whole vocabulary the first time a query names an
+    unfamiliar kind; warm-up does that, so the operator's first Detect embeds its own words only (and a
+    query ending in a catalog name, known without a look-up, embeds nothing)."""
     session.warm_up()
     vocabulary = session.pipeline.detector.vocabulary
     assert vocabulary is not None
@@ -295,4 +296,6 @@ def test_warm_up_leaves_the_first_detect_nothing_to_build(session: Session) -> N
 
     vocabulary._embed = counted
     session.detect("the red cube")
+    assert batches == []
+    session.detect("the red gadget")
     assert batches and max(batches) == 1
