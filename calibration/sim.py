@@ -17,8 +17,9 @@ table needs no collision planner (no twin check, no OMPL), which a cell with obs
 
 Each station: the trajectory, a settle, a capture (the sim applies its depth noise only; the RGB the
 corners come from is the renderer's), the corners and PnP, and the gripper's pose by forward
-kinematics of the measured joints. The answer is compared with the ground truth (the camera's
-``cam_to_world`` and the robot's base pose in pybullet).
+kinematics of the measured joints. The answer is compared with the ground truth (where the world
+renders from, ``SimWorld.true_camera_pose``, and the robot's base pose in pybullet). The board mesh,
+the view and path checks, the moves and the detection are shared with ``calibration.sim_eye_in_hand``.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ import pybullet as p
 
 from calibration.board import BoardDetection, BoardSpec, detect_board
 from calibration.solve import EyeToHandResult, PosePair, invert, rotation_angle_deg, solve_eye_to_hand
-from core.frames import CameraIntrinsics
+from core.frames import CameraIntrinsics, RGBDFrame
 from core.geometry import opengl_view_to_cam_to_world, pose_from_xyzw, pose_to_xyzw
 from manipulation.motion import RobotModel, time_path
 from sim.camera import CameraConfig
@@ -68,7 +69,9 @@ class SimCalibrationConfig:
     up to this on each axis, so that every seed has its own ground truth. tilt_deg: (min, max) tilt
     about each in-plane board axis; roll_deg: max roll about the normal. distance_m: board centre's
     distance from the camera (min, max). rgb_noise_std: Gaussian noise (grey levels) added to each
-    frame's RGB before detection, a stress test: the sim's camera itself noises the depth only."""
+    frame's RGB before detection, a stress test: the sim's camera itself noises the depth only. camera:
+    the fixed camera to calibrate instead of the seed's jittered one (a benchmark's deliberately
+    perturbed camera); the stations are planned from the nominal camera either way."""
 
     seed: int = 0
     poses: int = 15
@@ -81,6 +84,7 @@ class SimCalibrationConfig:
     refine: bool = True
     use_egl: bool | None = None
     rgb_noise_std: float = 0.0
+    camera: CameraConfig | None = None
 
     def __post_init__(self) -> None:
         if not 3 <= self.poses <= 60:
@@ -114,6 +118,8 @@ class SimCalibrationResult:
     method_errors: dict[str, tuple[float, float]]
     stations: tuple[Station, ...]
     timing_s: dict[str, float]
+    base_in_world: FloatArray
+    """The robot's base link in the world (``robot_base_pose``): the camera-pose file's parent pose."""
 
 
 def board_mount(spec: BoardSpec) -> FloatArray:
@@ -189,27 +195,39 @@ def board_obj(spec: BoardSpec) -> str:
     return "\n".join([*lines, *faces]) + "\n"
 
 
+def write_board_mesh(spec: BoardSpec, directory: Path) -> Path:
+    """The board's texture, material and OBJ (:func:`board_obj`) written to ``directory``; returns the
+    OBJ's path. The texture comes with the mesh's material: the EGL plugin keeps textures of its own,
+    and an id from p.loadTexture given to changeVisualShape shows another body's texture there."""
+    cv2.imwrite(str(directory / "charuco.png"), cv2.cvtColor(spec.image(), cv2.COLOR_GRAY2BGR))
+    mesh_path = directory / "charuco.obj"
+    mesh_path.write_text(board_obj(spec))
+    (directory / "charuco.mtl").write_text("newmtl board\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nmap_Kd charuco.png\n")
+    return mesh_path
+
+
+def create_board_body(client: int, spec: BoardSpec, mesh_path: Path, board_in_world: FloatArray,
+                      mass_kg: float) -> int:
+    """The board as a pybullet body at ``board_in_world`` (mass 0: static), in no collision."""
+    w, h = spec.size_m
+    visual = p.createVisualShape(p.GEOM_MESH, fileName=str(mesh_path), physicsClientId=client)
+    collision = p.createCollisionShape(
+        p.GEOM_BOX, halfExtents=[w / 2 + spec.margin_m, h / 2 + spec.margin_m, BOARD_THICKNESS_M / 2],
+        collisionFramePosition=[w / 2, h / 2, BOARD_THICKNESS_M / 2], physicsClientId=client)
+    position, quat = pose_to_xyzw(board_in_world)
+    body = p.createMultiBody(mass_kg, collision, visual, list(position), list(quat), physicsClientId=client)
+    p.setCollisionFilterGroupMask(body, -1, 0, 0, physicsClientId=client)
+    return body
+
+
 def attach_board(world: SimWorld, spec: BoardSpec, texture_dir: Path) -> int:
     """Add the board to the world, fixed to the hand at :func:`board_mount`; returns its body id."""
-    texture_path = texture_dir / "charuco.png"
-    cv2.imwrite(str(texture_path), cv2.cvtColor(spec.image(), cv2.COLOR_GRAY2BGR))
-    mesh_path = texture_dir / "charuco.obj"
-    mesh_path.write_text(board_obj(spec))
-    # The texture comes with the mesh's material: the EGL plugin keeps textures of its own, and an id from
-    # p.loadTexture given to changeVisualShape shows another body's texture there.
-    (texture_dir / "charuco.mtl").write_text("newmtl board\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nmap_Kd charuco.png\n")
+    mesh_path = write_board_mesh(spec, texture_dir)
     mount = board_mount(spec)
-    w, h = spec.size_m
 
     def build(client: int, robot: int) -> int:
-        visual = p.createVisualShape(p.GEOM_MESH, fileName=str(mesh_path), physicsClientId=client)
-        collision = p.createCollisionShape(
-            p.GEOM_BOX, halfExtents=[w / 2 + spec.margin_m, h / 2 + spec.margin_m, BOARD_THICKNESS_M / 2],
-            collisionFramePosition=[w / 2, h / 2, BOARD_THICKNESS_M / 2], physicsClientId=client)
-        gripper = _link_frame(client, robot, GRIPPER_LINK)
-        position, quat = pose_to_xyzw(gripper @ mount)
-        body = p.createMultiBody(BOARD_MASS_KG, collision, visual, list(position), list(quat), physicsClientId=client)
-        p.setCollisionFilterGroupMask(body, -1, 0, 0, physicsClientId=client)
+        gripper = link_frame(client, robot, GRIPPER_LINK)
+        body = create_board_body(client, spec, mesh_path, gripper @ mount, BOARD_MASS_KG)
         hand_com = _link_com(client, robot, HAND_LINK)
         in_hand = invert(hand_com) @ gripper @ mount
         frame_position, frame_quat = pose_to_xyzw(in_hand)
@@ -222,7 +240,8 @@ def attach_board(world: SimWorld, spec: BoardSpec, texture_dir: Path) -> int:
     return world.run_in_sim(build)
 
 
-def _link_frame(client: int, robot: int, link: int) -> FloatArray:
+def link_frame(client: int, robot: int, link: int) -> FloatArray:
+    """A link's URDF frame in the world, as pybullet has it now."""
     state = p.getLinkState(robot, link, computeForwardKinematics=True, physicsClientId=client)
     return pose_from_xyzw(state[4], state[5])
 
@@ -255,7 +274,7 @@ def robot_base_pose(world: SimWorld) -> FloatArray:
 # ---------------------------------------------------------------------------------------- stations
 
 
-def _rotation(axis: FloatArray, angle_deg: float) -> FloatArray:
+def rotation_about(axis: FloatArray, angle_deg: float) -> FloatArray:
     r, _ = cv2.Rodrigues(np.asarray(axis, dtype=np.float64).reshape(3, 1) * np.radians(angle_deg))
     return np.asarray(r, dtype=np.float64)
 
@@ -277,25 +296,28 @@ def facing_board_pose(centre_world: FloatArray, camera_position: FloatArray, spe
     return pose
 
 
-def _in_view(spec: BoardSpec, board_in_world: FloatArray, frame_cam_to_world: FloatArray, width: int, height: int,
-             fx: float, fy: float, cx: float, cy: float) -> bool:
+def in_view(spec: BoardSpec, board_in_world: FloatArray, cam_to_world: FloatArray, intr: CameraIntrinsics,
+            margin_px: float = IMAGE_MARGIN_PX) -> bool:
+    """Whether the board's whole outline projects at least ``margin_px`` inside the image, 0.2 m or more
+    in front of the camera."""
     points = board_outline(spec) @ board_in_world[:3, :3].T + board_in_world[:3, 3]
-    in_camera = (points - frame_cam_to_world[:3, 3]) @ frame_cam_to_world[:3, :3]
+    in_camera = (points - cam_to_world[:3, 3]) @ cam_to_world[:3, :3]
     if np.any(in_camera[:, 2] < 0.2):
         return False
-    u = fx * in_camera[:, 0] / in_camera[:, 2] + cx
-    v = fy * in_camera[:, 1] / in_camera[:, 2] + cy
-    m = IMAGE_MARGIN_PX
-    return bool(np.all((u > m) & (u < width - 1 - m) & (v > m) & (v < height - 1 - m)))
+    u = intr.fx * in_camera[:, 0] / in_camera[:, 2] + intr.cx
+    v = intr.fy * in_camera[:, 1] / in_camera[:, 2] + intr.cy
+    m = margin_px
+    return bool(np.all((u > m) & (u < intr.width - 1 - m) & (v > m) & (v < intr.height - 1 - m)))
 
 
-def _path_clear(robot: RobotModel, start: FloatArray, goal: FloatArray, mount: FloatArray, spec: BoardSpec,
-                table_height: float) -> bool:
-    outline = board_outline(spec)
+def path_clear(robot: RobotModel, start: FloatArray, goal: FloatArray, points_in_gripper: FloatArray,
+               min_z: float) -> bool:
+    """Whether the gripper's origin and ``points_in_gripper`` (N, 3) stay above ``min_z`` all along the
+    straight joint line from ``start`` to ``goal`` (16 samples)."""
     for s in np.linspace(0.0, 1.0, 16):
         gripper = robot.gripper_pose(start + s * (goal - start))
-        corners = outline @ (gripper @ mount)[:3, :3].T + (gripper @ mount)[:3, 3]
-        if gripper[2, 3] < table_height + MIN_HEIGHT_M or np.min(corners[:, 2]) < table_height + MIN_HEIGHT_M:
+        points = points_in_gripper @ gripper[:3, :3].T + gripper[:3, 3]
+        if gripper[2, 3] < min_z or np.min(points[:, 2]) < min_z:
             return False
     return True
 
@@ -308,6 +330,7 @@ def plan_stations(robot: RobotModel, nominal_camera: FloatArray, intr: CameraInt
     spec = config.board
     mount = board_mount(spec)
     mount_inverse = invert(mount)
+    outline_in_gripper = board_outline(spec) @ mount[:3, :3].T + mount[:3, 3]
     cam = nominal_camera
     stations: list[FloatArray] = []
     current = np.asarray(start, dtype=np.float64)
@@ -323,21 +346,21 @@ def plan_stations(robot: RobotModel, nominal_camera: FloatArray, intr: CameraInt
             ray /= np.linalg.norm(ray)
             centre = cam[:3, 3] + cam[:3, :3] @ ray * rng.uniform(*config.distance_m)
             board = facing_board_pose(centre, cam[:3, 3], spec)
-            tilt = (_rotation(np.array([1.0, 0.0, 0.0]), sign_x * rng.uniform(lo, hi))
-                    @ _rotation(np.array([0.0, 1.0, 0.0]), sign_y * rng.uniform(lo, hi))
-                    @ _rotation(np.array([0.0, 0.0, 1.0]), rng.uniform(-config.roll_deg, config.roll_deg)))
+            tilt = (rotation_about(np.array([1.0, 0.0, 0.0]), sign_x * rng.uniform(lo, hi))
+                    @ rotation_about(np.array([0.0, 1.0, 0.0]), sign_y * rng.uniform(lo, hi))
+                    @ rotation_about(np.array([0.0, 0.0, 1.0]), rng.uniform(-config.roll_deg, config.roll_deg)))
             turned = np.eye(4)
             turned[:3, :3] = board[:3, :3] @ tilt
             turned[:3, 3] = centre - turned[:3, :3] @ board_centre(spec)
             facing = cam[:3, 3] - centre
             if np.dot(-turned[:3, 2], facing / np.linalg.norm(facing)) < np.cos(np.radians(55.0)):
                 continue
-            if not _in_view(spec, turned, cam, intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy):
+            if not in_view(spec, turned, cam, intr):
                 continue
             solution = robot.solve_ik_any(turned @ mount_inverse, [current])
             if not solution.ok or not robot.within_limits(solution.positions):
                 continue
-            if not _path_clear(robot, current, solution.positions, mount, spec, table_height):
+            if not path_clear(robot, current, solution.positions, outline_in_gripper, table_height + MIN_HEIGHT_M):
                 continue
             stations.append(solution.positions)
             current = solution.positions
@@ -348,11 +371,36 @@ def plan_stations(robot: RobotModel, nominal_camera: FloatArray, intr: CameraInt
 # ---------------------------------------------------------------------------------------- the run
 
 
+def move_to(world: SimWorld, robot: RobotModel, goal: FloatArray, speed_scale: float) -> FloatArray:
+    """Move the arm to ``goal`` on a straight joint line timed by TOPP-RA, settle, and return the
+    gripper in the base by forward kinematics of the measured joints (what a real controller reports)."""
+    start = world.joint_positions()[:7]
+    trajectory = time_path(robot.arm.joint_names, np.vstack([start, goal]), robot.max_velocity,
+                           robot.max_acceleration, speed_scale=speed_scale)
+    outcome = world.follow_trajectory(trajectory)
+    if outcome.status != "succeeded":
+        raise RuntimeError(f"the move to a station failed: {outcome.status} {outcome.reason}")
+    world.step(SETTLE_STEPS)
+    return invert(robot.arm.base_pose) @ robot.gripper_pose(world.joint_positions()[:7])
+
+
+def observe(spec: BoardSpec, frame: RGBDFrame, gripper_in_base: FloatArray,
+            truth_board_in_camera: FloatArray) -> tuple[Station, PosePair | None]:
+    """Detect the board in a station's frame: the station's record (PnP against the truth) and its pose
+    pair (None when the board was not found)."""
+    detection = detect_board(spec, frame)
+    if detection is None:
+        return Station(gripper_in_base, None, None, None), None
+    translation, rotation = pose_errors(detection.board_in_camera, truth_board_in_camera)
+    pair = PosePair(gripper_in_base, detection.board_in_camera, detection.object_points, detection.image_points)
+    return Station(gripper_in_base, detection, translation, rotation), pair
+
+
 def run_sim_calibration(config: SimCalibrationConfig) -> SimCalibrationResult:
     """Build the world, attach the board, visit the stations, detect, solve, compare with the truth."""
     timing: dict[str, float] = {}
     started = time.perf_counter()
-    camera = jittered_camera(config.seed, config.camera_jitter_m)
+    camera = config.camera or jittered_camera(config.seed, config.camera_jitter_m)
     world = SimWorld(SceneSpec(seed=config.seed, num_objects=0), camera, use_egl=config.use_egl)
     try:
         with tempfile.TemporaryDirectory(prefix="charuco-") as texture_dir:
@@ -360,6 +408,9 @@ def run_sim_calibration(config: SimCalibrationConfig) -> SimCalibrationResult:
             world.step(SETTLE_STEPS)
             robot = RobotModel(world.describe_arm())
             base_world = robot_base_pose(world)
+            # The truth is where the world renders from, never a frame's cam_to_world (a world may report
+            # another pose there, see SimWorld.report_camera_pose).
+            true_camera = world.true_camera_pose
             first = world.capture()
             nominal = world.run_in_sim(lambda client, _robot: opengl_view_to_cam_to_world(NOMINAL_CAMERA.view_matrix(client)))
             timing["setup_s"] = time.perf_counter() - started
@@ -367,65 +418,52 @@ def run_sim_calibration(config: SimCalibrationConfig) -> SimCalibrationResult:
             stations_q = plan_stations(robot, nominal, first.intrinsics, config, world.joint_positions()[:7],
                                        world.table_height)
             timing["plan_s"] = time.perf_counter() - t0
-            names = robot.arm.joint_names
             stations: list[Station] = []
             pairs: list[PosePair] = []
             t_move = t_detect = 0.0
             noise = np.random.default_rng([config.seed, 5303])
             for goal in stations_q:
                 t0 = time.perf_counter()
-                start = world.joint_positions()[:7]
-                trajectory = time_path(names, np.vstack([start, goal]), robot.max_velocity, robot.max_acceleration,
-                                       speed_scale=config.speed_scale)
-                outcome = world.follow_trajectory(trajectory)
-                if outcome.status != "succeeded":
-                    raise RuntimeError(f"the move to a station failed: {outcome.status} {outcome.reason}")
-                world.step(SETTLE_STEPS)
-                q = world.joint_positions()[:7]
-                gripper_in_base = invert(robot.arm.base_pose) @ robot.gripper_pose(q)
+                gripper_in_base = move_to(world, robot, goal, config.speed_scale)
                 frame = world.capture()
                 if config.rgb_noise_std > 0.0:
-                    frame = replace(frame, rgb=_noisy(frame.rgb, config.rgb_noise_std, noise))
+                    frame = replace(frame, rgb=noisy_rgb(frame.rgb, config.rgb_noise_std, noise))
                 t_move += time.perf_counter() - t0
                 t0 = time.perf_counter()
-                detection = detect_board(config.board, frame)
+                station, pair = observe(config.board, frame, gripper_in_base,
+                                        invert(true_camera) @ body_pose_in_sim(world, board_body))
                 t_detect += time.perf_counter() - t0
-                truth = invert(frame.cam_to_world) @ body_pose_in_sim(world, board_body)
-                if detection is None:
-                    stations.append(Station(gripper_in_base, None, None, None))
-                    continue
-                stations.append(Station(
-                    gripper_in_base, detection,
-                    float(np.linalg.norm(detection.board_in_camera[:3, 3] - truth[:3, 3]) * 1000.0),
-                    rotation_angle_deg(detection.board_in_camera, truth),
-                ))
-                pairs.append(PosePair(gripper_in_base, detection.board_in_camera, detection.object_points,
-                                      detection.image_points))
+                stations.append(station)
+                if pair is not None:
+                    pairs.append(pair)
             timing["move_and_capture_s"] = t_move
             timing["detect_s"] = t_detect
             t0 = time.perf_counter()
             result = solve_eye_to_hand(pairs, first.intrinsics, refine=config.refine)
             timing["solve_s"] = time.perf_counter() - t0
-            truth_camera = invert(base_world) @ first.cam_to_world
-            gripper_world = _gripper_world(world)
+            truth_camera = invert(base_world) @ true_camera
+            gripper_world = gripper_in_world(world)
             truth_mount = invert(gripper_world) @ body_pose_in_sim(world, board_body)
     finally:
         world.close()
     timing["total_s"] = time.perf_counter() - started
-    errors = {m.method: _errors(m.camera_in_base, truth_camera) for m in result.methods}
-    translation, rotation = _errors(result.camera_in_base, truth_camera)
+    errors = {m.method: pose_errors(m.camera_in_parent, truth_camera) for m in result.methods}
+    translation, rotation = pose_errors(result.camera_in_base, truth_camera)
     return SimCalibrationResult(config, camera, result, truth_camera, truth_mount, translation, rotation, errors,
-                                tuple(stations), timing)
+                                tuple(stations), timing, base_world)
 
 
-def _noisy(rgb: npt.NDArray[np.uint8], std: float, rng: np.random.Generator) -> npt.NDArray[np.uint8]:
+def noisy_rgb(rgb: npt.NDArray[np.uint8], std: float, rng: np.random.Generator) -> npt.NDArray[np.uint8]:
+    """``rgb`` with Gaussian noise of ``std`` grey levels, rounded and clipped back to uint8."""
     noisy = rgb.astype(np.float64) + rng.normal(0.0, std, rgb.shape)
     return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
 
 
-def _gripper_world(world: SimWorld) -> FloatArray:
-    return world.run_in_sim(lambda client, robot: _link_frame(client, robot, GRIPPER_LINK))
+def gripper_in_world(world: SimWorld) -> FloatArray:
+    """The gripper frame in the world, as pybullet has it now (the truth, not forward kinematics)."""
+    return world.run_in_sim(lambda client, robot: link_frame(client, robot, GRIPPER_LINK))
 
 
-def _errors(estimate: FloatArray, truth: FloatArray) -> tuple[float, float]:
+def pose_errors(estimate: FloatArray, truth: FloatArray) -> tuple[float, float]:
+    """(translation error mm, rotation error deg) of a pose against the truth."""
     return float(np.linalg.norm(estimate[:3, 3] - truth[:3, 3]) * 1000.0), rotation_angle_deg(estimate, truth)

@@ -78,8 +78,8 @@ def test_every_method_recovers_an_exact_camera_pose() -> None:
     names = {m.method for m in result.methods}
     assert names == {n for n, _ in HAND_EYE_METHODS} | {n for n, _ in ROBOT_WORLD_METHODS} | {REFINED_METHOD}
     for method in result.methods:
-        assert np.linalg.norm(method.camera_in_base[:3, 3] - camera[:3, 3]) < 1e-4, method.method
-        assert rotation_angle_deg(method.camera_in_base, camera) < 1e-3, method.method
+        assert np.linalg.norm(method.camera_in_parent[:3, 3] - camera[:3, 3]) < 1e-4, method.method
+        assert rotation_angle_deg(method.camera_in_parent, camera) < 1e-3, method.method
         assert method.translation_max_mm < 0.1 and method.rotation_max_deg < 1e-2
     assert np.linalg.norm(result.board_in_gripper[:3, 3] - mount[:3, 3]) < 1e-4
     assert result.pairs == 10 and result.failed_methods == ()
