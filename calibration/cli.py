@@ -1,4 +1,6 @@
-"""``python -m calibration``: hand-eye calibration from the command line (today: eye-to-hand in the sim)."""
+"""``python -m calibration``: hand-eye calibration from the command line (today: in the sim), eye-to-hand
+(a fixed camera) or eye-in-hand (a wrist camera); the JSON report and, on request, the camera-pose file
+(``core.camera_pose``) that a console reads."""
 
 from __future__ import annotations
 
@@ -15,31 +17,45 @@ import numpy.typing as npt
 
 from calibration.board import BoardSpec
 from calibration.solve import rotation_angle_deg
+from core.camera_pose import CameraPose, save_camera_pose, utc_now_iso
 
 if TYPE_CHECKING:
     from calibration.sim import SimCalibrationResult
+    from calibration.sim_eye_in_hand import EyeInHandSimResult
+
+SETUPS = ("eye-to-hand", "eye-in-hand")
+BASE_FRAME = "panda_link0"
+"""The eye-to-hand answer's parent: the Panda URDF's base link."""
 
 DESCRIPTION = """\
-Eye-to-hand calibration: where is the fixed camera in the robot's base frame?
+Hand-eye calibration: where is the camera in the robot's base frame (--setup eye-to-hand, a fixed
+camera, the default) or in its gripper frame (--setup eye-in-hand, a camera on the wrist)?
 
---sim builds a seeded sim cell (the camera's eye and target jittered by the seed, so every seed has its
-own ground truth), puts a ChArUco board on the Panda's hand, moves the arm through --poses reachable
-views that face the camera, detects the board in each RGB frame (PnP on its corners), and solves with
-every OpenCV hand-eye method (TSAI, PARK, HORAUD, ANDREFF, DANIILIDIS, SHAH, LI) plus REPROJECTION, a
-joint refinement of the camera pose and the board's mount on every corner. Each method is scored by the
-spread of the board mount its pairs imply and by the corners' RMS reprojection error; the smallest
-reprojection error is chosen and compared with the sim's true camera pose.
+--sim builds a seeded sim cell. Eye-to-hand: the camera's eye and target jittered by the seed, a ChArUco
+board on the Panda's hand, --poses reachable views that face the camera. Eye-in-hand: a wrist camera on
+panda_hand whose mount the seed moves by a few mm and a degree or two, the board flat on the table,
+--poses reachable views of it from 0.3-0.45 m, tilted and rolled. Either way every seed has its own
+ground truth, the views are planned from the nominal camera, the board is detected in each RGB frame
+(PnP on its corners), and every OpenCV hand-eye method (TSAI, PARK, HORAUD, ANDREFF, DANIILIDIS, SHAH,
+LI) is tried plus REPROJECTION, a joint refinement of the camera pose and the board's pose on every
+corner. Each method is scored by the spread of the board pose its pairs imply and by the corners' RMS
+reprojection error; the smallest reprojection error is chosen and compared with the sim's truth.
 """
 
 EPILOG = """\
 examples:
   python -m calibration --sim --seed 900 --poses 15 --json runs/calibration-900.json
   python -m calibration --sim --seed 3 --poses 8 --no-refine     # closed-form methods only
+  python -m calibration --sim --setup eye-in-hand --seed 950 --json F --camera-pose-out wrist.json
 
-The JSON holds translation_error_mm and rotation_error_deg (chosen method against the truth), every
-method's residuals and errors, the chosen method, the poses planned and used, each station's corner
-count and PnP error, the camera pose (4x4, OpenCV camera -> robot base) estimated and true, and timings.
-Exit status 0 on a solved calibration, 1 when fewer than 3 views were usable, 2 on bad arguments.
+The JSON holds the setup, translation_error_mm and rotation_error_deg (chosen method against the
+truth), every method's residuals and errors, the chosen method, the poses planned and used, each
+station's corner count and PnP error, the camera pose estimated and true (4x4, OpenCV camera ->
+robot base for eye-to-hand: camera_in_base; -> gripper frame for eye-in-hand: camera_in_gripper), the
+board's pose estimated and true, and timings. --camera-pose-out writes the answer as a camera-pose file
+(parent panda_link0 and its world pose for eye-to-hand; for eye-in-hand the gripper frame and its world
+pose at the end of the run). Exit status 0 on a solved calibration, 1 when fewer than 3 views were
+usable, 2 on bad arguments.
 """
 
 
@@ -48,16 +64,22 @@ def build_parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sim", action="store_true", required=True,
                         help="calibrate the sim's camera (the only source today)")
+    parser.add_argument("--setup", choices=SETUPS, default="eye-to-hand",
+                        help="eye-to-hand: a fixed camera, the board on the hand (default); eye-in-hand: a wrist "
+                             "camera, the board on the table")
     parser.add_argument("--seed", type=int, default=0, help="scene, camera jitter and view selection (default 0)")
     parser.add_argument("--poses", type=int, default=15, help="board poses to visit, 3-60 (default 15)")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the result here (default: stdout only)")
     parser.add_argument("--no-refine", action="store_true", help="skip the joint reprojection refinement")
     parser.add_argument("--camera-jitter", type=float, default=0.05, metavar="M",
-                        help="how far (m, per axis) the seed moves the camera's eye and target (default 0.05)")
+                        help="eye-to-hand: how far (m, per axis) the seed moves the camera's eye and target "
+                             "(default 0.05)")
     parser.add_argument("--rgb-noise", type=float, default=0.0, metavar="STD",
                         help="add Gaussian noise (grey levels) to each RGB frame before detection, a stress test; "
                              "the sim's camera noises only its depth (default 0)")
     parser.add_argument("--tiny-renderer", action="store_true", help="render with pybullet's CPU renderer, not EGL")
+    parser.add_argument("--camera-pose-out", type=Path, default=None, metavar="FILE",
+                        help="write the answer as a camera-pose file (core.camera_pose) here")
     return parser
 
 
@@ -65,7 +87,7 @@ def _matrix(m: npt.NDArray[np.float64]) -> list[list[float]]:
     return [[round(float(v), 9) for v in row] for row in m]
 
 
-def view_spread(result: SimCalibrationResult) -> dict[str, float]:
+def view_spread(result: SimCalibrationResult | EyeInHandSimResult) -> dict[str, float]:
     """How diverse the used views were: the largest rotation between two gripper poses, the median
     one, and the span of the gripper positions (mm); hand-eye needs rotations about several axes."""
     poses = [s.gripper_in_base for s in result.stations if s.detection is not None]
@@ -78,12 +100,19 @@ def view_spread(result: SimCalibrationResult) -> dict[str, float]:
     }
 
 
-def result_json(result: SimCalibrationResult) -> dict[str, Any]:
-    """The JSON document of a :class:`calibration.sim.SimCalibrationResult`."""
+def _millimetres(a: npt.NDArray[np.float64], b: npt.NDArray[np.float64]) -> float:
+    return round(float(np.linalg.norm(a[:3, 3] - b[:3, 3])) * 1000.0, 4)
+
+
+def result_json(result: SimCalibrationResult | EyeInHandSimResult) -> dict[str, Any]:
+    """The JSON document of a sim run, either setup: the fields both share, then the setup's poses."""
+    from calibration.sim import SimCalibrationResult
+
     cal = result.calibration
     used = [s for s in result.stations if s.detection is not None]
-    return {
+    document: dict[str, Any] = {
         "source": "sim",
+        "setup": cal.setup,
         "seed": result.config.seed,
         "rgb_noise_std": result.config.rgb_noise_std,
         "translation_error_mm": round(result.translation_error_mm, 4),
@@ -117,17 +146,51 @@ def result_json(result: SimCalibrationResult) -> dict[str, Any]:
         ],
         "stations_without_board": len(result.stations) - len(used),
         "views": view_spread(result),
-        "board_mount_error_mm": round(float(np.linalg.norm(
-            cal.board_in_gripper[:3, 3] - result.truth_board_in_gripper[:3, 3])) * 1000.0, 4),
-        "camera_in_base": _matrix(cal.camera_in_base),
-        "truth_camera_in_base": _matrix(result.truth_camera_in_base),
-        "board_in_gripper": _matrix(cal.board_in_gripper),
-        "truth_board_in_gripper": _matrix(result.truth_board_in_gripper),
-        "board": asdict(result.config.board),
-        "camera": {"eye": list(result.camera.eye), "target": list(result.camera.target),
-                   "width": result.camera.width, "height": result.camera.height, "fov_deg": result.camera.fov_deg},
-        "timing_s": {k: round(v, 3) for k, v in result.timing_s.items()},
     }
+    if isinstance(result, SimCalibrationResult):
+        document.update({
+            "board_mount_error_mm": _millimetres(cal.board_in_parent, result.truth_board_in_gripper),
+            "camera_in_base": _matrix(cal.camera_in_parent),
+            "truth_camera_in_base": _matrix(result.truth_camera_in_base),
+            "board_in_gripper": _matrix(cal.board_in_parent),
+            "truth_board_in_gripper": _matrix(result.truth_board_in_gripper),
+            "camera": {"eye": list(result.camera.eye), "target": list(result.camera.target),
+                       "width": result.camera.width, "height": result.camera.height, "fov_deg": result.camera.fov_deg},
+        })
+    else:
+        document.update({
+            "parent_frame": result.parent_frame,
+            "board_error_mm": _millimetres(cal.board_in_parent, result.truth_board_in_base),
+            "camera_in_gripper": _matrix(cal.camera_in_parent),
+            "truth_camera_in_gripper": _matrix(result.truth_camera_in_gripper),
+            "truth_camera_in_hand": _matrix(result.truth_camera_in_hand),
+            "board_in_base": _matrix(cal.board_in_parent),
+            "truth_board_in_base": _matrix(result.truth_board_in_base),
+            "camera": {"width": result.camera.width, "height": result.camera.height, "fov_deg": result.camera.fov_deg,
+                       "depth_noise": result.camera.depth_noise},
+        })
+    document["board"] = asdict(result.config.board)
+    document["timing_s"] = {k: round(v, 3) for k, v in result.timing_s.items()}
+    return document
+
+
+def camera_pose_of(result: SimCalibrationResult | EyeInHandSimResult) -> CameraPose:
+    """The answer as a camera-pose file holds it: the camera in its parent, the parent's world pose
+    (the base's; for a wrist camera the gripper's at the end of the run), the chosen method's residuals."""
+    from calibration.sim import SimCalibrationResult
+
+    cal = result.calibration
+    chosen = cal.chosen()
+    residuals = {"translation_rms_mm": chosen.translation_rms_mm, "rotation_median_deg": chosen.rotation_median_deg}
+    if chosen.reprojection_rms_px is not None:
+        residuals["reprojection_rms_px"] = chosen.reprojection_rms_px
+    if isinstance(result, SimCalibrationResult):
+        parent_frame, parent_in_world = BASE_FRAME, result.base_in_world
+    else:
+        parent_frame, parent_in_world = result.parent_frame, result.gripper_in_world
+    return CameraPose(setup=cal.setup, parent_frame=parent_frame, camera_in_parent=cal.camera_in_parent,
+                      parent_in_world=parent_in_world, method=cal.method, poses_used=cal.pairs,
+                      calibrated_at=utc_now_iso(), residuals=residuals, source=f"sim seed {result.config.seed}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -135,13 +198,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not 3 <= args.poses <= 60:
         print("--poses must be between 3 and 60", file=sys.stderr)
         return 2
-    from calibration.sim import SimCalibrationConfig, run_sim_calibration
     from calibration.solve import CalibrationError
 
-    config = SimCalibrationConfig(seed=args.seed, poses=args.poses, board=BoardSpec(), refine=not args.no_refine,
-                                  camera_jitter_m=args.camera_jitter, rgb_noise_std=args.rgb_noise, use_egl=False if args.tiny_renderer else None)
+    use_egl = False if args.tiny_renderer else None
     try:
-        result = run_sim_calibration(config)
+        if args.setup == "eye-in-hand":
+            from calibration.sim_eye_in_hand import EyeInHandConfig, run_eye_in_hand_calibration
+
+            result: SimCalibrationResult | EyeInHandSimResult = run_eye_in_hand_calibration(EyeInHandConfig(
+                seed=args.seed, poses=args.poses, board=BoardSpec(), refine=not args.no_refine,
+                rgb_noise_std=args.rgb_noise, use_egl=use_egl))
+        else:
+            from calibration.sim import SimCalibrationConfig, run_sim_calibration
+
+            result = run_sim_calibration(SimCalibrationConfig(
+                seed=args.seed, poses=args.poses, board=BoardSpec(), refine=not args.no_refine,
+                camera_jitter_m=args.camera_jitter, rgb_noise_std=args.rgb_noise, use_egl=use_egl))
     except CalibrationError as error:
         print(f"calibration failed: {error}", file=sys.stderr)
         return 1
@@ -150,7 +222,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(text + "\n")
-    print(f"seed {args.seed}: {document['method']} from {document['poses_used']} poses: "
+    if args.camera_pose_out is not None:
+        save_camera_pose(args.camera_pose_out, camera_pose_of(result))
+    print(f"seed {args.seed} ({args.setup}): {document['method']} from {document['poses_used']} poses: "
           f"{document['translation_error_mm']:.3f} mm, {document['rotation_error_deg']:.4f} deg "
           f"({document['timing_s']['total_s']:.1f} s)")
     for name, m in document["methods"].items():

@@ -1,8 +1,11 @@
-"""Hand-eye calibration (calibration/): every solver on synthetic pose pairs with a known answer, the
-reprojection refinement, the ChArUco board's image, its detection and PnP pose in a view warped by a
-known homography, and the CLI's argument checks."""
+"""Hand-eye calibration (calibration/): every solver on synthetic pose pairs with a known answer, eye-to-hand
+and eye-in-hand, the reprojection refinement, the ChArUco board's image, its detection and PnP pose in a
+view warped by a known homography, the CLI's argument checks and its camera-pose file."""
 
 from __future__ import annotations
+
+import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -18,11 +21,28 @@ from calibration.solve import (
     PosePair,
     invert,
     rotation_angle_deg,
+    solve_eye_in_hand,
     solve_eye_to_hand,
 )
+from core.camera_pose import load_camera_pose
 from core.frames import CameraIntrinsics, RGBDFrame
 
 INTRINSICS = CameraIntrinsics(640, 480, 461.0, 461.0, 319.5, 239.5)
+
+
+def _observed(spec: BoardSpec, gripper: np.ndarray, board_in_camera: np.ndarray, rng: np.random.Generator,
+              corner_noise_px: float) -> PosePair | None:
+    """The pair a station gives: the corners projected and noised, the board pose from PnP on them
+    (as the sim's run makes its pairs); None when a corner is behind or too near the camera."""
+    points = spec.corners_m @ board_in_camera[:3, :3].T + board_in_camera[:3, 3]
+    if np.any(points[:, 2] < 0.2):
+        return None
+    pixels = np.column_stack([INTRINSICS.fx * points[:, 0] / points[:, 2] + INTRINSICS.cx,
+                              INTRINSICS.fy * points[:, 1] / points[:, 2] + INTRINSICS.cy])
+    pixels += rng.normal(0.0, corner_noise_px, pixels.shape)
+    detection = board_pose(spec, np.arange(len(pixels)), pixels, INTRINSICS)
+    assert detection is not None
+    return PosePair(gripper, detection.board_in_camera, detection.object_points, detection.image_points)
 
 
 def _pose(rng: np.random.Generator, rotation_std: float, translation: np.ndarray, translation_std: float) -> np.ndarray:
@@ -33,10 +53,10 @@ def _pose(rng: np.random.Generator, rotation_std: float, translation: np.ndarray
     return out
 
 
-def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """OpenCV camera -> world, looking from eye at target, world z up."""
+def _look_at(eye: np.ndarray, target: np.ndarray, up: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> np.ndarray:
+    """OpenCV camera -> world, looking from eye at target, ``up`` up in the image."""
     z = (target - eye) / np.linalg.norm(target - eye)
-    x = np.cross(z, [0.0, 0.0, 1.0])
+    x = np.cross(z, up)
     x /= np.linalg.norm(x)
     out = np.eye(4)
     out[:3, :3] = np.column_stack([x, np.cross(z, x), z])
@@ -59,17 +79,32 @@ def _scene(seed: int, n: int, corner_noise_px: float) -> tuple[list[PosePair], n
         tilt = _pose(rng, 0.45, np.zeros(3), 0.0)
         board[:3, :3] = board[:3, :3] @ tilt[:3, :3]
         gripper = board @ invert(mount)
-        board_in_camera = invert(camera) @ gripper @ mount
-        points = spec.corners_m @ board_in_camera[:3, :3].T + board_in_camera[:3, 3]
-        if np.any(points[:, 2] < 0.2):
-            continue
-        pixels = np.column_stack([INTRINSICS.fx * points[:, 0] / points[:, 2] + INTRINSICS.cx,
-                                  INTRINSICS.fy * points[:, 1] / points[:, 2] + INTRINSICS.cy])
-        pixels += rng.normal(0.0, corner_noise_px, pixels.shape)
-        detection = board_pose(spec, np.arange(len(pixels)), pixels, INTRINSICS)
-        assert detection is not None
-        pairs.append(PosePair(gripper, detection.board_in_camera, detection.object_points, detection.image_points))
+        pair = _observed(spec, gripper, invert(camera) @ gripper @ mount, rng, corner_noise_px)
+        if pair is not None:
+            pairs.append(pair)
     return pairs, camera, mount
+
+
+def _wrist_scene(seed: int, n: int, corner_noise_px: float) -> tuple[list[PosePair], np.ndarray, np.ndarray]:
+    """n stations of a wrist camera looking down at a board on the table from 0.3-0.45 m, tilted and
+    rolled. Returns (pairs, the camera in the gripper, the board in the base)."""
+    rng = np.random.default_rng(seed)
+    spec = BoardSpec()
+    camera_in_gripper = _pose(rng, 0.05, np.array([0.065, 0.0, -0.065]), 0.005)
+    board_in_base = np.diag([1.0, -1.0, -1.0, 1.0])  # face up
+    board_in_base[:3, 3] = (0.36, 0.0, 0.005)
+    centre = board_in_base[:3, :3] @ np.array([0.14, 0.1, 0.0]) + board_in_base[:3, 3]
+    pairs = []
+    while len(pairs) < n:
+        eye = centre + np.array([*rng.uniform(-0.18, 0.18, 2), rng.uniform(0.3, 0.45)])
+        camera = _look_at(eye, centre + np.array([*rng.uniform(-0.03, 0.03, 2), 0.0]), up=(1.0, 0.0, 0.0))
+        roll, _ = cv2.Rodrigues(np.array([0.0, 0.0, rng.uniform(-0.8, 0.8)]))  # about the optical axis
+        camera[:3, :3] = camera[:3, :3] @ roll
+        gripper = camera @ invert(camera_in_gripper)
+        pair = _observed(spec, gripper, invert(camera) @ board_in_base, rng, corner_noise_px)
+        if pair is not None:
+            pairs.append(pair)
+    return pairs, camera_in_gripper, board_in_base
 
 
 def test_every_method_recovers_an_exact_camera_pose() -> None:
@@ -108,6 +143,40 @@ def test_without_corners_the_smallest_spread_is_chosen() -> None:
     assert REFINED_METHOD not in {m.method for m in result.methods}
     assert result.by_method(result.method).translation_rms_mm == min(m.translation_rms_mm for m in result.methods)
     assert np.linalg.norm(result.camera_in_base[:3, 3] - camera[:3, 3]) * 1000.0 < 5.0
+
+
+def test_eye_in_hand_every_method_recovers_an_exact_mount() -> None:
+    pairs, camera_in_gripper, board_in_base = _wrist_scene(seed=5, n=10, corner_noise_px=0.0)
+    result = solve_eye_in_hand(pairs, INTRINSICS)
+    assert result.setup == "eye_in_hand" and result.pairs == 10 and result.failed_methods == ()
+    names = {m.method for m in result.methods}
+    assert names == {n for n, _ in HAND_EYE_METHODS} | {n for n, _ in ROBOT_WORLD_METHODS} | {REFINED_METHOD}
+    for method in result.methods:
+        assert np.linalg.norm(method.camera_in_parent[:3, 3] - camera_in_gripper[:3, 3]) < 1e-4, method.method
+        assert rotation_angle_deg(method.camera_in_parent, camera_in_gripper) < 1e-3, method.method
+        assert np.linalg.norm(method.board_in_parent[:3, 3] - board_in_base[:3, 3]) < 1e-4, method.method
+        assert method.reprojection_rms_px is not None and method.reprojection_rms_px < 1e-3
+    assert np.allclose(result.camera_in_gripper, result.camera_in_parent)
+    assert np.allclose(result.board_in_base, result.board_in_parent)
+    gripper = pairs[0].gripper_in_base
+    # At a station, the answer puts the camera where that station's board pose says it is.
+    assert np.allclose(result.camera_in_world(gripper), board_in_base @ invert(pairs[0].board_in_camera), atol=1e-5)
+
+
+def test_eye_in_hand_noisy_corners_stay_within_the_target_and_the_refinement_is_chosen() -> None:
+    pairs, camera_in_gripper, board_in_base = _wrist_scene(seed=6, n=12, corner_noise_px=0.3)
+    result = solve_eye_in_hand(pairs, INTRINSICS)
+    assert np.linalg.norm(result.camera_in_gripper[:3, 3] - camera_in_gripper[:3, 3]) * 1000.0 < 2.0
+    assert rotation_angle_deg(result.camera_in_gripper, camera_in_gripper) < 0.2
+    assert np.linalg.norm(result.board_in_base[:3, 3] - board_in_base[:3, 3]) * 1000.0 < 3.0
+    refined = result.by_method(REFINED_METHOD)
+    assert result.method == REFINED_METHOD
+    assert refined.reprojection_rms_px is not None and refined.reprojection_rms_px < 0.4
+    assert all(m.reprojection_rms_px is not None and m.reprojection_rms_px >= refined.reprojection_rms_px - 1e-9
+               for m in result.methods)
+    # The eye-to-hand form on the same pairs is a different problem: it does not fit them.
+    wrong = solve_eye_to_hand(pairs, INTRINSICS, refine=False)
+    assert min(m.reprojection_rms_px or np.inf for m in wrong.methods) > 10 * (refined.reprojection_rms_px or 0.0)
 
 
 def test_too_few_pairs_are_refused() -> None:
@@ -170,3 +239,61 @@ def test_cli_help_and_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
     assert "--poses" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--seed", "3"])  # --sim is required: the only source today
+    assert build_parser().parse_args(["--sim"]).setup == "eye-to-hand"
+    with pytest.raises(SystemExit) as refused:
+        main(["--sim", "--setup", "eye-on-table"])
+    assert refused.value.code == 2
+    assert "--setup" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("setup", ["eye-to-hand", "eye-in-hand"])
+def test_cli_writes_a_camera_pose_file_that_loads_back(setup: str, tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    """The CLI's --camera-pose-out on a solved run (the sim's run replaced by the solver on synthetic
+    pairs, so that this stays fast): the file holds the chosen answer, its parent and its residuals."""
+    import calibration.sim as sim_module
+    import calibration.sim_eye_in_hand as eye_in_hand_module
+
+    parent_in_world = np.eye(4)
+    parent_in_world[:3, 3] = (0.2, -0.1, 0.4)
+    common = {"stations": (), "timing_s": {"total_s": 0.0}, "translation_error_mm": 0.0, "rotation_error_deg": 0.0}
+    if setup == "eye-in-hand":
+        pairs, _, _ = _wrist_scene(seed=7, n=6, corner_noise_px=0.1)
+        calibration = solve_eye_in_hand(pairs, INTRINSICS)
+        common["method_errors"] = {m.method: (0.0, 0.0) for m in calibration.methods}
+
+        def fake_wrist(config: eye_in_hand_module.EyeInHandConfig) -> eye_in_hand_module.EyeInHandSimResult:
+            return eye_in_hand_module.EyeInHandSimResult(
+                config=config, camera=config.camera, calibration=calibration, parent_frame="panda_grasptarget",
+                truth_camera_in_hand=np.eye(4), truth_camera_in_gripper=np.eye(4), truth_board_in_base=np.eye(4),
+                gripper_in_world=parent_in_world, **common)
+
+        monkeypatch.setattr(eye_in_hand_module, "run_eye_in_hand_calibration", fake_wrist)
+        expected_parent, matrix_key = "panda_grasptarget", "camera_in_gripper"
+    else:
+        pairs, _, _ = _scene(seed=8, n=6, corner_noise_px=0.1)
+        calibration = solve_eye_to_hand(pairs, INTRINSICS)
+        common["method_errors"] = {m.method: (0.0, 0.0) for m in calibration.methods}
+
+        def fake_fixed(config: sim_module.SimCalibrationConfig) -> sim_module.SimCalibrationResult:
+            return sim_module.SimCalibrationResult(
+                config=config, camera=sim_module.NOMINAL_CAMERA, calibration=calibration,
+                truth_camera_in_base=np.eye(4), truth_board_in_gripper=np.eye(4), base_in_world=parent_in_world,
+                **common)
+
+        monkeypatch.setattr(sim_module, "run_sim_calibration", fake_fixed)
+        expected_parent, matrix_key = "panda_link0", "camera_in_base"
+    pose_file, report = tmp_path / "pose" / "camera.json", tmp_path / "report.json"
+    assert main(["--sim", "--setup", setup, "--seed", "42", "--poses", "6", "--json", str(report),
+                 "--camera-pose-out", str(pose_file)]) == 0
+    loaded = load_camera_pose(pose_file)
+    assert loaded.setup == setup.replace("-", "_") and loaded.parent_frame == expected_parent
+    assert np.allclose(loaded.camera_in_parent, calibration.camera_in_parent, atol=1e-12)
+    assert np.allclose(loaded.parent_in_world, parent_in_world)
+    assert loaded.method == calibration.method and loaded.poses_used == 6 and loaded.source == "sim seed 42"
+    chosen = calibration.chosen()
+    assert loaded.residuals["reprojection_rms_px"] == pytest.approx(chosen.reprojection_rms_px)
+    assert loaded.residuals["translation_rms_mm"] == pytest.approx(chosen.translation_rms_mm)
+    document = json.loads(report.read_text())
+    assert document["setup"] == loaded.setup
+    assert np.allclose(document[matrix_key], loaded.camera_in_parent, atol=1e-8)
