@@ -16,6 +16,7 @@ from calibration.sim import SimCalibrationConfig, jittered_camera, run_sim_calib
 from calibration.sim_eye_in_hand import NOMINAL_CAMERA_IN_HAND, EyeInHandConfig, true_camera_in_hand
 from calibration.solve import rotation_angle_deg
 from core.camera_pose import load_camera_pose
+from sim.camera import camera_pose
 
 pytestmark = pytest.mark.slow
 
@@ -31,6 +32,15 @@ def test_sim_calibration_recovers_the_camera_pose() -> None:
     assert mount_error_mm * 1000.0 < 3.0
     # Each seed moves the camera: the truth is not one fixed pose.
     assert jittered_camera(8, 0.05).eye != result.camera.eye
+
+
+def test_a_given_camera_is_the_one_calibrated() -> None:
+    """SimCalibrationConfig.camera replaces the seed's jitter, and the truth is where the world renders from."""
+    perturbed = jittered_camera(3, 0.08)
+    result = run_sim_calibration(SimCalibrationConfig(seed=23, poses=6, camera=perturbed))
+    assert result.camera == perturbed
+    assert np.allclose(result.base_in_world @ result.truth_camera_in_base, camera_pose(perturbed), atol=1e-6)
+    assert result.translation_error_mm < 2.0 and result.rotation_error_deg < 0.2, result.method_errors
 
 
 def test_the_cli_writes_its_json(tmp_path: Path) -> None:
