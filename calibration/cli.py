@@ -20,7 +20,7 @@ from calibration.solve import rotation_angle_deg
 from core.camera_pose import CameraPose, save_camera_pose, utc_now_iso
 
 if TYPE_CHECKING:
-    from calibration.sim import SimCalibrationResult
+    from calibration.sim import SimCalibrationResult, SimRunOutcome
     from calibration.sim_eye_in_hand import EyeInHandSimResult
 
 SETUPS = ("eye-to-hand", "eye-in-hand")
@@ -87,7 +87,7 @@ def _matrix(m: npt.NDArray[np.float64]) -> list[list[float]]:
     return [[round(float(v), 9) for v in row] for row in m]
 
 
-def view_spread(result: SimCalibrationResult | EyeInHandSimResult) -> dict[str, float]:
+def view_spread(result: SimRunOutcome) -> dict[str, float]:
     """How diverse the used views were: the largest rotation between two gripper poses, the median
     one, and the span of the gripper positions (mm); hand-eye needs rotations about several axes."""
     poses = [s.gripper_in_base for s in result.stations if s.detection is not None]

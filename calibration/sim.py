@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -60,37 +61,47 @@ IMAGE_MARGIN_PX = 30
 NOMINAL_CAMERA = CameraConfig()
 """The camera as the operator knows it before calibrating: the cell's default, which the seed's jitter moves."""
 MAX_TRIES_PER_POSE = 40
+MAX_FACING_DEG = 55.0
+"""A view keeps the board's normal within this of the line of sight to its centre."""
 
 
 @dataclass(frozen=True)
-class SimCalibrationConfig:
-    """One sim calibration run. seed: the scene, the camera's jitter and the stations. poses: how many
-    stations (at most 15 is the target). camera_jitter_m: the seed moves the camera's eye and target by
-    up to this on each axis, so that every seed has its own ground truth. tilt_deg: (min, max) tilt
-    about each in-plane board axis; roll_deg: max roll about the normal. distance_m: board centre's
-    distance from the camera (min, max). rgb_noise_std: Gaussian noise (grey levels) added to each
-    frame's RGB before detection, a stress test: the sim's camera itself noises the depth only. camera:
-    the fixed camera to calibrate instead of the seed's jittered one (a benchmark's deliberately
-    perturbed camera); the stations are planned from the nominal camera either way."""
+class SimRunConfig:
+    """What every sim calibration run (either setup) takes. seed: the scene, the truth's jitter and the
+    stations. poses: how many stations (at most 15 is the target). speed_scale: of the arm's limits on
+    the moves. refine: run the reprojection refinement. use_egl: as ``SimWorld``'s. rgb_noise_std:
+    Gaussian noise (grey levels) added to each frame's RGB before detection, a stress test: the sim's
+    camera itself noises the depth only."""
 
     seed: int = 0
     poses: int = 15
     board: BoardSpec = field(default_factory=BoardSpec)
-    camera_jitter_m: float = 0.05
-    tilt_deg: tuple[float, float] = (15.0, 35.0)
-    roll_deg: float = 40.0
-    distance_m: tuple[float, float] = (0.5, 0.8)
     speed_scale: float = 0.5
     refine: bool = True
     use_egl: bool | None = None
     rgb_noise_std: float = 0.0
-    camera: CameraConfig | None = None
 
     def __post_init__(self) -> None:
         if not 3 <= self.poses <= 60:
             raise ValueError("poses must be in [3, 60]")
         if self.rgb_noise_std < 0.0:
             raise ValueError("rgb_noise_std must be >= 0")
+
+
+@dataclass(frozen=True)
+class SimCalibrationConfig(SimRunConfig):
+    """One sim eye-to-hand run (and :class:`SimRunConfig`'s fields). camera_jitter_m: the seed moves the
+    camera's eye and target by up to this on each axis, so that every seed has its own ground truth.
+    tilt_deg: (min, max) tilt about each in-plane board axis; roll_deg: max roll about the normal.
+    distance_m: board centre's distance from the camera (min, max). camera: the fixed camera to
+    calibrate instead of the seed's jittered one (a benchmark's deliberately perturbed camera); the
+    stations are planned from the nominal camera either way."""
+
+    camera_jitter_m: float = 0.05
+    tilt_deg: tuple[float, float] = (15.0, 35.0)
+    roll_deg: float = 40.0
+    distance_m: tuple[float, float] = (0.5, 0.8)
+    camera: CameraConfig | None = None
 
 
 @dataclass(frozen=True)
@@ -104,22 +115,30 @@ class Station:
     pnp_rotation_error_deg: float | None
 
 
+@dataclass(frozen=True, kw_only=True)
+class SimRunOutcome:
+    """What every sim calibration run reports: the chosen method's errors against the truth (mm, deg),
+    every method's (by name), each station's record, and timings (s)."""
+
+    translation_error_mm: float
+    rotation_error_deg: float
+    method_errors: dict[str, tuple[float, float]]
+    stations: tuple[Station, ...]
+    timing_s: dict[str, float]
+
+
 @dataclass(frozen=True)
-class SimCalibrationResult:
-    """The calibration, the truth, the errors of the chosen method and of every method."""
+class SimCalibrationResult(SimRunOutcome):
+    """An eye-to-hand run: its calibration and the truth (and :class:`SimRunOutcome`'s fields).
+    base_in_world: the robot's base link in the world (``robot_base_pose``), the camera-pose file's
+    parent pose."""
 
     config: SimCalibrationConfig
     camera: CameraConfig
     calibration: EyeToHandResult
     truth_camera_in_base: FloatArray
     truth_board_in_gripper: FloatArray
-    translation_error_mm: float
-    rotation_error_deg: float
-    method_errors: dict[str, tuple[float, float]]
-    stations: tuple[Station, ...]
-    timing_s: dict[str, float]
     base_in_world: FloatArray
-    """The robot's base link in the world (``robot_base_pose``): the camera-pose file's parent pose."""
 
 
 def board_mount(spec: BoardSpec) -> FloatArray:
@@ -322,6 +341,44 @@ def path_clear(robot: RobotModel, start: FloatArray, goal: FloatArray, points_in
     return True
 
 
+def alternating_tilt(rng: np.random.Generator, index: int, tilt_deg: tuple[float, float]) -> FloatArray:
+    """A tilt about x then y, each by ``tilt_deg`` (min, max) with signs alternating over the stations'
+    ``index`` (+ +, - +, + -, - -) so that every axis turns both ways."""
+    sign_x = 1.0 if index % 2 == 0 else -1.0
+    sign_y = 1.0 if (index // 2) % 2 == 0 else -1.0
+    return (rotation_about(np.array([1.0, 0.0, 0.0]), sign_x * rng.uniform(*tilt_deg))
+            @ rotation_about(np.array([0.0, 1.0, 0.0]), sign_y * rng.uniform(*tilt_deg)))
+
+
+def random_roll(rng: np.random.Generator, roll_deg: float) -> FloatArray:
+    """A turn about z by up to ``roll_deg`` either way."""
+    return rotation_about(np.array([0.0, 0.0, 1.0]), rng.uniform(-roll_deg, roll_deg))
+
+
+def board_visible(spec: BoardSpec, board_in_world: FloatArray, cam_to_world: FloatArray, intr: CameraIntrinsics,
+                  max_facing_deg: float = MAX_FACING_DEG) -> bool:
+    """Whether the board's printed face turns at most ``max_facing_deg`` from the line of sight to its
+    centre and its whole outline is in view (:func:`in_view`)."""
+    centre = board_in_world[:3, :3] @ board_centre(spec) + board_in_world[:3, 3]
+    sight = cam_to_world[:3, 3] - centre
+    if np.dot(-board_in_world[:3, 2], sight / np.linalg.norm(sight)) < np.cos(np.radians(max_facing_deg)):
+        return False
+    return in_view(spec, board_in_world, cam_to_world, intr)
+
+
+def reach(robot: RobotModel, gripper_in_world: FloatArray, current: FloatArray, points_in_gripper: FloatArray,
+          min_z: float) -> FloatArray | None:
+    """Joints that put the gripper at ``gripper_in_world`` within the limits, reached from ``current`` on a
+    straight joint line that keeps the gripper and ``points_in_gripper`` above ``min_z`` (:func:`path_clear`);
+    None when there are none."""
+    solution = robot.solve_ik_any(gripper_in_world, [current])
+    if not solution.ok or not robot.within_limits(solution.positions):
+        return None
+    if not path_clear(robot, current, solution.positions, points_in_gripper, min_z):
+        return None
+    return solution.positions
+
+
 def plan_stations(robot: RobotModel, nominal_camera: FloatArray, intr: CameraIntrinsics, config: SimCalibrationConfig,
                   start: FloatArray, table_height: float) -> list[FloatArray]:
     """Joint configurations of up to ``config.poses`` stations, in visiting order (see the module).
@@ -332,39 +389,38 @@ def plan_stations(robot: RobotModel, nominal_camera: FloatArray, intr: CameraInt
     mount_inverse = invert(mount)
     outline_in_gripper = board_outline(spec) @ mount[:3, :3].T + mount[:3, 3]
     cam = nominal_camera
+
+    def candidate(index: int, current: FloatArray) -> FloatArray | None:
+        u = rng.uniform(0.3, 0.7) * intr.width
+        v = rng.uniform(0.3, 0.7) * intr.height
+        ray = np.array([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0])
+        ray /= np.linalg.norm(ray)
+        centre = cam[:3, 3] + cam[:3, :3] @ ray * rng.uniform(*config.distance_m)
+        board = facing_board_pose(centre, cam[:3, 3], spec)
+        turned = np.eye(4)
+        turned[:3, :3] = board[:3, :3] @ alternating_tilt(rng, index, config.tilt_deg) @ random_roll(rng, config.roll_deg)
+        turned[:3, 3] = centre - turned[:3, :3] @ board_centre(spec)
+        if not board_visible(spec, turned, cam, intr):
+            return None
+        return reach(robot, turned @ mount_inverse, current, outline_in_gripper, table_height + MIN_HEIGHT_M)
+
+    return plan_tour(config.poses, MAX_TRIES_PER_POSE, start, candidate)
+
+
+def plan_tour(count: int, tries: int, start: FloatArray,
+              candidate: Callable[[int, FloatArray], FloatArray | None]) -> list[FloatArray]:
+    """Up to ``count`` stations in visiting order: for station ``index``, the first of ``tries`` draws of
+    ``candidate(index, current)`` (joints reached from the last station, or None) that is not None;
+    a station with none is left out."""
     stations: list[FloatArray] = []
     current = np.asarray(start, dtype=np.float64)
-    lo, hi = config.tilt_deg
-    for index in range(config.poses):
-        # Alternate the tilts' signs over the stations (+ +, - +, + -, - -) so that every axis turns both ways.
-        sign_x = 1.0 if index % 2 == 0 else -1.0
-        sign_y = 1.0 if (index // 2) % 2 == 0 else -1.0
-        for _ in range(MAX_TRIES_PER_POSE):
-            u = rng.uniform(0.3, 0.7) * intr.width
-            v = rng.uniform(0.3, 0.7) * intr.height
-            ray = np.array([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, 1.0])
-            ray /= np.linalg.norm(ray)
-            centre = cam[:3, 3] + cam[:3, :3] @ ray * rng.uniform(*config.distance_m)
-            board = facing_board_pose(centre, cam[:3, 3], spec)
-            tilt = (rotation_about(np.array([1.0, 0.0, 0.0]), sign_x * rng.uniform(lo, hi))
-                    @ rotation_about(np.array([0.0, 1.0, 0.0]), sign_y * rng.uniform(lo, hi))
-                    @ rotation_about(np.array([0.0, 0.0, 1.0]), rng.uniform(-config.roll_deg, config.roll_deg)))
-            turned = np.eye(4)
-            turned[:3, :3] = board[:3, :3] @ tilt
-            turned[:3, 3] = centre - turned[:3, :3] @ board_centre(spec)
-            facing = cam[:3, 3] - centre
-            if np.dot(-turned[:3, 2], facing / np.linalg.norm(facing)) < np.cos(np.radians(55.0)):
-                continue
-            if not in_view(spec, turned, cam, intr):
-                continue
-            solution = robot.solve_ik_any(turned @ mount_inverse, [current])
-            if not solution.ok or not robot.within_limits(solution.positions):
-                continue
-            if not path_clear(robot, current, solution.positions, outline_in_gripper, table_height + MIN_HEIGHT_M):
-                continue
-            stations.append(solution.positions)
-            current = solution.positions
-            break
+    for index in range(count):
+        for _ in range(tries):
+            q = candidate(index, current)
+            if q is not None:
+                stations.append(q)
+                current = q
+                break
     return stations
 
 
@@ -396,6 +452,42 @@ def observe(spec: BoardSpec, frame: RGBDFrame, gripper_in_base: FloatArray,
     return Station(gripper_in_base, detection, translation, rotation), pair
 
 
+@dataclass(frozen=True)
+class Visit:
+    """What a tour of the stations gave: each station's record, the pairs where the board was found,
+    and the seconds spent moving and capturing, and detecting."""
+
+    stations: tuple[Station, ...]
+    pairs: tuple[PosePair, ...]
+    move_and_capture_s: float
+    detect_s: float
+
+
+def visit_stations(world: SimWorld, robot: RobotModel, goals: list[FloatArray], spec: BoardSpec, speed_scale: float,
+                   rgb_noise_std: float, seed: int,
+                   capture: Callable[[int], tuple[RGBDFrame, FloatArray]]) -> Visit:
+    """Move to each station (:func:`move_to`), capture (``capture(index)``, from 1: the frame and the
+    board's true pose in the camera), add the RGB noise, and detect the board (:func:`observe`)."""
+    stations: list[Station] = []
+    pairs: list[PosePair] = []
+    t_move = t_detect = 0.0
+    noise = np.random.default_rng([seed, 5303])
+    for index, goal in enumerate(goals, start=1):
+        t0 = time.perf_counter()
+        gripper_in_base = move_to(world, robot, goal, speed_scale)
+        frame, truth_board_in_camera = capture(index)
+        if rgb_noise_std > 0.0:
+            frame = replace(frame, rgb=noisy_rgb(frame.rgb, rgb_noise_std, noise))
+        t_move += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        station, pair = observe(spec, frame, gripper_in_base, truth_board_in_camera)
+        t_detect += time.perf_counter() - t0
+        stations.append(station)
+        if pair is not None:
+            pairs.append(pair)
+    return Visit(tuple(stations), tuple(pairs), t_move, t_detect)
+
+
 def run_sim_calibration(config: SimCalibrationConfig) -> SimCalibrationResult:
     """Build the world, attach the board, visit the stations, detect, solve, compare with the truth."""
     timing: dict[str, float] = {}
@@ -418,28 +510,13 @@ def run_sim_calibration(config: SimCalibrationConfig) -> SimCalibrationResult:
             stations_q = plan_stations(robot, nominal, first.intrinsics, config, world.joint_positions()[:7],
                                        world.table_height)
             timing["plan_s"] = time.perf_counter() - t0
-            stations: list[Station] = []
-            pairs: list[PosePair] = []
-            t_move = t_detect = 0.0
-            noise = np.random.default_rng([config.seed, 5303])
-            for goal in stations_q:
-                t0 = time.perf_counter()
-                gripper_in_base = move_to(world, robot, goal, config.speed_scale)
-                frame = world.capture()
-                if config.rgb_noise_std > 0.0:
-                    frame = replace(frame, rgb=noisy_rgb(frame.rgb, config.rgb_noise_std, noise))
-                t_move += time.perf_counter() - t0
-                t0 = time.perf_counter()
-                station, pair = observe(config.board, frame, gripper_in_base,
-                                        invert(true_camera) @ body_pose_in_sim(world, board_body))
-                t_detect += time.perf_counter() - t0
-                stations.append(station)
-                if pair is not None:
-                    pairs.append(pair)
-            timing["move_and_capture_s"] = t_move
-            timing["detect_s"] = t_detect
+            visit = visit_stations(world, robot, stations_q, config.board, config.speed_scale, config.rgb_noise_std,
+                                   config.seed, lambda _index: (world.capture(),
+                                                                invert(true_camera) @ body_pose_in_sim(world, board_body)))
+            timing["move_and_capture_s"] = visit.move_and_capture_s
+            timing["detect_s"] = visit.detect_s
             t0 = time.perf_counter()
-            result = solve_eye_to_hand(pairs, first.intrinsics, refine=config.refine)
+            result = solve_eye_to_hand(visit.pairs, first.intrinsics, refine=config.refine)
             timing["solve_s"] = time.perf_counter() - t0
             truth_camera = invert(base_world) @ true_camera
             gripper_world = gripper_in_world(world)
@@ -449,8 +526,9 @@ def run_sim_calibration(config: SimCalibrationConfig) -> SimCalibrationResult:
     timing["total_s"] = time.perf_counter() - started
     errors = {m.method: pose_errors(m.camera_in_parent, truth_camera) for m in result.methods}
     translation, rotation = pose_errors(result.camera_in_base, truth_camera)
-    return SimCalibrationResult(config, camera, result, truth_camera, truth_mount, translation, rotation, errors,
-                                tuple(stations), timing, base_world)
+    return SimCalibrationResult(config, camera, result, truth_camera, truth_mount, base_world,
+                                translation_error_mm=translation, rotation_error_deg=rotation, method_errors=errors,
+                                stations=visit.stations, timing_s=timing)
 
 
 def noisy_rgb(rgb: npt.NDArray[np.uint8], std: float, rng: np.random.Generator) -> npt.NDArray[np.uint8]:

@@ -41,23 +41,25 @@ from calibration.sim import (
     HAND_LINK,
     MIN_HEIGHT_M,
     SETTLE_STEPS,
-    Station,
+    SimRunConfig,
+    SimRunOutcome,
+    alternating_tilt,
     board_centre,
+    board_visible,
     body_pose_in_sim,
     create_board_body,
     gripper_in_world,
-    in_view,
     link_frame,
-    move_to,
-    noisy_rgb,
-    observe,
-    path_clear,
+    plan_tour,
     pose_errors,
+    random_roll,
+    reach,
     robot_base_pose,
     rotation_about,
+    visit_stations,
     write_board_mesh,
 )
-from calibration.solve import EyeInHandResult, PosePair, invert, solve_eye_in_hand
+from calibration.solve import EyeInHandResult, invert, solve_eye_in_hand
 from core.frames import CameraIntrinsics, RGBDFrame
 from manipulation.motion import RobotModel
 from sim.camera import CameraConfig, camera_at, camera_pose, render
@@ -73,8 +75,6 @@ MOUNT_TILT_DEG = 8.0
 BOARD_CENTRE_XY = (0.50, -0.12)
 """Where the board's centre lies on the table (world x, y): in front of the robot, clear of the tray."""
 MAX_TRIES_PER_POSE = 60
-MAX_FACING_DEG = 55.0
-"""A view keeps the board's normal within this of the line of sight to its centre."""
 
 
 def nominal_camera_in_hand() -> FloatArray:
@@ -92,43 +92,33 @@ NOMINAL_CAMERA_IN_HAND = nominal_camera_in_hand()
 
 
 @dataclass(frozen=True)
-class EyeInHandConfig:
-    """One sim eye-in-hand run. seed: the true mount's offset and the stations. poses: how many stations
-    (at most 15 is the target). mount_jitter_m / mount_jitter_deg: the seed moves the true mount by up to
-    this per axis (uniform), so that every seed has its own truth. tilt_deg: (min, max) of the view's
-    tilt from straight down about each of the world's x and y axes; roll_deg: max roll about the optical
-    axis. distance_m: the camera's distance from the point it looks at (min, max). camera: the wrist
-    camera's optics and noise (its pose comes from the mount); its depth noise is on by default.
-    rgb_noise_std: Gaussian noise (grey levels) added to each frame's RGB before detection."""
+class EyeInHandConfig(SimRunConfig):
+    """One sim eye-in-hand run (and :class:`calibration.sim.SimRunConfig`'s fields). mount_jitter_m /
+    mount_jitter_deg: the seed moves the true mount by up to this per axis (uniform), so that every seed
+    has its own truth. tilt_deg: (min, max) of the view's tilt from straight down about each of the
+    world's x and y axes; roll_deg: max roll about the optical axis. distance_m: the camera's distance
+    from the point it looks at (min, max). camera: the wrist camera's optics and noise (its pose comes
+    from the mount; its noise seed from ``seed``); its depth noise is on by default."""
 
-    seed: int = 0
-    poses: int = 15
-    board: BoardSpec = field(default_factory=BoardSpec)
     mount_jitter_m: float = 0.003
     mount_jitter_deg: float = 1.5
     tilt_deg: tuple[float, float] = (10.0, 30.0)
     roll_deg: float = 45.0
     distance_m: tuple[float, float] = (0.3, 0.45)
-    speed_scale: float = 0.5
-    refine: bool = True
-    use_egl: bool | None = None
-    rgb_noise_std: float = 0.0
     camera: CameraConfig = field(default_factory=lambda: CameraConfig(depth_noise="sensor"))
 
     def __post_init__(self) -> None:
-        if not 3 <= self.poses <= 60:
-            raise ValueError("poses must be in [3, 60]")
-        if self.rgb_noise_std < 0.0 or self.mount_jitter_m < 0.0 or self.mount_jitter_deg < 0.0:
-            raise ValueError("rgb_noise_std and the mount's jitter must be >= 0")
+        super().__post_init__()
+        if self.mount_jitter_m < 0.0 or self.mount_jitter_deg < 0.0:
+            raise ValueError("the mount's jitter must be >= 0")
 
 
 @dataclass(frozen=True)
-class EyeInHandSimResult:
-    """The calibration, the truth, the errors of the chosen method and of every method.
-
-    truth_camera_in_hand: the true mount (``panda_hand``); truth_camera_in_gripper: the same in the
-    frame the answer is in (``parent_frame``). gripper_in_world: that frame's world pose at the end of
-    the run (the camera-pose file's parent pose)."""
+class EyeInHandSimResult(SimRunOutcome):
+    """An eye-in-hand run: its calibration and the truth (and :class:`calibration.sim.SimRunOutcome`'s
+    fields). truth_camera_in_hand: the true mount (``panda_hand``); truth_camera_in_gripper: the same in
+    the frame the answer is in (``parent_frame``). gripper_in_world: that frame's world pose at the end
+    of the run (the camera-pose file's parent pose)."""
 
     config: EyeInHandConfig
     camera: CameraConfig
@@ -137,11 +127,6 @@ class EyeInHandSimResult:
     truth_camera_in_hand: FloatArray
     truth_camera_in_gripper: FloatArray
     truth_board_in_base: FloatArray
-    translation_error_mm: float
-    rotation_error_deg: float
-    method_errors: dict[str, tuple[float, float]]
-    stations: tuple[Station, ...]
-    timing_s: dict[str, float]
     gripper_in_world: FloatArray
 
 
@@ -189,36 +174,18 @@ def plan_views(robot: RobotModel, board_in_world: FloatArray, camera_in_gripper:
     down[:, 0] /= np.linalg.norm(down[:, 0])
     down[:, 1] = np.cross(down[:, 2], down[:, 0])
     centre = board_in_world[:3, :3] @ board_centre(spec) + board_in_world[:3, 3]
-    normal = -board_in_world[:3, 2]  # out of the printed face
-    checked = np.array([[0.0, 0.0, 0.0], camera_in_gripper[:3, 3]])
-    lo, hi = config.tilt_deg
-    stations: list[FloatArray] = []
-    current = np.asarray(start, dtype=np.float64)
-    for index in range(config.poses):
-        sign_x = 1.0 if index % 2 == 0 else -1.0
-        sign_y = 1.0 if (index // 2) % 2 == 0 else -1.0
-        for _ in range(MAX_TRIES_PER_POSE):
-            look = centre + np.array([*rng.uniform(-0.03, 0.03, 2), 0.0])
-            rotation = (rotation_about(np.array([1.0, 0.0, 0.0]), sign_x * rng.uniform(lo, hi))
-                        @ rotation_about(np.array([0.0, 1.0, 0.0]), sign_y * rng.uniform(lo, hi))
-                        @ down @ rotation_about(np.array([0.0, 0.0, 1.0]), rng.uniform(-config.roll_deg, config.roll_deg)))
-            camera = np.eye(4)
-            camera[:3, :3] = rotation
-            camera[:3, 3] = look - rotation[:, 2] * rng.uniform(*config.distance_m)
-            sight = camera[:3, 3] - centre
-            if np.dot(normal, sight / np.linalg.norm(sight)) < np.cos(np.radians(MAX_FACING_DEG)):
-                continue
-            if not in_view(spec, board_in_world, camera, intr):
-                continue
-            solution = robot.solve_ik_any(camera @ gripper_in_camera, [current])
-            if not solution.ok or not robot.within_limits(solution.positions):
-                continue
-            if not path_clear(robot, current, solution.positions, checked, table_height + MIN_HEIGHT_M):
-                continue
-            stations.append(solution.positions)
-            current = solution.positions
-            break
-    return stations
+    checked = np.array([[0.0, 0.0, 0.0], camera_in_gripper[:3, 3]])  # the finger tips and the camera
+
+    def candidate(index: int, current: FloatArray) -> FloatArray | None:
+        look = centre + np.array([*rng.uniform(-0.03, 0.03, 2), 0.0])
+        camera = np.eye(4)
+        camera[:3, :3] = alternating_tilt(rng, index, config.tilt_deg) @ down @ random_roll(rng, config.roll_deg)
+        camera[:3, 3] = look - camera[:3, 2] * rng.uniform(*config.distance_m)
+        if not board_visible(spec, board_in_world, camera, intr):
+            return None
+        return reach(robot, camera @ gripper_in_camera, current, checked, table_height + MIN_HEIGHT_M)
+
+    return plan_tour(config.poses, MAX_TRIES_PER_POSE, start, candidate)
 
 
 def render_wrist(world: SimWorld, config: CameraConfig, camera_in_hand: FloatArray,
@@ -259,27 +226,17 @@ def run_eye_in_hand_calibration(config: EyeInHandConfig) -> EyeInHandSimResult:
             stations_q = plan_views(robot, board_world, nominal_in_gripper, first.intrinsics, config, start,
                                     world.table_height)
             timing["plan_s"] = time.perf_counter() - t0
-            stations: list[Station] = []
-            pairs: list[PosePair] = []
-            t_move = t_detect = 0.0
-            noise = np.random.default_rng([config.seed, 5303])
-            for index, goal in enumerate(stations_q, start=1):
-                t0 = time.perf_counter()
-                gripper_in_base = move_to(world, robot, goal, config.speed_scale)
+
+            def capture(index: int) -> tuple[RGBDFrame, FloatArray]:
                 frame, cam_to_world = render_wrist(world, camera, mount, index)
-                if config.rgb_noise_std > 0.0:
-                    frame = replace(frame, rgb=noisy_rgb(frame.rgb, config.rgb_noise_std, noise))
-                t_move += time.perf_counter() - t0
-                t0 = time.perf_counter()
-                station, pair = observe(config.board, frame, gripper_in_base, invert(cam_to_world) @ board_world)
-                t_detect += time.perf_counter() - t0
-                stations.append(station)
-                if pair is not None:
-                    pairs.append(pair)
-            timing["move_and_capture_s"] = t_move
-            timing["detect_s"] = t_detect
+                return frame, invert(cam_to_world) @ board_world
+
+            visit = visit_stations(world, robot, stations_q, config.board, config.speed_scale, config.rgb_noise_std,
+                                   config.seed, capture)
+            timing["move_and_capture_s"] = visit.move_and_capture_s
+            timing["detect_s"] = visit.detect_s
             t0 = time.perf_counter()
-            result = solve_eye_in_hand(pairs, first.intrinsics, refine=config.refine)
+            result = solve_eye_in_hand(visit.pairs, first.intrinsics, refine=config.refine)
             timing["solve_s"] = time.perf_counter() - t0
             gripper_world = gripper_in_world(world)
             hand_world = world.run_in_sim(lambda client, robot_body: link_frame(client, robot_body, HAND_LINK))
@@ -291,4 +248,5 @@ def run_eye_in_hand_calibration(config: EyeInHandConfig) -> EyeInHandSimResult:
     errors = {m.method: pose_errors(m.camera_in_parent, truth_camera) for m in result.methods}
     translation, rotation = pose_errors(result.camera_in_gripper, truth_camera)
     return EyeInHandSimResult(config, camera, result, robot.arm.gripper_frame, mount, truth_camera, truth_board,
-                              translation, rotation, errors, tuple(stations), timing, gripper_world)
+                              gripper_world, translation_error_mm=translation, rotation_error_deg=rotation,
+                              method_errors=errors, stations=visit.stations, timing_s=timing)
