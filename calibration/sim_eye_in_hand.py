@@ -3,7 +3,7 @@
 The wrist camera is rigid on ``panda_hand`` as a RealSense sits on a Panda wrist mount: 6.5 cm off the
 hand's axis along its +x, 4 cm along its approach axis (z), looking along the approach, tilted 8
 degrees toward the axis so that it looks down past the finger tips, which stay outside its field of
-view (:data:`NOMINAL_CAMERA_IN_HAND`). Each seed moves the true mount by up to ``mount_jitter_m`` per
+view (:func:`nominal_camera_in_hand`). Each seed moves the true mount by up to ``mount_jitter_m`` per
 axis and ``mount_jitter_deg`` about each axis, so every seed has its own truth. The sim renders the
 camera from the hand link's pose in pybullet times the true mount (``sim.camera.camera_at``), on the
 world's own thread (``SimWorld.run_in_sim``), with the camera's depth noise on (the RGB the corners
@@ -88,9 +88,6 @@ def nominal_camera_in_hand() -> FloatArray:
     return mount
 
 
-NOMINAL_CAMERA_IN_HAND = nominal_camera_in_hand()
-
-
 @dataclass(frozen=True)
 class EyeInHandConfig(SimRunConfig):
     """One sim eye-in-hand run (and :class:`calibration.sim.SimRunConfig`'s fields). mount_jitter_m /
@@ -137,7 +134,7 @@ def true_camera_in_hand(config: EyeInHandConfig) -> FloatArray:
     angles = rng.uniform(-config.mount_jitter_deg, config.mount_jitter_deg, 3)
     turn = (rotation_about(np.array([1.0, 0.0, 0.0]), angles[0]) @ rotation_about(np.array([0.0, 1.0, 0.0]), angles[1])
             @ rotation_about(np.array([0.0, 0.0, 1.0]), angles[2]))
-    mount = NOMINAL_CAMERA_IN_HAND.copy()
+    mount = nominal_camera_in_hand()
     mount[:3, :3] = mount[:3, :3] @ turn
     mount[:3, 3] += offset
     return mount
@@ -219,7 +216,7 @@ def run_eye_in_hand_calibration(config: EyeInHandConfig) -> EyeInHandSimResult:
             start = world.joint_positions()[:7]
             hand_in_gripper = world.run_in_sim(
                 lambda client, robot_body: invert(link_frame(client, robot_body, GRIPPER_LINK)) @ link_frame(client, robot_body, HAND_LINK))
-            nominal_in_gripper = hand_in_gripper @ NOMINAL_CAMERA_IN_HAND
+            nominal_in_gripper = hand_in_gripper @ nominal_camera_in_hand()
             first, _ = render_wrist(world, camera, mount, 0)
             timing["setup_s"] = time.perf_counter() - started
             t0 = time.perf_counter()

@@ -13,7 +13,7 @@ import pytest
 
 from calibration.cli import main
 from calibration.sim import SimCalibrationConfig, jittered_camera, run_sim_calibration
-from calibration.sim_eye_in_hand import NOMINAL_CAMERA_IN_HAND, EyeInHandConfig, true_camera_in_hand
+from calibration.sim_eye_in_hand import EyeInHandConfig, nominal_camera_in_hand, true_camera_in_hand
 from calibration.solve import rotation_angle_deg
 from core.camera_pose import load_camera_pose
 from sim.camera import camera_pose
@@ -67,9 +67,9 @@ def test_eye_in_hand_recovers_the_wrist_camera_mount(tmp_path: Path) -> None:
     # far closer to it than the nominal mount is.
     truth_in_hand = np.asarray(document["truth_camera_in_hand"])
     assert np.allclose(truth_in_hand, true_camera_in_hand(EyeInHandConfig(seed=17)))
-    nominal_error_mm = np.linalg.norm(truth_in_hand[:3, 3] - NOMINAL_CAMERA_IN_HAND[:3, 3]) * 1000.0
-    assert nominal_error_mm > 5 * document["translation_error_mm"]
-    assert rotation_angle_deg(truth_in_hand, NOMINAL_CAMERA_IN_HAND) > 5 * document["rotation_error_deg"]
+    nominal = nominal_camera_in_hand()
+    assert np.linalg.norm(truth_in_hand[:3, 3] - nominal[:3, 3]) * 1000.0 > 5 * document["translation_error_mm"]
+    assert rotation_angle_deg(truth_in_hand, nominal) > 5 * document["rotation_error_deg"]
     # The camera-pose file holds the same answer, in the gripper frame it was solved in.
     pose = load_camera_pose(pose_file)
     assert pose.setup == "eye_in_hand" and pose.parent_frame == "panda_grasptarget" and not pose.is_fixed
