@@ -136,6 +136,35 @@ def opengl_view_to_cam_to_world(view_matrix_column_major: npt.ArrayLike) -> Floa
     return gl_to_world @ GL_TO_CV
 
 
+def cam_to_world_to_opengl_view(cam_to_world: npt.ArrayLike) -> list[float]:
+    """OpenCV ``cam_to_world`` -> the pybullet/OpenGL view matrix (16 floats, column-major, world->GL
+    camera): the inverse of :func:`opengl_view_to_cam_to_world`."""
+    gl_to_world = np.asarray(cam_to_world, dtype=np.float64) @ GL_TO_CV
+    return [float(v) for v in np.linalg.inv(gl_to_world).reshape(-1, order="F")]
+
+
+def opengl_projection_from_intrinsics(
+    width: int, height: int, fx: float, fy: float, cx: float, cy: float, near: float, far: float
+) -> list[float]:
+    """Pinhole intrinsics (OpenCV: pixel centres at integer coordinates) -> an OpenGL projection matrix
+    (16 floats, column-major) for a ``width`` x ``height`` image, clipping at ``near`` and ``far`` (m).
+
+    The exact inverse of ``sim.camera.intrinsics_from_projection``, so a renderer given this matrix
+    draws a point where the pinhole model puts it, principal point off the centre included.
+    """
+    if not (width > 0 and height > 0 and fx > 0.0 and fy > 0.0 and 0.0 < near < far):
+        raise ValueError(f"bad camera: {width}x{height}, fx {fx}, fy {fy}, near {near}, far {far}")
+    proj = np.zeros((4, 4), dtype=np.float64)
+    proj[0, 0] = 2.0 * fx / width
+    proj[1, 1] = 2.0 * fy / height
+    proj[0, 2] = 1.0 - 2.0 * (cx + 0.5) / width
+    proj[1, 2] = 2.0 * (cy + 0.5) / height - 1.0
+    proj[2, 2] = -(far + near) / (far - near)
+    proj[2, 3] = -2.0 * far * near / (far - near)
+    proj[3, 2] = -1.0
+    return [float(v) for v in proj.reshape(-1, order="F")]
+
+
 def transform_points(transform: npt.ArrayLike, points: npt.ArrayLike) -> FloatArray:
     transform = np.asarray(transform, dtype=np.float64)
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)

@@ -38,6 +38,9 @@ SELECTED_OBJECT_COLOUR: RGB = (255, 255, 255)
 """The outline of the selected detection (image overlay and 3D box), over its own colour."""
 TRAY_COLOUR: RGB = (140, 184, 217)
 """The tray, as the sim renders it (steel blue, outside the object palette)."""
+ARM_SILHOUETTE_COLOUR: RGB = (0, 255, 255)
+"""The arm's silhouette over the camera image (a calibration check): cyan, unlike the grey arm and the
+table, so its outline shows against both."""
 TABLE_COLOUR: RGB = (184, 158, 122)
 """The table top, as the sim renders it (light wood)."""
 FRUSTUM_COLOUR: RGB = (90, 90, 90)
