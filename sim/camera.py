@@ -165,6 +165,27 @@ def intrinsics_from_projection(projection: list[float], width: int, height: int)
     return CameraIntrinsics(width, height, float(fx), float(fy), float(cx), float(cy))
 
 
+def render_body_mask(client: int, config: CameraConfig, body: int, use_egl: bool = False) -> npt.NDArray[np.bool_]:
+    """Where ``body`` is seen from ``config`` (H, W bool), what it does not hide behind other bodies.
+
+    Ground truth that :func:`render`'s segmentation leaves out (it labels objects only; the robot is
+    -1), for judging an overlay of that body against the image (the arm's silhouette): a render of its
+    own, so what every frame carries stays as the module states."""
+    _, _, _, _, seg = p.getCameraImage(
+        config.width,
+        config.height,
+        viewMatrix=config.view_matrix(client),
+        projectionMatrix=config.projection_matrix(client),
+        renderer=p.ER_BULLET_HARDWARE_OPENGL if use_egl else p.ER_TINY_RENDERER,
+        lightDirection=list(config.light_direction),
+        shadow=0,
+        flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
+        physicsClientId=client,
+    )
+    seg_raw = np.asarray(seg, dtype=np.int64).reshape(config.height, config.width)
+    return (seg_raw >= 0) & ((seg_raw & 0xFFFFFF) == body)
+
+
 def render(
     client: int,
     config: CameraConfig,

@@ -28,7 +28,15 @@ from core.frames import RGBDFrame
 from core.grasp import PickPlan
 from core.trajectory import JointTrajectory, PickMotion
 from manipulation.motion import ArmReach
-from sim.camera import EGL_GUARD, CameraConfig, camera_pose, quiet_native_stdout, render, try_load_egl
+from sim.camera import (
+    EGL_GUARD,
+    CameraConfig,
+    camera_pose,
+    quiet_native_stdout,
+    render,
+    render_body_mask,
+    try_load_egl,
+)
 from sim.executor import START_TOLERANCE_RAD, arm_contacts, execute_pick, first_arm_contact
 from sim.robot import DT, IKResult, PandaArm, panda_description
 from sim.scene import (
@@ -352,6 +360,15 @@ class SimWorld:
         with self._lock:
             scene, arm = self._require()
             return self._as_reported(render(self._client, camera, scene.body_to_object, self.use_egl, arm.sim_time_s))
+
+    @_on_sim_thread
+    def true_arm_mask(self) -> npt.NDArray[np.bool_]:
+        """The arm's pixels as the camera sees it now (H, W bool), from :attr:`true_camera_pose`: the
+        ground truth an overlay of the arm (``pipeline.silhouette``) is judged against. A render of its
+        own, not a capture: the captures' depth noise and what frames carry are unchanged."""
+        with self._lock:
+            scene, _ = self._require()
+            return render_body_mask(self._client, self.camera, scene.robot_body, self.use_egl)
 
     # ------------------------------------------------------------------ tray
     @_on_sim_thread
