@@ -33,6 +33,7 @@ EventKind = Literal[
     "phase",
     "joints",
     "camera",
+    "overlay",
     "outcome",
 ]
 EVENT_KINDS: tuple[EventKind, ...] = get_args(EventKind)
@@ -180,6 +181,16 @@ class CameraUpdated:
 
 
 @dataclass(frozen=True, kw_only=True)
+class OverlayChanged:
+    """What is drawn over the still camera image changed: the arm's silhouette was turned on or off
+    (``shown``), or drawn anew on a new frame."""
+
+    shown: bool
+    message: str = ""
+    kind: Literal["overlay"] = field(default="overlay", init=False)
+
+
+@dataclass(frozen=True, kw_only=True)
 class PickFinished:
     """A pick ended; the outcome comes from physics. ``episode`` indexes ``snapshot().episodes``."""
 
@@ -206,6 +217,7 @@ SessionEvent = (
     | PhaseStarted
     | JointsMoved
     | CameraUpdated
+    | OverlayChanged
     | PickFinished
 )
 """Any event the session publishes."""
@@ -224,6 +236,7 @@ EVENT_TYPES: tuple[type[SessionEvent], ...] = (
     PhaseStarted,
     JointsMoved,
     CameraUpdated,
+    OverlayChanged,
     PickFinished,
 )
 

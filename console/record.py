@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from console.snapshot import EpisodeRecord, MotionPreview
+from core.camera_pose import CameraPose
 from core.cell import ExecutionStep, PickOutcome, StepCallback
 from core.detection import DetectionResult, QueryParse
 from core.frames import RGBDFrame
@@ -52,6 +53,17 @@ class SessionRecord:
     def frame(self, frame: RGBDFrame) -> None:
         if self.recorder is not None:
             self.recorder.log_frame(frame)
+
+    def arm_silhouette(self, mask: npt.NDArray[np.bool_] | None) -> None:
+        """The arm's silhouette on the frame recorded last (None: it is no longer shown)."""
+        if self.recorder is not None:
+            self.recorder.log_arm_silhouette(mask)
+
+    def calibration(self, line: str, camera_pose: CameraPose | None) -> None:
+        """The camera pose the session works with: the operator's line and, when calibrated, the file's
+        document (residuals, date)."""
+        if self.recorder is not None:
+            self.recorder.log_calibration(line, None if camera_pose is None else camera_pose.to_dict())
 
     def query(self, text: str, parse: QueryParse | None) -> None:
         if self.recorder is not None:

@@ -14,6 +14,14 @@ Rules:
   the grasp is selected, on a worker of the session's own, so the operator sees the verdict (and the
   GUI its ghost arm) before anything moves; a newer selection supersedes it and Stop discards it.
   Execute runs exactly that checked motion, and refuses a motion the check refused.
+- The arm's silhouette (the operator's calibration check, :mod:`pipeline.silhouette`) is drawn on the
+  still frame at the joints the frame was taken at, through the pose the frame carries (what
+  perception uses), never on live frames: it is drawn on the thread that asks for it or takes the
+  frame (a worker, never the GUI's), and a silhouette drawn for a frame that was replaced meanwhile
+  is dropped. Drawing it can fail (a URDF the renderer cannot load): that is said, and the session
+  goes on without it.
+- A camera pose given to the session (``camera_pose``, a calibration's answer) is shown and recorded;
+  the session does not move the cell's camera: the frames carry the pose the cell reports.
 """
 
 from __future__ import annotations
@@ -44,6 +52,7 @@ from console.events import (
     GraspsPlanned,
     Idle,
     MotionChecked,
+    OverlayChanged,
     PickFinished,
     Refused,
     SceneChanged,
@@ -61,9 +70,18 @@ from console.guards import (
     text_problem,
 )
 from console.record import SessionRecord
-from console.snapshot import CameraView, CellDescription, EpisodeRecord, MotionPreview, SessionSnapshot
+from console.snapshot import (
+    NOT_CALIBRATED,
+    ArmSilhouetteView,
+    CameraView,
+    CellDescription,
+    EpisodeRecord,
+    MotionPreview,
+    SessionSnapshot,
+)
 from console.tracking import ObjectTracker
 from console.watching import LiveFeed, PickPacer, PickWatcher
+from core.camera_pose import CameraPose
 from core.cell import CellStatus, CellUnavailable, ExecutionStep, PickOutcome, ReportsHealth, TargetError, WorkCell
 from core.detection import Detection, DetectionResult
 from core.frames import RGBDFrame
@@ -75,6 +93,7 @@ from perception import Detector, QueryError, make_encoder, parse_query
 from pipeline import GraspSet, PickPipeline
 from pipeline.declutter import DEFAULT_MAX_CONSECUTIVE_FAILURES
 from pipeline.motion import MotionCheck
+from pipeline.silhouette import ArmSilhouette, depth_agreement
 from recordings import SessionRecorder
 from recordings.recovery import default_record_path
 from sim import SceneSpec, SimWorld
@@ -175,9 +194,12 @@ class Session:
         detector: Detector | None = None,
         recorder: SessionRecorder | None = None,
         cell_factory: Callable[[int], WorkCell] | None = None,
+        camera_pose: CameraPose | None = None,
     ) -> None:
         """cell: the work cell to start on (default: ``cell_factory(config.seed)``). cell_factory:
-        builds the cell for a scene seed (New scene, Reset); default: a seeded ``sim.SimWorld``."""
+        builds the cell for a scene seed (New scene, Reset); default: a seeded ``sim.SimWorld``.
+        camera_pose: the calibration the cell's camera pose comes from (``--camera-pose FILE``), shown
+        in the View panel and recorded; None: the cell's own pose, not calibrated."""
         self.config = config or SessionConfig()
         self._lock = threading.RLock()
         self._busy: BusyCommand | None = None
@@ -242,6 +264,16 @@ class Session:
         self._status_is_error = False
         self._fixed = CellDescription.of(self.cell)
         self._joint_positions: npt.NDArray[np.float64] = np.zeros(0)
+        self._frame_joints: npt.NDArray[np.float64] = np.zeros(0)
+        """The joints when the still frame was taken: where its silhouette is drawn."""
+        self.camera_pose = camera_pose
+        self._calibration = camera_pose.summary() if camera_pose is not None else NOT_CALIBRATED
+        self._show_silhouette = False
+        self._silhouette: tuple[RGBDFrame, ArmSilhouetteView] | None = None
+        self._silhouette_lock = threading.Lock()
+        """Serialises the renderer: its creation, its renders and its closing with the cell."""
+        self._silhouette_renderer: ArmSilhouette | None = None
+        self._record.calibration(self._calibration, camera_pose)
         self._capture()
         self._record.robot(self._fixed.robot_description, self._fixed.joint_names, self._joint_positions)
         self.cell_status = CellStatus(True)
@@ -371,6 +403,9 @@ class Session:
                     readonly(frame.rgb), frame.intrinsics, readonly(frame.cam_to_world), sim_time_s=frame.timestamp_s
                 )
             detections = tuple(result.detections) if result is not None else ()
+            silhouette = None
+            if self._show_silhouette and self._silhouette is not None and self._silhouette[0] is frame:
+                silhouette = self._silhouette[1]
             return SessionSnapshot(
                 status=self._status,
                 status_is_error=self._status_is_error,
@@ -404,6 +439,9 @@ class Session:
                 fixtures=self._fixed.fixtures,
                 motion=None if self._motion is None else self._motion.preview,
                 motion_planning=self._motion_target is not None and self._motion is None,
+                show_arm_silhouette=self._show_silhouette,
+                arm_silhouette=silhouette,
+                calibration=self._calibration,
             )
 
     # ------------------------------------------------------------------ scene
@@ -451,8 +489,79 @@ class Session:
             self._scene_cloud = None
             self._live_camera = None
             self._joint_positions = positions
+            self._frame_joints = positions
+            show = self._show_silhouette
         self._record.frame(frame)
+        if show:
+            try:
+                self._draw_silhouette(frame, positions)
+            except Exception as exc:  # the check is the operator's aid: the new frame stands without it
+                self._log_event(f"arm silhouette failed: {exc}", "WARN")
         return frame
+
+    # ------------------------------------------------------------------ calibration check
+    @property
+    def show_arm_silhouette(self) -> bool:
+        return self._show_silhouette
+
+    def set_arm_silhouette(self, show: bool) -> ArmSilhouetteView | None:
+        """Show (or hide) the arm's silhouette over the still camera image: the arm's URDF drawn at the
+        joints the frame was taken at, through the pose the frame carries, so that a wrong camera pose
+        shows as the silhouette sliding off the arm. Drawn here, on the caller's thread; returns it
+        (None when hidden or when there is no frame yet: the next frame gets it)."""
+        show = bool(show)
+        with self._lock:
+            self._show_silhouette = show
+            frame, positions = self.frame, self._frame_joints
+            if not show:
+                self._silhouette = None
+        if not show:
+            self._record.arm_silhouette(None)
+            self._log_event("arm silhouette off")
+            self._publish(OverlayChanged(shown=False, message="Arm silhouette hidden."))
+            return None
+        self._log_event("arm silhouette on")
+        if frame is None:
+            self._publish(OverlayChanged(shown=True, message="Arm silhouette on: it is drawn on the next frame."))
+            return None
+        try:
+            view = self._draw_silhouette(frame, positions)
+        except Exception as exc:
+            with self._lock:
+                self._show_silhouette = False
+            self._publish(OverlayChanged(shown=False))
+            raise self._fail(f"Cannot draw the arm silhouette: {type(exc).__name__}: {exc}") from None
+        message = view.describe() if view is not None else "Arm silhouette on."
+        self._publish(OverlayChanged(shown=True, message=message))
+        return view
+
+    def _draw_silhouette(self, frame: RGBDFrame, positions: npt.NDArray[np.float64]) -> ArmSilhouetteView | None:
+        """Draw the silhouette of the arm at ``positions`` on ``frame``, keep it and record it; None
+        (nothing kept) when the frame was replaced or the silhouette turned off meanwhile."""
+        with self._lock:
+            names, cell = self._fixed.joint_names, self.cell
+        with self._silhouette_lock:
+            if self._silhouette_renderer is None:
+                self._silhouette_renderer = ArmSilhouette(cell.describe_arm())
+            drawn = self._silhouette_renderer.render(names, positions, frame.intrinsics, frame.cam_to_world)
+        agrees = depth_agreement(drawn, frame.depth)
+        seen = int(np.count_nonzero(drawn.mask & np.isfinite(frame.depth) & (frame.depth > 0.0)))
+        on_arm = float(np.count_nonzero(agrees)) / drawn.pixel_count if seen and drawn.pixel_count else None
+        view = ArmSilhouetteView(mask=drawn.mask, on_arm=on_arm, render_ms=drawn.render_ms)
+        with self._lock:
+            if self.frame is not frame or not self._show_silhouette:
+                return None
+            self._silhouette = (frame, view)
+            # Under the lock, so that a silhouette turned off meanwhile is never recorded after its Clear.
+            self._record.arm_silhouette(drawn.mask)
+        return view
+
+    def _close_silhouette(self) -> None:
+        """The renderer holds the old cell's arm: a new cell gets its own (its arm may differ)."""
+        with self._silhouette_lock:
+            if self._silhouette_renderer is not None:
+                self._silhouette_renderer.close()
+                self._silhouette_renderer = None
 
     def _clear_selection(self) -> None:
         self.result = None
@@ -586,6 +695,7 @@ class Session:
 
     def _set_cell(self, cell: WorkCell) -> None:
         self.pipeline.close()  # its twin and motion caches were the old cell's
+        self._close_silhouette()
         self.cell = cell
         self.pipeline = PickPipeline(cell, self.detector, motion=MotionConfig(speed_scale=self.config.speed_scale))
         fixed = CellDescription.of(cell)
@@ -1033,4 +1143,5 @@ class Session:
         self._motion_worker.shutdown(wait=True, cancel_futures=True)
         self._record.close()
         self.pipeline.close()
+        self._close_silhouette()
         self.cell.close()

@@ -199,6 +199,37 @@ class CameraView:
     sim_time_s: float = 0.0
 
 
+NOT_CALIBRATED = "camera pose: the cell's own (not calibrated)"
+"""The View panel's calibration line when the session was given no camera-pose file."""
+
+
+SILHOUETTE_FITS = 0.9
+"""The share of the silhouette on the arm from which the operator is told it fits: a right pose puts
+nearly all of it there (edges and depth noise take a few percent), a pose a few centimetres or degrees
+off leaves a large part on the table behind."""
+
+
+@dataclass(frozen=True)
+class ArmSilhouetteView:
+    """The arm's silhouette on the still camera frame, as the GUI draws it: mask (H, W bool, read-only)
+    at the joints the frame was taken at, through the pose it carries. on_arm: the share of the
+    silhouette where the camera's depth agrees with the arm's model (None when the frame has no
+    depth there): the fit in one number, for the operator. render_ms: how long it took to draw."""
+
+    mask: npt.NDArray[np.bool_]
+    on_arm: float | None
+    render_ms: float
+
+    def describe(self) -> str:
+        """One line for the operator ("the silhouette fits: 97% on the arm")."""
+        if not np.any(self.mask):
+            return "Arm silhouette: the arm is out of the camera's view."
+        if self.on_arm is None:
+            return "Arm silhouette shown (the camera gave no depth on it to check the fit)."
+        verdict = "fits" if self.on_arm >= SILHOUETTE_FITS else "does not fit"
+        return f"The silhouette {verdict}: {100.0 * self.on_arm:.0f}% on the arm (by the camera's depth)."
+
+
 @dataclass(frozen=True)
 class SessionSnapshot:
     """Everything the console shows, at one moment.
@@ -215,6 +246,7 @@ class SessionSnapshot:
     fixtures: the cell's table and tray as boxes (empty when the cell does not know them).
     motion: the preview of the selected grasp's planned and checked motion (None before it is
     planned, or with no valid grasp selected); motion_planning: one is being planned.
+    show_arm_silhouette / arm_silhouette / calibration: the calibration check (the View panel).
     """
 
     status: str
@@ -250,6 +282,12 @@ class SessionSnapshot:
     fixtures: tuple[Fixture, ...] = ()
     motion: MotionPreview | None = None
     motion_planning: bool = False
+    show_arm_silhouette: bool = False
+    """The operator asked for the arm's silhouette over the camera image (View > Arm silhouette)."""
+    arm_silhouette: ArmSilhouetteView | None = None
+    """The silhouette on the still frame (None while it is off, or not drawn on this frame yet)."""
+    calibration: str = NOT_CALIBRATED
+    """The camera pose the session works with, in one line: the calibration's summary, or NOT_CALIBRATED."""
 
     def object_id(self, detection: Detection) -> int:
         """The persistent id (and so the colour) of a detection's object: its track id, or its

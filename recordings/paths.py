@@ -13,6 +13,7 @@ pick under ``plan``::
     world/camera/image/detections           Boxes2D (labels, class ids = object ids + 1)
     world/camera/image/objects              SegmentationImage of every object (class ids = object ids + 1)
     world/camera/image/live                 EncodedImage (JPEG): live frames during a pick (sim_time)
+    world/camera/image/arm_silhouette       SegmentationImage: the arm's URDF drawn at the frame's joints (class ARM_SILHOUETTE_CLASS_ID)
     world/scene/cloud                       Points3D in the camera's colours (class ids = object ids + 1)
     world/objects/<id>/cloud                Points3D (the object's own colours); <id> = object (track) id
     world/objects/<id>/box                  Boxes3D (oriented, labelled "#rank score")
@@ -23,6 +24,7 @@ pick under ``plan``::
     world/robot/joints/<name>               Scalars (radians or metres)
     world/robot/gripper_width               Scalars (metres)
     world/robot/ee                          Points3D (end-effector position, when given)
+    session/calibration                     TextDocument: the camera pose the session was given, or that it has none (static)
     session/query                           TextDocument: the query text exactly
     session/query/parse                     TextDocument: the parse (target, relations)
     session/events                          TextLog of operator actions (a failed pick at level ERROR)
@@ -46,6 +48,7 @@ CAMERA_DEPTH = "world/camera/depth"
 DETECTIONS_2D = "world/camera/image/detections"
 OBJECT_SEGMENTS = "world/camera/image/objects"
 LIVE_IMAGE = "world/camera/image/live"
+ARM_SILHOUETTE = "world/camera/image/arm_silhouette"
 SCENE_CLOUD = "world/scene/cloud"
 OBJECTS = "world/objects"
 GRASP_CANDIDATES = "world/grasps/candidates"
@@ -57,6 +60,7 @@ GRIPPER_WIDTH = "world/robot/gripper_width"
 END_EFFECTOR = "world/robot/ee"
 
 SESSION = "session"
+CALIBRATION = "session/calibration"
 QUERY = "session/query"
 QUERY_PARSE = "session/query/parse"
 EVENTS = "session/events"

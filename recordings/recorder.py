@@ -21,6 +21,10 @@ annotation context at ``world`` gives each class the console's colour and an ``o
 
 Entity paths: :mod:`recordings.paths` (one module that the recorder and every reader share).
 
+The arm's silhouette (the operator's calibration check) is a segmentation image under the camera's
+image with one class of its own, ``ARM_SILHOUETTE_CLASS_ID``, in the same annotation context; it
+belongs to the frame it was drawn on, so a new frame clears it until one is drawn on that frame.
+
 Segments, boxes and grasps take their colours from :mod:`core.palette`, as the console's GUI does.
 Nothing here imports pybullet or viser; outcomes arrive as plain dicts.
 """
@@ -51,6 +55,7 @@ from core.frames import RGBDFrame
 from core.geometry import matrix_to_quat_xyzw
 from core.grasp import GraspCandidate
 from core.palette import (
+    ARM_SILHOUETTE_COLOUR,
     BACKGROUND_COLOUR,
     CHOSEN_GRASP_COLOUR,
     RGB,
@@ -66,6 +71,9 @@ CLASS_ID_OFFSET = 1
 ANNOTATED_OBJECTS = 64
 """Object ids the annotation context names and colours (more reuse the palette's colours anyway)."""
 LIVE_JPEG_QUALITY = 80
+ARM_SILHOUETTE_CLASS_ID = 65535
+"""The arm silhouette's class id: the top of the uint16 class ids, far above any track id + 1 (tracks
+are numbered from 0 in a session), so it never takes an object's colour or label."""
 
 
 def robot_display_urdf(urdf_path: Path) -> Path:
@@ -185,6 +193,7 @@ class SessionRecorder:
         self._robot_joints: dict[str, Any] = {}
         """Joint name -> rerun.urdf.UrdfJoint for the moving joints of the logged arm (log_robot)."""
         self._live_logged = False
+        self._silhouette_logged = False
 
     # -- bookkeeping ---------------------------------------------------------------------------
 
@@ -244,6 +253,7 @@ class SessionRecorder:
             rr.AnnotationInfo(id=i + CLASS_ID_OFFSET, label=f"object {i}", color=colour_for_object(i))
             for i in range(ANNOTATED_OBJECTS)
         ]
+        infos.append(rr.AnnotationInfo(id=ARM_SILHOUETTE_CLASS_ID, label="arm silhouette", color=ARM_SILHOUETTE_COLOUR))
         return rr.AnnotationContext(infos)
 
     def send_blueprint(self) -> None:
@@ -271,8 +281,36 @@ class SessionRecorder:
             if self._live_logged:  # the pick's live feed ends where a new frame begins
                 self._live_logged = False
                 self.stream.log(paths.LIVE_IMAGE, rr.Clear(recursive=False))
+            if self._silhouette_logged:  # drawn on the last frame: it does not fit this one
+                self._silhouette_logged = False
+                self.stream.log(paths.ARM_SILHOUETTE, rr.Clear(recursive=False))
             depth = np.nan_to_num(np.asarray(frame.depth, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
             self.stream.log(paths.CAMERA_DEPTH, rr.DepthImage(depth, meter=1.0))
+
+    def log_arm_silhouette(self, mask: npt.ArrayLike | None) -> None:
+        """The arm's silhouette drawn on the last logged frame (H, W bool), on that frame's step; None
+        clears it (the operator turned it off)."""
+        with self._lock:
+            if self._closed:
+                raise RuntimeError(f"recorder for {self.path} is closed")
+            if mask is None:
+                if self._silhouette_logged:
+                    self._silhouette_logged = False
+                    self.stream.log(paths.ARM_SILHOUETTE, rr.Clear(recursive=False))
+                return
+            classes = np.where(np.asarray(mask, dtype=bool), ARM_SILHOUETTE_CLASS_ID, 0).astype(np.uint16)
+            self.stream.log(paths.ARM_SILHOUETTE, rr.SegmentationImage(classes, opacity=0.35))
+            self._silhouette_logged = True
+
+    def log_calibration(self, summary: str, camera_pose: dict[str, Any] | None = None) -> None:
+        """The camera pose the session works with, once at its start (static): the operator's line
+        (``summary``) and, when it was calibrated, the camera-pose file's document (residuals, date)."""
+        document: dict[str, Any] = {"summary": summary, "camera_pose": camera_pose}
+        payload = json.dumps(document, default=_json_default, indent=2, sort_keys=True)
+        with self._lock:
+            if self._closed:
+                raise RuntimeError(f"recorder for {self.path} is closed")
+            self.stream.log(paths.CALIBRATION, rr.TextDocument(payload, media_type="text/plain"), static=True)
 
     def log_query(self, text: str, parse: QueryParse | None = None) -> None:
         with self._lock:

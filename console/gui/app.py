@@ -20,6 +20,9 @@ Features:
 - The selected grasp's whole motion, planned and checked in the twin before anything moves, shown as a
   translucent ghost arm; the Motion panel says the verdict, scrubs the ghost through the motion's
   time and plays it once (Play).
+- A calibration check (View > Arm silhouette, key O): the arm's model drawn over the still camera
+  image at the joints the frame was taken at; a wrong camera pose shows as the silhouette sliding off
+  the arm. The View panel says which camera pose the session works with (a calibration's summary).
 - Execute / Stop with a progress bar that follows the pick, New scene (seeded or random), Reset, a
   status line and the last episodes' outcomes with the recording step of each.
 - Keys: Enter in the query box detects, E executes, Esc stops, H shows the short help panel
@@ -115,6 +118,8 @@ def parts_for(event: SessionEvent) -> set[Part]:
         return {"robot"}
     if kind == "camera":
         return {"camera"}
+    if kind == "overlay":
+        return {"status", "camera", "view"}
     if (event.kind == "busy" or event.kind == "idle") and event.command == "execute":
         return {"status", "cloud", "gizmo", "motion"}  # the lighter cloud, no gizmo and no ghost while the arm moves
     if kind == "phase":
@@ -373,6 +378,14 @@ class ConsoleGui:
     def toggle_refused(self) -> None:
         self.set_show_refused(not self._show_refused)
 
+    def set_arm_silhouette(self, show: bool) -> None:
+        """The session's setting (it draws the silhouette and records it), on a worker: a render takes
+        tens of milliseconds, too long for the GUI's thread."""
+        self._run(lambda: self.session.set_arm_silhouette(show))
+
+    def toggle_arm_silhouette(self) -> None:
+        self.set_arm_silhouette(not self.session.snapshot().show_arm_silhouette)
+
     def _clients(self, client: viser.ClientHandle | None) -> list[viser.ClientHandle]:
         return [client] if client is not None else list(self.server.get_clients().values())
 
@@ -528,7 +541,7 @@ class ConsoleGui:
                 self._draw_camera(snapshot)
         if "view" in parts:
             with timed("view"):
-                self.view_panel.draw(self._cloud_colours, self._show_refused)
+                self.view_panel.draw(self._cloud_colours, self._show_refused, snapshot)
         if "episodes" in parts:
             with timed("episodes"):
                 self.episodes_panel.draw(snapshot)

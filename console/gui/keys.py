@@ -32,6 +32,8 @@ class ShortcutActions(ConsoleActions, Protocol):
 
     def toggle_refused(self) -> None: ...
 
+    def toggle_arm_silhouette(self) -> None: ...
+
     def toggle_viewpoint(self, client: viser.ClientHandle | None) -> None: ...
 
 
@@ -49,6 +51,8 @@ SHORTCUTS: tuple[Shortcut, ...] = (
     Shortcut("escape", "Stop", "stop the arm at the next control step", lambda a, _: a.stop()),
     Shortcut("C", "Cloud colours", "cloud in camera colours / object colours", lambda a, _: a.toggle_cloud_colours()),
     Shortcut("G", "Refused grasps", "show / hide the refused grasps", lambda a, _: a.toggle_refused()),
+    Shortcut("O", "Arm silhouette", "show / hide the arm's model over the camera image (a calibration check)",
+             lambda a, _: a.toggle_arm_silhouette()),
     Shortcut("V", "Viewpoint", "look through the camera / at the table", lambda a, e: a.toggle_viewpoint(e.client)),
     Shortcut("H", "Help", "show / hide this help", lambda a, _: a.toggle_help()),
 )

@@ -76,6 +76,8 @@ class ConsoleActions(Protocol):
 
     def set_show_refused(self, show: bool) -> None: ...
 
+    def set_arm_silhouette(self, show: bool) -> None: ...
+
     def look_through_camera(self, client: viser.ClientHandle | None) -> None: ...
 
     def look_at_table(self, client: viser.ClientHandle | None) -> None: ...
@@ -504,13 +506,19 @@ def camera_caption(snapshot: SessionSnapshot) -> str:
         return "No camera frame yet."
     if camera.live:
         return f"**Live** (sim time {camera.sim_time_s:.1f} s): the arm at work."
+    silhouette = "" if snapshot.arm_silhouette is None else " " + snapshot.arm_silhouette.describe()
+    return _still_caption(snapshot) + silhouette
+
+
+def _still_caption(snapshot: SessionSnapshot) -> str:
     if snapshot.detections:
         return "Tinted: the detections, in each object's colour. Click an object on the image in 3D (or its box) to select it."
     return "The camera's last frame. Type what to pick and press Enter."
 
 
 class ViewPanel:
-    """How the 3D view is drawn: cloud colours, refused grasps, the viewpoint."""
+    """How the 3D view is drawn: cloud colours, refused grasps, the viewpoint; and the calibration
+    check: the arm's silhouette over the camera image, and the camera pose the session works with."""
 
     def __init__(self, gui: viser.GuiApi, actions: ConsoleActions) -> None:
         with gui.add_folder("View", expand_by_default=True):
@@ -521,6 +529,11 @@ class ViewPanel:
             self.refused = gui.add_checkbox(
                 "Refused grasps", False, hint="also draw the refused grasp candidates, in red (key G)"
             )
+            self.silhouette = gui.add_checkbox(
+                "Arm silhouette", False,
+                hint="draw the arm's model over the camera image at its joints: off the arm means a wrong camera pose (key O)",
+            )
+            self.calibration = gui.add_markdown("")
             self.camera_button = gui.add_button("Look through the camera", icon=viser.Icon.CAMERA)
             self.home_button = gui.add_button("Look at the table", icon=viser.Icon.HOME)
             self.resolution = gui.add_markdown(RESOLUTION_LINKS)
@@ -534,14 +547,32 @@ class ViewPanel:
             if _from_operator(event):
                 actions.set_show_refused(bool(self.refused.value))
 
+        def on_silhouette(event: viser.GuiEvent) -> None:
+            if _from_operator(event):
+                actions.set_arm_silhouette(bool(self.silhouette.value))
+
         self.colours.on_update(on_colours)
         self.refused.on_update(on_refused)
+        self.silhouette.on_update(on_silhouette)
         self.camera_button.on_click(lambda event: actions.look_through_camera(event.client))
         self.home_button.on_click(lambda event: actions.look_at_table(event.client))
 
-    def draw(self, cloud_colours: str, show_refused: bool) -> None:
+    def draw(self, cloud_colours: str, show_refused: bool, snapshot: SessionSnapshot | None = None) -> None:
+        """The GUI's own settings, and (with a snapshot) the session's calibration check."""
         label = CLOUD_COLOUR_LABELS.get(cloud_colours, CLOUD_COLOUR_LABELS["rgb"])
         if self.colours.value != label:
             self.colours.value = label
         if self.refused.value != show_refused:
             self.refused.value = show_refused
+        if snapshot is None:
+            return
+        if self.silhouette.value != snapshot.show_arm_silhouette:  # set in another tab, or refused
+            self.silhouette.value = snapshot.show_arm_silhouette
+        line = calibration_text(snapshot)
+        if self.calibration.content != line:
+            self.calibration.content = line
+
+
+def calibration_text(snapshot: SessionSnapshot) -> str:
+    """The View panel's calibration line: the camera pose the session works with."""
+    return f"Calibration: {snapshot.calibration}"

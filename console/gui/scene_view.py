@@ -45,6 +45,7 @@ from core.palette import (
     grasp_score_colour,
 )
 from manipulation import PandaGripper
+from pipeline.silhouette import draw_silhouette
 
 if TYPE_CHECKING:
     import yourdfpy
@@ -165,13 +166,16 @@ def camera_key(snapshot: SessionSnapshot) -> tuple[Hashable, ...]:
         (snapshot.object_id(d), tuple(d.proposal.box_xyxy), round(float(d.score), 3), d.proposal.pixel_count)
         for d in snapshot.detections
     )
-    return ("frame", digest(camera.rgb), detections, snapshot.selected_detection_index)
+    silhouette = None if snapshot.arm_silhouette is None else digest(snapshot.arm_silhouette.mask)
+    return ("frame", digest(camera.rgb), detections, snapshot.selected_detection_index, silhouette)
 
 
 def annotate_camera_image(snapshot: SessionSnapshot) -> npt.NDArray[np.uint8]:
     """The camera image with every detection's mask tinted in its object's colour, its box drawn
-    (thick, with a white outline, when selected) and its rank and score written. A live frame
-    (taken while the arm moves) is shown as it is, marked LIVE: the masks no longer fit it."""
+    (thick, with a white outline, when selected) and its rank and score written, over the arm's
+    silhouette when the operator shows it (``pipeline.silhouette.draw_silhouette``: a calibration
+    check). A live frame (taken while the arm moves) is shown as it is, marked LIVE: the masks and the
+    silhouette no longer fit it."""
     if snapshot.camera is None:
         return np.zeros((480, 640, 3), np.uint8)
     if snapshot.camera.live:
@@ -189,6 +193,10 @@ def annotate_camera_image(snapshot: SessionSnapshot) -> npt.NDArray[np.uint8]:
         cv2.putText(image, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 60, 60), 1)
         return image
     image = snapshot.camera.rgb.copy()
+    silhouette = snapshot.arm_silhouette
+    if silhouette is not None and silhouette.mask.shape == image.shape[:2]:
+        # Under the detections: their labels stay readable where the arm and an object meet.
+        image = draw_silhouette(image, silhouette.mask)
     for detection in snapshot.detections:
         colour = colour_for_object(snapshot.object_id(detection))
         mask = detection.proposal.mask

@@ -43,6 +43,7 @@ SESSION_API_FOR_THE_GUI = frozenset(
         "reset",
         "warm_up",
         "set_pick_speed",
+        "set_arm_silhouette",
     }
 )
 """What the GUI may use of a Session: its snapshot, its events and the operator's commands."""
