@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Literal, get_args
 
@@ -127,7 +127,7 @@ class CameraPose:
 
 def utc_now_iso() -> str:
     """Now, as the file's ``calibrated_at`` writes it."""
-    return datetime.now(timezone.utc).replace(microsecond=0).isoformat()
+    return datetime.now(UTC).replace(microsecond=0).isoformat()
 
 
 def camera_pose_from_dict(document: dict[str, Any], origin: str = "camera pose") -> CameraPose:
