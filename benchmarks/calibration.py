@@ -37,7 +37,8 @@ import numpy.typing as npt
 
 from benchmarks._report import write_report
 from benchmarks.pick import Planners, run_scene, scene_specs
-from calibration.sim import SimCalibrationConfig, camera_pose_file, run_sim_calibration
+from calibration.cli import camera_pose_of
+from calibration.sim import SimCalibrationConfig, run_sim_calibration
 from core.camera_pose import load_camera_pose, save_camera_pose
 from manipulation import DEFAULT_MIN_SCORE
 from sim.camera import CameraConfig, camera_at, camera_pose
@@ -97,7 +98,7 @@ def run(scenes: int, seed: int, *, objects: int, poses: int, translation_m: floa
             started = time.perf_counter()
             result = run_sim_calibration(SimCalibrationConfig(seed=spec.seed, poses=poses, camera=moved, use_egl=False))
             calibrate_s = time.perf_counter() - started
-            path = save_camera_pose(Path(scratch) / f"camera-{spec.seed}.json", camera_pose_file(result))
+            path = save_camera_pose(Path(scratch) / f"camera-{spec.seed}.json", camera_pose_of(result))
             calibrated_pose = load_camera_pose(path).cam_to_world
             by_condition = {
                 "unperturbed": run_scene(spec, ["ours"], min_score, kit),

@@ -20,6 +20,7 @@ and the controllers' own limits and contact stop apply.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -82,9 +83,11 @@ def frame_after(camera: Camera, wall_time_s: float, timeout_s: float) -> RGBDFra
 
 
 def calibrate_cell(arm: Arm, camera: Camera, table_height: float, config: SimCalibrationConfig, *,
-                   settle_s: float = SETTLE_S, progress: Callable[[str], None] | None = None) -> CellCalibrationResult:
+                   settle_s: float = SETTLE_S, progress: Callable[[str], None] | None = None,
+                   stop: threading.Event | None = None) -> CellCalibrationResult:
     """Visit ``config.poses`` stations with the board on the hand, detect it, solve (see the module).
-    config: the stations' parameters (seed, poses, board, tilts, distances, speed, refine).
+    config: the stations' parameters (seed, poses, board, tilts, distances, speed, refine). stop: set it
+    to end the run: the running goal is cancelled (the arm holds where it is) and nothing is solved.
     Raises :class:`calibration.solve.CalibrationError` when a goal fails or too few views are usable."""
     say = progress or (lambda _message: None)
     timing: dict[str, float] = {}
@@ -109,7 +112,9 @@ def calibrate_cell(arm: Arm, camera: Camera, table_height: float, config: SimCal
         start = arm.joint_positions()[:joints]
         trajectory = time_path(names, np.vstack([start, goal]), robot.max_velocity, robot.max_acceleration,
                                speed_scale=config.speed_scale)
-        outcome = arm.follow_trajectory(trajectory)
+        outcome = arm.follow_trajectory(trajectory, stop=stop)
+        if stop is not None and stop.is_set():
+            raise CalibrationError(f"stopped at board pose {index + 1} of {len(goals)}: nothing was solved")
         if outcome.status != "succeeded":
             raise CalibrationError(f"the move to board pose {index + 1} failed ({outcome.status}): {outcome.reason}")
         time.sleep(settle_s)

@@ -20,8 +20,10 @@ from calibration.solve import rotation_angle_deg
 from core.camera_pose import CameraPose, save_camera_pose, utc_now_iso
 
 if TYPE_CHECKING:
+    from calibration.cell import CellCalibrationResult
     from calibration.sim import SimCalibrationResult, SimRunOutcome
     from calibration.sim_eye_in_hand import EyeInHandSimResult
+    from calibration.solve import HandEyeResult
 
 SETUPS = ("eye-to-hand", "eye-in-hand")
 BASE_FRAME = "panda_link0"
@@ -62,8 +64,20 @@ usable, 2 on bad arguments.
 def build_parser(prog: str = "python -m calibration") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description=DESCRIPTION, epilog=EPILOG,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--sim", action="store_true", required=True,
-                        help="calibrate the sim's camera (the only source today)")
+    parser.add_argument("--sim", action="store_true",
+                        help="calibrate a seeded sim cell's camera, whose true pose is known (see above)")
+    parser.add_argument("--arm", choices=("ros",), default=None,
+                        help="ros: calibrate the cell on ROS 2 (with --camera ros): the arm driven through its "
+                             "controllers (FollowJointTrajectory, /joint_states), the board on its hand seen by the "
+                             "camera topics, as `pick-console --camera ros --arm ros` drives them (eye-to-hand)")
+    parser.add_argument("--camera", choices=("ros",), default=None, help="ros: the camera topics (with --arm ros)")
+    parser.add_argument("--arm-config", type=Path, default=None, metavar="FILE",
+                        help="with --arm ros: YAML naming the arm's controllers, joints and frames (docs/ros.md)")
+    parser.add_argument("--speed-scale", type=float, default=None, metavar="S",
+                        help="the moves' speed as a share of the joints' velocity limits, in (0, 1] (default 0.5 in "
+                             "the sim, 0.25 with --arm ros)")
+    parser.add_argument("--board-image", type=Path, default=None, metavar="PNG",
+                        help="write the board to print (120 px per 40 mm square: print at 100%%) and exit")
     parser.add_argument("--setup", choices=SETUPS, default="eye-to-hand",
                         help="eye-to-hand: a fixed camera, the board on the hand (default); eye-in-hand: a wrist "
                              "camera, the board on the table")
@@ -87,7 +101,7 @@ def _matrix(m: npt.NDArray[np.float64]) -> list[list[float]]:
     return [[round(float(v), 9) for v in row] for row in m]
 
 
-def view_spread(result: SimRunOutcome) -> dict[str, float]:
+def view_spread(result: SimRunOutcome | CellCalibrationResult) -> dict[str, float]:
     """How diverse the used views were: the largest rotation between two gripper poses, the median
     one, and the span of the gripper positions (mm); hand-eye needs rotations about several axes."""
     poses = [s.gripper_in_base for s in result.stations if s.detection is not None]
@@ -121,19 +135,7 @@ def result_json(result: SimCalibrationResult | EyeInHandSimResult) -> dict[str, 
         "poses_requested": result.config.poses,
         "poses_planned": len(result.stations),
         "poses_used": cal.pairs,
-        "methods": {
-            m.method: {
-                "translation_error_mm": round(result.method_errors[m.method][0], 4),
-                "rotation_error_deg": round(result.method_errors[m.method][1], 5),
-                "residual_translation_median_mm": round(m.translation_median_mm, 4),
-                "residual_translation_max_mm": round(m.translation_max_mm, 4),
-                "residual_translation_rms_mm": round(m.translation_rms_mm, 4),
-                "residual_rotation_median_deg": round(m.rotation_median_deg, 5),
-                "residual_rotation_max_deg": round(m.rotation_max_deg, 5),
-                "reprojection_rms_px": None if m.reprojection_rms_px is None else round(m.reprojection_rms_px, 4),
-            }
-            for m in cal.methods
-        },
+        "methods": methods_json(cal, result.method_errors),
         "failed_methods": list(cal.failed_methods),
         "stations": [
             {
@@ -174,16 +176,42 @@ def result_json(result: SimCalibrationResult | EyeInHandSimResult) -> dict[str, 
     return document
 
 
+def methods_json(cal: HandEyeResult, errors: dict[str, tuple[float, float]] | None = None) -> dict[str, Any]:
+    """Every method's residuals (and, where the truth is known, its errors against it)."""
+    out: dict[str, Any] = {}
+    for m in cal.methods:
+        row: dict[str, Any] = {}
+        if errors is not None:
+            row["translation_error_mm"] = round(errors[m.method][0], 4)
+            row["rotation_error_deg"] = round(errors[m.method][1], 5)
+        row.update({
+            "residual_translation_median_mm": round(m.translation_median_mm, 4),
+            "residual_translation_max_mm": round(m.translation_max_mm, 4),
+            "residual_translation_rms_mm": round(m.translation_rms_mm, 4),
+            "residual_rotation_median_deg": round(m.rotation_median_deg, 5),
+            "residual_rotation_max_deg": round(m.rotation_max_deg, 5),
+            "reprojection_rms_px": None if m.reprojection_rms_px is None else round(m.reprojection_rms_px, 4),
+        })
+        out[m.method] = row
+    return out
+
+
+def residuals_of(cal: HandEyeResult) -> dict[str, float]:
+    """The chosen method's residuals, as a camera-pose file keeps them."""
+    chosen = cal.chosen()
+    residuals = {"translation_rms_mm": chosen.translation_rms_mm, "rotation_median_deg": chosen.rotation_median_deg}
+    if chosen.reprojection_rms_px is not None:
+        residuals["reprojection_rms_px"] = chosen.reprojection_rms_px
+    return residuals
+
+
 def camera_pose_of(result: SimCalibrationResult | EyeInHandSimResult) -> CameraPose:
     """The answer as a camera-pose file holds it: the camera in its parent, the parent's world pose
     (the base's; for a wrist camera the gripper's at the end of the run), the chosen method's residuals."""
     from calibration.sim import SimCalibrationResult
 
     cal = result.calibration
-    chosen = cal.chosen()
-    residuals = {"translation_rms_mm": chosen.translation_rms_mm, "rotation_median_deg": chosen.rotation_median_deg}
-    if chosen.reprojection_rms_px is not None:
-        residuals["reprojection_rms_px"] = chosen.reprojection_rms_px
+    residuals = residuals_of(cal)
     if isinstance(result, SimCalibrationResult):
         parent_frame, parent_in_world = BASE_FRAME, result.base_in_world
     else:
@@ -193,11 +221,141 @@ def camera_pose_of(result: SimCalibrationResult | EyeInHandSimResult) -> CameraP
                       calibrated_at=utc_now_iso(), residuals=residuals, source=f"sim seed {result.config.seed}")
 
 
+def source_problem(args: argparse.Namespace) -> str | None:
+    """Why the source flags cannot be used as given (None when they can)."""
+    if args.board_image is not None:
+        return None
+    ros = args.arm == "ros" or args.camera == "ros"
+    if args.sim and ros:
+        return "--sim and --arm ros / --camera ros contradict each other: pass one source"
+    if not args.sim and not ros:
+        return "say which cell to calibrate: --sim, or --arm ros --camera ros"
+    if ros and (args.arm != "ros" or args.camera != "ros"):
+        return "--arm ros and --camera ros go together: the board on the arm's hand is seen by the cell's camera"
+    if ros and args.setup != "eye-to-hand":
+        return "--arm ros calibrates a fixed camera (eye-to-hand); a wrist camera is calibrated in the sim only"
+    if args.arm_config is not None and not ros:
+        return "--arm-config needs --arm ros"
+    if args.speed_scale is not None and not 0.0 < args.speed_scale <= 1.0:
+        return f"--speed-scale must be in (0, 1], got {args.speed_scale}"
+    return None
+
+
+def _calibrate_ros(args: argparse.Namespace) -> int:
+    """``--arm ros --camera ros``: calibrate the cell on ROS 2 (``calibration.cell``), print and write the
+    answer. Ctrl+C / SIGTERM cancel the arm's goal before the command ends."""
+    import signal
+    import threading
+
+    from ros import RosUnavailable, require_ros
+
+    try:
+        require_ros()
+    except RosUnavailable as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    from calibration.cell import calibrate_cell
+    from calibration.sim import SimCalibrationConfig
+    from calibration.solve import CalibrationError
+    from core.trajectory import HARDWARE_SPEED_SCALE
+    from ros.arm_config import ArmConfigError, load_arm_config
+    from ros.cell import ArmUnavailable, CameraStreamError, RosCell
+    from ros.launch import default_discovery
+
+    try:
+        arm_config = load_arm_config(args.arm_config)
+    except ArmConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    default_discovery()
+    stop = threading.Event()
+
+    def on_signal(num: int, frame: object) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+        print("stopping the arm", flush=True)
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    print("Connecting to the cell on ROS 2 (the camera topics, /tf_static and the arm's controllers)...", flush=True)
+    try:
+        cell = RosCell(arm_config)
+    except (ArmUnavailable, CameraStreamError) as exc:
+        print(f"error: {exc} (start `pick-console ros-sim --calibration-board`, or the arm's driver and camera)",
+              file=sys.stderr)
+        return 2
+    config = SimCalibrationConfig(seed=args.seed, poses=args.poses, board=BoardSpec(), refine=not args.no_refine,
+                                  speed_scale=args.speed_scale if args.speed_scale is not None else HARDWARE_SPEED_SCALE)
+    try:
+        result = calibrate_cell(cell.ros_arm, cell, cell.table_height, config,
+                                progress=lambda line: print(f"  {line}", flush=True), stop=stop)
+    except CalibrationError as error:
+        print(f"calibration failed: {error}", file=sys.stderr)
+        return 1
+    finally:
+        cell.ros_arm.stop_motion()
+        cell.close()
+    cal = result.calibration
+    change_mm, change_deg = result.change_from_before
+    document: dict[str, Any] = {
+        "source": "ros",
+        "setup": cal.setup,
+        "method": cal.method,
+        "poses_requested": args.poses,
+        "poses_planned": len(result.stations),
+        "poses_used": cal.pairs,
+        "methods": methods_json(cal),
+        "failed_methods": list(cal.failed_methods),
+        "stations": [{"corners": None if s.detection is None else s.detection.corner_count,
+                      "pnp_reprojection_px": None if s.detection is None else round(s.detection.reprojection_error_px, 4)}
+                     for s in result.stations],
+        "views": view_spread(result),
+        "change_from_before_mm": round(change_mm, 4),
+        "change_from_before_deg": round(change_deg, 5),
+        "camera_in_base": _matrix(cal.camera_in_parent),
+        "camera_in_world": _matrix(result.camera_in_world),
+        "camera_before": _matrix(result.camera_before),
+        "base_in_world": _matrix(result.base_in_world),
+        "board_in_gripper": _matrix(cal.board_in_parent),
+        "board": asdict(config.board),
+        "timing_s": {k: round(v, 3) for k, v in result.timing_s.items()},
+    }
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(document, indent=2) + "\n")
+    if args.camera_pose_out is not None:
+        save_camera_pose(args.camera_pose_out, CameraPose(
+            setup="eye_to_hand", parent_frame=arm_config.base_frame, camera_frame=arm_config.camera_frame,
+            camera_in_parent=cal.camera_in_parent, parent_in_world=result.base_in_world, method=cal.method,
+            poses_used=cal.pairs, calibrated_at=utc_now_iso(), residuals=residuals_of(cal), source="ros"))
+    chosen = cal.chosen()
+    print(f"{cal.method} from {cal.pairs} poses: reprojection "
+          + ("n/a" if chosen.reprojection_rms_px is None else f"{chosen.reprojection_rms_px:.3f} px")
+          + f"; {change_mm:.1f} mm and {change_deg:.2f} deg from the pose the cell had"
+          + ("" if args.camera_pose_out is None else f"; written to {args.camera_pose_out}"))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None, prog: str = "python -m calibration") -> int:
     args = build_parser(prog).parse_args(argv)
     if not 3 <= args.poses <= 60:
         print("--poses must be between 3 and 60", file=sys.stderr)
         return 2
+    if (problem := source_problem(args)) is not None:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
+    if args.board_image is not None:
+        import cv2
+
+        args.board_image.parent.mkdir(parents=True, exist_ok=True)
+        board = BoardSpec()
+        cv2.imwrite(str(args.board_image), board.image())
+        print(f"wrote {args.board_image}: {board.squares_x} x {board.squares_y} squares of "
+              f"{board.square_m * 1000:.0f} mm; print it at 100% and check a square with a ruler")
+        return 0
+    if args.arm == "ros":
+        return _calibrate_ros(args)
     from calibration.solve import CalibrationError
 
     use_egl = False if args.tiny_renderer else None
@@ -207,13 +365,15 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m calibration")
 
             result: SimCalibrationResult | EyeInHandSimResult = run_eye_in_hand_calibration(EyeInHandConfig(
                 seed=args.seed, poses=args.poses, board=BoardSpec(), refine=not args.no_refine,
-                rgb_noise_std=args.rgb_noise, use_egl=use_egl))
+                rgb_noise_std=args.rgb_noise, use_egl=use_egl,
+                **({} if args.speed_scale is None else {"speed_scale": args.speed_scale})))
         else:
             from calibration.sim import SimCalibrationConfig, run_sim_calibration
 
             result = run_sim_calibration(SimCalibrationConfig(
                 seed=args.seed, poses=args.poses, board=BoardSpec(), refine=not args.no_refine,
-                camera_jitter_m=args.camera_jitter, rgb_noise_std=args.rgb_noise, use_egl=use_egl))
+                camera_jitter_m=args.camera_jitter, rgb_noise_std=args.rgb_noise, use_egl=use_egl,
+                **({} if args.speed_scale is None else {"speed_scale": args.speed_scale})))
     except CalibrationError as error:
         print(f"calibration failed: {error}", file=sys.stderr)
         return 1
