@@ -1,44 +1,59 @@
-"""Calibration over ROS 2: ``calibration.cell.calibrate_cell`` drives ``ros-sim``'s arm through
-FollowJointTrajectory with the board on its hand (``--calibration-board``), sees it through the camera
-topics, and recovers the camera pose ``ros-sim`` renders from (which it publishes on ``/tf_static``)."""
+"""Calibration over ROS 2, as a user runs it: ``ros-sim --calibration-board`` holds a ChArUco board on its
+hand and publishes a deliberately wrong camera pose (a bumped camera: 2 cm and 3 degrees off), and
+``pick-console calibrate --arm ros --camera ros`` drives the arm through FollowJointTrajectory, sees the
+board through the camera topics and recovers the pose the sim really renders from."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ros.testing import RosProcess, require_or_skip, ros_env
+from ros.testing import REPO, RosProcess, require_or_skip, ros_env
 
 require_or_skip()
 
 pytestmark = pytest.mark.slow
 
 
-def test_calibration_over_ros_recovers_the_sim_camera(tmp_path: Path) -> None:
-    from calibration.cell import calibrate_cell
-    from calibration.sim import SimCalibrationConfig
+def test_calibrate_over_ros_recovers_a_bumped_camera(tmp_path: Path) -> None:
     from calibration.solve import rotation_angle_deg
-    from ros.cell import RosCell
+    from core.camera_pose import CameraPose, load_camera_pose, save_camera_pose, utc_now_iso
+    from sim.camera import CameraConfig, camera_pose
 
-    ros_env()
-    args = ["ros-sim", "--seed", "11", "--objects", "1", "--no-pick", "--calibration-board", "--rate", "10"]
-    with RosProcess(args, tmp_path / "sim.log") as sim:
+    truth = camera_pose(CameraConfig())  # ros-sim renders from the default camera
+    bump = np.eye(4)
+    angle = np.deg2rad(3.0)
+    bump[1:3, 1:3] = [[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]]
+    bump[:3, 3] = (0.02, 0.0, 0.0)
+    believed = truth @ bump
+    wrong = save_camera_pose(tmp_path / "wrong.json", CameraPose(
+        setup="eye_to_hand", parent_frame="panda_link0", camera_in_parent=believed, parent_in_world=np.eye(4),
+        method="tape measure", poses_used=0, calibrated_at=utc_now_iso()))
+    env = ros_env()
+    sim_args = ["ros-sim", "--seed", "11", "--objects", "1", "--no-pick", "--calibration-board", "--rate", "10",
+                "--camera-pose", str(wrong)]
+    with RosProcess(sim_args, tmp_path / "sim.log") as sim:
         sim.wait_for("ros-sim ready", 120)
-        cell = RosCell()
-        try:
-            truth = cell.capture().cam_to_world  # ros-sim publishes the pose it renders from
-            messages: list[str] = []
-            result = calibrate_cell(cell.ros_arm, cell, cell.table_height,
-                                    SimCalibrationConfig(seed=11, poses=8, speed_scale=0.5), progress=messages.append)
-        finally:
-            cell.close()
-    estimate = result.camera_in_world
+        report, answer = tmp_path / "report.json", tmp_path / "camera.json"
+        run = subprocess.run(
+            [sys.executable, "-m", "calibration", "--arm", "ros", "--camera", "ros", "--seed", "11", "--poses", "8",
+             "--speed-scale", "0.5", "--json", str(report), "--camera-pose-out", str(answer)],
+            cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
+    assert "corners" in run.stdout and "from the pose the cell had" in run.stdout
+    document = json.loads(report.read_text())
+    assert document["source"] == "ros" and document["poses_used"] >= 6
+    calibrated = load_camera_pose(answer)
+    assert calibrated.source == "ros" and calibrated.parent_frame == "panda_link0"
+    estimate = calibrated.cam_to_world
     translation_mm = float(np.linalg.norm(estimate[:3, 3] - truth[:3, 3]) * 1000.0)
     rotation_deg = rotation_angle_deg(estimate, truth)
-    assert result.calibration.pairs >= 6, messages
-    assert translation_mm < 2.0 and rotation_deg < 0.2, (translation_mm, rotation_deg, result.calibration.method)
-    change_mm, change_deg = result.change_from_before
-    assert change_mm == pytest.approx(translation_mm) and change_deg == pytest.approx(rotation_deg)
-    assert any("corners" in m for m in messages)
+    assert translation_mm < 2.0 and rotation_deg < 0.2, (translation_mm, rotation_deg, document["method"])
+    # The answer is measured, not the pose the cell published: the report says how far the camera "moved".
+    assert document["change_from_before_mm"] == pytest.approx(20.0, abs=2.0)
+    assert document["change_from_before_deg"] == pytest.approx(3.0, abs=0.2)
