@@ -158,6 +158,8 @@ DETECT = ("detect-embedded-both.json", "detect-embedded-8objects.json", "detect-
           "detect-speed-vitb32-2threads.json")
 WORDING = (*DETECT[:4], "detect-embedded-heldout-phrasings.json", "detect-embedded-heldout-phrasings-60scenes.json")
 NOISE = ("detect-embedded-noise.json", "detect-embedded-noise-tray-fix.json")
+OPERATORS = tuple(f"detect-embedded-operators-{kind}{when}.json" for kind in ("tune", "heldout", "heldout-objects")
+                  for when in ("-before", ""))
 TOP1 = "grounding top-1 (category / colour+category / spatial)"
 PICK = ("pick-k1.json", "pick-k1-ours-only.json", "pick-k6.json", "pick-k6-ours-only.json",
         "pick-k6-40scenes-ours-heuristic.json")
@@ -199,6 +201,13 @@ def detection(res: Results) -> Blocks:
                           for k in ("trained", "validation", "held-out")),
                         f"{num(r.get('spatial_relation_accuracy'))} ({num(r.get('spatial_relation_cases'))})",
                         f"{num(touch.get('touching_mask_iou_median'))} / {num(touch.get('touching_mask_iou_min'))}"])
+    operators = []
+    for name, d in res.present(OPERATORS):
+        r = next(r for r in d["results"] if r["detector"] == "proposals")
+        phrasings = d["command"].split("--phrasings ", 1)[1].split(" ", 1)[0].rsplit("/", 1)[-1]
+        operators.append([f"`{name}`", "before" if name.endswith("-before.json") else "after", f"`{phrasings}`",
+                          f"{r['scenes']} / {r['queries']}", top1(r),
+                          f"{num(r['false_positive_rate'])} ({r['absent_queries']})"])
     for name in sorted(res.inputs):
         words += [[first(name, i), k, "; ".join(f"“{p}”" for p in v)]
                   for i, (k, v) in enumerate(res.files[name].items())]
@@ -211,7 +220,9 @@ def detection(res: Results) -> Blocks:
             "wording": [*table(["file", "wording", "scenes / queries", TOP1, "trained pairs", "validation pairs",
                                 "held-out pairs", "spatial relations correct (cases)",
                                 "touching masks IoU median / min"], wording), *sources(res, WORDING[4:])],
-            "phrasings": table(["file", "category", "phrasings"], words)}
+            "phrasings": table(["file", "category", "phrasings"], words),
+            "operators": [*table(["file", "code", "phrasings", "scenes / queries", TOP1, "false positives"], operators),
+                          *sources(res, OPERATORS)]}
 
 
 def pick_table(res: Results, names: Sequence[str]) -> Lines:
@@ -502,7 +513,13 @@ TEMPLATE = """
     relations**: the relation alone, with ground-truth naming. **Touching masks**: proposal masks on crafted scenes
     of touching objects. The first four files' commands are under Detection. @wording
 
-    The held-out phrasings (`{color}` is the object's colour): @phrasings
+    The phrasings files, the held-out synonyms' and the operators' below (`{color}` is the object's colour): @phrasings
+
+    ### Operators' wordings: extra words around a known name
+    Phrasings the way operators word them ("the shiny red mug", "my little cuppy", "the toothbrush cup"): a tuning
+    file, a held-out file with other words, and a held-out file whose extra words are themselves everyday objects.
+    **before**: the code before words around a name were read as the name (run from a copy of that code), **after**:
+    the code now; same scenes and queries. @operators
 
     ## Grasping: pick K=1 and K=6
     `benchmarks.pick`: each graspable object of a seeded scene is the target in turn, through its ground-truth mask

@@ -38,7 +38,8 @@ def test_every_committed_result_is_on_the_page() -> None:
     res = report.load_results(report.RESULTS)
     page = report.render(res)
     assert "## Other results files" not in page
-    assert res.inputs == {"phrasings-heldout.json"}
+    assert res.inputs == {"phrasings-heldout.json", "phrasings-operators-tune.json", "phrasings-operators-heldout.json",
+                          "phrasings-operators-heldout-objects.json"}
     for name in res.files:
         assert f"`{name}`" in page, name
 
