@@ -231,14 +231,30 @@ def test_board_spec_checks_its_fields() -> None:
         BoardSpec(dictionary="DICT_NOPE")
 
 
+def test_the_board_image_prints_at_the_boards_scale(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--board-image", str(tmp_path / "board.png")]) == 0
+    image = cv2.imread(str(tmp_path / "board.png"), cv2.IMREAD_GRAYSCALE)
+    spec = BoardSpec()
+    assert image.shape[::-1] == spec.image().shape[::-1]
+    assert "print it at 100%" in capsys.readouterr().out
+    ids, _ = detect_corners(spec, cv2.cvtColor(image, cv2.COLOR_GRAY2RGB))
+    assert len(ids) == (spec.squares_x - 1) * (spec.squares_y - 1)  # every inner corner found on the printout
+
+
 def test_cli_help_and_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
     help_text = build_parser().format_help()
     for word in ("--sim", "--seed", "--poses", "--json", "translation_error_mm", "DANIILIDIS"):
         assert word in help_text
     assert main(["--sim", "--poses", "2"]) == 2
     assert "--poses" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        build_parser().parse_args(["--seed", "3"])  # --sim is required: the only source today
+    for argv, message in ((["--seed", "3"], "--sim, or --arm ros --camera ros"),
+                          (["--sim", "--arm", "ros", "--camera", "ros"], "contradict each other"),
+                          (["--arm", "ros"], "go together"),
+                          (["--arm", "ros", "--camera", "ros", "--setup", "eye-in-hand"], "in the sim only"),
+                          (["--sim", "--arm-config", "arm.yaml"], "--arm-config needs --arm ros"),
+                          (["--sim", "--speed-scale", "0"], "--speed-scale must be in (0, 1]")):
+        assert main(argv) == 2, argv
+        assert message in capsys.readouterr().err
     assert build_parser().parse_args(["--sim"]).setup == "eye-to-hand"
     with pytest.raises(SystemExit) as refused:
         main(["--sim", "--setup", "eye-on-table"])
