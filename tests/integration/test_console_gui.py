@@ -251,7 +251,7 @@ def test_drawing_is_incremental(guarded: tuple[Session, GuardedSession, ConsoleG
     assert gui.wait_drawn() and gui.view_panel.refused.value
     refused = view.grasp_handles.get("refused")
     assert refused is None or refused.visible
-    assert set(gui.shortcuts.commands) == {"X", "escape", "C", "G", "V", "H"}
+    assert set(gui.shortcuts.commands) == {"X", "escape", "C", "G", "V", "H", "O"}
     assert gui.help_panel.text.visible
     gui.toggle_help()
     assert not gui.help_panel.text.visible
