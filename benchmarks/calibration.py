@@ -1,8 +1,18 @@
-"""Calibration benchmark: what a wrong camera pose does to picks, and whether calibrating undoes it.
+"""Calibration benchmark: how close a sim calibration comes to the truth, what a wrong camera pose does to
+picks, and whether calibrating undoes it.
 
-    python -m benchmarks.calibration --scenes 30 --seed 61000 --json benchmarks/results/calibration-picks.json
+    python -m benchmarks.calibration accuracy --setup eye-to-hand,eye-in-hand --seeds 10 --seed 62000 \
+        --json benchmarks/results/calibration-accuracy.json
+    python -m benchmarks.calibration picks --scenes 30 --seed 61000 --json benchmarks/results/calibration-picks.json
 
-Each scene is a ``benchmarks.pick`` scene (``scene_specs``: one graspable catalog object with
+``accuracy``: the sim calibration ``pick-console calibrate --sim`` runs (``calibration.sim`` for a fixed
+camera, ``calibration.sim_eye_in_hand`` for a wrist camera), once per seed; each seed has its own truth
+(the fixed camera's pose jittered, the wrist mount moved), the camera's depth noise is on, and
+``--rgb-noise`` / ``--tiny-renderer`` stress the corners. Reported per setup: the chosen method's error
+against the truth (median, max), which method was chosen, poses used, and every seed's row.
+
+``picks``:
+each scene is a ``benchmarks.pick`` scene (``scene_specs``: one graspable catalog object with
 ``--objects 1``, seed S + i) picked three times through the console's pipeline, with the pick
 benchmark's own trial (``benchmarks.pick.run_scene``, planner "ours", ground-truth masks, judged in
 physics), in three cells that differ only in the camera:
@@ -154,10 +164,60 @@ def _count(values: Any) -> dict[str, int]:
     return counts
 
 
+SETUPS = ("eye-to-hand", "eye-in-hand")
+
+
+def accuracy(setups: Sequence[str], seeds: int, seed: int, *, poses: int, rgb_noise: float,
+             tiny_renderer: bool) -> dict[str, Any]:
+    """Every setup calibrated on seeds seed .. seed + seeds - 1; the payload of ``accuracy --json``."""
+    from calibration.sim_eye_in_hand import EyeInHandConfig, run_eye_in_hand_calibration
+
+    use_egl = False if tiny_renderer else None
+    out: dict[str, Any] = {}
+    for setup in setups:
+        rows: list[dict[str, Any]] = []
+        for s in range(seed, seed + seeds):
+            started = time.perf_counter()
+            if setup == "eye-in-hand":
+                result: Any = run_eye_in_hand_calibration(EyeInHandConfig(seed=s, poses=poses, rgb_noise_std=rgb_noise,
+                                                                          use_egl=use_egl))
+            else:
+                result = run_sim_calibration(SimCalibrationConfig(seed=s, poses=poses, rgb_noise_std=rgb_noise,
+                                                                  use_egl=use_egl))
+            cal = result.calibration
+            worst = max(result.method_errors.items(), key=lambda item: item[1][0])
+            rows.append({"seed": s, "translation_error_mm": round(result.translation_error_mm, 4),
+                         "rotation_error_deg": round(result.rotation_error_deg, 5), "method": cal.method,
+                         "poses_used": cal.pairs, "worst_method": worst[0],
+                         "worst_method_translation_error_mm": round(worst[1][0], 4),
+                         "seconds": round(time.perf_counter() - started, 2)})
+            print(f"[calibration] {setup} seed {s}: {result.translation_error_mm:.3f} mm "
+                  f"{result.rotation_error_deg:.4f} deg ({cal.method}, {cal.pairs} poses)", file=sys.stderr, flush=True)
+        translation = [r["translation_error_mm"] for r in rows]
+        rotation = [r["rotation_error_deg"] for r in rows]
+        out[setup] = {
+            "seeds": [seed, seed + seeds - 1],
+            "translation_error_mm_median": float(np.median(translation)),
+            "translation_error_mm_max": float(np.max(translation)),
+            "rotation_error_deg_median": float(np.median(rotation)),
+            "rotation_error_deg_max": float(np.max(rotation)),
+            "poses_used_max": int(max(r["poses_used"] for r in rows)),
+            "methods_chosen": _count(r["method"] for r in rows),
+            "runs": rows,
+        }
+    return {"poses": poses, "rgb_noise_std": rgb_noise, "renderer": "tiny" if tiny_renderer else "egl",
+            "setups": out}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.calibration", description=(__doc__ or "").splitlines()[0],
                                      epilog="Prints the JSON; --json also writes it. Progress goes to stderr.")
-    parser.add_argument("--scenes", type=int, default=30, help="scenes (default 30)")
+    parser.add_argument("mode", choices=("accuracy", "picks"), help="what to measure (see the module docstring)")
+    parser.add_argument("--setup", default="eye-to-hand,eye-in-hand", help="accuracy: comma-separated setups")
+    parser.add_argument("--seeds", type=int, default=10, help="accuracy: calibrations per setup (default 10)")
+    parser.add_argument("--rgb-noise", type=float, default=0.0, metavar="STD", help="accuracy: RGB noise, grey levels")
+    parser.add_argument("--tiny-renderer", action="store_true", help="accuracy: the CPU renderer, not EGL")
+    parser.add_argument("--scenes", type=int, default=30, help="picks: scenes (default 30)")
     parser.add_argument("--seed", type=int, default=61000, help="first scene seed; scene i uses seed + i (default 61000)")
     parser.add_argument("--objects", type=int, default=1, help="objects per scene, every one a target (default 1)")
     parser.add_argument("--poses", type=int, default=15, help="board views per calibration, 3-60 (default 15)")
@@ -166,17 +226,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--min-score", type=float, default=DEFAULT_MIN_SCORE, help="grasp score threshold")
     parser.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the results here")
     args = parser.parse_args(argv)
-    if args.scenes < 1 or args.objects < 1 or not 3 <= args.poses <= 60:
-        parser.error("--scenes and --objects must be >= 1, --poses in [3, 60]")
+    if args.scenes < 1 or args.seeds < 1 or args.objects < 1 or not 3 <= args.poses <= 60:
+        parser.error("--scenes, --seeds and --objects must be >= 1, --poses in [3, 60]")
+    setups = [name.strip() for name in args.setup.split(",") if name.strip()]
+    if not setups or any(name not in SETUPS for name in setups):
+        parser.error(f"--setup takes {', '.join(SETUPS)} (comma-separated)")
     if not (0.0 <= args.translation_m <= 0.2 and 0.0 <= args.rotation_deg <= 20.0):
         parser.error("--translation-m must be in [0, 0.2] and --rotation-deg in [0, 20]")
     command = "python -m benchmarks.calibration " + " ".join(argv if argv is not None else sys.argv[1:])
     load_start = [round(v, 2) for v in os.getloadavg()]
     started = time.perf_counter()
-    payload = run(args.scenes, args.seed, objects=args.objects, poses=args.poses, translation_m=args.translation_m,
-                  rotation_deg=args.rotation_deg, min_score=args.min_score)
+    if args.mode == "accuracy":
+        payload = accuracy(setups, args.seeds, args.seed, poses=args.poses, rgb_noise=args.rgb_noise,
+                           tiny_renderer=args.tiny_renderer)
+    else:
+        payload = run(args.scenes, args.seed, objects=args.objects, poses=args.poses, translation_m=args.translation_m,
+                      rotation_deg=args.rotation_deg, min_score=args.min_score)
     write_report({
         "command": command,
+        "mode": args.mode,
         "seed": args.seed,
         "objects": args.objects,
         "wall_seconds": round(time.perf_counter() - started, 1),

@@ -492,7 +492,9 @@ def run_sim_calibration(config: SimCalibrationConfig) -> SimCalibrationResult:
     """Build the world, attach the board, visit the stations, detect, solve, compare with the truth."""
     timing: dict[str, float] = {}
     started = time.perf_counter()
-    camera = config.camera or jittered_camera(config.seed, config.camera_jitter_m)
+    # The cell's camera noises its depth as a real one does (the corners come from the RGB, which it leaves alone).
+    camera = config.camera or jittered_camera(config.seed, config.camera_jitter_m,
+                                              CameraConfig(depth_noise="sensor", noise_seed=config.seed))
     world = SimWorld(SceneSpec(seed=config.seed, num_objects=0), camera, use_egl=config.use_egl)
     try:
         with tempfile.TemporaryDirectory(prefix="charuco-") as texture_dir:
