@@ -615,6 +615,19 @@ TEMPLATE = """
     look with the camera) against physics' on the same in-process picks; `--grasp-offset-m` moves each grasp sideways,
     so that the failure rules are exercised too. @outcome
 
+    ## Calibration: the camera's pose
+    `benchmarks.calibration accuracy`: the sim calibration `pick-console calibrate --sim` runs, once per seed, each
+    seed with its own truth (the fixed camera's pose jittered by up to 5 cm per axis of eye and target, or the wrist
+    mount moved by up to 3 mm and 1.5 degrees), the camera's depth noise on; the error of the chosen method's camera
+    pose against the truth. The second file stresses the corners: pybullet's CPU renderer (its images sit half a
+    pixel off their intrinsics) and Gaussian RGB noise. @calibration_accuracy
+
+    `benchmarks.calibration picks`: each scene's object picked through the console's pipeline (the pick benchmark's
+    trial: ground-truth mask, our planner, judged in physics) three times: with the default camera, with the camera
+    moved and turned while its frames still carry the default pose, and with that moved camera's frames carrying
+    the pose an eye-to-hand calibration of it measured (15 views, the same renderer as the picks), written to and
+    read from a camera-pose file. @calibration_picks
+
     ## Console view: the operator's view in the browser
     `benchmarks.console_view` runs the console on the browser tests' crafted scene and headless Chromium opens it.
 
@@ -732,9 +745,41 @@ def ros_arm(res: Results) -> Blocks:
                                 "agreement", "grasp agreement", "sensed failures"], outcome), *sources(res, OUTCOME)]}
 
 
+CALIBRATION_ACCURACY = ("calibration-accuracy.json", "calibration-accuracy-tiny-noisy.json")
+CALIBRATION_PICKS = ("calibration-picks.json",)
+
+
+def calibration(res: Results) -> Blocks:
+    accuracy = []
+    for name, d in res.present(CALIBRATION_ACCURACY):
+        for setup, r in d["setups"].items():
+            accuracy.append([f"`{name}`", setup, f"{r['seeds'][0]}-{r['seeds'][1]}", d["renderer"],
+                             num(d["rgb_noise_std"], 0), str(r["poses_used_max"]),
+                             f"{num(r['translation_error_mm_median'], 2)} / {num(r['translation_error_mm_max'], 2)}",
+                             f"{num(r['rotation_error_deg_median'], 3)} / {num(r['rotation_error_deg_max'], 3)}",
+                             counts(r["methods_chosen"])])
+    picks = []
+    for name, d in res.present(CALIBRATION_PICKS):
+        c = d["calibration"]
+        picks.append([f"`{name}`", f"{len(d['scenes'])} x K={d['objects']} ({d['seed']}-{d['seed'] + len(d['scenes']) - 1})",
+                      f"{num(d['perturbation']['translation_m'] * 100, 1)} cm, {num(d['perturbation']['rotation_deg'], 1)} deg",
+                      *(f"{num(d[k]['pick_success'])} ({d[k]['picks']})" for k in ("unperturbed", "perturbed", "calibrated")),
+                      num(d["calibrated_minus_unperturbed"]),
+                      f"{num(c['translation_error_mm_median'], 2)} / {num(c['translation_error_mm_max'], 2)} mm, "
+                      f"{num(c['rotation_error_deg_median'], 3)} / {num(c['rotation_error_deg_max'], 3)} deg",
+                      counts(d["perturbed"]["failures_by_kind"])])
+    return {"calibration_accuracy": [*table(["file", "setup", "seeds", "renderer", "RGB noise", "poses",
+                                             "error mm median / max", "error deg median / max", "chosen"], accuracy),
+                                     *sources(res, CALIBRATION_ACCURACY)],
+            "calibration_picks": [*table(["file", "scenes (seeds)", "camera moved by", "unperturbed", "perturbed",
+                                          "calibrated", "calibrated - unperturbed", "calibration error median / max",
+                                          "perturbed failures"], picks), *sources(res, CALIBRATION_PICKS)]}
+
+
 def render(res: Results) -> str:
     """The page, from the results: the same results always give the same text."""
-    blocks = {k: v for build in (detection, picking, motion, cgn_audit, clutter, the_rest, ros_arm) for k, v in build(res).items()}
+    blocks = {k: v for build in (detection, picking, motion, cgn_audit, clutter, the_rest, ros_arm, calibration)
+              for k, v in build(res).items()}
     rest = [n for n in res.files if n not in res.used and n not in res.inputs]
     blocks["others"] = ["## Other results files", "", "Not in a table yet:", *sources(res, rest)] if rest else []
     out: Lines = []
