@@ -83,3 +83,25 @@ def _set_joints(client: int, robot: int, names: list[str], q: np.ndarray) -> Non
                for j in range(p.getNumJoints(robot, physicsClientId=client))}
     for name, value in zip(names, q, strict=True):
         p.resetJointState(robot, by_name[name], float(value), 0.0, physicsClientId=client)
+
+
+def test_calibrating_a_moved_camera_puts_the_silhouette_back_on_the_arm() -> None:
+    """The whole check as an operator meets it: the camera was moved (2 cm, 3 degrees) and the cell still
+    reports where it was, so the silhouette slides off; an eye-to-hand calibration of that camera, given to
+    the cell, puts the silhouette back on the arm."""
+    from calibration.cli import camera_pose_of
+    from calibration.sim import SimCalibrationConfig, run_sim_calibration
+    from core.camera_pose import apply_camera_pose
+    from sim.camera import CameraConfig, camera_at, camera_pose
+
+    believed = camera_pose(CameraConfig())
+    moved = camera_at(CameraConfig(), believed @ WRONG_BY)
+    result = run_sim_calibration(SimCalibrationConfig(seed=21, poses=8, camera=moved, use_egl=False))
+    with SimWorld(SceneSpec(seed=21, num_objects=1), camera=moved, use_egl=False, reported_camera_pose=believed) as w:
+        truth = w.true_arm_mask()
+        with ArmSilhouette(w.describe_arm()) as renderer:
+            before, _ = _misses(w, renderer, truth)
+            apply_camera_pose(w, camera_pose_of(result))
+            after, after_by_depth = _misses(w, renderer, truth)
+    assert before >= 0.3
+    assert after <= 0.1 and after_by_depth <= 0.1
