@@ -1,6 +1,7 @@
-"""``python -m calibration``: hand-eye calibration from the command line (today: in the sim), eye-to-hand
-(a fixed camera) or eye-in-hand (a wrist camera); the JSON report and, on request, the camera-pose file
-(``core.camera_pose``) that a console reads."""
+"""``pick-console calibrate`` (also ``python -m calibration``): hand-eye calibration from the command line,
+in the sim (eye-to-hand or eye-in-hand, against the truth) or on a ROS 2 cell (eye-to-hand, through its
+controllers and camera topics); the JSON report and, on request, the camera-pose file
+(``core.camera_pose``) that the console and the ROS nodes read."""
 
 from __future__ import annotations
 
@@ -31,33 +32,40 @@ BASE_FRAME = "panda_link0"
 
 DESCRIPTION = """\
 Hand-eye calibration: where is the camera in the robot's base frame (--setup eye-to-hand, a fixed
-camera, the default) or in its gripper frame (--setup eye-in-hand, a camera on the wrist)?
+camera, the default) or in its gripper frame (--setup eye-in-hand, a camera on the wrist)? A ChArUco board
+(--board-image writes it to print) is moved through up to --poses views, detected in each RGB frame (PnP
+on its corners), and every OpenCV hand-eye method (TSAI, PARK, HORAUD, ANDREFF, DANIILIDIS, SHAH, LI) is
+tried plus REPROJECTION, a joint refinement of the camera pose and the board's pose on every corner. The
+smallest RMS reprojection error is chosen; --camera-pose-out writes it as the file `pick-console
+--camera-pose` and `pick-console ros-camera-pose` read.
 
---sim builds a seeded sim cell. Eye-to-hand: the camera's eye and target jittered by the seed, a ChArUco
-board on the Panda's hand, --poses reachable views that face the camera. Eye-in-hand: a wrist camera on
-panda_hand whose mount the seed moves by a few mm and a degree or two, the board flat on the table,
---poses reachable views of it from 0.3-0.45 m, tilted and rolled. Either way every seed has its own
-ground truth, the views are planned from the nominal camera, the board is detected in each RGB frame
-(PnP on its corners), and every OpenCV hand-eye method (TSAI, PARK, HORAUD, ANDREFF, DANIILIDIS, SHAH,
-LI) is tried plus REPROJECTION, a joint refinement of the camera pose and the board's pose on every
-corner. Each method is scored by the spread of the board pose its pairs imply and by the corners' RMS
-reprojection error; the smallest reprojection error is chosen and compared with the sim's truth.
+--arm ros --camera ros: the cell on ROS 2 (eye-to-hand), the board fixed to the arm's hand, the views
+planned from the camera pose the cell publishes now (a rough one will do), the arm driven through its
+FollowJointTrajectory controller at --speed-scale. It reports how far the answer is from that pose.
+
+--sim: a seeded sim cell whose truth is known: the fixed camera's eye and target jittered by the seed
+(eye-to-hand, the board on the hand), or a wrist camera whose mount the seed moves (eye-in-hand, the board
+on the table). The answer is compared with the truth.
 """
 
 EPILOG = """\
 examples:
+  pick-console calibrate --board-image board.png                 # print at 100%: 40 mm squares
+  pick-console calibrate --arm ros --camera ros --camera-pose-out camera.json --json report.json
   python -m calibration --sim --seed 900 --poses 15 --json runs/calibration-900.json
   python -m calibration --sim --seed 3 --poses 8 --no-refine     # closed-form methods only
   python -m calibration --sim --setup eye-in-hand --seed 950 --json F --camera-pose-out wrist.json
 
-The JSON holds the setup, translation_error_mm and rotation_error_deg (chosen method against the
+The sim's JSON holds the setup, translation_error_mm and rotation_error_deg (chosen method against the
 truth), every method's residuals and errors, the chosen method, the poses planned and used, each
 station's corner count and PnP error, the camera pose estimated and true (4x4, OpenCV camera ->
 robot base for eye-to-hand: camera_in_base; -> gripper frame for eye-in-hand: camera_in_gripper), the
 board's pose estimated and true, and timings. --camera-pose-out writes the answer as a camera-pose file
 (parent panda_link0 and its world pose for eye-to-hand; for eye-in-hand the gripper frame and its world
-pose at the end of the run). Exit status 0 on a solved calibration, 1 when fewer than 3 views were
-usable, 2 on bad arguments.
+pose at the end of the run). With --arm ros the JSON has no truth: change_from_before_mm / _deg, the
+camera in the base and in the world, and every method's residuals. Exit status 0 on a solved
+calibration, 1 when it failed (fewer than 3 views usable, a move refused, stopped), 2 on bad arguments
+or a cell that does not answer.
 """
 
 
