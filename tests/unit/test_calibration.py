@@ -234,10 +234,11 @@ def test_board_spec_checks_its_fields() -> None:
 def test_the_board_image_prints_at_the_boards_scale(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["--board-image", str(tmp_path / "board.png")]) == 0
     image = cv2.imread(str(tmp_path / "board.png"), cv2.IMREAD_GRAYSCALE)
+    assert image is not None
     spec = BoardSpec()
-    assert image.shape[::-1] == spec.image().shape[::-1]
+    assert image.shape == spec.image().shape
     assert "print it at 100%" in capsys.readouterr().out
-    ids, _ = detect_corners(spec, cv2.cvtColor(image, cv2.COLOR_GRAY2RGB))
+    ids, _ = detect_corners(spec, np.asarray(cv2.cvtColor(image, cv2.COLOR_GRAY2RGB), dtype=np.uint8))
     assert len(ids) == (spec.squares_x - 1) * (spec.squares_y - 1)  # every inner corner found on the printout
 
 
