@@ -45,8 +45,9 @@ import os
 import platform
 import sys
 import time
+import zlib
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, cast, get_args
 
@@ -77,6 +78,8 @@ from perception.query import parse_query  # noqa: E402
 from perception.spatial import resolve  # noqa: E402
 from pipeline import PickPipeline  # noqa: E402
 from sim import CATALOG, CameraConfig, SceneSpec, SimWorld  # noqa: E402
+from sim.camera import camera_pose  # noqa: E402
+from sim.cameras import NAMED_CAMERAS, CameraVariant, parse_cameras  # noqa: E402
 from sim.noise import DEPTH_NOISE_KINDS, DepthNoise, check_kind  # noqa: E402
 
 DetectorName = Literal["proposals", "sliding-window"]
@@ -85,6 +88,8 @@ AnyDetector = Detector | SlidingWindowDetector
 POS_MARGIN_M = 0.02
 SIZE_RATIO = 1.6
 SPATIAL_PER_SCENE = 4
+VISIBLE_MIN_PIXELS = 20
+VISIBLE_MIN_AREA_M2 = 0.5e-4
 
 
 @dataclass
@@ -161,13 +166,33 @@ class GT:
     volume: float
 
 
+def visible_ids(world: SimWorld, frame: RGBDFrame) -> set[int]:
+    """The objects the frame shows: at least ``VISIBLE_MIN_PIXELS`` pixels and ``VISIBLE_MIN_AREA_M2`` of
+    surface (each pixel's footprint at its depth, (z / fx) x (z / fy)), so that a sliver at a frame's edge
+    is no target at any resolution (the default camera's 20 pixels are about 1 cm^2; the area bound bites
+    only on sharper or nearer cameras)."""
+    assert frame.segmentation is not None
+    k = frame.intrinsics
+    out = set()
+    for o in world.objects:
+        sel = frame.segmentation == o.object_id
+        if sel.sum() < VISIBLE_MIN_PIXELS:
+            continue
+        z = frame.depth[sel].astype(np.float64)
+        z = z[np.isfinite(z)]
+        if float(np.sum(z * z)) / (k.fx * k.fy) >= VISIBLE_MIN_AREA_M2:
+            out.add(o.object_id)
+    return out
+
+
 def ground_truth(world: SimWorld, frame: RGBDFrame) -> dict[int, GT]:
-    """Every object visible in the frame (>= 20 pixels) with its true centre (the sim's AABB centre)
+    """Every object visible in the frame (:func:`visible_ids`) with its true centre (the sim's AABB centre)
     and its catalog volume. (The median of the visible surface is not the centre: a tall cylinder's
     visible face sits centimetres nearer the camera than its middle.)"""
     out = {}
+    seen = visible_ids(world, frame)
     for o in world.objects:
-        if (frame.segmentation == o.object_id).sum() < 20:
+        if o.object_id not in seen:
             continue
         lo, hi = world.object_aabb(o.object_id)
         center = (np.asarray(lo, dtype=np.float64) + np.asarray(hi, dtype=np.float64)) / 2.0
@@ -246,7 +271,10 @@ def build_cases(world: SimWorld, frame: RGBDFrame, rng: np.random.Generator,
     objects = world.objects
     cases: list[QueryCase] = []
     present = {(o.entry.color, o.entry.category) for o in objects}
+    seen = visible_ids(world, frame)
     for obj in objects:
+        if obj.object_id not in seen:  # out of this camera's view: no target (still counts as present)
+            continue
         same_category = [o for o in objects if o.entry.category == obj.entry.category]
         if len(same_category) == 1:
             cases.append(QueryCase(_phrase(obj.entry.category, obj.entry.color, False, phrasings, rng), "category", obj.object_id))
@@ -433,6 +461,43 @@ def frame_detection(
     return lambda: detector.detect_many(frame, queries)
 
 
+def answer_frame(tally: Tally, detector: AnyDetector, world: SimWorld, frame: RGBDFrame, cases: list[QueryCase]) -> None:
+    """One timed ``detect_many`` over the frame's queries, scored into ``tally``."""
+    detect = frame_detection(detector, world, frame, [c.text for c in cases])
+    started = time.perf_counter()
+    results = detect()
+    tally.latencies_ms.append((time.perf_counter() - started) * 1000.0)
+    tally.passes.append(results[0].encoder_passes if results else 0)
+    tally.queries_per_frame.append(len(cases))
+    if results:
+        for stage, ms in results[0].timings_ms.items():
+            if stage in ("proposals", "windows", "encode"):
+                tally.stages_ms.setdefault(stage, []).append(float(ms))
+    score_frame(tally, cases, results, frame)
+
+
+def parse_camera_arg(text: str) -> list[CameraVariant]:
+    """``--camera`` -> the variants (``sim.cameras.parse_cameras``); SystemExit naming the known ones otherwise."""
+    try:
+        return parse_cameras(text)
+    except ValueError as error:
+        raise SystemExit(f"error: {error}") from error
+
+
+def query_rng(seed: int, camera: str) -> np.random.Generator:
+    """The stream a camera's queries are worded from: the default camera's is the one single-camera runs
+    always used (so its results replay), every other camera's its own, keyed by its name."""
+    return np.random.default_rng([seed, 1] if camera == "default" else [seed, 1, zlib.crc32(camera.encode())])
+
+
+def camera_record(config: CameraConfig) -> dict[str, object]:
+    """What a result says about its camera: the optics, the light and its pose (cam_to_world, OpenCV)."""
+    return {"width": config.width, "height": config.height, "fov_deg": config.fov_deg, "eye": list(config.eye),
+            "target": list(config.target), "up": list(config.up), "exposure": config.exposure, "tint": list(config.tint),
+            "light_direction": list(config.light_direction),
+            "cam_to_world": np.round(camera_pose(config), 6).tolist()}
+
+
 def parse_noises(text: str) -> list[DepthNoise]:
     """'none,dex' -> the depth noise kinds, in order; SystemExit naming the available ones otherwise."""
     kinds = [k.strip() for k in text.split(",") if k.strip()]
@@ -461,55 +526,51 @@ def run(args: argparse.Namespace) -> dict[str, object]:
 
         torch.set_num_threads(args.threads)
     encoder = make_encoder(args.model, autocast_dtype=_autocast(args.precision, args.model))
-    # Two streams: the scenes depend on the seed only, never on how the queries were worded.
+    cameras = parse_camera_arg(args.camera)
+    # Streams: the scenes depend on the seed only, never on how the queries were worded; each camera
+    # words its own queries (what it sees differs) from its own stream, the default camera's being the
+    # one a single-camera run has always used.
     rng_scenes = np.random.default_rng(args.seed)
-    rng = np.random.default_rng([args.seed, 1])
+    rngs = {c.name: query_rng(args.seed, c.name) for c in cameras}
     detectors: dict[str, AnyDetector] = {}
     noises = parse_noises(args.depth_noise)
-    runs = [(n, k) for n in names for k in noises]
+    runs = [(n, c.name, k) for c in cameras for n in names for k in noises]
     tallies = {run: Tally() for run in runs}
     for index in range(args.scenes):
         n_obj = args.objects if args.objects is not None else int(rng_scenes.integers(5, 9))
-        cases: list[QueryCase] | None = None
+        cases_of: dict[str, list[QueryCase]] = {}
         for noise in noises:
             # Depth noise seeded per scene (the scene's seed), so a run replays the same noise; with
             # several kinds, each renders the same scene and answers the same queries, back to back.
-            camera = CameraConfig(depth_noise=noise, noise_seed=args.seed + index)
-            world = SimWorld(SceneSpec(seed=args.seed + index, num_objects=n_obj), camera=camera)
+            world = SimWorld(SceneSpec(seed=args.seed + index, num_objects=n_obj),
+                             camera=replace(cameras[0].config, depth_noise=noise, noise_seed=args.seed + index))
             try:
-                # as PickPipeline.observe hands it on: the depth scale checked against the table
-                frame, _ = correct_depth_scale(world.render(), world.table_height)
-                assert frame.segmentation is not None
-                if cases is None:  # noise changes the depth only: the ground truth is the scene's
-                    cases = build_cases(world, frame, rng, phrasings)
-                queries = [c.text for c in cases]
-                for name in names:
-                    tally = tallies[(name, noise)]
-                    fresh = name not in detectors
-                    if fresh:
-                        detectors[name] = build_detector(name, encoder, args)
-                    detect = frame_detection(detectors[name], world, frame, queries)
-                    if fresh:
-                        detect()  # warm-up (lazy init, text cache of the prompts)
-                    started = time.perf_counter()
-                    results = detect()
-                    tally.latencies_ms.append((time.perf_counter() - started) * 1000.0)
-                    tally.passes.append(results[0].encoder_passes if results else 0)
-                    tally.queries_per_frame.append(len(queries))
-                    if results:
-                        for stage, ms in results[0].timings_ms.items():
-                            if stage in ("proposals", "windows", "encode"):
-                                tally.stages_ms.setdefault(stage, []).append(float(ms))
-                    score_frame(tally, cases, results, frame)
+                for cam in cameras:
+                    world.camera = replace(cam.config, depth_noise=noise, noise_seed=args.seed + index)
+                    # as PickPipeline.observe hands it on: the depth scale checked against the table
+                    frame, _ = correct_depth_scale(world.render(), world.table_height)
+                    assert frame.segmentation is not None
+                    if cam.name not in cases_of:  # noise changes the depth only: the ground truth is the scene's
+                        cases_of[cam.name] = build_cases(world, frame, rngs[cam.name], phrasings)
+                    for name in names:
+                        if name not in detectors:
+                            detectors[name] = build_detector(name, encoder, args)
+                            frame_detection(detectors[name], world, frame, [c.text for c in cases_of[cam.name]])()  # warm-up
+                        answer_frame(tallies[(name, cam.name, noise)], detectors[name], world, frame, cases_of[cam.name])
             finally:
                 world.close()
-        print(f"[{','.join(names)}/{args.model}] scene {index + 1}/{args.scenes}: {len(cases or [])} queries, "
-              + ", ".join(f"{n}{'' if len(noises) == 1 else '/' + k} {tallies[(n, k)].latencies_ms[-1]:.0f} ms" for n, k in runs),
+        print(f"[{','.join(names)}/{args.model}] scene {index + 1}/{args.scenes}: "
+              + ", ".join(f"{c}: {len(q)} queries" for c, q in cases_of.items()) + "; "
+              + ", ".join(f"{n}{'' if len(cameras) == 1 else '/' + c}{'' if len(noises) == 1 else '/' + k} "
+                          f"{tallies[(n, c, k)].latencies_ms[-1]:.0f} ms" for n, c, k in runs),
               file=sys.stderr, flush=True)
     results_out = []
-    for n, k in runs:
-        summary = summarise(n, detectors[n], tallies[(n, k)], args.model, args.scenes, args.seed)
+    by_name = {c.name: c for c in cameras}
+    for n, c, k in runs:
+        summary = summarise(n, detectors[n], tallies[(n, c, k)], args.model, args.scenes, args.seed)
         summary["depth_noise"] = k
+        summary["camera"] = c
+        summary["camera_config"] = camera_record(by_name[c].config)
         results_out.append(summary)
     payload: dict[str, object] = {
         "command": "python -m benchmarks.detect " + " ".join(sys.argv[1:] if args.argv is None else args.argv),
@@ -523,6 +584,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         "precision_ours": str(getattr(encoder, "autocast_dtype", None)),
         "clahe": bool(args.clahe),
         "depth_noise": args.depth_noise,
+        "camera": args.camera,
         "results": results_out,
     }
     if len(noises) > 1 and "none" in noises:
@@ -530,11 +592,11 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         # per-scene ratio is the least load-sensitive latency comparison on a shared machine.
         ratios: dict[str, dict[str, float]] = {}
         for n in names:
-            base = tallies[(n, "none")].latencies_ms
+            base = tallies[(n, cameras[0].name, "none")].latencies_ms
             for k in noises:
                 if k == "none":
                     continue
-                lat = tallies[(n, k)].latencies_ms
+                lat = tallies[(n, cameras[0].name, k)].latencies_ms
                 ratios[f"{n}/{k}"] = {
                     "latency_median_ratio": float(np.median(lat) / max(np.median(base), 1e-9)),
                     "latency_paired_ratio_median": float(np.median(np.asarray(lat) / np.maximum(np.asarray(base), 1e-9))),
@@ -542,7 +604,8 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         payload["latency_vs_noise_free"] = ratios
     if "proposals" in names and "sliding-window" in names:
         ours = next(r for r in results_out if r["detector"] == "proposals" and r["depth_noise"] == noises[0])
-        base = next(r for r in results_out if r["detector"] == "sliding-window" and r["depth_noise"] == noises[0])
+        base = next(r for r in results_out if r["detector"] == "sliding-window" and r["depth_noise"] == noises[0]
+                    and r["camera"] == ours["camera"])
         payload["speedup"] = _num(base["latency_ms_median"]) / max(_num(ours["latency_ms_median"]), 1e-9)
         payload["speedup_p90"] = _num(base["latency_ms_p90"]) / max(_num(ours["latency_ms_p90"]), 1e-9)
         if ours["grounding_top1"] is not None and base["grounding_top1"] is not None:
@@ -573,6 +636,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="the sim camera's depth noise, comma-separated for several in one run: "
                              f"{', '.join(DEPTH_NOISE_KINDS)} (sim.noise; seeded per scene by the scene's seed; "
                              "several kinds render each scene once per kind and answer the same queries)")
+    parser.add_argument("--camera", default="default",
+                        help=f"comma-separated camera variants, each reported as its own result: {', '.join(NAMED_CAMERAS)}, "
+                             "random:N (N held-out random poses), random-tune:N (the tuning split's) (sim.cameras)")
     parser.add_argument("--no-touching", action="store_true", help="skip the crafted touching-objects proposal check")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     args = parser.parse_args(argv)

@@ -38,7 +38,11 @@ class CameraConfig:
     """A fixed pinhole camera. fov_deg is the vertical field of view. Default: in front of the
     table, above it, looking down at the workspace, so every object and the tray are in view.
     depth_noise / noise_seed: the depth noise model and its seed (see the module); give each round of a
-    benchmark its own noise_seed (e.g. the scene seed), or every round draws the same noise sequence."""
+    benchmark its own noise_seed (e.g. the scene seed), or every round draws the same noise sequence.
+    exposure / tint: the sensor's gain and its per-channel (r, g, b) white balance, applied to the rendered
+    colour (clipped to 0-255): how a dim room or a warm lamp reaches the image. They exist because the EGL
+    renderer ignores pybullet's light parameters (``light_direction`` changes only the tiny renderer's
+    frames); 1.0 and (1, 1, 1), the defaults, leave the render untouched."""
 
     width: int = 640
     height: int = 480
@@ -51,11 +55,15 @@ class CameraConfig:
     light_direction: tuple[float, float, float] = (0.6, -0.4, 1.0)
     depth_noise: DepthNoise = "none"
     noise_seed: int = 0
+    exposure: float = 1.0
+    tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     def __post_init__(self) -> None:
         check_kind(self.depth_noise)
         if self.noise_seed < 0:
             raise ValueError("noise_seed must be >= 0")
+        if not self.exposure > 0 or not all(t > 0 for t in self.tint):
+            raise ValueError("exposure and tint must be > 0")
 
     def view_matrix(self, client: int) -> list[float]:
         return list(p.computeViewMatrix(self.eye, self.target, self.up, physicsClientId=client))
@@ -193,6 +201,9 @@ def render(
     )
     h, w = config.height, config.width
     rgb = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3].copy()
+    if config.exposure != 1.0 or config.tint != (1.0, 1.0, 1.0):
+        gain = config.exposure * np.asarray(config.tint, dtype=np.float32)
+        rgb = np.clip(np.rint(rgb.astype(np.float32) * gain), 0, 255).astype(np.uint8)
     d = np.asarray(depth_buf, dtype=np.float64).reshape(h, w)
     near, far = config.near, config.far
     depth = (far * near / (far - (far - near) * d)).astype(np.float32)

@@ -80,3 +80,40 @@ def test_queries_from_ground_truth_and_phrasings():
 def test_unknown_detector_is_refused():
     with pytest.raises(SystemExit, match="unknown detector"):
         bench.main(["--scenes", "1", "--detector", "yolo", "--model", "random:tiny"])
+
+
+def test_each_camera_is_its_own_result_with_its_pose(tmp_path):
+    out = tmp_path / "cams.json"
+    bench.main(["--scenes", "1", "--seed", "1000", "--objects", "5", "--model", "random:tiny", "--no-touching",
+                "--camera", "default,top-down,low-res", "--json", str(out)])
+    res = {r["camera"]: r for r in json.loads(out.read_text())["results"]}
+    assert list(res) == ["default", "top-down", "low-res"]
+    assert res["low-res"]["camera_config"]["width"] == 424 and res["low-res"]["camera_config"]["height"] == 240
+    down = np.asarray(res["top-down"]["camera_config"]["cam_to_world"])
+    assert down[:3, 2] == pytest.approx([0.0, 0.0, -1.0], abs=1e-6)
+    for r in res.values():
+        for f in FIELDS:
+            assert f in r, f
+        assert r["absent_queries"] == 1
+
+
+def test_a_camera_asks_only_about_the_objects_it_shows():
+    from dataclasses import replace
+
+    from sim import CameraConfig, SceneSpec, SimWorld
+
+    # a narrow lens aimed at one corner of the placing region: some objects are out of its view
+    with SimWorld(SceneSpec(seed=1003, num_objects=8),
+                  camera=replace(CameraConfig(), fov_deg=20.0, target=(0.35, 0.25, 0.0))) as world:
+        frame = world.render()
+        cases = bench.build_cases(world, frame, np.random.default_rng(0))
+        shown = bench.visible_ids(world, frame)
+        all_ids = {o.object_id for o in world.objects}
+    assert shown and shown < all_ids
+    targets = {c.target_id for c in cases if c.target_id is not None}
+    assert targets and targets <= shown
+
+
+def test_an_unknown_camera_is_refused():
+    with pytest.raises(SystemExit, match="unknown camera"):
+        bench.main(["--scenes", "1", "--camera", "fisheye", "--model", "random:tiny"])
