@@ -75,7 +75,7 @@ from core.frames import RGBDFrame  # noqa: E402
 from perception import Detector, make_encoder  # noqa: E402
 from perception.depth_scale import correct_depth_scale  # noqa: E402
 from perception.query import parse_query  # noqa: E402
-from perception.spatial import resolve  # noqa: E402
+from perception.spatial import depth_at, lateral_at, resolve  # noqa: E402
 from pipeline import PickPipeline  # noqa: E402
 from sim import CATALOG, CameraConfig, SceneSpec, SimWorld  # noqa: E402
 from sim.camera import camera_pose  # noqa: E402
@@ -86,6 +86,7 @@ DetectorName = Literal["proposals", "sliding-window"]
 DETECTORS: tuple[DetectorName, ...] = get_args(DetectorName)
 AnyDetector = Detector | SlidingWindowDetector
 POS_MARGIN_M = 0.02
+LATERAL_MARGIN = 0.02  # tangent of the bearing (``perception.spatial.lateral_at``): 2 cm at 1 m
 SIZE_RATIO = 1.6
 SPATIAL_PER_SCENE = 4
 VISIBLE_MIN_PIXELS = 20
@@ -201,10 +202,13 @@ def ground_truth(world: SimWorld, frame: RGBDFrame) -> dict[int, GT]:
 
 
 def _spatial_cases(gts: dict[int, GT], cam: np.ndarray, rng: np.random.Generator) -> list[QueryCase]:
-    """Spatial queries with one clear answer (margins: 2 cm in position, 1.6x in volume)."""
-    eye, right = cam[:3, 3], cam[:3, 0]
-    lat = {i: float((g.center - eye) @ right) for i, g in gts.items()}
-    dist = {i: float(np.linalg.norm(g.center - eye)) for i, g in gts.items()}
+    """Spatial queries with one clear answer (margins: 2 cm in depth and gaps, 0.02 in the lateral bearing's
+    tangent (2 cm at 1 m), 1.6x in volume). Positions are the
+    words' own definitions (``perception.spatial.lateral_at`` / ``depth_at``: image columns, and depth on
+    the table towards the image's top edge) applied to the true centres, so any camera pose is judged by
+    what its image shows."""
+    lat = {i: lateral_at(g.center, cam) for i, g in gts.items()}
+    dist = {i: depth_at(g.center, cam) for i, g in gts.items()}
     vol = {i: g.volume for i, g in gts.items()}
     cats = [g.category for g in gts.values()]
     groups: list[tuple[str, list[int]]] = [("object", sorted(gts))]
@@ -229,19 +233,19 @@ def _spatial_cases(gts: dict[int, GT], cam: np.ndarray, rng: np.random.Generator
     for phrase, members in groups:
         if len(members) < 2:
             continue
-        for rel, key, sign, ratio, templates in (
-            ("leftmost", lat, 1, False, ["the leftmost {p}", "the {p} on the left"]),
-            ("rightmost", lat, -1, False, ["the rightmost {p}", "the {p} on the right"]),
-            ("nearest", dist, 1, False, ["the nearest {p}", "the {p} closest to the camera"]),
-            ("farthest", dist, -1, False, ["the farthest {p}", "the furthest {p}"]),
-            ("largest", vol, -1, True, ["the largest {p}", "the biggest {p}"]),
-            ("smallest", vol, 1, True, ["the smallest {p}", "the tiniest {p}"]),
+        for rel, key, sign, margin, ratio, templates in (
+            ("leftmost", lat, 1, LATERAL_MARGIN, False, ["the leftmost {p}", "the {p} on the left"]),
+            ("rightmost", lat, -1, LATERAL_MARGIN, False, ["the rightmost {p}", "the {p} on the right"]),
+            ("nearest", dist, 1, POS_MARGIN_M, False, ["the nearest {p}", "the {p} closest to the camera"]),
+            ("farthest", dist, -1, POS_MARGIN_M, False, ["the farthest {p}", "the furthest {p}"]),
+            ("largest", vol, -1, SIZE_RATIO, True, ["the largest {p}", "the biggest {p}"]),
+            ("smallest", vol, 1, SIZE_RATIO, True, ["the smallest {p}", "the tiniest {p}"]),
         ):
             order = sorted(members, key=lambda i: sign * key[i])
-            if clear(order, key, 0, SIZE_RATIO if ratio else POS_MARGIN_M, ratio):
+            if clear(order, key, 0, margin, ratio):
                 t = templates[int(rng.integers(len(templates)))].format(p=phrase)
                 cases.append(QueryCase(t, "spatial", order[0], rel, members))
-            if len(members) >= 3 and rel in ("leftmost", "rightmost") and clear(order, key, 1, POS_MARGIN_M):
+            if len(members) >= 3 and rel in ("leftmost", "rightmost") and clear(order, key, 1, margin):
                 side = "left" if rel == "leftmost" else "right"
                 cases.append(QueryCase(f"the second {phrase} from the {side}", "spatial", order[1], f"2nd {rel}", members))
         for r in refs:
@@ -250,7 +254,7 @@ def _spatial_cases(gts: dict[int, GT], cam: np.ndarray, rng: np.random.Generator
             ctr = gts[r].center[:2]
             gap = {i: float(np.linalg.norm(gts[i].center[:2] - ctr)) for i in others}
             for rel, side in (("left_of", -1), ("right_of", 1), ("next_to", 0)):
-                if side and any(abs(lat[i] - lat[r]) < POS_MARGIN_M for i in others):
+                if side and any(abs(lat[i] - lat[r]) < LATERAL_MARGIN for i in others):
                     continue
                 pool = [i for i in others if side == 0 or side * (lat[i] - lat[r]) > 0]
                 if not pool:

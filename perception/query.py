@@ -18,7 +18,7 @@ values (``QueryParse.spatial``; their display names in ``QueryParse.relations``)
     left_of X     "(to/on the) left of X"
     right_of X    "(to/on the) right of X"
     next_to X     "next to X", "beside X", "near X", "by X", "closest/nearest (to) the X"
-    behind X      "behind X" (farther from the camera than X)
+    behind X      "behind X" (farther up the image than X, on the table: see perception.spatial)
     in_front_of X "in front of X"
     in tray       "in/inside the tray|bin|basket"
 

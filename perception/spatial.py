@@ -1,12 +1,28 @@
 """Spatial relations resolved in 3D from the proposals' geometry (the model never sees these words).
 
+The words mean what the operator sees in the camera image, whatever the camera's pose: left / right are
+the image's columns, near / far its bottom and top edges (the near side and the far side of the table as
+the image shows it). Each is computed from the 3D box centre and the camera pose, not from the mask's
+pixels (a mask may be clipped or merged), so that a tall object's top does not count as farther than its
+footprint, and with any camera: straight down, from the side, low, rolled.
+
 Conventions (world frame, metres; the camera pose comes with the frame):
 
-- lateral position: the object's 3D box centre projected on the camera's right axis (x of the OpenCV
-  camera frame), so "left" and "right" mean what the operator sees in the camera image, measured in
-  3D rather than from pixel columns;
-- distance: Euclidean distance from the camera centre to the box centre ("nearest", "farthest",
-  "behind", "in front of");
+- lateral position (:func:`lateral_at`): the image column of the object's 3D box centre, as the tangent
+  of its bearing right of the optical axis (x / z in the OpenCV camera frame, (u - cx) / fx): larger is
+  further right in the image ("leftmost", "rightmost", "left of", "right of"). The column, not the offset
+  along the camera's x axis: from a low camera a far object a little left of the middle is further left
+  in 3D than a near one at the image's left edge, but the operator sees the near one leftmost;
+- depth on the table (:func:`depth_at`): the box centre's horizontal position along the table direction
+  that runs up the image, :func:`far_direction`: the horizontal part of the camera's forward axis plus
+  its image-up axis (z - y of the OpenCV frame). Larger is nearer the image's top edge, the far side:
+  "farthest", "behind X"; smaller is nearer its bottom edge: "nearest" ("closest (to the camera)", "from
+  the front"), "in front of X". For a camera looking obliquely down (the default), that direction is
+  where the camera looks, so this is the depth of the object's footprint from the camera: a line across
+  the table at one depth is one image row for an unrolled camera. For a camera looking straight down it
+  is the image's up direction, where distance from the camera would only rank heights. Only a camera whose
+  forward and image-up axes cancel horizontally (looking up, upside down) has no such direction; there the
+  Euclidean distance from the camera centre stands in;
 - size: the volume of the oriented 3D box;
 - height: the object's highest point ("topmost": the one on top of a pile; "bottommost": the lowest top);
 - "next to X": the smallest horizontal (xy) distance between box centres, X itself excluded;
@@ -34,15 +50,48 @@ from core.detection import BINARY_RELATIONS, ObjectProposal, Relation
 from core.vocabulary import SUPERLATIVES, SuperlativeKind, is_superlative, region_named
 
 Region = tuple[tuple[float, float, float], tuple[float, float, float]]
+FAR_DIRECTION_MIN = 1e-6
+"""Below this length the horizontal part of (forward - down) gives no far direction (see the module)."""
+MIN_DEPTH_M = 1e-3
+"""The smallest camera-frame depth :func:`lateral_at` divides by."""
+
+
+def lateral_at(center: npt.ArrayLike, cam_to_world: npt.NDArray[np.float64]) -> float:
+    """A world point's image column as the tangent of its bearing (x / z in the camera frame; larger =
+    further right in the image). Points at or behind the camera plane count as at ``MIN_DEPTH_M``."""
+    cam = np.asarray(cam_to_world, dtype=np.float64)
+    rel = np.asarray(center, dtype=np.float64) - cam[:3, 3]
+    return float(rel @ cam[:3, 0]) / max(float(rel @ cam[:3, 2]), MIN_DEPTH_M)
+
+
+def far_direction(cam_to_world: npt.NDArray[np.float64]) -> npt.NDArray[np.float64] | None:
+    """The unit horizontal direction on the table that runs up the image (see the module), or None for a
+    camera that has none."""
+    cam = np.asarray(cam_to_world, dtype=np.float64)
+    away = cam[:3, 2] - cam[:3, 1]
+    away[2] = 0.0
+    norm = float(np.linalg.norm(away))
+    return away / norm if norm > FAR_DIRECTION_MIN else None
+
+
+def depth_at(center: npt.ArrayLike, cam_to_world: npt.NDArray[np.float64]) -> float:
+    """A world point's depth on the table as the image shows it (larger = nearer the image's top edge,
+    the far side; see the module), from the camera's foot point; the distance from the camera where the
+    camera has no far direction."""
+    cam = np.asarray(cam_to_world, dtype=np.float64)
+    rel = np.asarray(center, dtype=np.float64) - cam[:3, 3]
+    far = far_direction(cam)
+    return float(np.linalg.norm(rel)) if far is None else float(rel @ far)
 
 
 def lateral(p: ObjectProposal, cam_to_world: npt.NDArray[np.float64]) -> float:
-    """Position along the camera's right axis (larger = further right in the image)."""
-    return float((np.asarray(p.center) - cam_to_world[:3, 3]) @ cam_to_world[:3, 0])
+    """A proposal's :func:`lateral_at` (its box centre)."""
+    return lateral_at(p.center, cam_to_world)
 
 
-def distance(p: ObjectProposal, cam_to_world: npt.NDArray[np.float64]) -> float:
-    return float(np.linalg.norm(np.asarray(p.center) - cam_to_world[:3, 3]))
+def depth(p: ObjectProposal, cam_to_world: npt.NDArray[np.float64]) -> float:
+    """A proposal's :func:`depth_at` (its box centre)."""
+    return depth_at(p.center, cam_to_world)
 
 
 def volume(p: ObjectProposal) -> float:
@@ -56,9 +105,9 @@ def superlative_key(kind: SuperlativeKind, p: ObjectProposal, cam_to_world: npt.
     if kind == "rightmost":
         return -lateral(p, cam_to_world)
     if kind == "nearest":
-        return distance(p, cam_to_world)
+        return depth(p, cam_to_world)
     if kind == "farthest":
-        return -distance(p, cam_to_world)
+        return -depth(p, cam_to_world)
     if kind == "largest":
         return -volume(p)
     if kind == "smallest":
@@ -154,9 +203,9 @@ def resolve(
             elif rel.kind == "right_of":
                 idx = [i for i in idx if lateral(candidates[i], cam) > lateral(ref, cam)]
             elif rel.kind == "behind":
-                idx = [i for i in idx if distance(candidates[i], cam) > distance(ref, cam)]
+                idx = [i for i in idx if depth(candidates[i], cam) > depth(ref, cam)]
             elif rel.kind == "in_front_of":
-                idx = [i for i in idx if distance(candidates[i], cam) < distance(ref, cam)]
+                idx = [i for i in idx if depth(candidates[i], cam) < depth(ref, cam)]
             notes.append(f"{rel.describe()}: reference at {np.round(ref.center, 3).tolist()}, {len(idx)} candidate(s) satisfy")
             if not idx:
                 return Resolution([], notes, failed=True)
