@@ -11,6 +11,7 @@ from core.detection import ObjectProposal
 from core.geometry import rotation_about_z
 from perception.proposals.arrays import present_labels, take_rows
 from perception.proposals.config import ProposalConfig
+from perception.proposals.scale import covers_min_area
 
 TRIM_MIN_POINTS = 20
 """Boxes of fewer points than this are never trimmed (a quantile of a handful of points is one of them)."""
@@ -70,14 +71,16 @@ def build_proposals(
     plane: npt.NDArray[np.float64] | None,
     shape: tuple[int, int],
     config: ProposalConfig,
+    areas: npt.NDArray[np.float64],
     holes: npt.NDArray[np.bool_] | None = None,
     trim: tuple[float, float] = (0.0, 0.0),
 ) -> tuple[list[ObjectProposal], npt.NDArray[np.int64]]:
     """Per-cluster masks, boxes and clouds; ids renumbered 0.. left to right in the image. Returns the
     proposals and the points' labels renumbered to their ids (-1 for clusters that are no object).
 
-    Clusters with fewer than ``min_object_pixels`` pixels, or wider than ``max_object_extent``, are
-    not objects. holes: pixels with no depth; those a mask encloses (its 5x5 closing) join it (first
+    Clusters whose pixels cover less than ``min_object_area`` (``areas``: each point's pixel footprint,
+    :func:`~perception.proposals.scale.pixel_areas`) or number fewer than ``min_object_pixels``, or wider
+    than ``max_object_extent``, are not objects. holes: pixels with no depth; those a mask encloses (its 5x5 closing) join it (first
     come first served), the points and boxes stay those of the pixels with depth. trim: (trim,
     trim_top) of :func:`oriented_box`."""
     h, w = shape
@@ -85,7 +88,7 @@ def build_proposals(
     candidates = []
     for lab in present_labels(labels_full):
         sel = np.flatnonzero(labels_full == lab)
-        if len(sel) < config.min_object_pixels:
+        if not covers_min_area(areas[sel], config):
             continue
         opts = take_rows(pts, sel)
         center, extents, rot = oriented_box(opts, plane, *trim)

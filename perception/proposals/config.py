@@ -20,7 +20,9 @@ class ProposalConfig:
 
     # --- Table plane (perception.proposals.plane) ---------------------------------------------------
     voxel_size: float = 0.005
-    """Voxel edge of the downsampled cloud that DBSCAN clusters."""
+    """Voxel edge of the downsampled cloud that DBSCAN clusters. With it ``dbscan_eps``,
+    ``assign_max_distance`` and ``min_object_points`` are for a cloud sampled finer than a voxel; a coarser
+    one (a camera whose pixels cover more than a voxel) scales them (``perception.proposals.scale``)."""
     plane_distance_threshold: float = 0.006
     """RANSAC inlier distance for the table plane; also how far below the table a band pixel may lie."""
     plane_ransac_iterations: int = 300
@@ -47,8 +49,13 @@ class ProposalConfig:
     """DBSCAN core-point neighbour count; fewer voxels than this make no cluster at all."""
     min_object_points: int = 15
     """Minimum voxel points in a cluster."""
-    min_object_pixels: int = 40
-    """Minimum full-resolution mask pixels."""
+    min_object_area: float = 1.6e-4
+    """Minimum surface a mask covers (m^2; each pixel counts its footprint at its depth, see
+    :mod:`perception.proposals.scale`), so the same objects pass at any resolution, lens or distance. 1.6 cm^2
+    is the 40 pixels this used to be, at the default camera's 0.92 m."""
+    min_object_pixels: int = 12
+    """Floor under ``min_object_area``: a mask of fewer pixels is no object at any resolution (too few to
+    crop, name or box)."""
     max_object_extent: float = 0.6
     """Clusters wider than this (largest horizontal side) are not objects (walls, the table edge)."""
     assign_max_distance: float = 0.012
@@ -86,7 +93,7 @@ class ProposalConfig:
     """The fraction of a same-coloured part's points (xy) inside the convex hull of the others' at or
     above which it belongs to them."""
     split_min_fraction: float = 0.08
-    """A part must hold this fraction of its cluster's pixels (and ``min_object_pixels``) to stand alone."""
+    """A part must hold this fraction of its cluster's pixels (and cover ``min_object_area``) to stand alone."""
 
     # --- Merging fragments (perception.proposals.clusters) --------------------------------------------
     merge_fragments: bool = True

@@ -43,6 +43,7 @@ from perception.proposals.noise_clusters import drop_noise_clusters
 from perception.proposals.plane import find_table_plane, plane_height
 from perception.proposals.points import RayCache, valid_points
 from perception.proposals.result import ProposalSet, display_subsample, empty_proposal_set
+from perception.proposals.scale import for_sampling, pixel_areas
 from perception.proposals.split import split_touching
 
 NO_TABLE_FLOOR_PERCENTILE = 1.0
@@ -202,13 +203,15 @@ def _cluster_objects(
     clusters."""
     if len(above_idx) < config.min_object_points:
         return None
+    k = cloud.frame.intrinsics
+    sampled = for_sampling(config, cloud.depth.ravel()[cloud.flat_idx[above_idx]], k.fx, k.fy)
     with timer.step("cluster"):
-        clusters = cluster_voxels(take_rows(cloud.points, above_idx), config)
+        clusters = cluster_voxels(take_rows(cloud.points, above_idx), sampled)
     if not clusters.any():
         return None
     labels = np.full(len(cloud.points), -1, dtype=np.int64)
     with timer.step("assign"):
-        labels[above_idx] = label_points(clusters, config.assign_max_distance)
+        labels[above_idx] = label_points(clusters, sampled.assign_max_distance)
         if evidence is not None:
             drop_noise_clusters(evidence, cloud.flat_idx, labels, np.asarray(cloud.frame.rgb), cloud.shape, config)
         if config.grow_xy_radius > 0:
@@ -219,9 +222,16 @@ def _cluster_objects(
     if config.split_touching:
         with timer.step("split"):
             split_touching(
-                cloud.frame, cloud.flat_idx, cloud.points, labels, cloud.shape, config, cloud.depth, evidence is not None
+                cloud.frame, cloud.flat_idx, cloud.points, labels, cloud.shape, config, cloud.depth, evidence is not None,
+                areas=_pixel_areas(cloud),
             )
     return labels
+
+
+def _pixel_areas(cloud: _FrameCloud) -> npt.NDArray[np.float64]:
+    """Each point's pixel footprint (m^2) at its depth (:func:`~perception.proposals.scale.pixel_areas`)."""
+    k = cloud.frame.intrinsics
+    return pixel_areas(cloud.depth.ravel()[cloud.flat_idx], k.fx, k.fy)
 
 
 def _make_proposals(
@@ -249,6 +259,7 @@ def _make_proposals(
             plane,
             cloud.shape,
             config,
+            _pixel_areas(cloud),
             holes=~(np.isfinite(depth) & (depth > 0)) if (dropouts and config.fill_holes) else None,
             trim=(config.box_trim, config.box_trim_top) if (noisy or dropouts) else (0.0, 0.0),
         )

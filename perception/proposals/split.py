@@ -19,6 +19,7 @@ from core.frames import RGBDFrame
 from perception.proposals.arrays import present_labels
 from perception.proposals.config import ProposalConfig
 from perception.proposals.merge import DARK_TOTAL
+from perception.proposals.scale import min_pixels
 
 SEED_MAX_POINTS = 3000
 """Each seed part vouches for its pixels with an evenly spaced sample of at most this many points."""
@@ -52,12 +53,14 @@ def split_touching(
     config: ProposalConfig,
     depth: npt.NDArray[np.floating] | None = None,
     noisy: bool = False,
+    areas: npt.NDArray[np.float64] | None = None,
 ) -> None:
     """Split (in place) clusters that hold several touching objects; new parts get new labels.
 
     Pixels next to a depth jump (``split_depth_jump``) or a chromaticity edge (``split_chroma_jump``)
     are edges; the connected parts of the rest holding at least ``split_min_fraction`` of the cluster
-    (and ``min_object_pixels``) are seeds. Chromaticity (colour with brightness divided out) changes
+    (and cover ``min_object_area``: ``areas``, each point's pixel footprint; without them
+    ``min_object_pixels`` pixels) are seeds. Chromaticity (colour with brightness divided out) changes
     between two differently coloured objects but not across the shaded faces of one. Seeds whose
     median chromaticities agree are grouped again and seeds too dark to have a colour join the largest
     group, unless they stand apart in the horizontal plane (``split_same_colour``). Objects of one
@@ -73,7 +76,8 @@ def split_touching(
     rgb_full = np.asarray(frame.rgb)
     for lab in present_labels(labels_full):
         sel = np.flatnonzero(labels_full == lab)
-        min_part = max(config.min_object_pixels, int(config.split_min_fraction * len(sel)))
+        least = config.min_object_pixels if areas is None else min_pixels(areas[sel], config)
+        min_part = max(least, int(config.split_min_fraction * len(sel)))
         if len(sel) < 2 * min_part:
             continue
         patch = _cut_patch(flat_idx[sel], w, depth_full, rgb_full)
