@@ -164,6 +164,52 @@ PICK = ("pick-k1.json", "pick-k1-ours-only.json", "pick-k6.json", "pick-k6-ours-
 CGN_PICKS = ("cgn-audit-pick-k1-10-before.json", "cgn-audit-pick-k1-10-after.json", "cgn-audit-pick-k1-40-after.json")
 
 
+CAMERAS_PREFIX = "detect-embedded-cameras"
+CAMERA_DEFAULT = (("detect-embedded-60scenes.json", "detect-embedded-60scenes-cameras-code.json"),
+                  ("detect-embedded-operators-tune.json", "detect-embedded-operators-tune-cameras-code.json"),
+                  ("detect-embedded-operators-heldout.json", "detect-embedded-operators-heldout-cameras-code.json"),
+                  ("detect-embedded-operators-heldout-objects.json",
+                   "detect-embedded-operators-heldout-objects-cameras-code.json"))
+
+
+def camera_pose_text(r: Json) -> str:
+    """A result's camera in a few words: resolution, vertical fov, eye, and the exposure when not 1."""
+    c = r.get("camera_config") or {}
+    if not c:
+        return "–"
+    eye = ", ".join(num(v, 2) for v in c["eye"])
+    light = "" if c.get("exposure", 1.0) == 1.0 else f", exposure {num(c['exposure'], 2)}"
+    tint = "" if list(c.get("tint", [1, 1, 1])) == [1, 1, 1] else ", tint " + "/".join(num(v, 2) for v in c["tint"])
+    return f"{c['width']}x{c['height']}, fov {num(c['fov_deg'], 0)}, eye ({eye}){light}{tint}"
+
+
+def cameras(res: Results) -> Blocks:
+    """Per camera variant of every ``detect-embedded-cameras*.json``; and the default camera's files run
+    again on the camera-independent code, beside the files they repeat."""
+    rows = []
+    names = sorted(n for n in res.files if n.startswith(CAMERAS_PREFIX))
+    for name, d in res.present(names):
+        for i, r in enumerate(d["results"]):
+            rows.append([first(name, i), str(r.get("camera", "default")), camera_pose_text(r),
+                         f"{r['scenes']} / {r['queries']}", top1(r),
+                         f"{num(r['false_positive_rate'])} ({r['absent_queries']})",
+                         f"{num(r.get('spatial_relation_accuracy'))} ({num(r.get('spatial_relation_cases'))})",
+                         num(r["mask_iou_median"])])
+    again = []
+    for before, after in CAMERA_DEFAULT:
+        for name, d in res.present((before, after)):
+            r = next(r for r in d["results"] if r["detector"] == "proposals")
+            again.append([f"`{name}`", "repeats `" + before + "`" if name == after else "as committed",
+                          f"{r['scenes']} / {r['queries']}", top1(r),
+                          f"{num(r['false_positive_rate'])} ({r['absent_queries']})",
+                          f"{num(r.get('spatial_relation_accuracy'))} ({num(r.get('spatial_relation_cases'))})"])
+    return {"cameras": [*table(["file", "camera", "pose", "scenes / queries", TOP1, "false positives",
+                                "spatial relations correct (cases)", "mask IoU median"], rows), *sources(res, names)],
+            "cameras_default": [*table(["file", "run", "scenes / queries", TOP1, "false positives",
+                                        "spatial relations correct (cases)"], again),
+                                *sources(res, [a for _, a in CAMERA_DEFAULT])]}
+
+
 def top1(r: Json) -> str:
     if str(r["model"]).startswith("random:"):
         return "random weights: timing only"
@@ -504,6 +550,17 @@ TEMPLATE = """
 
     The held-out phrasings (`{color}` is the object's colour): @phrasings
 
+    ## Detection across cameras
+    `benchmarks.detect --camera NAMES` renders every scene once per camera variant (`sim.cameras`: named ones, and
+    `random:N`, held-out random poses from low angles to straight down, 0.5-1.5 m, fov 40-75, 320-1280 px wide,
+    exposure and tint) and reports each as its own result, same rules; only objects a camera shows (20 pixels and
+    0.5 cm^2) are targets. Spatial words are the image's: left / right its columns, near / far its bottom / top
+    edge on the table (`perception.spatial`), for the ground truth as for the detector. `-before` is the code and
+    model before the camera work (spatial words by distance from the camera, a 40-pixel minimum object). @cameras
+
+    The default camera's own files run again on the code that measures every camera, beside the files as
+    committed: @cameras_default
+
     ## Grasping: pick K=1 and K=6
     `benchmarks.pick`: each graspable object of a seeded scene is the target in turn, through its ground-truth mask
     (so only grasping is tested); each planner's top valid grasp becomes a pick plan that pybullet executes, the scene
@@ -717,7 +774,7 @@ def ros_arm(res: Results) -> Blocks:
 
 def render(res: Results) -> str:
     """The page, from the results: the same results always give the same text."""
-    blocks = {k: v for build in (detection, picking, motion, cgn_audit, clutter, the_rest, ros_arm) for k, v in build(res).items()}
+    blocks = {k: v for build in (detection, cameras, picking, motion, cgn_audit, clutter, the_rest, ros_arm) for k, v in build(res).items()}
     rest = [n for n in res.files if n not in res.used and n not in res.inputs]
     blocks["others"] = ["## Other results files", "", "Not in a table yet:", *sources(res, rest)] if rest else []
     out: Lines = []
