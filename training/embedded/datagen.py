@@ -1,7 +1,10 @@
 """Crop dataset for the embedded vision-language model, rendered from the sim.
 
 Each scene (``SceneSpec(seed=seed + i)``) is rendered from several camera poses (view 0 is the default
-camera, the others jitter eye, target, field of view and light direction). Every view goes through
+camera, the others jitter eye, target, field of view and light direction; with ``random_views`` = K the
+last K views are random cameras of ``sim.cameras``' training split, the distribution ``benchmarks.detect
+--camera random:N`` evaluates on, drawn from a seed stream disjoint from its tuning and evaluation cameras:
+view v of scene s is camera ``random_camera(s * MAX_VIEWS + v, "train")``). Every view goes through
 exactly the detector's preprocessing: ``propose_objects`` on the rendered frame, ``make_crops`` with the
 detector's context and the encoder's 64 px size. A proposal is labelled with the ground-truth object
 whose segmentation it overlaps with mask IoU >= 0.5; a proposal overlapping no object (IoU < 0.1 with
@@ -32,6 +35,8 @@ import numpy as np
 
 DATAGEN_VERSION = 2  # 2: duck and jenga rendered without their mesh textures
 DEFAULT_CACHE_DIR = Path(__file__).resolve().parents[2] / "runs" / "embedded_data"
+MAX_VIEWS = 64
+"""Views per scene at most: random camera indices are ``scene seed * MAX_VIEWS + view``, unique per view."""
 
 
 @dataclass(frozen=True)
@@ -51,22 +56,33 @@ class DatagenConfig:
     fov_range_deg: tuple[float, float] = (50.0, 60.0)
     assign_iou: float = 0.5
     background_iou: float = 0.1
+    random_views: int = 0
     version: int = DATAGEN_VERSION
 
+    def __post_init__(self) -> None:
+        if not 0 <= self.random_views < self.views_per_scene <= MAX_VIEWS:
+            raise ValueError(f"need 0 <= random_views < views_per_scene <= {MAX_VIEWS}")
+
     def key(self) -> str:
-        blob = json.dumps(asdict(self), sort_keys=True).encode()
+        fields = asdict(self)
+        if not self.random_views:  # caches made before random views existed keep their key
+            del fields["random_views"]
+        blob = json.dumps(fields, sort_keys=True).encode()
         return hashlib.sha1(blob).hexdigest()[:12]
 
 
 ARRAY_KEYS = ("rgb", "mask", "extents", "entry", "color", "category", "size", "scene", "view", "iou")
 
 
-def _camera_for_view(view: int, rng: np.random.Generator, cfg: DatagenConfig):
+def _camera_for_view(view: int, rng: np.random.Generator, cfg: DatagenConfig, scene_seed: int = 0):
     from sim.camera import CameraConfig
+    from sim.cameras import random_camera
 
     base = CameraConfig()
     if view == 0:
         return base
+    if view >= cfg.views_per_scene - cfg.random_views:
+        return random_camera(scene_seed * MAX_VIEWS + view, "train")
     eye = np.asarray(base.eye) + rng.uniform(-1, 1, 3) * np.array([cfg.eye_jitter_m, cfg.eye_jitter_m, 0.8 * cfg.eye_jitter_m])
     target = np.asarray(base.target) + rng.uniform(-1, 1, 3) * np.array([cfg.target_jitter_m, cfg.target_jitter_m, 0.3 * cfg.target_jitter_m])
     light = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.4, 1.5)])
@@ -131,7 +147,7 @@ def render_scene_crops(scene_seed: int, cfg: DatagenConfig) -> dict[str, np.ndar
     try:
         objs = world.objects
         for view in range(cfg.views_per_scene):
-            world.camera = _camera_for_view(view, rng, cfg)
+            world.camera = _camera_for_view(view, rng, cfg, scene_seed)
             frame = world.render()
             assert frame.segmentation is not None
             pset = propose_objects(frame)

@@ -58,13 +58,14 @@ RGB_PAD = RGB_MEAN / RGB_STD  # a black (padding) pixel normalises to -RGB_PAD
 
 
 def load_training_crops(scenes: int, scene_seed: int, views: int, workers: int | None,
-                        address: str | None = None) -> dict[str, np.ndarray]:
+                        address: str | None = None, random_views: int = 0) -> dict[str, np.ndarray]:
     """Labelled crops of the training scenes (rendered by training.embedded.datagen over the
-    benchmarks' runner, cached)."""
+    benchmarks' runner, cached); the last ``random_views`` views of each scene are random cameras of
+    ``sim.cameras``' training split."""
     from training.embedded.datagen import generate_crops  # lazy: the only place training touches the sim
 
     return generate_crops(scenes, scene_seed, views_per_scene=views, workers=workers, cache_dir=CACHE_DIR,
-                          address=address)
+                          address=address, random_views=random_views)
 
 
 def embed_descriptions(texts: list[str], text_encoder: Any = None, batch: int = 512) -> np.ndarray:
@@ -918,7 +919,7 @@ held-out synonyms):
 def _train(args: argparse.Namespace, text_encoder: Any, command: str) -> tuple[EmbeddedModel, dict[str, Any], Path]:
     """Render (or load) the crops, train, save; returns the model, its config and the weights path."""
     t_data = time.perf_counter()
-    data = load_training_crops(args.scenes, args.scene_seed, args.views, args.workers, args.address)
+    data = load_training_crops(args.scenes, args.scene_seed, args.views, args.workers, args.address, args.random_views)
     data_seconds = time.perf_counter() - t_data
     train_idx = training_split(data)
     descriptions = vocab.training_descriptions()
@@ -950,6 +951,7 @@ def _train(args: argparse.Namespace, text_encoder: Any, command: str) -> tuple[E
         "command": command,
         "scenes": args.scenes,
         "views": args.views,
+        "random_views": args.random_views,
         "epochs": args.epochs,
         "recolour_fraction": args.recolour,
         "seed": args.seed,
@@ -972,6 +974,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("perception/weights"))
     p.add_argument("--scenes", type=int, default=200, help="training scenes")
     p.add_argument("--views", type=int, default=8, help="camera views per training scene")
+    p.add_argument("--random-views", type=int, default=0,
+                   help="of those, how many are random cameras (sim.cameras' training split; 0: default + jitter only)")
     p.add_argument("--epochs", type=int, default=16)
     p.add_argument("--seed", type=int, default=0, help="training randomness (init, batches, augmentation)")
     p.add_argument("--scene-seed", type=int, default=100000, help="first training scene seed")
@@ -1015,7 +1019,8 @@ def main(argv: list[str] | None = None) -> int:
         config["bank"] = default_bank()
         config["splits"] = splits(args)
         if "palette" not in config:  # weights trained before the palette was stored: measure it again
-            data = load_training_crops(args.scenes, args.scene_seed, args.views, args.workers, args.address)
+            data = load_training_crops(args.scenes, args.scene_seed, args.views, args.workers, args.address,
+                                       args.random_views)
             config.update(palette_config(data, training_split(data)))
         save_model(model, out_dir, config)  # the encoder below reads the refreshed config
         config["training"].setdefault("recalibrations", []).append(command)
