@@ -144,6 +144,14 @@ def random_camera(index: int, split: CameraSplit) -> CameraConfig:
     return camera_at(base, looking_at(target, distance, elevation, azimuth, roll))
 
 
+def _split_named(prefix: str) -> CameraSplit | None:
+    """The split whose ``random...:N`` prefix is ``prefix`` (see :data:`RANDOM_PREFIX`)."""
+    for split in CAMERA_SPLITS:
+        if RANDOM_PREFIX[split] == prefix:
+            return split
+    return None
+
+
 def parse_cameras(text: str) -> list[CameraVariant]:
     """'default,top-down,random:3' -> the variants in order (``random:3`` expands to ``random-0`` ..
     ``random-2`` of the eval split, ``random-tune:3`` to the tune split's); ValueError on an unknown or
@@ -153,9 +161,10 @@ def parse_cameras(text: str) -> list[CameraVariant]:
         if not word:
             continue
         head, _, count = word.partition(":")
-        split = next((s for s, prefix in RANDOM_PREFIX.items() if prefix == head), None)
+        split = _split_named(head)
         if split is not None and count.isdigit() and int(count) > 0:
-            out += [CameraVariant(f"{head}-{i}", random_camera(i, split)) for i in range(int(count))]
+            for i in range(int(count)):
+                out.append(CameraVariant(f"{head}-{i}", random_camera(i, split)))
         elif count:
             raise ValueError(f"bad camera {word!r}: random:N, random-tune:N or random-train:N with N >= 1")
         else:

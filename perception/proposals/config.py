@@ -120,6 +120,11 @@ class ProposalConfig:
     """Cap of the display scene cloud (uniform subsample)."""
 
     # --- Noisy depth (perception.proposals.noise, noise_clusters) -------------------------------------
+    # The windows and counts in pixels here (core_window, core_min_pixels, object_smoothing, and the 3x3
+    # flying-pixel and 5x5 hole-closing neighbourhoods in the code) stay in pixels on purpose: they average
+    # or test the depth noise, and that lives in pixels, not in the scene (dex's field is drawn on every 4th
+    # pixel whatever the resolution; a real sensor's comes from its matching window). The thresholds they
+    # are compared with are measured through the same windows on the frame's own table.
     noise_adaptive: bool = True
     """Measure the depth noise on the table (robust spread of the table points' heights) and, when it
     exceeds ``noise_floor``, switch the noise-aware steps on (see ``propose_objects``); frames with
