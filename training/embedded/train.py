@@ -783,6 +783,11 @@ def write_model_card(out_dir: Path, config: dict[str, Any], command: str) -> Non
     recal = "".join(
         f"\nRecalibrated since (weights unchanged): `{c}`." for c in dict.fromkeys(tr.get("recalibrations", []))
     )
+    k_random = int(tr.get("random_views") or 0)
+    random_line = (f"; the last {k_random} views of each scene are random cameras of `sim.cameras`' training split "
+                   "(the `random:N` distribution: low angles to straight down, 0.5-1.5 m, fov 40-75, 320-1280 px "
+                   "wide, exposure 0.6-1.3, tint, roll)") if k_random else ""
+    random_cameras = f" and {k_random} random training-split cameras per scene" if k_random else ""
     data_s = tr.get("data_seconds")
     data_line = (
         "data rendering not timed in this run"
@@ -820,7 +825,7 @@ Time on this machine (2 CPU cores): {data_line}, {tr.get('train_seconds', 0) / 6
 - {tr.get('train_crops', 0)} training crops ({tr.get('train_background_crops', 0)} background) from {tr.get('scenes')} sim scenes
   (scene seeds {config['splits']['train_scene_seeds'][0]}-{config['splits']['train_scene_seeds'][1]}), {tr.get('views')} views each: view 0
   is the default camera, the others jitter eye (+-15 cm), target (+-6 cm), field of view (50-60 deg) and
-  light direction. 6-8 objects per scene.
+  light direction{random_line}. 6-8 objects per scene.
 - Every crop goes through the detector's own preprocessing: `propose_objects` on the rendered RGB-D frame,
   `make_crops(context=0.15, size=64)`, mask as a 4th channel; a proposal is labelled with the ground-truth object
   it overlaps with mask IoU >= 0.5, proposals overlapping no object (robot links, tray) are background crops,
@@ -845,6 +850,9 @@ Time on this machine (2 CPU cores): {data_line}, {tr.get('train_seconds', 0) / 6
   fit the calibration): {val_combos}.
 - Scenes: validation seeds {config['splits']['val_scene_seeds'][0]}-{config['splits']['val_scene_seeds'][1]} (calibration),
   evaluation seeds {config['splits']['eval_scene_seeds'][0]}-{config['splits']['eval_scene_seeds'][1]} (the benchmark's range; nothing is fitted there).
+- Cameras: training renders only the default camera, its jitter{random_cameras}; the benchmark's named camera
+  variants (`sim.cameras.NAMED_CAMERAS`: top-down, low-res, side, low-angle, narrow, wide, dim, warm) and its
+  `random:N` cameras (the evaluation split) are never rendered for training or calibration.
 
 ## Calibration
 
