@@ -553,7 +553,7 @@ def collect_scenes(
             assert frame.segmentation is not None  # the sim always renders it
             cases = build_cases(world.objects, rng, extra_rng, mode, pairs, absent_per_scene)
             if i == 0:
-                detector.detect(frame, "warm up")  # bank embedding, first kernels
+                detector.detect(frame, "the object")  # warm-up: bank embedding, first kernels (a query the detector accepts)
             latencies = []
             for c in cases:
                 if c.kind in ("category", "color+category", "heldout-combo", "absent"):
