@@ -165,11 +165,10 @@ CGN_PICKS = ("cgn-audit-pick-k1-10-before.json", "cgn-audit-pick-k1-10-after.jso
 
 
 CAMERAS_PREFIX = "detect-embedded-cameras"
-CAMERA_DEFAULT = (("detect-embedded-60scenes.json", "detect-embedded-60scenes-cameras-code.json"),
-                  ("detect-embedded-operators-tune.json", "detect-embedded-operators-tune-cameras-code.json"),
-                  ("detect-embedded-operators-heldout.json", "detect-embedded-operators-heldout-cameras-code.json"),
-                  ("detect-embedded-operators-heldout-objects.json",
-                   "detect-embedded-operators-heldout-objects-cameras-code.json"))
+CAMERA_DEFAULT = tuple((f"detect-embedded-{n}.json", f"detect-embedded-{n}-cameras-code.json",
+                        f"detect-embedded-{n}-cameras-trained.json")
+                       for n in ("60scenes", "operators-tune", "operators-heldout", "operators-heldout-objects"))
+"""Per default-camera file: as committed, rerun on the camera work's code, and with the model trained over cameras."""
 
 
 def camera_pose_text(r: Json) -> str:
@@ -196,10 +195,12 @@ def cameras(res: Results) -> Blocks:
                          f"{num(r.get('spatial_relation_accuracy'))} ({num(r.get('spatial_relation_cases'))})",
                          num(r["mask_iou_median"])])
     again = []
-    for before, after in CAMERA_DEFAULT:
-        for name, d in res.present((before, after)):
+    for before, after, trained in CAMERA_DEFAULT:
+        for name, d in res.present((before, after, trained)):
             r = next(r for r in d["results"] if r["detector"] == "proposals")
-            again.append([f"`{name}`", "repeats `" + before + "`" if name == after else "as committed",
+            run = {before: "as committed", after: "repeats `" + before + "`",
+                   trained: "repeats it, model trained over cameras"}[name]
+            again.append([f"`{name}`", run,
                           f"{r['scenes']} / {r['queries']}", top1(r),
                           f"{num(r['false_positive_rate'])} ({r['absent_queries']})",
                           f"{num(r.get('spatial_relation_accuracy'))} ({num(r.get('spatial_relation_cases'))})"])
@@ -207,7 +208,7 @@ def cameras(res: Results) -> Blocks:
                                 "spatial relations correct (cases)", "mask IoU median"], rows), *sources(res, names)],
             "cameras_default": [*table(["file", "run", "scenes / queries", TOP1, "false positives",
                                         "spatial relations correct (cases)"], again),
-                                *sources(res, [a for _, a in CAMERA_DEFAULT])]}
+                                *sources(res, [n for _, a, t in CAMERA_DEFAULT for n in (a, t)])]}
 
 
 def top1(r: Json) -> str:
@@ -556,7 +557,9 @@ TEMPLATE = """
     exposure and tint) and reports each as its own result, same rules; only objects a camera shows (20 pixels and
     0.5 cm^2) are targets. Spatial words are the image's: left / right its columns, near / far its bottom / top
     edge on the table (`perception.spatial`), for the ground truth as for the detector. `-before` is the code and
-    model before the camera work (spatial words by distance from the camera, a 40-pixel minimum object). @cameras
+    model before the camera work (spatial words by distance from the camera, a 40-pixel minimum object); no suffix
+    is the shipped model on this code; `-trained` is a model trained with random cameras of the training split
+    (`training.embedded.train --views 12 --random-views 4`, not shipped: it is worse on some cameras). @cameras
 
     The default camera's own files run again on the code that measures every camera, beside the files as
     committed: @cameras_default
