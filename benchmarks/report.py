@@ -166,6 +166,53 @@ PICK = ("pick-k1.json", "pick-k1-ours-only.json", "pick-k6.json", "pick-k6-ours-
 CGN_PICKS = ("cgn-audit-pick-k1-10-before.json", "cgn-audit-pick-k1-10-after.json", "cgn-audit-pick-k1-40-after.json")
 
 
+CAMERAS_PREFIX = "detect-embedded-cameras"
+CAMERA_DEFAULT = tuple((f"detect-embedded-{n}.json", f"detect-embedded-{n}-cameras-code.json",
+                        f"detect-embedded-{n}-cameras-trained.json")
+                       for n in ("60scenes", "operators-tune", "operators-heldout", "operators-heldout-objects"))
+"""Per default-camera file: as committed, rerun on the camera work's code, and with the model trained over cameras."""
+
+
+def camera_pose_text(r: Json) -> str:
+    """A result's camera in a few words: resolution, vertical fov, eye, and the exposure when not 1."""
+    c = r.get("camera_config") or {}
+    if not c:
+        return "–"
+    eye = ", ".join(num(v, 2) for v in c["eye"])
+    light = "" if c.get("exposure", 1.0) == 1.0 else f", exposure {num(c['exposure'], 2)}"
+    tint = "" if list(c.get("tint", [1, 1, 1])) == [1, 1, 1] else ", tint " + "/".join(num(v, 2) for v in c["tint"])
+    return f"{c['width']}x{c['height']}, fov {num(c['fov_deg'], 0)}, eye ({eye}){light}{tint}"
+
+
+def cameras(res: Results) -> Blocks:
+    """Per camera variant of every ``detect-embedded-cameras*.json``; and the default camera's files run
+    again on the camera-independent code, beside the files they repeat."""
+    rows = []
+    names = sorted(n for n in res.files if n.startswith(CAMERAS_PREFIX))
+    for name, d in res.present(names):
+        for i, r in enumerate(d["results"]):
+            rows.append([first(name, i), str(r.get("camera", "default")), camera_pose_text(r),
+                         f"{r['scenes']} / {r['queries']}", top1(r),
+                         f"{num(r['false_positive_rate'])} ({r['absent_queries']})",
+                         f"{num(r.get('spatial_relation_accuracy'))} ({num(r.get('spatial_relation_cases'))})",
+                         num(r["mask_iou_median"])])
+    again = []
+    for before, after, trained in CAMERA_DEFAULT:
+        for name, d in res.present((before, after, trained)):
+            r = next(r for r in d["results"] if r["detector"] == "proposals")
+            run = {before: "as committed", after: "repeats `" + before + "`",
+                   trained: "repeats it, model trained over cameras"}[name]
+            again.append([f"`{name}`", run,
+                          f"{r['scenes']} / {r['queries']}", top1(r),
+                          f"{num(r['false_positive_rate'])} ({r['absent_queries']})",
+                          f"{num(r.get('spatial_relation_accuracy'))} ({num(r.get('spatial_relation_cases'))})"])
+    return {"cameras": [*table(["file", "camera", "pose", "scenes / queries", TOP1, "false positives",
+                                "spatial relations correct (cases)", "mask IoU median"], rows), *sources(res, names)],
+            "cameras_default": [*table(["file", "run", "scenes / queries", TOP1, "false positives",
+                                        "spatial relations correct (cases)"], again),
+                                *sources(res, [n for _, a, t in CAMERA_DEFAULT for n in (a, t)])]}
+
+
 def top1(r: Json) -> str:
     if str(r["model"]).startswith("random:"):
         return "random weights: timing only"
@@ -521,6 +568,19 @@ TEMPLATE = """
     **before**: the code before words around a name were read as the name (run from a copy of that code), **after**:
     the code now; same scenes and queries. @operators
 
+    ## Detection across cameras
+    `benchmarks.detect --camera NAMES` renders every scene once per camera variant (`sim.cameras`: named ones, and
+    `random:N`, held-out random poses from low angles to straight down, 0.5-1.5 m, fov 40-75, 320-1280 px wide,
+    exposure and tint) and reports each as its own result, same rules; only objects a camera shows (20 pixels and
+    0.5 cm^2) are targets. Spatial words are the image's: left / right its columns, near / far its bottom / top
+    edge on the table (`perception.spatial`), for the ground truth as for the detector. `-before` is the code and
+    model before the camera work (spatial words by distance from the camera, a 40-pixel minimum object); no suffix
+    is the shipped model on this code; `-trained` is a model trained with random cameras of the training split
+    (`training.embedded.train --views 12 --random-views 4`, not shipped: it is worse on some cameras). @cameras
+
+    The default camera's own files run again on the code that measures every camera, beside the files as
+    committed: @cameras_default
+
     ## Grasping: pick K=1 and K=6
     `benchmarks.pick`: each graspable object of a seeded scene is the target in turn, through its ground-truth mask
     (so only grasping is tested); each planner's top valid grasp becomes a pick plan that pybullet executes, the scene
@@ -778,7 +838,7 @@ def calibration(res: Results) -> Blocks:
 
 def render(res: Results) -> str:
     """The page, from the results: the same results always give the same text."""
-    blocks = {k: v for build in (detection, picking, motion, cgn_audit, clutter, the_rest, ros_arm, calibration)
+    blocks = {k: v for build in (detection, cameras, picking, motion, cgn_audit, clutter, the_rest, ros_arm, calibration)
               for k, v in build(res).items()}
     rest = [n for n in res.files if n not in res.used and n not in res.inputs]
     blocks["others"] = ["## Other results files", "", "Not in a table yet:", *sources(res, rest)] if rest else []

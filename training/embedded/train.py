@@ -58,13 +58,14 @@ RGB_PAD = RGB_MEAN / RGB_STD  # a black (padding) pixel normalises to -RGB_PAD
 
 
 def load_training_crops(scenes: int, scene_seed: int, views: int, workers: int | None,
-                        address: str | None = None) -> dict[str, np.ndarray]:
+                        address: str | None = None, random_views: int = 0) -> dict[str, np.ndarray]:
     """Labelled crops of the training scenes (rendered by training.embedded.datagen over the
-    benchmarks' runner, cached)."""
+    benchmarks' runner, cached); the last ``random_views`` views of each scene are random cameras of
+    ``sim.cameras``' training split."""
     from training.embedded.datagen import generate_crops  # lazy: the only place training touches the sim
 
     return generate_crops(scenes, scene_seed, views_per_scene=views, workers=workers, cache_dir=CACHE_DIR,
-                          address=address)
+                          address=address, random_views=random_views)
 
 
 def embed_descriptions(texts: list[str], text_encoder: Any = None, batch: int = 512) -> np.ndarray:
@@ -552,7 +553,7 @@ def collect_scenes(
             assert frame.segmentation is not None  # the sim always renders it
             cases = build_cases(world.objects, rng, extra_rng, mode, pairs, absent_per_scene)
             if i == 0:
-                detector.detect(frame, "warm up")  # bank embedding, first kernels
+                detector.detect(frame, "the object")  # warm-up: bank embedding, first kernels (a query the detector accepts)
             latencies = []
             for c in cases:
                 if c.kind in ("category", "color+category", "heldout-combo", "absent"):
@@ -782,6 +783,11 @@ def write_model_card(out_dir: Path, config: dict[str, Any], command: str) -> Non
     recal = "".join(
         f"\nRecalibrated since (weights unchanged): `{c}`." for c in dict.fromkeys(tr.get("recalibrations", []))
     )
+    k_random = int(tr.get("random_views") or 0)
+    random_line = (f"; the last {k_random} views of each scene are random cameras of `sim.cameras`' training split "
+                   "(the `random:N` distribution: low angles to straight down, 0.5-1.5 m, fov 40-75, 320-1280 px "
+                   "wide, exposure 0.6-1.3, tint, roll)") if k_random else ""
+    random_cameras = f" and {k_random} random training-split cameras per scene" if k_random else ""
     data_s = tr.get("data_seconds")
     data_line = (
         "data rendering not timed in this run"
@@ -819,7 +825,7 @@ Time on this machine (2 CPU cores): {data_line}, {tr.get('train_seconds', 0) / 6
 - {tr.get('train_crops', 0)} training crops ({tr.get('train_background_crops', 0)} background) from {tr.get('scenes')} sim scenes
   (scene seeds {config['splits']['train_scene_seeds'][0]}-{config['splits']['train_scene_seeds'][1]}), {tr.get('views')} views each: view 0
   is the default camera, the others jitter eye (+-15 cm), target (+-6 cm), field of view (50-60 deg) and
-  light direction. 6-8 objects per scene.
+  light direction{random_line}. 6-8 objects per scene.
 - Every crop goes through the detector's own preprocessing: `propose_objects` on the rendered RGB-D frame,
   `make_crops(context=0.15, size=64)`, mask as a 4th channel; a proposal is labelled with the ground-truth object
   it overlaps with mask IoU >= 0.5, proposals overlapping no object (robot links, tray) are background crops,
@@ -844,6 +850,9 @@ Time on this machine (2 CPU cores): {data_line}, {tr.get('train_seconds', 0) / 6
   fit the calibration): {val_combos}.
 - Scenes: validation seeds {config['splits']['val_scene_seeds'][0]}-{config['splits']['val_scene_seeds'][1]} (calibration),
   evaluation seeds {config['splits']['eval_scene_seeds'][0]}-{config['splits']['eval_scene_seeds'][1]} (the benchmark's range; nothing is fitted there).
+- Cameras: training renders only the default camera, its jitter{random_cameras}; the benchmark's named camera
+  variants (`sim.cameras.NAMED_CAMERAS`: top-down, low-res, side, low-angle, narrow, wide, dim, warm) and its
+  `random:N` cameras (the evaluation split) are never rendered for training or calibration.
 
 ## Calibration
 
@@ -918,7 +927,7 @@ held-out synonyms):
 def _train(args: argparse.Namespace, text_encoder: Any, command: str) -> tuple[EmbeddedModel, dict[str, Any], Path]:
     """Render (or load) the crops, train, save; returns the model, its config and the weights path."""
     t_data = time.perf_counter()
-    data = load_training_crops(args.scenes, args.scene_seed, args.views, args.workers, args.address)
+    data = load_training_crops(args.scenes, args.scene_seed, args.views, args.workers, args.address, args.random_views)
     data_seconds = time.perf_counter() - t_data
     train_idx = training_split(data)
     descriptions = vocab.training_descriptions()
@@ -950,6 +959,7 @@ def _train(args: argparse.Namespace, text_encoder: Any, command: str) -> tuple[E
         "command": command,
         "scenes": args.scenes,
         "views": args.views,
+        "random_views": args.random_views,
         "epochs": args.epochs,
         "recolour_fraction": args.recolour,
         "seed": args.seed,
@@ -972,6 +982,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("perception/weights"))
     p.add_argument("--scenes", type=int, default=200, help="training scenes")
     p.add_argument("--views", type=int, default=8, help="camera views per training scene")
+    p.add_argument("--random-views", type=int, default=0,
+                   help="of those, how many are random cameras (sim.cameras' training split; 0: default + jitter only)")
     p.add_argument("--epochs", type=int, default=16)
     p.add_argument("--seed", type=int, default=0, help="training randomness (init, batches, augmentation)")
     p.add_argument("--scene-seed", type=int, default=100000, help="first training scene seed")
@@ -1015,7 +1027,8 @@ def main(argv: list[str] | None = None) -> int:
         config["bank"] = default_bank()
         config["splits"] = splits(args)
         if "palette" not in config:  # weights trained before the palette was stored: measure it again
-            data = load_training_crops(args.scenes, args.scene_seed, args.views, args.workers, args.address)
+            data = load_training_crops(args.scenes, args.scene_seed, args.views, args.workers, args.address,
+                                       args.random_views)
             config.update(palette_config(data, training_split(data)))
         save_model(model, out_dir, config)  # the encoder below reads the refreshed config
         config["training"].setdefault("recalibrations", []).append(command)
