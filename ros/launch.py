@@ -48,21 +48,24 @@ def _spin(executor: Any, context: Any, duration_s: float | None, until: Callable
     from rclpy.executors import ExternalShutdownException
 
     deadline = None if duration_s is None else time.monotonic() + duration_s
-    while context.ok():
-        if deadline is not None and time.monotonic() >= deadline:
-            break
-        if until is not None and until():
-            break
-        try:
-            executor.spin_once(timeout_sec=0.1)
-        except (KeyboardInterrupt, ExternalShutdownException):
-            break
-        except RuntimeError:
-            # Measured: a SIGINT that lands while rclpy converts a taken message surfaces as pybind11's
-            # "Unable to convert call argument" RuntimeError; after a shutdown signal it is the shutdown.
-            if context.ok() and not _signalled():
-                raise
-            break
+    # The shutdown signal raises KeyboardInterrupt wherever the main thread is, which may be between
+    # spins (in ``context.ok()`` or ``until()``) as well as in one, so the whole loop is guarded.
+    try:
+        while context.ok():
+            if deadline is not None and time.monotonic() >= deadline:
+                break
+            if until is not None and until():
+                break
+            try:
+                executor.spin_once(timeout_sec=0.1)
+            except RuntimeError:
+                # A SIGINT that lands while rclpy converts a taken message surfaces as pybind11's
+                # "Unable to convert call argument" RuntimeError; after a shutdown signal it is the shutdown.
+                if context.ok() and not _signalled():
+                    raise
+                break
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return
 
 
 _SIGNALLED = [False]
