@@ -445,7 +445,7 @@ def build_detector(name: DetectorName, encoder: Any, args: argparse.Namespace) -
     """Our detector (regions and fixture masking come per frame from the pick pipeline), or the
     seed's sliding window (regions set per frame, see ``run``)."""
     if name == "proposals":
-        return Detector(encoder, threshold=args.threshold, clahe=args.clahe)
+        return Detector(encoder, threshold=args.threshold, clahe=args.clahe, white_balance=not args.no_white_balance)
     if name == "sliding-window":
         return SlidingWindowDetector(encoder, threshold=args.threshold, mode=args.sw_mode, clahe=args.clahe)
     raise SystemExit(f"error: unknown detector {name!r} (available: {', '.join(DETECTORS)})")
@@ -587,6 +587,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         },
         "precision_ours": str(getattr(encoder, "autocast_dtype", None)),
         "clahe": bool(args.clahe),
+        "white_balance": not args.no_white_balance,
         "depth_noise": args.depth_noise,
         "camera": args.camera,
         "results": results_out,
@@ -628,6 +629,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", default="attributes", help="embedded, attributes, random:vit-b32, random:tiny, a CLIP id or dir")
     parser.add_argument("--phrasings", type=Path, default=None, help="JSON: category -> phrasings with {color}")
     parser.add_argument("--clahe", action="store_true", help="CLAHE contrast normalisation before encoding (both detectors)")
+    parser.add_argument("--no-white-balance", action="store_true",
+                        help="our detector without the table-referenced exposure and white balance (perception.white_balance)")
     parser.add_argument("--threshold", type=float, default=None, help="override the detectors' default threshold")
     parser.add_argument("--sw-mode", choices=("seed", "batched"), default="seed",
                         help="sliding window: one fp32 window per pass as the seed (default) or batched")

@@ -99,6 +99,7 @@ from perception.models.minilm import MiniLMTextEncoder
 from perception.proposals import ProposalConfig, ProposalSet, RayCache, propose_objects
 from perception.query import QueryError, UnknownCategoryError, parse_query
 from perception.spatial import Region, resolve
+from perception.white_balance import apply_gains, balanced_proposals, support_reference, table_gains
 
 GENERIC_PHRASES = frozenset({"object", "objects", "thing", "things", "item", "items", "one"})
 """Target phrases that name no kind: every proposal matches them."""
@@ -282,12 +283,16 @@ class PreparedFrame:
     features: Any
     timings_ms: dict[str, float]
     encoder_passes: int
+    white_balance_gains: tuple[float, float, float] | None = None
+    """The (r, g, b) gains the crops and the proposals' colours were corrected by (None: none applied)."""
 
 
 class Detector:
     """Proposals + encoder + calibrated scores for text queries over one RGB-D frame.
 
-    clahe: equalise the image's contrast before encoding. overlap_text: in ``detect_many``, embed the
+    clahe: equalise the image's contrast before encoding. white_balance: correct the camera's exposure
+    and colour cast from the table's colour before encoding, when the encoder's weights say how the
+    table looked in training (:mod:`perception.white_balance`). overlap_text: in ``detect_many``, embed the
     queries' phrases on the detector's worker thread while proposals and crops are computed. regions:
     named world-frame regions ((lo, hi) corners) that "in the <name>" resolves against, e.g.
     ``{"tray": ((x0, y0, z0), (x1, y1, z1))}``. check_vocabulary: refuse queries for kinds of object a
@@ -303,6 +308,7 @@ class Detector:
         crop_context: float = 0.15,
         relation_pool: float = 0.3,
         clahe: bool = False,
+        white_balance: bool = True,
         regions: dict[str, Region] | None = None,
         overlap_text: bool = True,
         check_vocabulary: bool = True,
@@ -318,6 +324,7 @@ class Detector:
         self.crop_context = crop_context
         self.relation_pool = relation_pool
         self.clahe = bool(clahe)
+        self.support_rgb = support_reference(getattr(encoder, "config", None)) if white_balance else None
         self.regions: dict[str, Region] = dict(regions or {})
         self.rays = RayCache()
         self._executor: ThreadPoolExecutor | None = None
@@ -369,9 +376,12 @@ class Detector:
             return int(self.encoder.image_size)
         return None
 
-    def _encoder_frame(self, frame: RGBDFrame) -> RGBDFrame:
-        """The frame the encoder sees (contrast-normalised when ``clahe``)."""
-        return replace(frame, rgb=clahe_rgb(frame.rgb)) if self.clahe else frame
+    def _encoder_frame(self, frame: RGBDFrame, gains: np.ndarray | None = None) -> RGBDFrame:
+        """The frame the encoder sees: white-balanced by ``gains``, then contrast-normalised when ``clahe``."""
+        rgb = frame.rgb if gains is None else apply_gains(frame.rgb, gains)
+        if self.clahe:
+            rgb = clahe_rgb(rgb)
+        return frame if rgb is frame.rgb else replace(frame, rgb=rgb)
 
     def unknown_category(self, query: str | QueryParse) -> str | None:
         """The operator message when the query's target names a kind of object this detector's model
@@ -386,21 +396,25 @@ class Detector:
         """Proposals, crops and crop embeddings of a frame (shared by every query on it)."""
         t0 = time.perf_counter()
         pset = propose_objects(frame, proposal_config or self.proposal_config, self.rays)
+        gains = table_gains(pset.table_rgb, self.support_rgb)
+        if gains is not None:
+            pset = replace(pset, proposals=balanced_proposals(pset.proposals, gains))
         t1 = time.perf_counter()
         before = forward_passes(self.encoder)
         crops: list[ProposalCrop] = []
         if isinstance(self.encoder, FrameLevelDetector):  # one image pass, boxes matched to proposals
-            features = self.encoder.frame_features(self._encoder_frame(frame).rgb, pset.proposals)
+            features = self.encoder.frame_features(self._encoder_frame(frame, gains).rgb, pset.proposals)
             fallback_passes = 1
         else:
-            crops = make_crops(self._encoder_frame(frame), pset.proposals, context=self.crop_context, size=self._crop_size())
+            crops = make_crops(self._encoder_frame(frame, gains), pset.proposals, context=self.crop_context, size=self._crop_size())
             features = self.encoder.embed_crops(crops) if crops else np.zeros((0, 1), np.float32)
             fallback_passes = int(bool(crops))
         after = forward_passes(self.encoder)
         passes = after - before if before is not None and after is not None else fallback_passes
         t2 = time.perf_counter()
         timings = {"proposals": (t1 - t0) * 1e3, "encode": (t2 - t1) * 1e3}
-        return PreparedFrame(pset, crops, features, timings, passes)
+        applied = None if gains is None else (float(gains[0]), float(gains[1]), float(gains[2]))
+        return PreparedFrame(pset, crops, features, timings, passes, applied)
 
     def score(
         self, crop_emb: Any, parse: QueryParse, proposals: list[ObjectProposal] | None = None

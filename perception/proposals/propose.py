@@ -158,6 +158,7 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig | None = None, rays
     else:
         proposals, labels = _make_proposals(cloud, labels, plane, evidence is not None, dropouts, config, timer)
 
+    table_rgb = _table_colour(cloud.colors, height, plane, max(config.above_plane_margin, 2.0 * sigma))
     timer.mark("total")
     return ProposalSet(
         proposals=proposals,
@@ -167,7 +168,28 @@ def propose_objects(frame: RGBDFrame, config: ProposalConfig | None = None, rays
         table_plane=table_plane,
         timings_ms=timer.ms,
         noise_sigma=float(sigma),
+        table_rgb=table_rgb,
     )
+
+
+TABLE_COLOUR_SAMPLES = 20_000
+"""The table's colour is the median of at most this many of its pixels (an even stride over them)."""
+
+
+def _table_colour(
+    colors: npt.NDArray[np.uint8], height: npt.NDArray[np.float64], plane: npt.NDArray[np.float64] | None, band: float
+) -> tuple[float, float, float] | None:
+    """The median (r, g, b) of the pixels on the table plane (within ``band`` of it), or None without a
+    table: the support surface is the one large surface every frame shows, so its colour is what the
+    camera's exposure and white balance are read from (:mod:`perception.white_balance`)."""
+    if plane is None:
+        return None
+    on_table = np.flatnonzero(np.abs(height) < band)
+    if len(on_table) == 0:
+        return None
+    on_table = on_table[:: max(1, len(on_table) // TABLE_COLOUR_SAMPLES)]
+    r, g, b = (float(v) for v in np.median(colors[on_table].astype(np.float64), axis=0))
+    return (r, g, b)
 
 
 def _height_above_table(pts: npt.NDArray[np.float64], plane: npt.NDArray[np.float64] | None) -> npt.NDArray[np.float64]:

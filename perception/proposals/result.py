@@ -29,6 +29,8 @@ class ProposalSet:
     timings_ms: dict[str, float] = field(default_factory=dict)
     noise_sigma: float = 0.0
     """Measured spread (m) of the table points' heights; above ``noise_floor`` the noise-aware steps ran."""
+    table_rgb: tuple[float, float, float] | None = None
+    """The median colour (0-255) of the pixels on the table plane; None without a table."""
 
     def __len__(self) -> int:
         return len(self.proposals)
