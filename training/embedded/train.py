@@ -46,8 +46,11 @@ from perception.models.embedded import (
     to_input,
 )
 from perception.models.embedded.calibration import CALIBRATION_MODES, POSTERIOR_MODES, CalibrationMode, PosteriorMode
+from training.embedded.support_reference import measure_support_rgb
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
+SUPPORT_REFERENCE_SCENES = 20
+"""Training scenes the table's reference colour is measured over (``support_reference``)."""
 CACHE_DIR = REPO_ROOT / "runs" / "embedded_data"
 RGB_PAD = RGB_MEAN / RGB_STD  # a black (padding) pixel normalises to -RGB_PAD
 
@@ -854,6 +857,13 @@ Time on this machine (2 CPU cores): {data_line}, {tr.get('train_seconds', 0) / 6
   variants (`sim.cameras.NAMED_CAMERAS`: top-down, low-res, side, low-angle, narrow, wide, dim, warm) and its
   `random:N` cameras (the evaluation split) are never rendered for training or calibration.
 
+## The table as the colour reference
+
+`support_rgb` {config.get('support_rgb', 'n/a')}: the table's median colour in the training views, measured as the
+detector measures a frame (`python -m training.embedded.support_reference`, which reproduces it for kept weights).
+The detector scales each frame's channels so its table reads as this colour before cropping and naming colours
+(`perception/white_balance.py`), so a darker or tinted camera sees the colours training saw.
+
 ## Calibration
 
 Score = expected truth of the query under the crop's class posterior over a bank of {len(config['bank']['classes'])} classes
@@ -954,6 +964,7 @@ def _train(args: argparse.Namespace, text_encoder: Any, command: str) -> tuple[E
 
     config = base_config(cfg, args)
     config.update(palette_config(data, train_idx))
+    config.update(measure_support_rgb(min(args.scenes, SUPPORT_REFERENCE_SCENES), args.scene_seed, args.views, args.random_views))
     n_params = sum(p.numel() for p in model.parameters())
     config["training"] = {
         "command": command,

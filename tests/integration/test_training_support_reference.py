@@ -1,0 +1,51 @@
+"""The table's reference colour: measured over the training views as the detector measures a frame, and
+written into a weights directory's config where the detector's white balance reads it."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from perception import propose_objects
+from perception.models.embedded import DEFAULT_WEIGHTS
+from perception.white_balance import support_reference
+from sim import SceneSpec, SimWorld
+from training.embedded.support_reference import main, measure_support_rgb
+
+
+def test_the_reference_is_the_tables_colour_in_the_training_views() -> None:
+    measured = measure_support_rgb(scenes=1, seed=100000, views=3)
+    assert measured["support_reference"]["frames"] == 3
+    world = SimWorld(SceneSpec(seed=100000, num_objects=6))
+    try:
+        default_view = propose_objects(world.render()).table_rgb
+    finally:
+        world.close()
+    assert default_view is not None
+    # the training views jitter the light, so the median sits near, not on, the default view's table
+    np.testing.assert_allclose(measured["support_rgb"], default_view, rtol=0.1)
+
+
+def test_the_command_writes_the_reference_into_the_weights_config(tmp_path: Path) -> None:
+    weights = tmp_path / "weights"
+    weights.mkdir()
+    config = json.loads((DEFAULT_WEIGHTS.parent / "embedded.json").read_text())
+    config.pop("support_rgb", None)
+    (weights / "embedded.json").write_text(json.dumps(config))
+    shutil.copy(DEFAULT_WEIGHTS, weights / DEFAULT_WEIGHTS.name)
+    assert main(["--weights", str(weights), "--scenes", "1"]) == 0
+    written = json.loads((weights / "embedded.json").read_text())
+    assert support_reference(written) is not None
+    assert written["support_reference"]["command"].endswith(f"--weights {weights} --scenes 1")
+    assert written["bank"] == config["bank"], "the rest of the config is kept"
+
+
+def test_a_directory_without_a_config_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--weights", str(tmp_path)])
+    assert exit_info.value.code == 2
+    assert "embedded.json does not exist" in capsys.readouterr().err
