@@ -72,7 +72,11 @@ class SessionRecord:
     def detections(self, result: DetectionResult, object_ids: dict[int, int]) -> None:
         if self.recorder is not None:
             self.recorder.log_detections(result, object_ids=object_ids)
-            self.recorder.log_scores({"top_detection": result.detections[0].score if result.detections else 0.0})
+            gains = result.white_balance_gains or (1.0, 1.0, 1.0)  # 1: the frame was encoded as it came
+            self.recorder.log_scores({
+                "top_detection": result.detections[0].score if result.detections else 0.0,
+                **{f"white_balance_gain_{channel}": gain for channel, gain in zip("rgb", gains, strict=True)},
+            })
 
     def grasps(self, grasps: list[GraspCandidate]) -> None:
         if self.recorder is not None:

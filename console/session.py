@@ -802,6 +802,7 @@ class Session:
                     f"Nothing matches '{result.parse.target_phrase}' (threshold {result.threshold:.2f}, "
                     f"{len(result.proposals)} objects seen). "
                     + (f"Closest: {result.closest_text()}." if result.closest else f"Best score {best:.2f}.")
+                    + (f" {result.white_balance_text()}" if result.white_balance_gains else "")
                 )
             self._publish(DetectionsFound(query=query, count=0, message=message))
             return result
@@ -812,6 +813,7 @@ class Session:
                 message=(
                     f"{len(result.detections)} detection(s) for '{result.parse.target_phrase}' "
                     f"({result.timings_ms.get('total', 0.0):.0f} ms)."
+                    + (f" {result.white_balance_text()}" if result.white_balance_gains else "")
                 ),
             )
         )

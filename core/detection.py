@@ -143,9 +143,20 @@ class DetectionResult:
     model would call it, e.g. "red mug"; its score for the query), so the operator can rephrase. Empty
     when something matched, nothing was seen or the model cannot name proposals."""
 
+    white_balance_gains: tuple[float, float, float] | None = None
+    """The (r, g, b) gains the detector corrected the camera's exposure and colour cast by, read from the
+    table (``perception.white_balance``); None when none was applied."""
+
     def closest_text(self) -> str:
         """"red mug 0.31, blue cube 0.12" (empty when :attr:`closest` is)."""
         return ", ".join(f"{name} {score:.2f}" for name, score in self.closest)
+
+    def white_balance_text(self) -> str:
+        """"Exposure corrected from the table: gains r 2.00, g 1.98, b 2.01." (empty when none was applied)."""
+        if self.white_balance_gains is None:
+            return ""
+        r, g, b = self.white_balance_gains
+        return f"Exposure corrected from the table: gains r {r:.2f}, g {g:.2f}, b {b:.2f}."
 
     @property
     def best(self) -> Detection | None:

@@ -611,6 +611,7 @@ class Detector:
                 parse=parse, detections=[], proposals=pset.proposals, scene_points=pset.scene_points,
                 scene_colors=pset.scene_colors, scene_segment=pset.scene_segment, threshold=self.threshold,
                 backend=self.backend, timings_ms=t, relation_notes=[unknown], encoder_passes=prepared.encoder_passes,
+                white_balance_gains=prepared.white_balance_gains,
             )
         t0 = time.perf_counter()
         scores, sims = self.score(prepared.features, parse, pset.proposals)
@@ -646,6 +647,7 @@ class Detector:
             relation_notes=notes,
             encoder_passes=prepared.encoder_passes,
             closest=closest,
+            white_balance_gains=prepared.white_balance_gains,
         )
 
     def proposal_names(self, crop_emb: Any) -> list[str] | None:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from console import Session, SessionConfig, SessionError
+from console.events import DetectionsFound
 from core.frames import RGBDFrame
 from core.geometry import pose_matrix
 from manipulation import rescore
@@ -206,3 +207,29 @@ def test_a_calibrated_camera_pose_reaches_every_cell_the_session_builds(tmp_path
         np.testing.assert_allclose(sim_of(s).render().cam_to_world, believed)
     finally:
         s.close()
+
+
+def test_a_dim_camera_is_corrected_from_the_table_and_the_operator_is_told(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from sim import CameraConfig, SceneSpec
+    from tests.support.cells import crafted_entry_names
+
+    names = crafted_entry_names()
+    dim = SimWorld(SceneSpec(seed=3, num_objects=len(names), entries=names), camera=replace(CameraConfig(), exposure=0.5))
+    s = Session(SessionConfig(record_path=tmp_path / "session.rrd"), cell=dim)
+    said: list[str] = []
+    s.subscribe(lambda e: said.append(e.message) if isinstance(e, DetectionsFound) else None)
+    try:
+        result = s.detect("the red cube")
+        assert result.detections, s.status
+        truth = frame_of(s).segmentation == target_of(s, "cube")
+        top = result.detections[0].proposal.mask
+        assert (top & truth).sum() / (top | truth).sum() >= 0.5
+        assert result.white_balance_gains is not None
+        np.testing.assert_allclose(result.white_balance_gains, 2.0, rtol=0.05)
+        assert said and "Exposure corrected from the table: gains r " in said[-1]
+    finally:
+        s.close()
+    recording = read_recording(tmp_path / "session.rrd")
+    assert {f"session/scores/white_balance_gain_{c}" for c in "rgb"} <= recording.entity_paths

@@ -3,6 +3,8 @@ tinted sensor, and the detector embeds a dim frame as it embeds the same frame a
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -115,6 +117,10 @@ def test_a_dim_frame_is_embedded_as_the_frame_at_the_trained_exposure() -> None:
         assert similarity(corrected.features, at_reference.features) > similarity(uncorrected.features, at_reference.features)
         for ours, theirs in zip(corrected.proposals.proposals, at_reference.proposals.proposals, strict=True):
             np.testing.assert_allclose(np.median(ours.colors, axis=0), np.median(theirs.colors, axis=0), atol=3.0)
+        told = balanced.detect(dim, "the red box")
+        assert told.white_balance_gains == corrected.white_balance_gains
+        assert re.fullmatch(r"Exposure corrected from the table: gains r (1\.9\d|2\.0\d), g \S+, b \S+\.", told.white_balance_text())
+        assert balanced.detect(bright, "the red box").white_balance_text() == ""
     finally:
         balanced.close()
         plain.close()
