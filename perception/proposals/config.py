@@ -91,7 +91,7 @@ class ProposalConfig:
     same colour stay one proposal either way."""
     same_colour_overlap: float = 0.5
     """The fraction of a same-coloured part's points (xy) inside the convex hull of the others' at or
-    above which it belongs to them."""
+    above which it belongs to them (when splitting, and when merging clusters of similar size)."""
     split_min_fraction: float = 0.08
     """A part must hold this fraction of its cluster's pixels (and cover ``min_object_area``) to stand alone."""
 
@@ -103,7 +103,8 @@ class ProposalConfig:
     merge_distance: float = 0.015
     """A fragment merges only when one of its points lies this close to a point of the bigger cluster."""
     merge_max_fraction: float = 0.35
-    """Only clusters with fewer pixels than this fraction of the bigger one are merged into it."""
+    """Only clusters with fewer pixels than this fraction of the bigger one are merged into it, unless one
+    stands over the other's footprint (``same_colour_overlap``)."""
 
     # --- Workspace and fixtures (perception.proposals.fixtures) ---------------------------------------
     workspace_min: tuple[float, float, float] | None = None

@@ -1,5 +1,6 @@
 """Merging fragments: a small cluster joins a bigger one of the same colour nearby (a mug's handle
-seen apart from its body)."""
+seen apart from its body), and so does a part of any size that stands over the other's footprint (a
+duck's head over its body)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from scipy.spatial import KDTree
 
 from perception.proposals.arrays import take_rows
 from perception.proposals.config import ProposalConfig
+from perception.proposals.footprint import footprint_overlap
 
 DARK_TOTAL = 90.0
 """Pixels whose r+g+b (0-765) is at most this are too dark to have a chromaticity."""
@@ -33,9 +35,12 @@ def merge_fragments(
 ) -> None:
     """Relabel (in place) small clusters that are fragments of a bigger same-coloured neighbour.
 
-    Smallest first, each cluster joins the biggest cluster it is a fragment of: fewer pixels than
-    ``merge_max_fraction`` of it, the same colour (chromaticities within ``split_chroma_jump``, or both
-    too dark to have one) and a point within ``merge_distance`` of one of its points."""
+    Smallest first, each cluster joins the biggest cluster it is a fragment of: the same colour
+    (chromaticities within ``split_chroma_jump``, or both too dark to have one), a point within
+    ``merge_distance`` of one of its points, and either fewer pixels than ``merge_max_fraction`` of it or
+    one standing over the other's footprint (``same_colour_overlap``, :func:`footprint_overlap`): a
+    duck's head over its body, which DBSCAN parts at the hidden neck, where two objects of one colour
+    side by side never share a footprint."""
     labs, counts = np.unique(labels_full[labels_full >= 0], return_counts=True)
     if len(labs) < 2:
         return
@@ -51,19 +56,27 @@ def merge_fragments(
             trees[lab] = KDTree(take_rows(pts, sample))
         return trees[lab]
 
+    def stacked(a: int, b: int) -> bool:
+        # Either part over the other's footprint: solid objects side by side never share one.
+        xy_a, xy_b = take_rows(pts, members[a])[:, :2], take_rows(pts, members[b])[:, :2]
+        overlap = max(footprint_overlap(xy_a, xy_b), footprint_overlap(xy_b, xy_a))
+        return overlap >= config.same_colour_overlap
+
     size = dict(zip((int(v) for v in labs), (int(c) for c in counts), strict=True))
     for small in sorted(size, key=lambda lab: size[lab]):
         chroma_s = chroma[small]
         best = None
         for big in sorted(size, key=lambda lab: size[lab], reverse=True):
-            if big == small or size[small] >= config.merge_max_fraction * size[big]:
+            if big == small or size[big] < size[small]:
                 continue
             chroma_b = chroma[big]
             if (chroma_s is None) != (chroma_b is None):
                 continue
             if chroma_s is not None and chroma_b is not None and np.linalg.norm(chroma_s - chroma_b) >= config.split_chroma_jump:
                 continue
-            if tree_of(small).sparse_distance_matrix(tree_of(big), config.merge_distance, output_type="ndarray").size:
+            if not tree_of(small).sparse_distance_matrix(tree_of(big), config.merge_distance, output_type="ndarray").size:
+                continue
+            if size[small] < config.merge_max_fraction * size[big] or stacked(small, big):
                 best = big
                 break
         if best is not None:

@@ -18,15 +18,12 @@ from scipy.spatial import KDTree
 from core.frames import RGBDFrame
 from perception.proposals.arrays import present_labels
 from perception.proposals.config import ProposalConfig
+from perception.proposals.footprint import footprint_overlap
 from perception.proposals.merge import DARK_TOTAL
 from perception.proposals.scale import min_pixels
 
 SEED_MAX_POINTS = 3000
 """Each seed part vouches for its pixels with an evenly spaced sample of at most this many points."""
-
-FOOTPRINT_CELL = 0.0025
-"""Grid cell (m) on which a part's footprint is tested against a group's convex hull."""
-
 
 @dataclass(frozen=True)
 class _Patch:
@@ -255,24 +252,3 @@ def concave_creases(cloud: npt.NDArray[np.float64], camera: npt.NDArray[np.float
                 out[:, s:] |= crease
                 out[:, :-s] |= crease
     return out
-
-
-def footprint_overlap(
-    part: npt.NDArray[np.float64], group: npt.NDArray[np.float64], cell: float = FOOTPRINT_CELL
-) -> float:
-    """The fraction of ``part``'s points (xy, metres) that lie inside the convex hull of ``group``'s
-    points (xy), on a ``cell`` grid: 1 for a mug's inside seen past its rim, near 0 for an object
-    beside, behind or in front of another."""
-    if len(part) == 0 or len(group) < 3:
-        return 0.0
-    lo = np.minimum(part.min(axis=0), group.min(axis=0))
-    hi = np.maximum(part.max(axis=0), group.max(axis=0))
-    dims = np.ceil((hi - lo) / cell).astype(np.int64) + 2
-    if dims.max() > 2000:
-        return 0.0
-    grid = np.zeros((int(dims[1]), int(dims[0])), np.uint8)
-    gi = np.floor((group - lo) / cell).astype(np.int32)
-    hull = cv2.convexHull(gi.reshape(-1, 1, 2))
-    cv2.fillConvexPoly(grid, hull, 1)
-    pi = np.floor((part - lo) / cell).astype(np.int64)
-    return float(grid[pi[:, 1], pi[:, 0]].mean())

@@ -239,6 +239,24 @@ def test_a_detached_fragment_of_the_same_colour_joins_its_object():
     assert len(propose_objects(render_scene([body, far])[0]).proposals) == 2
 
 
+def test_a_part_over_its_bodys_footprint_joins_it_whatever_its_size():
+    """A duck's head over its body: DBSCAN parts them where the neck hides, and the head is no small
+    fragment. Two same-coloured objects side by side, as close, never share a footprint and stay two."""
+    green = (30, 160, 40)
+    body = Obj.on_table("box", (0.0, 0.0), (0.06, 0.05, 0.03), green)
+    head = Obj("box", (0.012, 0.0, 0.063), (0.04, 0.04, 0.04), green)  # 1.3 cm over the body, as big
+    frame, gt = render_scene([body, head])
+    assert len(propose_objects(frame, ProposalConfig(merge_fragments=False)).proposals) == 2
+    pset = propose_objects(frame)
+    assert len(pset.proposals) == 1
+    assert mask_iou(pset.proposals[0].mask, gt[0] | gt[1]) > 0.9
+    beside, _ = render_scene([body, Obj.on_table("box", (0.068, 0.0), (0.05, 0.05, 0.03), green)])  # 1.3 cm apart
+    assert len(propose_objects(beside, ProposalConfig(merge_max_fraction=1.0)).proposals) == 1, "within reach"
+    assert len(propose_objects(beside).proposals) == 2
+    other_colour = Obj("box", (0.012, 0.0, 0.063), (0.04, 0.04, 0.04), (200, 30, 200))
+    assert len(propose_objects(render_scene([body, other_colour])[0]).proposals) == 2
+
+
 RED = (200, 30, 30)
 
 
