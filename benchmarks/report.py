@@ -340,6 +340,9 @@ PLAN_TIME = (("clutter-pile-random-dex-arm-100-plan-time.json", "planner with th
              ("clutter-pile-random-dex-arm-100-plan-time-before.json", "the planner before them, from a worktree"),
              ("clutter-pile-random-dex-arm-100-plan-time-again.json", "the first planner again"),
              ("clutter-pile-random-dex-arm-100-tray-fix.json", "later code, another day"))
+FOOTPRINT_MERGE = tuple((f"clutter-{scene}-random-dex-arm-100-footprint-merge-{when}.json", label)
+                        for scene in ("pile", "packed")
+                        for when, label in (("before", "before the footprint merge"), ("after", "with it")))
 GUARDED, UNSCALED = "before the arm's straight line in was a guarded move", "before the depth-scale measurement"
 EARLIER = (("clutter-pile-random-dex-arm-100.json", GUARDED), ("clutter-packed-random-dex-arm-100.json", GUARDED),
            ("clutter-pile-random-none-arm.json", UNSCALED), ("clutter-packed-random-none-arm.json", UNSCALED),
@@ -400,6 +403,8 @@ def clutter(res: Results) -> Blocks:
                             "top detection named", "not detected", "GSR", "DR"], query),
             "query_kinds": [*table(["kind", "targets", "lifted within two attempts"], kinds), *sources(res, (QUERY,))],
             "plan_time": clutter_table(res, PLAN_TIME, ("plan", "perceive", "round", "gsr", "dr")),
+            "footprint_merge": clutter_table(res, FOOTPRINT_MERGE, ("scene", "rounds", "gsr", "dr", "cleared",
+                                                                    "perceive", "failures")),
             "earlier": clutter_table(res, EARLIER, ("scene", "hand", "noise", "rounds", "planner", "gsr", "dr",
                                                     "plan"))}
 
@@ -650,6 +655,11 @@ TEMPLATE = """
     ### Plan time, back to back
     The same rounds with different planner code, in this order. Plan times compare only between runs made together;
     the perception time (which the planner does not touch) and the load show how fast the machine was. @plan_time
+
+    ### Proposals: a part over another's footprint joins it
+    A same-coloured part that stands over another's footprint now joins it whatever its size (a duck's head over
+    its body). Packed and piled objects of one colour lie side by side, never sharing a footprint, so clutter should
+    not change; each pair of rows was run together, the code before the change from a copy of it. @footprint_merge
 
     ### Earlier runs
     Superseded by the tables above, on other code; kept for reference. @earlier
