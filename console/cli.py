@@ -21,6 +21,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from access import (
     TOKEN_ENV,
@@ -38,6 +39,9 @@ from ros.cli import SUBCOMMANDS as ROS_SUBCOMMANDS
 from ros.cli import add_camera_option, arm_problem, camera_cell_factory
 
 from .guards import MAX_SEED, number_problem, text_problem
+
+if TYPE_CHECKING:
+    from console.session import SessionConfig
 
 DEFAULT_PORT = 8080
 MAX_OBJECTS = 10
@@ -114,6 +118,9 @@ def build_serve_parser() -> argparse.ArgumentParser:
         ),
     )
     parser.add_argument("--threshold", type=float, default=None, help="detection score threshold in [0, 1] (default: the backend's)")
+    parser.add_argument("--no-white-balance", action="store_true",
+                        help="do not correct the camera's exposure and colour cast from the table (use it when your "
+                             "table's colour is not the sim's: docs/models.md)")
     parser.add_argument("--speed-scale", type=float, default=None, metavar="S",
                         help="the arm's motion speed as a share of its joint velocity limits (and, squared, its "
                              f"acceleration limits), in (0, 1] (default {DEFAULT_SPEED_SCALE}; "
@@ -206,6 +213,23 @@ def serve_problem(args: argparse.Namespace, environ: dict[str, str] | os._Enviro
     return None, token
 
 
+def session_config(args: argparse.Namespace, record_path: Path | None) -> SessionConfig:
+    """The session a checked ``pick-console`` command line asks for."""
+    from console.session import SessionConfig
+
+    return SessionConfig(
+        seed=args.seed,
+        num_objects=args.objects,
+        model=args.model,
+        threshold=args.threshold,
+        white_balance=not args.no_white_balance,
+        speed_scale=args.speed_scale,
+        record_path=record_path,
+        record=not args.no_record,
+        graspable_only=args.graspable_only,
+    )
+
+
 def _serve(argv: list[str]) -> int:
     args = _parse(build_serve_parser(), argv)
     if isinstance(args, int):
@@ -237,19 +261,10 @@ def _serve(argv: list[str]) -> int:
     # Imported here so that --help answers instantly, without loading torch and pybullet.
     from access import GateInstallError, ProxyError
     from console.serve import start_console
-    from console.session import Session, SessionConfig
+    from console.session import Session
     from perception import ModelLoadError
 
-    config = SessionConfig(
-        seed=args.seed,
-        num_objects=args.objects,
-        model=args.model,
-        threshold=args.threshold,
-        speed_scale=args.speed_scale,
-        record_path=record_path,
-        record=not args.no_record,
-        graspable_only=args.graspable_only,
-    )
+    config = session_config(args, record_path)
     model = f"model '{args.model}'" if args.model else "the default model"
     if getattr(args, "arm", "sim") == "ros":
         print(f"Connecting to the cell on ROS 2 (its camera, layout and arm's controllers) and loading {model}...",

@@ -160,6 +160,9 @@ class SessionConfig:
     model: str | None = None
     """The detector backend (a ``perception.make_encoder`` spec); None: the default, shipped one."""
     threshold: float | None = None
+    white_balance: bool = True
+    """Correct the camera's exposure and colour cast from the table before encoding
+    (``perception.white_balance``); off for a table whose colour is not the one the model was trained on."""
     record_path: Path | None = None
     record: bool = True
     graspable_only: bool = False
@@ -224,9 +227,7 @@ class Session:
             apply_camera_pose(cell, camera_pose)
         if detector is None:
             encoder = make_encoder(self.config.model)
-            detector = Detector(encoder) if self.config.threshold is None else Detector(
-                encoder, threshold=self.config.threshold
-            )
+            detector = Detector(encoder, threshold=self.config.threshold, white_balance=self.config.white_balance)
         self.detector = detector
         self.pipeline = PickPipeline(self.cell, detector, motion=MotionConfig(speed_scale=self.config.speed_scale))
         if recorder is None and self.config.record:

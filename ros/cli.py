@@ -56,6 +56,8 @@ def _model_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", default=None,
                         help="vision-language backend, as for the console (default: the detector's default, the shipped embedded model)")
     parser.add_argument("--threshold", type=_unit, default=None, help="detection score threshold in [0, 1] (default: the backend's)")
+    parser.add_argument("--no-white-balance", action="store_true",
+                        help="do not correct the camera's exposure and colour cast from the table (docs/models.md)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
 
 
@@ -204,7 +206,7 @@ def _ros_sim(argv: list[str]) -> int:
     options = SimOptions(
         seed=args.seed, objects=args.objects, graspable_only=args.graspable_only, entries=entries, rate_hz=args.rate,
         joint_rate_hz=args.joint_rate, always_render=args.always_render, pick=not args.no_pick, model=args.model,
-        threshold=args.threshold, threads=args.threads, duration_s=args.duration,
+        threshold=args.threshold, white_balance=not args.no_white_balance, threads=args.threads, duration_s=args.duration,
         use_egl=False if args.tiny_renderer else None, controllers=not args.no_controllers,
         arm_config=str(args.arm_config) if args.arm_config else None, realtime=not args.no_realtime,
         camera_pose=str(args.camera_pose) if args.camera_pose else None, calibration_board=args.calibration_board,
@@ -237,7 +239,7 @@ def _ros_detect(argv: list[str]) -> int:
     from ros.launch import DetectOptions, print_ready, run_detect
 
     options = DetectOptions(
-        query=args.query, model=args.model, threshold=args.threshold, threads=args.threads,
+        query=args.query, model=args.model, threshold=args.threshold, white_balance=not args.no_white_balance, threads=args.threads,
         stats_period_s=args.stats_period, slop_s=args.slop, duration_s=args.duration,
         stats_json=str(args.stats_json) if args.stats_json else None, best_effort=args.best_effort,
         executor=args.executor,
@@ -257,7 +259,7 @@ def _ros_pick(argv: list[str]) -> int:
         query=args.query, timeout_s=args.timeout, server_timeout_s=args.server_timeout,
         cancel_after_phase=args.cancel_after_phase, grasp_pose=_pose7(args.grasp_pose) if args.grasp_pose else None,
         arm_config=str(args.arm_config) if args.arm_config else None, speed_scale=args.speed_scale,
-        model=args.model, threshold=args.threshold, threads=args.threads,
+        model=args.model, threshold=args.threshold, white_balance=not args.no_white_balance, threads=args.threads,
     )
     if args.arm != "ros":
         return run_pick(options, out=lambda line: print(line, flush=True))

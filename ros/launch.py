@@ -131,6 +131,8 @@ class SimOptions:
     model: str | None = None
     """The detector backend (``perception.make_encoder`` spec); None: the default one."""
     threshold: float | None = None
+    white_balance: bool = True
+    """Correct the camera's exposure and colour cast from the table (``perception.white_balance``)."""
     threads: int | None = None
     duration_s: float | None = None
     use_egl: bool | None = None
@@ -200,7 +202,7 @@ def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) 
             controllers = SimArmControllers(node, world, publisher, arm_config, realtime=options.realtime)
         if options.pick:
             encoder = make_encoder(options.model)
-            detector = Detector(encoder) if options.threshold is None else Detector(encoder, threshold=options.threshold)
+            detector = Detector(encoder, threshold=options.threshold, white_balance=options.white_balance)
             PickActionServer(
                 node, PickPipeline(world, detector),
                 on_begin=publisher.begin_pick, on_end=publisher.end_pick, on_step=publisher.on_step,
@@ -238,6 +240,8 @@ class DetectOptions:
     model: str | None = None
     """The detector backend (``perception.make_encoder`` spec); None: the default one."""
     threshold: float | None = None
+    white_balance: bool = True
+    """Correct the camera's exposure and colour cast from the table (``perception.white_balance``)."""
     threads: int | None = None
     stats_period_s: float = 1.0
     slop_s: float = 0.0
@@ -275,7 +279,7 @@ def run_detect(options: DetectOptions, *, ready: Callable[[str], None] | None = 
 
     _threads(options.threads)
     encoder = make_encoder(options.model)
-    detector = Detector(encoder)
+    detector = Detector(encoder, white_balance=options.white_balance)
     context = Context()
     _note_signals()
     rclpy.init(context=context)
@@ -322,6 +326,8 @@ class PickOptions:
     """``run_pick_here``: None: ``core.trajectory.HARDWARE_SPEED_SCALE``."""
     model: str | None = None
     threshold: float | None = None
+    white_balance: bool = True
+    """Correct the camera's exposure and colour cast from the table (``perception.white_balance``)."""
     threads: int | None = None
 
 
@@ -435,7 +441,7 @@ def run_pick_here(options: PickOptions, *, out: Callable[[str], None] = print) -
         out(f"error: {exc} (start `pick-console ros-sim`, or the arm's driver and camera)")
         return 2
     encoder = make_encoder(options.model)
-    detector = Detector(encoder) if options.threshold is None else Detector(encoder, threshold=options.threshold)
+    detector = Detector(encoder, threshold=options.threshold, white_balance=options.white_balance)
     speed = options.speed_scale if options.speed_scale is not None else HARDWARE_SPEED_SCALE
     pipeline = PickPipeline(cell, detector, motion=MotionConfig(speed_scale=speed))
     phases: list[str] = []

@@ -233,3 +233,9 @@ def test_a_dim_camera_is_corrected_from_the_table_and_the_operator_is_told(tmp_p
         s.close()
     recording = read_recording(tmp_path / "session.rrd")
     assert {f"session/scores/white_balance_gain_{c}" for c in "rgb"} <= recording.entity_paths
+    dim_again = SimWorld(SceneSpec(seed=3, num_objects=len(names), entries=names), camera=replace(CameraConfig(), exposure=0.5))
+    off = Session(SessionConfig(record=False, white_balance=False), cell=dim_again)  # pick-console --no-white-balance
+    try:
+        assert off.detect("the red cube").white_balance_gains is None
+    finally:
+        off.close()

@@ -149,3 +149,20 @@ def test_help_lists_the_new_flags() -> None:
     assert "--bind" in replay.stdout and "127.0.0.1" in replay.stdout
     recover = subprocess.run([sys.executable, "-m", "console", "recover", "--help"], capture_output=True, text=True, timeout=60)
     assert recover.returncode == 0 and "verify" in recover.stdout
+
+
+def test_no_white_balance_reaches_the_session_and_the_ros_commands() -> None:
+    from console.session import SessionConfig
+    from ros.cli import build_detect_parser, build_pick_parser, build_sim_parser
+
+    def checked(argv: list[str]) -> SessionConfig:
+        args = cli.build_serve_parser().parse_args(argv)
+        problem, _ = cli.serve_problem(args, {})
+        assert problem is None
+        return cli.session_config(args, None)
+
+    assert checked([]).white_balance is True
+    assert checked(["--no-white-balance", "--seed", "4"]) == SessionConfig(seed=4, white_balance=False)
+    for build, required in ((build_sim_parser, []), (build_detect_parser, []), (build_pick_parser, ["the red mug"])):
+        assert build().parse_args([*required, "--no-white-balance"]).no_white_balance is True
+        assert build().parse_args(required).no_white_balance is False
