@@ -29,9 +29,12 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from sim.world import SimWorld
 
 DATAGEN_VERSION = 2  # 2: duck and jenga rendered without their mesh textures
 DEFAULT_CACHE_DIR = Path(__file__).resolve().parents[2] / "runs" / "embedded_data"
@@ -122,28 +125,34 @@ def label_proposals(
     return out
 
 
+def training_scene(scene_seed: int, cfg: DatagenConfig) -> tuple[SimWorld, np.random.Generator]:
+    """Training scene ``scene_seed`` and the generator its views' cameras are drawn from next
+    (:func:`_camera_for_view`, view by view). The caller closes the world."""
+    from sim.scene import SceneSpec
+    from sim.world import SimWorld
+
+    rng = np.random.default_rng([scene_seed, 7919])
+    n_obj = int(rng.integers(cfg.min_objects, cfg.max_objects + 1))
+    while True:
+        try:
+            return SimWorld(SceneSpec(seed=scene_seed, num_objects=n_obj, settle_steps=cfg.settle_steps)), rng
+        except (RuntimeError, ValueError):
+            # Crowded draw that cannot be placed without overlap: the same seed with one object fewer.
+            if n_obj <= 1:
+                raise
+            n_obj -= 1
+
+
 def render_scene_crops(scene_seed: int, cfg: DatagenConfig) -> dict[str, np.ndarray]:
     """All labelled crops of one scene over ``cfg.views_per_scene`` views."""
     from core.vocabulary import CATEGORIES, COLORS, SIZES
     from perception.models.base import make_crops
     from perception.proposals import propose_objects
     from sim.catalog import CATALOG
-    from sim.scene import SceneSpec
-    from sim.world import SimWorld
 
     entry_index = {e.name: i for i, e in enumerate(CATALOG)}
-    rng = np.random.default_rng([scene_seed, 7919])
-    n_obj = int(rng.integers(cfg.min_objects, cfg.max_objects + 1))
+    world, rng = training_scene(scene_seed, cfg)
     rows: dict[str, list] = {k: [] for k in ARRAY_KEYS}
-    world = None
-    while world is None:
-        try:
-            world = SimWorld(SceneSpec(seed=scene_seed, num_objects=n_obj, settle_steps=cfg.settle_steps))
-        except (RuntimeError, ValueError):
-            # Crowded draw that cannot be placed without overlap: the same seed with one object fewer.
-            if n_obj <= 1:
-                raise
-            n_obj -= 1
     try:
         objs = world.objects
         for view in range(cfg.views_per_scene):

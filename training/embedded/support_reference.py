@@ -22,29 +22,18 @@ from typing import Any
 
 import numpy as np
 
-from training.embedded.datagen import DatagenConfig, _camera_for_view
+from training.embedded.datagen import DatagenConfig, _camera_for_view, training_scene
 
 SHIPPED_WEIGHTS = Path(__file__).resolve().parents[2] / "perception" / "weights"
 
 
 def scene_table_colours(scene_seed: int, cfg: DatagenConfig) -> list[tuple[float, float, float]]:
     """The table's colour in each training view of one scene (views without a table are skipped).
-    The scene and its cameras are drawn exactly as :func:`training.embedded.datagen.render_scene_crops`
-    draws them."""
+    The scene and its cameras are those :func:`training.embedded.datagen.render_scene_crops` renders
+    (:func:`~training.embedded.datagen.training_scene`)."""
     from perception.proposals import propose_objects
-    from sim.scene import SceneSpec
-    from sim.world import SimWorld
 
-    rng = np.random.default_rng([scene_seed, 7919])
-    n_obj = int(rng.integers(cfg.min_objects, cfg.max_objects + 1))
-    world = None
-    while world is None:
-        try:
-            world = SimWorld(SceneSpec(seed=scene_seed, num_objects=n_obj, settle_steps=cfg.settle_steps))
-        except (RuntimeError, ValueError):
-            if n_obj <= 1:
-                raise
-            n_obj -= 1
+    world, rng = training_scene(scene_seed, cfg)
     out: list[tuple[float, float, float]] = []
     try:
         for view in range(cfg.views_per_scene):
