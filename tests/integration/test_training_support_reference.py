@@ -49,3 +49,24 @@ def test_a_directory_without_a_config_is_refused(tmp_path: Path, capsys: pytest.
         main(["--weights", str(tmp_path)])
     assert exit_info.value.code == 2
     assert "embedded.json does not exist" in capsys.readouterr().err
+
+
+def test_training_crops_are_cut_from_frames_balanced_to_the_reference() -> None:
+    """Datagen balances a frame as ``Detector.prepare`` does: given a reference at half the table's
+    colour, every crop comes out about half as bright; without one, the render is left as it is."""
+    from training.embedded.datagen import DatagenConfig, render_scene_crops
+
+    plain_cfg = DatagenConfig(num_scenes=1, seed=100000, views_per_scene=1)
+    plain = render_scene_crops(100000, plain_cfg)
+    world = SimWorld(SceneSpec(seed=100000, num_objects=6))
+    try:
+        table = propose_objects(world.render()).table_rgb
+    finally:
+        world.close()
+    assert table is not None
+    half = (table[0] / 2, table[1] / 2, table[2] / 2)
+    balanced = render_scene_crops(100000, DatagenConfig(num_scenes=1, seed=100000, views_per_scene=1, support_rgb=half))
+    assert len(plain["rgb"]) == len(balanced["rgb"]) > 0
+    np.testing.assert_array_equal(plain["extents"], balanced["extents"])  # geometry untouched
+    ratio = balanced["rgb"].astype(np.float64).mean() / plain["rgb"].astype(np.float64).mean()
+    assert 0.45 < ratio < 0.55

@@ -30,3 +30,10 @@ def test_random_views_change_the_cache_key_only_when_used() -> None:
     assert DatagenConfig(num_scenes=200, seed=100000, views_per_scene=8, random_views=4).key() != plain.key()
     with pytest.raises(ValueError):
         DatagenConfig(num_scenes=1, seed=0, views_per_scene=4, random_views=4)  # view 0 stays the default
+
+
+def test_the_table_reference_changes_the_cache_key_only_when_given() -> None:
+    plain = DatagenConfig(num_scenes=200, seed=100000, views_per_scene=8)
+    balanced = DatagenConfig(num_scenes=200, seed=100000, views_per_scene=8, support_rgb=(143.0, 123.0, 95.0))
+    assert balanced.key() != plain.key()
+    assert plain.key() == "d07d61d98387"

@@ -27,7 +27,7 @@ import json
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -60,6 +60,9 @@ class DatagenConfig:
     assign_iou: float = 0.5
     background_iou: float = 0.1
     random_views: int = 0
+    support_rgb: tuple[float, float, float] | None = None
+    """The table's colour the detector balances every frame to (``perception.white_balance``); None
+    leaves the renders as they are. Training crops must be cut from the frames the detector will see."""
     version: int = DATAGEN_VERSION
 
     def __post_init__(self) -> None:
@@ -68,8 +71,11 @@ class DatagenConfig:
 
     def key(self) -> str:
         fields = asdict(self)
-        if not self.random_views:  # caches made before random views existed keep their key
+        # caches made before these fields existed keep their key
+        if not self.random_views:
             del fields["random_views"]
+        if self.support_rgb is None:
+            del fields["support_rgb"]
         blob = json.dumps(fields, sort_keys=True).encode()
         return hashlib.sha1(blob).hexdigest()[:12]
 
@@ -148,6 +154,7 @@ def render_scene_crops(scene_seed: int, cfg: DatagenConfig) -> dict[str, np.ndar
     from core.vocabulary import CATEGORIES, COLORS, SIZES
     from perception.models.base import make_crops
     from perception.proposals import propose_objects
+    from perception.white_balance import apply_gains, table_gains
     from sim.catalog import CATALOG
 
     entry_index = {e.name: i for i, e in enumerate(CATALOG)}
@@ -165,6 +172,9 @@ def render_scene_crops(scene_seed: int, cfg: DatagenConfig) -> dict[str, np.ndar
             labels = label_proposals(
                 frame.segmentation, [p.mask for p in pset.proposals], len(objs), cfg.assign_iou, cfg.background_iou
             )
+            gains = table_gains(pset.table_rgb, cfg.support_rgb)
+            if gains is not None:  # as Detector.prepare balances the frame before it cuts crops
+                frame = replace(frame, rgb=apply_gains(frame.rgb, gains))
             crops = make_crops(frame, pset.proposals, context=cfg.crop_context, size=cfg.crop_size)
             for crop, (oid, iou) in zip(crops, labels, strict=True):
                 if oid == -2:

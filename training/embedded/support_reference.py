@@ -89,7 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     seeds = (config.get("splits") or {}).get("train_scene_seeds") or [100000]
     views = int(training.get("views", 8))
     random_views = int(training.get("random_views", 0))
-    measured = measure_support_rgb(args.scenes, int(seeds[0]), views, random_views)
+    # the jittered views only, as training measures it: the random views vary their exposure on purpose
+    measured = measure_support_rgb(args.scenes, int(seeds[0]), views - random_views, 0)
     measured["support_reference"]["command"] = "python -m training.embedded.support_reference " + " ".join(
         sys.argv[1:] if argv is None else argv)
     print(json.dumps(measured, indent=2))

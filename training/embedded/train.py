@@ -46,6 +46,7 @@ from perception.models.embedded import (
     to_input,
 )
 from perception.models.embedded.calibration import CALIBRATION_MODES, POSTERIOR_MODES, CalibrationMode, PosteriorMode
+from perception.white_balance import support_reference
 from training.embedded.support_reference import measure_support_rgb
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -61,14 +62,15 @@ RGB_PAD = RGB_MEAN / RGB_STD  # a black (padding) pixel normalises to -RGB_PAD
 
 
 def load_training_crops(scenes: int, scene_seed: int, views: int, workers: int | None,
-                        address: str | None = None, random_views: int = 0) -> dict[str, np.ndarray]:
+                        address: str | None = None, random_views: int = 0,
+                        support_rgb: tuple[float, float, float] | None = None) -> dict[str, np.ndarray]:
     """Labelled crops of the training scenes (rendered by training.embedded.datagen over the
     benchmarks' runner, cached); the last ``random_views`` views of each scene are random cameras of
-    ``sim.cameras``' training split."""
+    ``sim.cameras``' training split; with ``support_rgb`` every frame is white-balanced to it first."""
     from training.embedded.datagen import generate_crops  # lazy: the only place training touches the sim
 
     return generate_crops(scenes, scene_seed, views_per_scene=views, workers=workers, cache_dir=CACHE_DIR,
-                          address=address, random_views=random_views)
+                          address=address, random_views=random_views, support_rgb=support_rgb)
 
 
 def embed_descriptions(texts: list[str], text_encoder: Any = None, batch: int = 512) -> np.ndarray:
@@ -130,6 +132,7 @@ class TrainConfig:
     class_weight: float = 1.0
     t2i_weight: float = 1.0
     recolour_fraction: float = 0.5
+    partial_footprint: float = 0.5
     seed: int = 0
     widths: tuple[int, ...] = (32, 64, 128, 256)
     bf16: bool = False
@@ -137,8 +140,35 @@ class TrainConfig:
     log: list[dict[str, float]] = field(default_factory=list)
 
 
-def augment(rgb: torch.Tensor, mask: torch.Tensor, ext: torch.Tensor, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """Batch augmentation: flip, small scale/shift, brightness and gain, noise; box extents +-5%.
+PARTIAL_FOOTPRINT_RANGE = (0.6, 1.0)
+"""How much of a footprint side a camera may see: the factor a shortened side is multiplied by."""
+
+
+def partial_footprint(ext: torch.Tensor, fraction: float, gen: torch.Generator) -> torch.Tensor:
+    """(B, 3) box extents with one footprint side (x or y, at random) of ``fraction`` of the rows
+    shortened by a factor in :data:`PARTIAL_FOOTPRINT_RANGE`.
+
+    The proposals measure a footprint from the visible surface only: a low camera sees the front of a
+    ball or a duck, not the back, and its box is shallower along the line of sight than the object
+    (a box's top face shows its whole footprint from any height, so this is a shape's property, not a
+    camera's). Training on shortened sides keeps the model from reading a view's depth as a kind.
+    """
+    b = ext.shape[0]
+    pick = torch.rand(b, generator=gen) < fraction
+    side = (torch.rand(b, generator=gen) < 0.5).long()
+    lo, hi = PARTIAL_FOOTPRINT_RANGE
+    factor = lo + (hi - lo) * torch.rand(b, generator=gen)
+    scale = torch.ones_like(ext)
+    rows = torch.arange(b)
+    scale[rows, side] = torch.where(pick, factor, torch.ones_like(factor))
+    return ext * scale
+
+
+def augment(
+    rgb: torch.Tensor, mask: torch.Tensor, ext: torch.Tensor, gen: torch.Generator, partial: float = 0.0
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Batch augmentation: flip, small scale/shift, brightness and gain, noise; box extents +-5%, and
+    a ``partial`` fraction of the footprints seen in part (:func:`partial_footprint`).
 
     rgb (B, H, W, 3) uint8, mask (B, H, W) bool -> network input (B, 4, H, W) and extents (B, 3).
     Hue is never changed (colour is the label).
@@ -164,6 +194,8 @@ def augment(rgb: torch.Tensor, mask: torch.Tensor, ext: torch.Tensor, gen: torch
     img = img + torch.randn(img.shape, generator=gen) * 0.015
     img = ((img.clamp(0, 1) - RGB_MEAN) / RGB_STD)
     e = ext * (1.0 + (torch.rand(b, 3, generator=gen) * 2 - 1) * 0.05)
+    if partial > 0:
+        e = partial_footprint(e, partial, gen)
     return torch.cat([img, m_part], dim=1).contiguous(memory_format=torch.channels_last), e
 
 
@@ -337,7 +369,7 @@ def train_model(
                 rgb_all[idx], mask_all[idx], color_all[idx], category_all[idx], palette, allowed, cfg.recolour_fraction, gen
             )
             key_b = label_key(color_b, category_all[idx], size_all[idx])
-            x, e = augment(rgb_b, mask_all[idx], ext_all[idx], gen)
+            x, e = augment(rgb_b, mask_all[idx], ext_all[idx], gen, cfg.partial_footprint)
             rand_cols = torch.from_numpy(rng.choice(other_cols, min(cfg.texts_per_step, len(other_cols)), replace=False))
             cols_t = torch.cat([class_cols_t, rand_cols])
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
@@ -936,8 +968,13 @@ held-out synonyms):
 
 def _train(args: argparse.Namespace, text_encoder: Any, command: str) -> tuple[EmbeddedModel, dict[str, Any], Path]:
     """Render (or load) the crops, train, save; returns the model, its config and the weights path."""
+    # The table's colour under the jittered views (the random ones vary their exposure on purpose) is
+    # the reference every frame is balanced to, the training crops' frames as the detector's.
+    reference = measure_support_rgb(min(args.scenes, SUPPORT_REFERENCE_SCENES), args.scene_seed,
+                                    args.views - args.random_views, 0)
     t_data = time.perf_counter()
-    data = load_training_crops(args.scenes, args.scene_seed, args.views, args.workers, args.address, args.random_views)
+    data = load_training_crops(args.scenes, args.scene_seed, args.views, args.workers, args.address, args.random_views,
+                               support_rgb=support_reference(reference))
     data_seconds = time.perf_counter() - t_data
     train_idx = training_split(data)
     descriptions = vocab.training_descriptions()
@@ -950,7 +987,7 @@ def _train(args: argparse.Namespace, text_encoder: Any, command: str) -> tuple[E
         [text_index[c["prompt"]] for c in bank["classes"] if c["prompt"] in text_index], dtype=np.int64
     )
 
-    cfg = TrainConfig(epochs=args.epochs, batch=args.batch, lr=args.lr, recolour_fraction=args.recolour, seed=args.seed, bf16=args.bf16, max_steps=args.max_steps)
+    cfg = TrainConfig(epochs=args.epochs, batch=args.batch, lr=args.lr, recolour_fraction=args.recolour, partial_footprint=args.partial_footprint, seed=args.seed, bf16=args.bf16, max_steps=args.max_steps)
     print(
         f"[train] {len(train_idx)} training crops ({int((data['category'][train_idx] < 0).sum())} background; "
         f"{len(data['rgb']) - len(train_idx)} held-out-combo crops dropped), {len(texts)} descriptions, "
@@ -964,7 +1001,7 @@ def _train(args: argparse.Namespace, text_encoder: Any, command: str) -> tuple[E
 
     config = base_config(cfg, args)
     config.update(palette_config(data, train_idx))
-    config.update(measure_support_rgb(min(args.scenes, SUPPORT_REFERENCE_SCENES), args.scene_seed, args.views, args.random_views))
+    config.update(reference)
     n_params = sum(p.numel() for p in model.parameters())
     config["training"] = {
         "command": command,
@@ -973,6 +1010,7 @@ def _train(args: argparse.Namespace, text_encoder: Any, command: str) -> tuple[E
         "random_views": args.random_views,
         "epochs": args.epochs,
         "recolour_fraction": args.recolour,
+        "partial_footprint": args.partial_footprint,
         "seed": args.seed,
         "train_crops": len(train_idx),
         "train_background_crops": int((data["category"][train_idx] < 0).sum()),
@@ -995,6 +1033,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--views", type=int, default=8, help="camera views per training scene")
     p.add_argument("--random-views", type=int, default=0,
                    help="of those, how many are random cameras (sim.cameras' training split; 0: default + jitter only)")
+    p.add_argument("--partial-footprint", type=float, default=0.5,
+                   help="fraction of object crops whose box gets one footprint side shortened, as a camera that "
+                        "sees an object's front only measures it (default 0.5)")
     p.add_argument("--epochs", type=int, default=16)
     p.add_argument("--seed", type=int, default=0, help="training randomness (init, batches, augmentation)")
     p.add_argument("--scene-seed", type=int, default=100000, help="first training scene seed")
