@@ -562,13 +562,21 @@ def build_cases(
 
 
 def collect_scenes(
-    encoder: EmbeddedEncoder, seeds: list[int], mode: str, absent_per_scene: int, progress: str
+    encoder: EmbeddedEncoder, seeds: list[int], mode: str, absent_per_scene: int, progress: str, views: int = 1
 ) -> list[SceneRecord]:
     """Render each scene like the benchmark (default camera, 5-8 objects), run proposals + crop embedding
     once per scene for scoring, and time a full ``Detector.detect`` (proposals, crops, model, scoring)
-    for every benchmark-kind query, as the benchmark does."""
+    for every benchmark-kind query, as the benchmark does.
+
+    ``views`` > 1 adds views from the training split's random cameras (``sim.cameras``; view v of scene
+    s is ``random_camera(s * MAX_VIEWS + v, "train")``, never a tuning or evaluation camera), each a
+    record of its own with the queries whose target it shows: a calibration fitted on the default
+    camera alone sets its threshold where only that camera's confident scores clear it."""
+    from benchmarks.detect import visible_ids
     from perception.detector import Detector
     from sim import CATALOG, SceneSpec, SimWorld
+    from sim.cameras import random_camera
+    from training.embedded.datagen import MAX_VIEWS
 
     detector = Detector(encoder)
     pairs = sorted({(e.color, e.category) for e in CATALOG})
@@ -584,28 +592,35 @@ def collect_scenes(
             print(f"[{progress}] scene {seed} skipped: {exc}", file=sys.stderr, flush=True)
             continue
         try:
-            frame = world.render()
-            assert frame.segmentation is not None  # the sim always renders it
-            cases = build_cases(world.objects, rng, extra_rng, mode, pairs, absent_per_scene)
-            if i == 0:
-                detector.detect(frame, "the object")  # warm-up: bank embedding, first kernels (a query the detector accepts)
-            latencies = []
-            for c in cases:
-                if c.kind in ("category", "color+category", "heldout-combo", "absent"):
-                    t = time.perf_counter()
-                    detector.detect(frame, c.text)
-                    latencies.append((time.perf_counter() - t) * 1e3)
-            prepared = detector.prepare(frame)
-            records.append(
-                SceneRecord(
-                    seed,
-                    prepared.features,
-                    [p.mask for p in prepared.proposals.proposals],
-                    frame.segmentation.copy(),
-                    cases,
-                    latencies,
+            default_camera = world.camera
+            all_cases = build_cases(world.objects, rng, extra_rng, mode, pairs, absent_per_scene)
+            for view in range(views):
+                world.camera = default_camera if view == 0 else random_camera(seed * MAX_VIEWS + view, "train")
+                frame = world.render()
+                assert frame.segmentation is not None  # the sim always renders it
+                cases = all_cases
+                if view > 0:
+                    shown = visible_ids(world, frame)
+                    cases = [c for c in all_cases if c.target_id is None or c.target_id in shown]
+                if i == 0 and view == 0:
+                    detector.detect(frame, "the object")  # warm-up: bank embedding, first kernels (a query the detector accepts)
+                latencies = []
+                for c in cases if view == 0 else []:
+                    if c.kind in ("category", "color+category", "heldout-combo", "absent"):
+                        t = time.perf_counter()
+                        detector.detect(frame, c.text)
+                        latencies.append((time.perf_counter() - t) * 1e3)
+                prepared = detector.prepare(frame)
+                records.append(
+                    SceneRecord(
+                        seed,
+                        prepared.features,
+                        [p.mask for p in prepared.proposals.proposals],
+                        frame.segmentation.copy(),
+                        cases,
+                        latencies,
+                    )
                 )
-            )
         finally:
             world.close()
         print(f"[{progress}] scene {i + 1}/{len(seeds)}", file=sys.stderr, flush=True)
@@ -837,6 +852,22 @@ def write_model_card(out_dir: Path, config: dict[str, Any], command: str) -> Non
         f"- {kind}: \"{text}\", {why} x{len(sc)} (score {min(sc):.2f}-{max(sc):.2f})"
         for (kind, text, why), sc in sorted(grouped.items(), key=lambda kv: -len(kv[1]))
     ) or "- nothing"
+    balance_line = (
+        "\n- Each frame is white-balanced to `support_rgb` (below) before its crops are cut, as the detector balances it."
+        if tr.get("balanced_crops") else ""
+    )
+    partial = float(tr.get("partial_footprint") or 0.0)
+    lo, hi = PARTIAL_FOOTPRINT_RANGE
+    partial_line = (
+        f"\n- Boxes seen in part: {partial:.0%} of the object crops get one footprint side shortened to {lo:.0%}-{hi:.0%}, "
+        "as a low camera that sees only an object's front measures it; the height is kept."
+        if partial > 0 else ""
+    )
+    val_views = int(cal.get("val_views", 1))
+    val_views_text = (
+        f" ({val_views} views each: the default camera and {val_views - 1} random cameras of the training split)"
+        if val_views > 1 else " (the default camera)"
+    )
     text = f"""# Embedded vision-language model (`--model embedded`)
 
 A small image tower (CropNet, {tr.get('parameters', 0) / 1e6:.2f}M parameters) trained in this repository on the
@@ -864,14 +895,14 @@ Time on this machine (2 CPU cores): {data_line}, {tr.get('train_seconds', 0) / 6
 - Every crop goes through the detector's own preprocessing: `propose_objects` on the rendered RGB-D frame,
   `make_crops(context=0.15, size=64)`, mask as a 4th channel; a proposal is labelled with the ground-truth object
   it overlaps with mask IoU >= 0.5, proposals overlapping no object (robot links, tray) are background crops,
-  the rest are dropped.
+  the rest are dropped.{balance_line}
 - Texts: {tr.get('descriptions', 0)} training descriptions built from ground truth (category names and trained synonyms x
   colour words x optional size and article; colour-only phrases; background phrases; everyday distractor nouns
   as pure negatives), embedded once by frozen MiniLM.
 - Colour augmentation: each batch repaints {tr.get('recolour_fraction', 0):.0%} of the object crops in another palette colour
   (inside the mask, new = luma(pixel) / luma(old colour's rendered reference) x new colour's reference, the
   references measured from the renders) and relabels them, so every category is seen in colours the catalog
-  never renders; never into a held-out combination. Brightness, gain, noise, flips and small shifts too.
+  never renders; never into a held-out combination. Brightness, gain, noise, flips and small shifts too.{partial_line}
 - Loss: multi-positive InfoNCE (a crop's positives are all descriptions true of it), crop->text and text->crop
   over the batch and {TrainConfig.texts_per_step} sampled texts + the calibration bank's class prompts, plus a class term over
   the bank; learned temperature; adapter pulled towards identity.
@@ -907,7 +938,7 @@ category in short phrases. The crop's posterior comes in two modes too: "joint" 
 "neutral-category" keeps the colour from the crop and takes the category from the crop repainted
 {config.get('neutral_color', 'gray')} (shading kept), a colour every category was trained in (through the colour augmentation) and
 no held-out pair uses, so a category's absence from some colour in training cannot veto it. Fitted on
-validation scenes, validation synonyms and validation combos: mode = {cal.get('mode', 'joint')}, posterior = {cal.get('posterior', 'joint')},
+validation scenes{val_views_text}, validation synonyms and validation combos: mode = {cal.get('mode', 'joint')}, posterior = {cal.get('posterior', 'joint')},
 tau = {cal.get('tau')}, default threshold = {cal.get('threshold')} (best mean hit rate of known phrasings,
 validation synonyms and validation combos with a false-positive rate <= {cal.get('max_fp')} on validation absent queries;
 the choices, with each one's validation numbers, are in `calibration_table.json`).
@@ -1011,6 +1042,7 @@ def _train(args: argparse.Namespace, text_encoder: Any, command: str) -> tuple[E
         "epochs": args.epochs,
         "recolour_fraction": args.recolour,
         "partial_footprint": args.partial_footprint,
+        "balanced_crops": True,
         "seed": args.seed,
         "train_crops": len(train_idx),
         "train_background_crops": int((data["category"][train_idx] < 0).sum()),
@@ -1041,6 +1073,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scene-seed", type=int, default=100000, help="first training scene seed")
     p.add_argument("--val-seed", type=int, default=190000, help="first validation scene seed (calibration)")
     p.add_argument("--val-scenes", type=int, default=40)
+    p.add_argument("--val-views", type=int, default=3,
+                   help="views per validation scene the calibration is fitted on: the default camera, then random "
+                        "cameras of the training split (default 3)")
     p.add_argument("--eval-seed", type=int, default=1000, help="first evaluation scene seed")
     p.add_argument("--eval-scenes", type=int, default=20)
     p.add_argument("--batch", type=int, default=256)
@@ -1092,9 +1127,9 @@ def main(argv: list[str] | None = None) -> int:
         encoder = EmbeddedEncoder(weights, text_encoder=text_encoder)
         if encoder.neutral_reference is not None:
             encoder.posterior_mode = "neutral-category"  # embed the neutral views too, so both modes can be fitted
-        val = collect_scenes(encoder, [args.val_seed + i for i in range(args.val_scenes)], "val", 4, "val")
+        val = collect_scenes(encoder, [args.val_seed + i for i in range(args.val_scenes)], "val", 4, "val", args.val_views)
         cal, table = fit_calibration(encoder, val)
-        config["calibration"] = cal
+        config["calibration"] = cal | {"val_views": args.val_views}
         print(
             f"[calibrate] mode {cal['mode']} posterior {cal['posterior']} tau {cal['tau']} threshold {cal['threshold']} val {cal['val']}", file=sys.stderr, flush=True
         )
