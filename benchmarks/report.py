@@ -580,11 +580,14 @@ TEMPLATE = """
     0.5 cm^2) are targets. Spatial words are the image's: left / right its columns, near / far its bottom / top
     edge on the table (`perception.spatial`), for the ground truth as for the detector. `-before` is the code and
     model before the camera work (spatial words by distance from the camera, a 40-pixel minimum object); no suffix
-    is the shipped model on this code; `-no-white-balance` is the code before the exposure and white balance read
-    from the table (`perception.white_balance`; the same as `--no-white-balance` then), `-white-balance-only` the
-    code with it but before a part over another's footprint joined it (`perception.proposals.merge`); `-trained`
-    is a model trained with random cameras of the training split (`training.embedded.train --views 12
-    --random-views 4`, not shipped: it is worse on some cameras, and was measured before both). @cameras
+    is the shipped model on this code, trained with half its views from random cameras of the training split and
+    calibrated on three views of each validation scene (`perception/weights/MODEL_CARD.md`);
+    `-fixed-camera-model` is the model before it (trained from the default camera and its jitter) on this code;
+    `-no-white-balance` is that model on the code before the exposure and white balance read from the table
+    (`perception.white_balance`; the same as `--no-white-balance` then), `-white-balance-only` the code with it but
+    before a part over another's footprint joined it (`perception.proposals.merge`); `-trained` is a first model
+    trained with random cameras (`training.embedded.train --views 12 --random-views 4`, not shipped: worse on some
+    cameras, measured before both, its crops not white-balanced, calibrated on the default camera alone). @cameras
 
     The default camera's own files run again on the code that measures every camera, beside the files as
     committed: @cameras_default

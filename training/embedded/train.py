@@ -868,6 +868,10 @@ def write_model_card(out_dir: Path, config: dict[str, Any], command: str) -> Non
         f" ({val_views} views each: the default camera and {val_views - 1} random cameras of the training split)"
         if val_views > 1 else " (the default camera)"
     )
+    total_line = (
+        f", {tr['total_seconds'] / 60:.1f} min for the whole command (data, training, calibration, evaluation)"
+        if "total_seconds" in tr else " (the calibration and evaluation were run apart, below)"
+    )
     text = f"""# Embedded vision-language model (`--model embedded`)
 
 A small image tower (CropNet, {tr.get('parameters', 0) / 1e6:.2f}M parameters) trained in this repository on the
@@ -883,8 +887,7 @@ calibration: `embedded.json`, per-epoch log: `train_log.json`.
 ```
 
 (with this version's defaults the same run is `python -m training.embedded.train --out perception/weights`).
-Time on this machine (2 CPU cores): {data_line}, {tr.get('train_seconds', 0) / 60:.1f} min training,
-{tr.get('total_seconds', 0) / 60:.1f} min for the whole command (data, training, calibration, evaluation).{recal}
+Time on this machine (2 CPU cores): {data_line}, {tr.get('train_seconds', 0) / 60:.1f} min training{total_line}.{recal}
 
 ## Data
 
@@ -1062,8 +1065,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m training.embedded.train", description=__doc__.splitlines()[0] if __doc__ else None)
     p.add_argument("--out", type=Path, default=Path("perception/weights"))
     p.add_argument("--scenes", type=int, default=200, help="training scenes")
-    p.add_argument("--views", type=int, default=8, help="camera views per training scene")
-    p.add_argument("--random-views", type=int, default=0,
+    p.add_argument("--views", type=int, default=16, help="camera views per training scene")
+    p.add_argument("--random-views", type=int, default=8,
                    help="of those, how many are random cameras (sim.cameras' training split; 0: default + jitter only)")
     p.add_argument("--partial-footprint", type=float, default=0.5,
                    help="fraction of object crops whose box gets one footprint side shortened, as a camera that "
