@@ -94,10 +94,12 @@ def grow_into_band(
     labels_full: npt.NDArray[np.int64],
     shape: tuple[int, int],
     config: ProposalConfig,
+    noise_sigma: float = 0.0,
 ) -> None:
-    """Label (in place) the pixels of the margin band (between just below the table and
-    ``above_plane_margin``) near an object that sit vertically under one of its low points (within
-    ``grow_xy_radius``): the bottom of its walls, which the margin cut off."""
+    """Label (in place) the pixels of the margin band (from ``grow_min_height`` above the table, or the
+    table's ``noise_sigma`` where that is more, up to ``above_plane_margin``) near an object that sit
+    vertically under one of its low points (within ``grow_xy_radius``): the bottom of its walls, which
+    the margin cut off. A pixel within the table's own noise of it is table."""
     h, w = shape
     lab_sel = np.flatnonzero(labels_full >= 0)
     if len(lab_sel) == 0:
@@ -111,7 +113,7 @@ def grow_into_band(
         near[max(0, vv[m].min() - pad): vv[m].max() + pad + 1, max(0, uu[m].min() - pad): uu[m].max() + pad + 1] = True
     band = (
         (labels_full < 0)
-        & (height > -config.plane_distance_threshold)
+        & (height > max(config.grow_min_height, noise_sigma))
         & (height <= config.above_plane_margin)
         & near.ravel()[flat_idx]
     )

@@ -68,6 +68,11 @@ class ProposalConfig:
     sides that the margin cut off, without taking the table around it. 0 disables."""
     grow_max_dz: float = 0.01
     """Only object points lower than margin + this vouch for band pixels under them."""
+    grow_min_height: float = 0.001
+    """Band pixels must stand at least this far above the table to join an object: the bottom of a wall
+    rises from the table, while the table around an object's base lies on it. Without this floor a ring
+    of table as wide as ``grow_xy_radius`` joins every object a camera sees from above (a sharp camera
+    straight down sees a rim round a duck), and the crops show it."""
 
     # --- Splitting touching objects (perception.proposals.split) -------------------------------------
     split_touching: bool = True

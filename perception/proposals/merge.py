@@ -15,9 +15,6 @@ from perception.proposals.footprint import footprint_overlap
 DARK_TOTAL = 90.0
 """Pixels whose r+g+b (0-765) is at most this are too dark to have a chromaticity."""
 
-TREE_MAX_POINTS = 1500
-"""A cluster's distance test runs on an evenly spaced sample of at most this many of its points."""
-
 
 def chromaticity(cols: npt.NDArray[np.uint8]) -> npt.NDArray[np.float64] | None:
     """Median chromaticity (r, g of r+g+b normalised) of the pixels bright enough to have one; None
@@ -46,15 +43,19 @@ def merge_fragments(
         return
     members = {int(lab): np.flatnonzero(labels_full == lab) for lab in labs}
     chroma = {lab: chromaticity(take_rows(cols, idx)) for lab, idx in members.items()}
-    trees: dict[int, KDTree] = {}
-
-    def tree_of(lab: int) -> KDTree:
-        # Built only for pairs that pass the size and colour tests (most frames have none).
-        if lab not in trees:
-            idx = members[lab]
-            sample = idx[np.linspace(0, len(idx) - 1, min(len(idx), TREE_MAX_POINTS)).astype(np.int64)]
-            trees[lab] = KDTree(take_rows(pts, sample))
-        return trees[lab]
+    def within_reach(a: int, b: int) -> bool:
+        # Exact: only the points of each inside the other's box grown by the distance can be that near,
+        # so the test runs on those (a subsample's spacing would add to the distance it measures).
+        d = config.merge_distance
+        pa, pb = take_rows(pts, members[a]), take_rows(pts, members[b])
+        pb = pb[np.all((pb >= pa.min(axis=0) - d) & (pb <= pa.max(axis=0) + d), axis=1)]
+        if not len(pb):
+            return False
+        pa = pa[np.all((pa >= pb.min(axis=0) - d) & (pa <= pb.max(axis=0) + d), axis=1)]
+        if not len(pa):
+            return False
+        dist, _ = KDTree(pb).query(pa, k=1, distance_upper_bound=d)
+        return bool(np.isfinite(dist).any())
 
     def stacked(a: int, b: int) -> bool:
         # Either part over the other's footprint: solid objects side by side never share one.
@@ -74,7 +75,7 @@ def merge_fragments(
                 continue
             if chroma_s is not None and chroma_b is not None and np.linalg.norm(chroma_s - chroma_b) >= config.split_chroma_jump:
                 continue
-            if not tree_of(small).sparse_distance_matrix(tree_of(big), config.merge_distance, output_type="ndarray").size:
+            if not within_reach(small, big):
                 continue
             if size[small] < config.merge_max_fraction * size[big] or stacked(small, big):
                 best = big
@@ -82,5 +83,4 @@ def merge_fragments(
         if best is not None:
             labels_full[members[small]] = best
             members[best] = np.concatenate([members[best], members.pop(small)])
-            trees.pop(best, None)  # rebuilt from the merged points when next needed
             size[best] += size.pop(small)

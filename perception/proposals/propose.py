@@ -237,7 +237,8 @@ def _cluster_objects(
         if evidence is not None:
             drop_noise_clusters(evidence, cloud.flat_idx, labels, np.asarray(cloud.frame.rgb), cloud.shape, config)
         if config.grow_xy_radius > 0:
-            grow_into_band(cloud.points, height, cloud.flat_idx, labels, cloud.shape, config)
+            grow_into_band(cloud.points, height, cloud.flat_idx, labels, cloud.shape, config,
+                           0.0 if evidence is None else evidence.sigma)
     if config.merge_fragments:
         with timer.step("merge"):
             merge_fragments(cloud.points, cloud.colors, labels, config)

@@ -305,3 +305,13 @@ def test_the_table_plane_is_the_same_every_call():
     assert len(planes) == 1
     (plane,) = planes
     assert abs(plane[2]) > 0.99 and abs(plane[3]) < 0.003  # the table, at z = 0
+
+
+def test_fragments_within_reach_are_measured_exactly_not_on_a_sample():
+    """``merge_distance`` is tested on the points themselves: a handle 1.4 cm off a large body joins it
+    however many points the body has."""
+    body = Obj.on_table("cylinder", (0.0, 0.0), (0.07, 0.07, 0.09), (30, 160, 40))
+    handle = Obj("box", (0.053, 0.0, 0.05), (0.008, 0.012, 0.04), (30, 160, 40))
+    for width, height in ((640, 480), (1280, 960)):
+        frame, _ = render_scene([body, handle], width=width, height=height)
+        assert len(propose_objects(frame).proposals) == 1, (width, height)
