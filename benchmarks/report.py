@@ -343,6 +343,9 @@ PLAN_TIME = (("clutter-pile-random-dex-arm-100-plan-time.json", "planner with th
 FOOTPRINT_MERGE = tuple((f"clutter-{scene}-random-dex-arm-100-footprint-merge-{when}.json", label)
                         for scene in ("pile", "packed")
                         for when, label in (("before", "before the footprint merge"), ("after", "with it")))
+BAND_FLOOR = tuple((f"clutter-{scene}-random-dex-arm-100-band-floor-{when}.json", label)
+                   for scene in ("pile", "packed")
+                   for when, label in (("before", "the table on the plane could join an object"), ("after", "it stays table")))
 GUARDED, UNSCALED = "before the arm's straight line in was a guarded move", "before the depth-scale measurement"
 EARLIER = (("clutter-pile-random-dex-arm-100.json", GUARDED), ("clutter-packed-random-dex-arm-100.json", GUARDED),
            ("clutter-pile-random-none-arm.json", UNSCALED), ("clutter-packed-random-none-arm.json", UNSCALED),
@@ -405,6 +408,8 @@ def clutter(res: Results) -> Blocks:
             "plan_time": clutter_table(res, PLAN_TIME, ("plan", "perceive", "round", "gsr", "dr")),
             "footprint_merge": clutter_table(res, FOOTPRINT_MERGE, ("scene", "rounds", "gsr", "dr", "cleared",
                                                                     "perceive", "failures")),
+            "band_floor": clutter_table(res, BAND_FLOOR, ("scene", "rounds", "gsr", "dr", "cleared",
+                                                          "perceive", "failures")),
             "earlier": clutter_table(res, EARLIER, ("scene", "hand", "noise", "rounds", "planner", "gsr", "dr",
                                                     "plan"))}
 
@@ -663,6 +668,12 @@ TEMPLATE = """
     A same-coloured part that stands over another's footprint now joins it whatever its size (a duck's head over
     its body). Packed and piled objects of one colour lie side by side, never sharing a footprint, so clutter should
     not change; each pair of rows was run together, the code before the change from a copy of it. @footprint_merge
+
+    ### Proposals: the table round an object's base stays table
+    The margin band gives an object back the bottom of its walls only where a pixel stands above the table (by a
+    millimetre, or the table's measured noise where that is more): the table round a base, on the plane, no
+    longer joins as a rim. Both rows use the model trained for any camera; each pair was run together, the code
+    before the change from a copy of it. @band_floor
 
     ### Earlier runs
     Superseded by the tables above, on other code; kept for reference. @earlier
