@@ -17,15 +17,21 @@ from sim import SceneSpec, SimWorld
 from training.embedded.support_reference import main, measure_support_rgb
 
 
+def _default_view_table(seed: int) -> tuple[float, float, float]:
+    """The table's colour as the proposals measure it in scene ``seed`` from the default camera."""
+    world = SimWorld(SceneSpec(seed=seed, num_objects=6))
+    try:
+        table = propose_objects(world.render()).table_rgb
+    finally:
+        world.close()
+    assert table is not None
+    return table
+
+
 def test_the_reference_is_the_tables_colour_in_the_training_views() -> None:
     measured = measure_support_rgb(scenes=1, seed=100000, views=3)
     assert measured["support_reference"]["frames"] == 3
-    world = SimWorld(SceneSpec(seed=100000, num_objects=6))
-    try:
-        default_view = propose_objects(world.render()).table_rgb
-    finally:
-        world.close()
-    assert default_view is not None
+    default_view = _default_view_table(100000)
     # the training views jitter the light, so the median sits near, not on, the default view's table
     np.testing.assert_allclose(measured["support_rgb"], default_view, rtol=0.1)
 
@@ -58,12 +64,7 @@ def test_training_crops_are_cut_from_frames_balanced_to_the_reference() -> None:
 
     plain_cfg = DatagenConfig(num_scenes=1, seed=100000, views_per_scene=1)
     plain = render_scene_crops(100000, plain_cfg)
-    world = SimWorld(SceneSpec(seed=100000, num_objects=6))
-    try:
-        table = propose_objects(world.render()).table_rgb
-    finally:
-        world.close()
-    assert table is not None
+    table = _default_view_table(100000)
     half = (table[0] / 2, table[1] / 2, table[2] / 2)
     balanced = render_scene_crops(100000, DatagenConfig(num_scenes=1, seed=100000, views_per_scene=1, support_rgb=half))
     assert len(plain["rgb"]) == len(balanced["rgb"]) > 0
