@@ -645,7 +645,8 @@ def main(argv: list[str] | None = None) -> int:
                              "several kinds render each scene once per kind and answer the same queries)")
     parser.add_argument("--camera", default="default",
                         help=f"comma-separated camera variants, each reported as its own result: {', '.join(NAMED_CAMERAS)}, "
-                             "random:N (N held-out random poses), random-tune:N (the tuning split's) (sim.cameras)")
+                             "random:N (N held-out random poses), random-tune:N (the tuning split's), or one of them "
+                             "by its reported name, e.g. random-4 (sim.cameras)")
     parser.add_argument("--no-touching", action="store_true", help="skip the crafted touching-objects proposal check")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     args = parser.parse_args(argv)

@@ -152,21 +152,33 @@ def _split_named(prefix: str) -> CameraSplit | None:
     return None
 
 
+def _single_random(word: str) -> CameraVariant | None:
+    """``random-4`` / ``random-tune-13``: the one random camera a result reported under that name."""
+    head, _, index = word.rpartition("-")
+    split = _split_named(head)
+    if split is None or not index.isdigit():
+        return None
+    return CameraVariant(word, random_camera(int(index), split))
+
+
 def parse_cameras(text: str) -> list[CameraVariant]:
     """'default,top-down,random:3' -> the variants in order (``random:3`` expands to ``random-0`` ..
-    ``random-2`` of the eval split, ``random-tune:3`` to the tune split's); ValueError on an unknown or
-    repeated name."""
+    ``random-2`` of the eval split, ``random-tune:3`` to the tune split's; ``random-4`` or ``random-tune-13``
+    name one camera as results report it); ValueError on an unknown or repeated name."""
     out: list[CameraVariant] = []
     for word in (w.strip() for w in text.split(",")):
         if not word:
             continue
         head, _, count = word.partition(":")
         split = _split_named(head)
+        single = None if count else _single_random(word)
         if split is not None and count.isdigit() and int(count) > 0:
             for i in range(int(count)):
                 out.append(CameraVariant(f"{head}-{i}", random_camera(i, split)))
         elif count:
             raise ValueError(f"bad camera {word!r}: random:N, random-tune:N or random-train:N with N >= 1")
+        elif single is not None:
+            out.append(single)
         else:
             out.append(CameraVariant(word, named_camera(word)))
     names = [v.name for v in out]

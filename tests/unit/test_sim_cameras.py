@@ -83,6 +83,9 @@ def test_camera_text_parses_in_order_and_refuses_unknown_or_repeated_names() -> 
     variants = parse_cameras("default,top-down,random:2,random-tune:1")
     assert [v.name for v in variants] == ["default", "top-down", "random-0", "random-1", "random-tune-0"]
     assert variants[2].config == random_camera(0, "eval") and variants[4].config == random_camera(0, "tune")
-    for bad in ("sideways", "default,default", "random:0", "random:x", ""):
+    one = parse_cameras("random-tune-13,random-4")
+    assert [v.name for v in one] == ["random-tune-13", "random-4"]
+    assert one[0].config == random_camera(13, "tune") and one[1].config == random_camera(4, "eval")
+    for bad in ("sideways", "default,default", "random:0", "random:x", "", "random:2,random-1", "random-x"):
         with pytest.raises(ValueError):
             parse_cameras(bad)
