@@ -36,6 +36,14 @@ def test_the_reference_is_the_tables_colour_in_the_training_views() -> None:
     np.testing.assert_allclose(measured["support_rgb"], default_view, rtol=0.1)
 
 
+def test_only_the_jittered_views_are_measured_and_random_views_are_left_out() -> None:
+    with_random = measure_support_rgb(scenes=1, seed=100000, views=3, random_views=1)
+    jittered_only = measure_support_rgb(scenes=1, seed=100000, views=2)
+    assert with_random == jittered_only, "the random cameras vary their exposure on purpose"
+    with pytest.raises(ValueError, match="jittered view"):
+        measure_support_rgb(scenes=1, seed=100000, views=2, random_views=2)
+
+
 def test_the_command_writes_the_reference_into_the_weights_config(tmp_path: Path) -> None:
     weights = tmp_path / "weights"
     weights.mkdir()

@@ -47,10 +47,17 @@ def scene_table_colours(scene_seed: int, cfg: DatagenConfig) -> list[tuple[float
 
 
 def measure_support_rgb(scenes: int, seed: int, views: int, random_views: int = 0) -> dict[str, Any]:
-    """The median table colour over ``scenes`` training scenes from ``seed``, ``views`` views each, as
-    the weights' config stores it: ``support_rgb`` and how it was measured (``support_reference``)."""
+    """The median table colour over ``scenes`` training scenes from ``seed``, as the weights' config stores
+    it: ``support_rgb`` and how it was measured (``support_reference``).
+
+    ``views`` and ``random_views`` are the training run's; only its jittered views (the first
+    ``views - random_views``) are measured, because the random cameras vary their exposure on purpose and
+    the reference is the colour the balance steers every frame to."""
     if scenes < 1:
         raise ValueError("need at least one scene")
+    if not 0 <= random_views < views:
+        raise ValueError(f"need at least one jittered view (views {views}, random views {random_views})")
+    views, random_views = views - random_views, 0
     cfg = DatagenConfig(num_scenes=scenes, seed=seed, views_per_scene=views, random_views=random_views)
     colours: list[tuple[float, float, float]] = []
     started = time.perf_counter()
@@ -89,8 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     seeds = (config.get("splits") or {}).get("train_scene_seeds") or [100000]
     views = int(training.get("views", 8))
     random_views = int(training.get("random_views", 0))
-    # the jittered views only, as training measures it: the random views vary their exposure on purpose
-    measured = measure_support_rgb(args.scenes, int(seeds[0]), views - random_views, 0)
+    measured = measure_support_rgb(args.scenes, int(seeds[0]), views, random_views)
     measured["support_reference"]["command"] = "python -m training.embedded.support_reference " + " ".join(
         sys.argv[1:] if argv is None else argv)
     print(json.dumps(measured, indent=2))

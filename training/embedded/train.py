@@ -1002,10 +1002,9 @@ held-out synonyms):
 
 def _train(args: argparse.Namespace, text_encoder: Any, command: str) -> tuple[EmbeddedModel, dict[str, Any], Path]:
     """Render (or load) the crops, train, save; returns the model, its config and the weights path."""
-    # The table's colour under the jittered views (the random ones vary their exposure on purpose) is
-    # the reference every frame is balanced to, the training crops' frames as the detector's.
+    # the reference every frame is balanced to, the training crops' frames as the detector's
     reference = measure_support_rgb(min(args.scenes, SUPPORT_REFERENCE_SCENES), args.scene_seed,
-                                    args.views - args.random_views, 0)
+                                    args.views, args.random_views)
     t_data = time.perf_counter()
     data = load_training_crops(args.scenes, args.scene_seed, args.views, args.workers, args.address, args.random_views,
                                support_rgb=support_reference(reference))
