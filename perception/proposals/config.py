@@ -60,6 +60,13 @@ class ProposalConfig:
     """Clusters wider than this (largest horizontal side) are not objects (walls, the table edge)."""
     assign_max_distance: float = 0.012
     """Full-resolution pixel -> nearest clustered voxel: farther than this stays unassigned."""
+    sampled_slope_deg: float = 60.0
+    """The steepest surface (degrees from facing the camera) whose points DBSCAN's neighbourhood must
+    still find dense: along such a surface the pixels step 1 / cos of it farther apart than the pixel
+    spacing (the sides of an object seen from above). Once that step exceeds ``voxel_size`` the voxels
+    there are no longer all filled and ``dbscan_eps`` grows with the step
+    (:func:`~perception.proposals.scale.for_sampling`); otherwise a small object's voxels part at its
+    steepest band and it becomes two proposals (a duck from above, head and body)."""
 
     # --- Growing into the margin band (perception.proposals.clusters) --------------------------------
     grow_xy_radius: float = 0.002

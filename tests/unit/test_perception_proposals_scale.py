@@ -63,12 +63,22 @@ def test_min_area_in_pixels_follows_depth_and_focal_length() -> None:
 
 def test_clustering_scales_only_for_a_coarse_camera() -> None:
     cfg = ProposalConfig()
+    assert cfg.sampled_slope_deg == pytest.approx(60.0)  # the numbers below: a 60 deg slope doubles the step
     assert for_sampling(cfg, np.full(100, 1.0), 461.0, 461.0) is cfg  # the default camera: 2.2 mm pixels
     coarse = for_sampling(cfg, np.full(100, 1.5), 150.0, 156.0)  # 1 cm pixels: twice the voxel
-    assert coarse.voxel_size == pytest.approx(0.01) and coarse.dbscan_eps == pytest.approx(2 * cfg.dbscan_eps)
+    assert coarse.voxel_size == pytest.approx(0.01) and coarse.dbscan_eps == pytest.approx(4 * cfg.dbscan_eps)
     assert coarse.assign_max_distance == pytest.approx(2 * cfg.assign_max_distance)
     assert coarse.min_object_points == int(np.ceil(cfg.min_object_points / 4))
     assert for_sampling(cfg, np.array([np.nan]), 150.0, 150.0) is cfg
+
+
+def test_pixels_finer_than_a_voxel_but_not_on_a_steep_side_widen_the_neighbourhood_only() -> None:
+    cfg = ProposalConfig()
+    between = for_sampling(cfg, np.full(100, 1.2), 300.0, 300.0)  # 4 mm pixels: 8 mm apart up a 60 deg side
+    assert between.dbscan_eps == pytest.approx(1.6 * cfg.dbscan_eps)
+    assert between.voxel_size == cfg.voxel_size and between.min_object_points == cfg.min_object_points
+    assert between.assign_max_distance == cfg.assign_max_distance
+    assert for_sampling(ProposalConfig(sampled_slope_deg=0.0), np.full(100, 1.2), 300.0, 300.0).dbscan_eps == cfg.dbscan_eps
 
 
 def test_a_coarse_camera_still_delineates_the_objects() -> None:
