@@ -738,9 +738,17 @@ def fit_calibration(
     has_combos = any(c.kind == "val-combo" for rec in records for c in rec.cases)
     top = max(objective(r) for r in rows) if rows else 0.0
     plateau = [r["threshold"] for r in rows if objective(r) >= top - 1e-9]
-    th = float(np.round(np.median(plateau), 3)) if plateau else best[2]
+    th = plateau_centre(plateau) if plateau else best[2]
     chosen = next(r for r in table if same(r) and abs(r["threshold"] - th) < 1e-6) if plateau else None
     return {"mode": mode, "posterior": post, "tau": float(tau), "threshold": th, "max_fp": max_fp, "val": chosen}, table
+
+
+def plateau_centre(thresholds: list[float]) -> float:
+    """The middle one of the thresholds that score equally well (the lower middle of an even count): a
+    threshold of the grid itself, so its row of the table is the one reported (a median of an even count
+    falls between two grid values, in no row)."""
+    ordered = sorted(thresholds)
+    return float(ordered[(len(ordered) - 1) // 2])
 
 
 def crop_level_eval(encoder: EmbeddedEncoder, data: dict[str, np.ndarray]) -> dict[str, Any]:
