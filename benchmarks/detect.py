@@ -116,6 +116,7 @@ class Tally:
     relation_hits: dict[str, list[bool]] = field(default_factory=dict)
     stages_ms: dict[str, list[float]] = field(default_factory=dict)
     pair_hits: dict[str, list[bool]] = field(default_factory=dict)
+    edge_hits: dict[str, list[bool]] = field(default_factory=dict)
 
     def add(self, kind: str, hit: bool, center_hit: bool) -> None:
         self.hits.setdefault(kind, []).append(hit)
@@ -336,6 +337,12 @@ def pair_split(color: str, category: str) -> str:
     return "trained"
 
 
+def touches_image_edge(mask: np.ndarray) -> bool:
+    """Whether a mask reaches the image's edge: the object is (or may be) cut by the camera's border, and
+    its proposal's box measures only the part in view."""
+    return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+
+
 def score_frame(tally: Tally, cases: list[QueryCase], results: list[DetectionResult], frame: RGBDFrame) -> None:
     for case, result in zip(cases, results, strict=True):
         top = result.best
@@ -350,6 +357,7 @@ def score_frame(tally: Tally, cases: list[QueryCase], results: list[DetectionRes
             ty, tx = (float(c.mean()) for c in np.nonzero(truth))
             box_hit = bool(x0 <= tx < x1 and y0 <= ty < y1)
         tally.add(case.kind, iou >= 0.5, box_hit)
+        tally.edge_hits.setdefault("cut" if touches_image_edge(truth) else "in_view", []).append(iou >= 0.5)
         if case.pair is not None:
             tally.pair_hits.setdefault(pair_split(*case.pair), []).append(iou >= 0.5)
         if case.kind != "spatial":
@@ -385,6 +393,10 @@ def summarise(name: str, detector: AnyDetector, tally: Tally, model: str, scenes
         # on nor used to choose anything; validation: not trained on, used for its calibration).
         "color_category_by_pair": {
             split: {"grounding_top1": float(np.mean(h)), "queries": len(h)} for split, h in sorted(tally.pair_hits.items())
+        },
+        # targets the image's edge cuts (near cameras cut many) and targets wholly in view
+        "by_image_edge": {
+            where: {"grounding_top1": float(np.mean(h)), "queries": len(h)} for where, h in sorted(tally.edge_hits.items())
         },
         "mask_iou_median": float(np.median(tally.ious)) if tally.ious else None,
         "false_positive_rate": float(np.mean(tally.false_positives)) if tally.false_positives else None,

@@ -195,7 +195,7 @@ def cameras(res: Results) -> Blocks:
                          f"{r['scenes']} / {r['queries']}", top1(r),
                          f"{num(r['false_positive_rate'])} ({r['absent_queries']})",
                          f"{num(r.get('spatial_relation_accuracy'))} ({num(r.get('spatial_relation_cases'))})",
-                         num(r["mask_iou_median"])])
+                         edge_text(r), num(r["mask_iou_median"])])
     again = []
     for before, after, trained in CAMERA_DEFAULT:
         for name, d in res.present((before, after, trained)):
@@ -207,10 +207,21 @@ def cameras(res: Results) -> Blocks:
                           f"{num(r['false_positive_rate'])} ({r['absent_queries']})",
                           f"{num(r.get('spatial_relation_accuracy'))} ({num(r.get('spatial_relation_cases'))})"])
     return {"cameras": [*table(["file", "camera", "pose", "scenes / queries", TOP1, "false positives",
-                                "spatial relations correct (cases)", "mask IoU median"], rows), *sources(res, names)],
+                                "spatial relations correct (cases)", "cut by the edge / in view (queries)",
+                                "mask IoU median"], rows), *sources(res, names)],
             "cameras_default": [*table(["file", "run", "scenes / queries", TOP1, "false positives",
                                         "spatial relations correct (cases)"], again),
                                 *sources(res, [n for _, a, t in CAMERA_DEFAULT for n in (a, t)])]}
+
+
+def edge_text(r: Json) -> str:
+    """Grounding of the targets the image's edge cuts and of those wholly in view, with their counts;
+    "–" for files from before the split was measured."""
+    edge = r.get("by_image_edge") or {}
+    if not edge:
+        return "–"
+    cells = [edge.get(k) for k in ("cut", "in_view")]
+    return " / ".join(f"{num(c['grounding_top1'])} ({c['queries']})" if c else "–" for c in cells)
 
 
 def top1(r: Json) -> str:
@@ -587,7 +598,10 @@ TEMPLATE = """
     model before the camera work (spatial words by distance from the camera, a 40-pixel minimum object); no suffix
     is the shipped model on this code, trained with half its views from random cameras of the training split and
     calibrated on three views of each validation scene (`perception/weights/MODEL_CARD.md`);
-    `-fixed-camera-model` is the model before it (trained from the default camera and its jitter) on this code;
+    `-flat-neighbourhood` is that model on the code before the clustering's neighbourhood followed the pixel step up
+    an object's steep side (`ProposalConfig.sampled_slope_deg`); **cut by the edge / in view**: grounding of the
+    targets the image's edge cuts (their boxes measure only the part in view; a near camera cuts many) and of those
+    wholly in view, measured from this stop on; `-fixed-camera-model` is the model before it (trained from the default camera and its jitter) on this code;
     `-no-white-balance` is that model on the code before the exposure and white balance read from the table
     (`perception.white_balance`; the same as `--no-white-balance` then), `-white-balance-only` the code with it but
     before a part over another's footprint joined it (`perception.proposals.merge`); `-trained` is a first model

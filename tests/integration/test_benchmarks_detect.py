@@ -45,6 +45,19 @@ def test_both_detectors_report_every_field_and_speedup(run_both):
         split = r["color_category_by_pair"]
         assert set(split) <= {"trained", "validation", "held-out"}
         assert sum(v["queries"] for v in split.values()) == r["by_kind"]["color+category"]["queries"]
+        # and every target query is either cut by the image's edge or wholly in view
+        edge = r["by_image_edge"]
+        assert set(edge) <= {"cut", "in_view"} and sum(v["queries"] for v in edge.values()) == r["queries"]
+
+
+def test_a_mask_reaching_any_image_edge_is_cut() -> None:
+    mask = np.zeros((6, 8), dtype=bool)
+    mask[2:4, 3:5] = True
+    assert not bench.touches_image_edge(mask)
+    for edge in ((0, slice(3, 5)), (5, slice(3, 5)), (slice(2, 4), 0), (slice(2, 4), 7)):
+        cut = mask.copy()
+        cut[edge] = True
+        assert bench.touches_image_edge(cut)
 
 
 def test_pair_split_names_the_training_splits():
