@@ -5,6 +5,9 @@ coarse one, a duck or a teddy stays one proposal, its steep sides held together
 
 from __future__ import annotations
 
+import numpy as np
+import numpy.typing as npt
+
 from perception import ProposalConfig, propose_objects
 from sim import SceneSpec, SimWorld
 from sim.camera import CameraConfig, camera_at
@@ -12,24 +15,37 @@ from sim.cameras import looking_at
 from sim.synthetic import mask_iou
 
 
-def _table_shares(config: ProposalConfig) -> dict[str, float]:
-    world = SimWorld(SceneSpec(seed=3002, num_objects=6))
+def _best_matches(seed: int, num_objects: int, camera: CameraConfig, config: ProposalConfig,
+                  min_pixels: int) -> dict[str, tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_] | None]]:
+    """Per object of the sim scene ``seed`` that ``camera`` shows in at least ``min_pixels`` pixels: its
+    ground-truth mask and the mask of the proposal that overlaps it best (None without proposals)."""
+    world = SimWorld(SceneSpec(seed=seed, num_objects=num_objects))
     try:
-        world.camera = camera_at(CameraConfig(width=1280, height=960, fov_deg=50.0),
-                                 looking_at((0.5, -0.03, 0.0), 1.0, 89.0, 0.0))
+        world.camera = camera
         frame = world.render()
         assert frame.segmentation is not None
         proposals = propose_objects(frame, config).proposals
-        shares = {}
+        out: dict[str, tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_] | None]] = {}
         for o in world.objects:
             truth = frame.segmentation == o.object_id
-            if truth.sum() < 50:
-                continue
-            best = max(proposals, key=lambda p: mask_iou(p.mask, truth))
-            shares[o.entry.name] = float((best.mask & ~truth).sum()) / float(truth.sum())
-        return shares
+            if truth.sum() >= min_pixels:
+                best = max(proposals, key=lambda p: mask_iou(p.mask, truth), default=None)
+                out[o.entry.name] = (truth, None if best is None else best.mask)
+        return out
     finally:
         world.close()
+
+
+SHARP_FROM_ABOVE = camera_at(CameraConfig(width=1280, height=960, fov_deg=50.0), looking_at((0.5, -0.03, 0.0), 1.0, 89.0, 0.0))
+COARSE_FROM_ABOVE = camera_at(CameraConfig(width=464, height=261, fov_deg=75.0), looking_at((0.5, -0.03, 0.0), 1.1, 85.0, 0.0))
+"""464x261 at 75 deg, 1.1 m away and 5 deg off straight down: about 6 mm a pixel, coarser than the voxel grid."""
+
+
+def _table_shares(config: ProposalConfig) -> dict[str, float]:
+    """Per object, the share of its best proposal that is not the object, over the object's own area."""
+    matches = _best_matches(3002, 6, SHARP_FROM_ABOVE, config, min_pixels=50)
+    return {name: float((best & ~truth).sum()) / float(truth.sum())
+            for name, (truth, best) in matches.items() if best is not None}
 
 
 def test_no_rim_of_table_joins_an_object_seen_from_above() -> None:
@@ -41,23 +57,9 @@ def test_no_rim_of_table_joins_an_object_seen_from_above() -> None:
 
 
 def _coarse_ious(seed: int, config: ProposalConfig) -> dict[str, float]:
-    """Each object's best proposal IoU from a 464x261, 75 deg camera 1.1 m away, 5 deg off straight down
-    (about 6 mm a pixel: coarser than the voxel grid)."""
-    world = SimWorld(SceneSpec(seed=seed, num_objects=7))
-    try:
-        world.camera = camera_at(CameraConfig(width=464, height=261, fov_deg=75.0),
-                                 looking_at((0.5, -0.03, 0.0), 1.1, 85.0, 0.0))
-        frame = world.render()
-        assert frame.segmentation is not None
-        proposals = propose_objects(frame, config).proposals
-        ious = {}
-        for o in world.objects:
-            truth = frame.segmentation == o.object_id
-            if truth.sum() >= 20:
-                ious[o.entry.name] = max((mask_iou(p.mask, truth) for p in proposals), default=0.0)
-        return ious
-    finally:
-        world.close()
+    """Each object's best proposal IoU from :data:`COARSE_FROM_ABOVE`."""
+    matches = _best_matches(seed, 7, COARSE_FROM_ABOVE, config, min_pixels=20)
+    return {name: 0.0 if best is None else mask_iou(best, truth) for name, (truth, best) in matches.items()}
 
 
 def test_a_coarse_camera_from_above_keeps_each_object_one_proposal() -> None:
