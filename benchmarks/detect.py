@@ -13,8 +13,10 @@ answers the same queries on the same frames, all queries of a frame in one ``det
 pick pipeline over the scene's ``SimWorld`` (``PickPipeline.detect_many``: the cell's fixtures masked
 out of the proposals, its named regions for "in the tray"), so the numbers are the console's.
 
-Rules. A hit: the top detection clears the detector's default threshold and its mask has IoU >= 0.5
-with the sim's segmentation of the target. A false positive: an absent object's query whose top
+Rules. A target: an object the camera shows (:func:`visibility`: 20 pixels, 0.5 cm^2 and at least half of
+its projection in the image); the queries for objects mostly out of the image are answered too and reported
+apart (``by_image_edge.mostly_out``, ``grounding_top1_with_mostly_out``). A hit: the top detection clears
+the detector's default threshold and its mask has IoU >= 0.5 with the sim's segmentation of the target. A false positive: an absent object's query whose top
 detection clears the threshold. ``mask_iou_median``: per target, the best IoU of any proposal (or
 window) with its mask: how well the detector can delineate objects at all. ``box_hit_top1``
 (extra, lenient): the top detection clears the threshold and its box contains the centroid
@@ -70,7 +72,7 @@ import numpy as np  # noqa: E402
 from baselines.sliding_window import SlidingWindowDetector  # noqa: E402
 from benchmarks._report import write_report  # noqa: E402
 from core import vocabulary as vocab  # noqa: E402
-from core.detection import DetectionResult, ObjectProposal  # noqa: E402
+from core.detection import DetectionResult, ObjectProposal, touches_image_edge  # noqa: E402
 from core.frames import RGBDFrame  # noqa: E402
 from perception import Detector, make_encoder  # noqa: E402
 from perception.depth_scale import correct_depth_scale  # noqa: E402
@@ -91,6 +93,9 @@ SIZE_RATIO = 1.6
 SPATIAL_PER_SCENE = 4
 VISIBLE_MIN_PIXELS = 20
 VISIBLE_MIN_AREA_M2 = 0.5e-4
+VISIBLE_MIN_SHARE = 0.5
+"""The share of an object's projection the image must hold for the object to be a target: KITTI's bound on
+truncation (its hardest level ignores objects more than half out of the image)."""
 
 
 @dataclass
@@ -102,6 +107,7 @@ class QueryCase:
     group: list[int] = field(default_factory=list)  # ground-truth objects the target phrase names
     reference_id: int | None = None
     pair: tuple[str, str] | None = None  # (colour, category) of a colour+category query's target
+    mostly_out: bool = False  # its target is mostly out of the image: reported apart, no target
 
 
 @dataclass
@@ -168,14 +174,25 @@ class GT:
     volume: float
 
 
-def visible_ids(world: SimWorld, frame: RGBDFrame) -> set[int]:
+@dataclass(frozen=True)
+class Visibility:
+    """What a frame shows of a scene's objects (:func:`visibility`)."""
+
+    targets: frozenset[int]  # shown enough to be asked for
+    mostly_out: frozenset[int]  # shown, but most of the object is out of the image
+
+
+def visibility(world: SimWorld, frame: RGBDFrame) -> Visibility:
     """The objects the frame shows: at least ``VISIBLE_MIN_PIXELS`` pixels and ``VISIBLE_MIN_AREA_M2`` of
-    surface (each pixel's footprint at its depth, (z / fx) x (z / fy)), so that a sliver at a frame's edge
-    is no target at any resolution (the default camera's 20 pixels are about 1 cm^2; the area bound bites
-    only on sharper or nearer cameras)."""
+    surface (each pixel's footprint at its depth, (z / fx) x (z / fy)), so that a speck is no target at
+    any resolution (the default camera's 20 pixels are about 1 cm^2; the area bound bites only on sharper
+    or nearer cameras). Of those the image's edge cuts, the ones with less than ``VISIBLE_MIN_SHARE`` of
+    their projection in the image (``SimWorld.in_frame_shares``, a render of its own, made only then) are
+    ``mostly_out``: a sliver of an object is what an operator sees of it there, and a near camera shows
+    slivers of many pixels."""
     assert frame.segmentation is not None
     k = frame.intrinsics
-    out = set()
+    shown = set()
     for o in world.objects:
         sel = frame.segmentation == o.object_id
         if sel.sum() < VISIBLE_MIN_PIXELS:
@@ -183,16 +200,24 @@ def visible_ids(world: SimWorld, frame: RGBDFrame) -> set[int]:
         z = frame.depth[sel].astype(np.float64)
         z = z[np.isfinite(z)]
         if float(np.sum(z * z)) / (k.fx * k.fy) >= VISIBLE_MIN_AREA_M2:
-            out.add(o.object_id)
-    return out
+            shown.add(o.object_id)
+    cut = {i for i in shown if touches_image_edge(frame.segmentation == i)}
+    shares = world.in_frame_shares() if cut else {}
+    mostly_out = {i for i in cut if shares[i] < VISIBLE_MIN_SHARE}
+    return Visibility(frozenset(shown - mostly_out), frozenset(mostly_out))
 
 
-def ground_truth(world: SimWorld, frame: RGBDFrame) -> dict[int, GT]:
-    """Every object visible in the frame (:func:`visible_ids`) with its true centre (the sim's AABB centre)
-    and its catalog volume. (The median of the visible surface is not the centre: a tall cylinder's
+def visible_ids(world: SimWorld, frame: RGBDFrame) -> set[int]:
+    """The objects that are targets in this frame (:func:`visibility`)."""
+    return set(visibility(world, frame).targets)
+
+
+def ground_truth(world: SimWorld, frame: RGBDFrame, targets: frozenset[int] | None = None) -> dict[int, GT]:
+    """Every target of the frame (``targets``, else :func:`visible_ids`) with its true centre (the sim's AABB
+    centre) and its catalog volume. (The median of the visible surface is not the centre: a tall cylinder's
     visible face sits centimetres nearer the camera than its middle.)"""
     out = {}
-    seen = visible_ids(world, frame)
+    seen = visible_ids(world, frame) if targets is None else targets
     for o in world.objects:
         if o.object_id not in seen:
             continue
@@ -276,13 +301,17 @@ def build_cases(world: SimWorld, frame: RGBDFrame, rng: np.random.Generator,
     objects = world.objects
     cases: list[QueryCase] = []
     present = {(o.entry.color, o.entry.category) for o in objects}
-    seen = visible_ids(world, frame)
+    seen = visibility(world, frame)
     for obj in objects:
-        if obj.object_id not in seen:  # out of this camera's view: no target (still counts as present)
+        # Out of this camera's view: no target (still counts as present). Mostly out of it: asked for
+        # all the same, and reported apart (the same cases, in the same order, as when it was a target).
+        mostly_out = obj.object_id in seen.mostly_out
+        if obj.object_id not in seen.targets and not mostly_out:
             continue
         same_category = [o for o in objects if o.entry.category == obj.entry.category]
         if len(same_category) == 1:
-            cases.append(QueryCase(_phrase(obj.entry.category, obj.entry.color, False, phrasings, rng), "category", obj.object_id))
+            cases.append(QueryCase(_phrase(obj.entry.category, obj.entry.color, False, phrasings, rng), "category", obj.object_id,
+                                   mostly_out=mostly_out))
         same_pair = [o for o in same_category if o.entry.color == obj.entry.color]
         if len(same_pair) == 1:
             cases.append(
@@ -291,10 +320,14 @@ def build_cases(world: SimWorld, frame: RGBDFrame, rng: np.random.Generator,
                     "color+category",
                     obj.object_id,
                     pair=(obj.entry.color, obj.entry.category),
+                    mostly_out=mostly_out,
                 )
             )
-    gts = ground_truth(world, frame)
-    cases += _spatial_cases(gts, frame.cam_to_world, rng)
+    # Every object shown stands in the relations (the detector sees it too); a case whose target or
+    # reference is mostly out of the image is reported apart.
+    gts = ground_truth(world, frame, seen.targets | seen.mostly_out)
+    cases += [replace(c, mostly_out=c.target_id in seen.mostly_out or c.reference_id in seen.mostly_out)
+              for c in _spatial_cases(gts, frame.cam_to_world, rng)]
     absent = sorted({(e.color, e.category) for e in CATALOG} - present)
     present_categories = {o.entry.category for o in objects}
     absent = [pair for pair in absent if pair[1] not in present_categories]
@@ -337,12 +370,6 @@ def pair_split(color: str, category: str) -> str:
     return "trained"
 
 
-def touches_image_edge(mask: np.ndarray) -> bool:
-    """Whether a mask reaches the image's edge: the object is (or may be) cut by the camera's border, and
-    its proposal's box measures only the part in view."""
-    return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
-
-
 def score_frame(tally: Tally, cases: list[QueryCase], results: list[DetectionResult], frame: RGBDFrame) -> None:
     for case, result in zip(cases, results, strict=True):
         top = result.best
@@ -351,6 +378,9 @@ def score_frame(tally: Tally, cases: list[QueryCase], results: list[DetectionRes
             continue
         truth = frame.segmentation == case.target_id
         iou = mask_iou(top.proposal.mask, truth) if top is not None else 0.0
+        if case.mostly_out:  # no target: its hits count only here
+            tally.edge_hits.setdefault("mostly_out", []).append(iou >= 0.5)
+            continue
         box_hit = False
         if top is not None and truth.any():
             x0, y0, x1, y1 = top.proposal.box_xyxy
@@ -367,6 +397,12 @@ def score_frame(tally: Tally, cases: list[QueryCase], results: list[DetectionRes
             tally.relation_hits.setdefault("resolved" if ok is not None else "unresolved", []).append(bool(ok))
 
 
+def _with_mostly_out(hits: list[bool], tally: Tally) -> float | None:
+    """Grounding top-1 over the targets and the queries for objects mostly out of the image together."""
+    every = hits + tally.edge_hits.get("mostly_out", [])
+    return float(np.mean(every)) if every else None
+
+
 def summarise(name: str, detector: AnyDetector, tally: Tally, model: str, scenes: int, seed: int) -> dict[str, object]:
     all_hits = [h for hits in tally.hits.values() for h in hits]
     all_box = [h for hits in tally.box_hits.values() for h in hits]
@@ -380,6 +416,7 @@ def summarise(name: str, detector: AnyDetector, tally: Tally, model: str, scenes
         "seed": seed,
         "queries": len(all_hits),
         "grounding_top1": float(np.mean(all_hits)) if all_hits else None,
+        "grounding_top1_with_mostly_out": _with_mostly_out(all_hits, tally),
         "box_hit_top1": float(np.mean(all_box)) if all_box else None,
         "by_kind": {
             kind: {
@@ -394,7 +431,8 @@ def summarise(name: str, detector: AnyDetector, tally: Tally, model: str, scenes
         "color_category_by_pair": {
             split: {"grounding_top1": float(np.mean(h)), "queries": len(h)} for split, h in sorted(tally.pair_hits.items())
         },
-        # targets the image's edge cuts (near cameras cut many) and targets wholly in view
+        # targets the image's edge cuts (near cameras cut many), targets wholly in view, and the objects
+        # mostly out of the image (asked for, no targets)
         "by_image_edge": {
             where: {"grounding_top1": float(np.mean(h)), "queries": len(h)} for where, h in sorted(tally.edge_hits.items())
         },

@@ -207,7 +207,7 @@ def cameras(res: Results) -> Blocks:
                           f"{num(r['false_positive_rate'])} ({r['absent_queries']})",
                           f"{num(r.get('spatial_relation_accuracy'))} ({num(r.get('spatial_relation_cases'))})"])
     return {"cameras": [*table(["file", "camera", "pose", "scenes / queries", TOP1, "false positives",
-                                "spatial relations correct (cases)", "cut by the edge / in view (queries)",
+                                "spatial relations correct (cases)", "cut by the edge / in view / mostly out (queries)",
                                 "mask IoU median"], rows), *sources(res, names)],
             "cameras_default": [*table(["file", "run", "scenes / queries", TOP1, "false positives",
                                         "spatial relations correct (cases)"], again),
@@ -215,12 +215,12 @@ def cameras(res: Results) -> Blocks:
 
 
 def edge_text(r: Json) -> str:
-    """Grounding of the targets the image's edge cuts and of those wholly in view, with their counts;
-    "–" for files from before the split was measured."""
+    """Grounding of the targets the image's edge cuts, of those wholly in view and of the objects mostly out
+    of the image (no targets), with their counts; "–" for files from before each was measured."""
     edge = r.get("by_image_edge") or {}
     if not edge:
         return "–"
-    cells = [edge.get(k) for k in ("cut", "in_view")]
+    cells = [edge.get(k) for k in ("cut", "in_view", "mostly_out")]
     return " / ".join(f"{num(c['grounding_top1'])} ({c['queries']})" if c else "–" for c in cells)
 
 
@@ -592,21 +592,27 @@ TEMPLATE = """
     ## Detection across cameras
     `benchmarks.detect --camera NAMES` renders every scene once per camera variant (`sim.cameras`: named ones, and
     `random:N`, held-out random poses from low angles to straight down, 0.5-1.5 m, fov 40-75, 320-1280 px wide,
-    exposure and tint) and reports each as its own result, same rules; only objects a camera shows (20 pixels and
-    0.5 cm^2) are targets. Spatial words are the image's: left / right its columns, near / far its bottom / top
-    edge on the table (`perception.spatial`), for the ground truth as for the detector. `-before` is the code and
-    model before the camera work (spatial words by distance from the camera, a 40-pixel minimum object); no suffix
-    is the shipped model on this code, trained with half its views from random cameras of the training split and
-    calibrated on three views of each validation scene (`perception/weights/MODEL_CARD.md`);
+    exposure and tint) and reports each as its own result, same rules. A target is an object the camera shows: 20
+    pixels, 0.5 cm^2 and at least half of its projection in the image (KITTI's bound on truncation); the queries
+    for objects mostly out of the image are answered too and reported apart. Spatial words are the image's: left /
+    right its columns, near / far its bottom / top edge on the table (`perception.spatial`), for the ground truth
+    as for the detector. **cut by the edge / in view / mostly out**: grounding of the targets the image's edge cuts
+    (their boxes measure only the part in view; a near camera cuts many), of those wholly in view, and of the
+    queries for objects mostly out of the image (no targets; "–" where a file predates the measure).
+
+    Files: no suffix is the shipped model on this code, trained with half its views from random cameras of the
+    training split and calibrated on three views of each validation scene (`perception/weights/MODEL_CARD.md`).
+    `-slivers-as-targets` is the same model and scenes on the code before the half-in-view rule, when every object
+    of 20 pixels and 0.5 cm^2 was a target (its grounding equals the new files' `grounding_top1_with_mostly_out`).
     `-flat-neighbourhood` is that model on the code before the clustering's neighbourhood followed the pixel step up
-    an object's steep side (`ProposalConfig.sampled_slope_deg`); **cut by the edge / in view**: grounding of the
-    targets the image's edge cuts (their boxes measure only the part in view; a near camera cuts many) and of those
-    wholly in view, measured from this stop on; `-fixed-camera-model` is the model before it (trained from the default camera and its jitter) on this code;
-    `-no-white-balance` is that model on the code before the exposure and white balance read from the table
-    (`perception.white_balance`; the same as `--no-white-balance` then), `-white-balance-only` the code with it but
-    before a part over another's footprint joined it (`perception.proposals.merge`); `-trained` is a first model
-    trained with random cameras (`training.embedded.train --views 12 --random-views 4`, not shipped: worse on some
-    cameras, measured before both, its crops not white-balanced, calibrated on the default camera alone). @cameras
+    an object's steep side (`ProposalConfig.sampled_slope_deg`). `-before` is the code and model before the camera
+    work (spatial words by distance from the camera, a 40-pixel minimum object); `-fixed-camera-model` the model
+    trained from the default camera and its jitter alone, on the code of its time; `-no-white-balance` that model
+    on the code before the exposure and white balance read from the table (`perception.white_balance`; the same as
+    `--no-white-balance` then), `-white-balance-only` the code with it but before a part over another's footprint
+    joined it (`perception.proposals.merge`); `-trained` a first model trained with random cameras
+    (`training.embedded.train --views 12 --random-views 4`, not shipped: worse on some cameras, its crops not
+    white-balanced, calibrated on the default camera alone). @cameras
 
     The default camera's own files run again on the code that measures every camera, beside the files as
     committed: @cameras_default

@@ -814,6 +814,7 @@ class Session:
                 message=(
                     f"{len(result.detections)} detection(s) for '{result.parse.target_phrase}' "
                     f"({result.timings_ms.get('total', 0.0):.0f} ms)."
+                    + (f" {result.edge_text()}" if result.edge_text() else "")
                     + (f" {result.white_balance_text()}" if result.white_balance_gains else "")
                 ),
             )

@@ -11,6 +11,12 @@ import numpy.typing as npt
 from core.vocabulary import SuperlativeKind, is_superlative
 
 
+def touches_image_edge(mask: npt.NDArray[np.bool_]) -> bool:
+    """Whether a mask reaches the image's edge: the object is (or may be) cut by the camera's border, and
+    what is measured from the mask (its 3D box, its grasps) sees only the part in view."""
+    return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+
+
 @dataclass
 class ObjectProposal:
     """One object found by geometry in an RGB-D frame (no naming yet).
@@ -157,6 +163,14 @@ class DetectionResult:
             return ""
         r, g, b = self.white_balance_gains
         return f"Exposure corrected from the table: gains r {r:.2f}, g {g:.2f}, b {b:.2f}."
+
+    def edge_text(self) -> str:
+        """A warning when the best detection is cut by the image's edge (empty otherwise): its box and its
+        grasps come from the part in view only."""
+        best = self.best
+        if best is None or not touches_image_edge(best.proposal.mask):
+            return ""
+        return "The best match is cut by the image's edge: its box and grasps see only the part in view."
 
     @property
     def best(self) -> Detection | None:

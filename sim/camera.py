@@ -194,6 +194,46 @@ def render_body_mask(client: int, config: CameraConfig, body: int, use_egl: bool
     return (seg_raw >= 0) & ((seg_raw & 0xFFFFFF) == body)
 
 
+def widened(config: CameraConfig, factor: int) -> CameraConfig:
+    """The same camera with an image ``factor`` times as wide and tall at the same focal length and pose, so
+    the original image is its centre window; noise-free (it is for ground truth)."""
+    if factor < 1:
+        raise ValueError(f"factor must be >= 1, got {factor}")
+    half = np.tan(np.deg2rad(config.fov_deg) / 2.0) * factor
+    return replace(config, width=config.width * factor, height=config.height * factor,
+                   fov_deg=float(np.rad2deg(2.0 * np.arctan(half))), depth_noise="none")
+
+
+def in_frame_shares(
+    client: int, config: CameraConfig, bodies: Mapping[int, int], use_egl: bool = False
+) -> dict[int, float]:
+    """Per project object id (``bodies``: body id -> object id), the share of its projection that lies in
+    the image: its pixels in a render twice as wide and tall (:func:`widened`) that fall in the image's
+    window, over all its pixels there. Occlusion by other bodies counts as in :func:`render`; an object
+    seen nowhere gets 0, one the wider render still cuts gets an upper bound."""
+    wide = widened(config, 2)
+    _, _, _, _, seg = p.getCameraImage(
+        wide.width,
+        wide.height,
+        viewMatrix=wide.view_matrix(client),
+        projectionMatrix=wide.projection_matrix(client),
+        renderer=p.ER_BULLET_HARDWARE_OPENGL if use_egl else p.ER_TINY_RENDERER,
+        lightDirection=list(wide.light_direction),
+        shadow=0,
+        flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
+        physicsClientId=client,
+    )
+    seg_raw = np.asarray(seg, dtype=np.int64).reshape(wide.height, wide.width)
+    body_ids = np.where(seg_raw >= 0, seg_raw & 0xFFFFFF, -1)
+    y0, x0 = (wide.height - config.height) // 2, (wide.width - config.width) // 2
+    window = body_ids[y0 : y0 + config.height, x0 : x0 + config.width]
+    shares = {}
+    for body, obj in bodies.items():
+        total = int(np.count_nonzero(body_ids == body))
+        shares[obj] = float(np.count_nonzero(window == body)) / total if total else 0.0
+    return shares
+
+
 def render(
     client: int,
     config: CameraConfig,

@@ -32,6 +32,7 @@ from sim.camera import (
     EGL_GUARD,
     CameraConfig,
     camera_pose,
+    in_frame_shares,
     quiet_native_stdout,
     render,
     render_body_mask,
@@ -369,6 +370,15 @@ class SimWorld:
         with self._lock:
             scene, _ = self._require()
             return render_body_mask(self._client, self.camera, scene.robot_body, self.use_egl)
+
+    @_on_sim_thread
+    def in_frame_shares(self) -> dict[int, float]:
+        """Per scene object id, the share of the object's projection that the camera's image holds (1: wholly
+        in view, 0: out of it; ``sim.camera.in_frame_shares``): how much of an object the image's edge cuts
+        off. A render of its own, not a capture."""
+        with self._lock:
+            scene, _ = self._require()
+            return in_frame_shares(self._client, self.camera, scene.body_to_object, self.use_egl)
 
     # ------------------------------------------------------------------ tray
     @_on_sim_thread

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+from types import SimpleNamespace
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
@@ -58,6 +59,68 @@ def test_a_mask_reaching_any_image_edge_is_cut() -> None:
         cut = mask.copy()
         cut[edge] = True
         assert bench.touches_image_edge(cut)
+
+
+def test_objects_mostly_out_of_the_image_are_asked_for_but_no_targets():
+    from sim import SceneSpec, SimWorld
+    from sim.cameras import parse_cameras
+
+    with SimWorld(SceneSpec(seed=1005, num_objects=7)) as world:
+        world.camera = parse_cameras("random-tune-8")[0].config  # near and steep: it cuts objects
+        frame = world.render()
+        shares = world.in_frame_shares()
+        seen = bench.visibility(world, frame)
+        cases = bench.build_cases(world, frame, np.random.default_rng(0))
+        assert bench.visible_ids(world, frame) == set(seen.targets)
+    assert frame.segmentation is not None
+    assert seen.mostly_out and seen.targets and not seen.mostly_out & seen.targets
+    assert all(shares[i] < bench.VISIBLE_MIN_SHARE for i in seen.mostly_out)
+    assert all(shares[i] >= bench.VISIBLE_MIN_SHARE for i in seen.targets)
+    assert any(bench.touches_image_edge(frame.segmentation == i) for i in seen.targets)  # cut, but mostly in view
+    flagged = [c for c in cases if c.mostly_out]
+    assert flagged and all({c.target_id, c.reference_id} & seen.mostly_out for c in flagged)
+    for c in cases:  # a relation is flagged when its target or its reference is mostly out
+        if c.kind == "spatial":
+            assert c.mostly_out == (c.target_id in seen.mostly_out or c.reference_id in seen.mostly_out)
+        elif c.target_id is not None:
+            assert c.mostly_out == (c.target_id in seen.mostly_out)
+    # Their answers count only in their own bucket, never among the targets'; the headline has them apart.
+    tally = bench.Tally()
+    unanswered = [SimpleNamespace(best=None) for _ in flagged]  # no detection cleared the threshold
+    bench.score_frame(tally, flagged, unanswered, frame)  # type: ignore[arg-type]
+    assert tally.edge_hits == {"mostly_out": [False] * len(flagged)} and not tally.hits
+    assert bench._with_mostly_out([True], tally) == pytest.approx(1 / (1 + len(flagged)))
+
+
+def test_in_frame_shares_measure_how_much_of_each_object_the_edge_cuts_off():
+    from sim import SceneSpec, SimWorld
+    from sim.cameras import parse_cameras
+
+    with SimWorld(SceneSpec(seed=1005, num_objects=7)) as world:
+        world.camera = parse_cameras("random-tune-8")[0].config  # near and steep: it cuts objects
+        frame = world.render()
+        shares = world.in_frame_shares()
+        assert frame.segmentation is not None
+        assert set(shares) == {o.object_id for o in world.objects}
+        kinds = set()
+        cut_ids = []
+        for o in world.objects:
+            mask = frame.segmentation == o.object_id
+            if not mask.any():
+                kinds.add("out")
+                assert shares[o.object_id] == 0.0
+            elif bench.touches_image_edge(mask):
+                kinds.add("cut")
+                cut_ids.append(o.object_id)
+                assert 0.0 < shares[o.object_id] < 0.99
+            else:
+                kinds.add("in")
+                assert shares[o.object_id] > 0.99
+        assert kinds == {"out", "cut", "in"}
+        # A share is of the object's whole projection: a camera moved back shows all of a cut one.
+        world.camera = parse_cameras("default")[0].config
+        far = world.in_frame_shares()
+    assert cut_ids and all(far[i] > 0.99 for i in cut_ids)
 
 
 def test_pair_split_names_the_training_splits():

@@ -192,3 +192,19 @@ def test_numpy_input_path_gives_the_tensor_paths_bits_in_channels_last() -> None
     assert torch.equal(fast, reference)
     assert fast.is_contiguous(memory_format=torch.channels_last)
     assert set(torch.unique(fast[:, 3]).tolist()) == {-1.0, 1.0}
+
+
+def test_a_best_match_cut_by_the_image_edge_is_said_to_be(encoder):
+    from core.detection import touches_image_edge
+
+    cube_at = {"in view": 0.30, "cut": 0.46}  # the blue cube's x: the second runs off the image's right edge
+    texts = {}
+    for where, x in cube_at.items():
+        frame, masks = render_scene([Obj.on_table("box", (0.0, 0.0), (0.05, 0.05, 0.05), (220, 30, 30)),
+                                     Obj.on_table("box", (x, 0.05), (0.06, 0.06, 0.06), (30, 40, 210))])
+        assert touches_image_edge(masks[1]) == (where == "cut")
+        result = Detector(encoder).detect(frame, "the blue cube")
+        assert result.best is not None
+        texts[where] = result.edge_text()
+    assert texts["in view"] == ""
+    assert "cut by the image's edge" in texts["cut"]
