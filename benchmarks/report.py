@@ -601,9 +601,12 @@ TEMPLATE = """
     queries for objects mostly out of the image (no targets; "–" where a file predates the measure).
 
     Files: no suffix is the shipped model on this code, trained with half its views from random cameras of the
-    training split and calibrated on three views of each validation scene (`perception/weights/MODEL_CARD.md`).
-    `-slivers-as-targets` is the same model and scenes on the code before the half-in-view rule, when every object
-    of 20 pixels and 0.5 cm^2 was a target (its grounding equals the new files' `grounding_top1_with_mostly_out`).
+    training split and calibrated on three views of each validation scene (`perception/weights/MODEL_CARD.md`);
+    `-random-8-15` is the same on eight more held-out random cameras. `-reach-in-3d` is that model on the code
+    before a part over another's footprint was within reach on the table and in height (a duck seen from above
+    parted at its hidden neck; `perception.proposals.merge`). `-slivers-as-targets` is it on the code before
+    the half-in-view rule too, when every object of 20 pixels and 0.5 cm^2 was a target (its grounding equals
+    the `-reach-in-3d` file's `grounding_top1_with_mostly_out`).
     `-flat-neighbourhood` is that model on the code before the clustering's neighbourhood followed the pixel step up
     an object's steep side (`ProposalConfig.sampled_slope_deg`). `-before` is the code and model before the camera
     work (spatial words by distance from the camera, a 40-pixel minimum object); `-fixed-camera-model` the model

@@ -113,7 +113,9 @@ class ProposalConfig:
     from its body). Safe because separate objects stand farther apart than ``merge_distance`` (the
     sim's spread scenes keep them at least 2 cm apart)."""
     merge_distance: float = 0.015
-    """A fragment merges only when one of its points lies this close to a point of the bigger cluster."""
+    """A fragment merges only when one of its points lies this close to a point of the bigger cluster; for
+    a part over the other's footprint, this close on the table and in height apart
+    (``perception.proposals.merge``)."""
     merge_max_fraction: float = 0.35
     """Only clusters with fewer pixels than this fraction of the bigger one are merged into it, unless one
     stands over the other's footprint (``same_colour_overlap``)."""

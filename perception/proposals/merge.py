@@ -33,21 +33,25 @@ def merge_fragments(
     """Relabel (in place) small clusters that are fragments of a bigger same-coloured neighbour.
 
     Smallest first, each cluster joins the biggest cluster it is a fragment of: the same colour
-    (chromaticities within ``split_chroma_jump``, or both too dark to have one), a point within
-    ``merge_distance`` of one of its points, and either fewer pixels than ``merge_max_fraction`` of it or
-    one standing over the other's footprint (``same_colour_overlap``, :func:`footprint_overlap`): a
-    duck's head over its body, which DBSCAN parts at the hidden neck, where two objects of one colour
-    side by side never share a footprint."""
+    (chromaticities within ``split_chroma_jump``, or both too dark to have one), and either fewer pixels
+    than ``merge_max_fraction`` of it with a point within ``merge_distance`` of one of its points, or one
+    standing over the other's footprint (``same_colour_overlap``, :func:`footprint_overlap`) within
+    ``merge_distance`` of it on the table and with heights no more than ``merge_distance`` apart: a duck's
+    head over its body, which DBSCAN parts at the hidden neck, where two objects of one colour side by
+    side never share a footprint. For a part over another the distance is measured in the table's plane
+    and in height apart, since a camera above sees nothing of what the upper part hides beneath it (the
+    neck), so the nearest points it does see can be farther apart than the parts are."""
     labs, counts = np.unique(labels_full[labels_full >= 0], return_counts=True)
     if len(labs) < 2:
         return
     members = {int(lab): np.flatnonzero(labels_full == lab) for lab in labs}
     chroma = {lab: chromaticity(take_rows(cols, idx)) for lab, idx in members.items()}
-    def within_reach(a: int, b: int) -> bool:
+    def within_reach(a: int, b: int, dims: int = 3) -> bool:
         # Exact: only the points of each inside the other's box grown by the distance can be that near,
         # so the test runs on those (a subsample's spacing would add to the distance it measures).
+        # dims 2: in the table's plane (x, y) only.
         d = config.merge_distance
-        pa, pb = take_rows(pts, members[a]), take_rows(pts, members[b])
+        pa, pb = take_rows(pts, members[a])[:, :dims], take_rows(pts, members[b])[:, :dims]
         pb = pb[np.all((pb >= pa.min(axis=0) - d) & (pb <= pa.max(axis=0) + d), axis=1)]
         if not len(pb):
             return False
@@ -56,6 +60,10 @@ def merge_fragments(
             return False
         dist, _ = KDTree(pb).query(pa, k=1, distance_upper_bound=d)
         return bool(np.isfinite(dist).any())
+
+    def heights_meet(a: int, b: int) -> bool:
+        za, zb = take_rows(pts, members[a])[:, 2], take_rows(pts, members[b])[:, 2]
+        return max(za.min(), zb.min()) - min(za.max(), zb.max()) <= config.merge_distance
 
     def stacked(a: int, b: int) -> bool:
         # Either part over the other's footprint: solid objects side by side never share one.
@@ -75,9 +83,10 @@ def merge_fragments(
                 continue
             if chroma_s is not None and chroma_b is not None and np.linalg.norm(chroma_s - chroma_b) >= config.split_chroma_jump:
                 continue
-            if not within_reach(small, big):
-                continue
-            if size[small] < config.merge_max_fraction * size[big] or stacked(small, big):
+            if size[small] < config.merge_max_fraction * size[big] and within_reach(small, big):
+                best = big
+                break
+            if heights_meet(small, big) and within_reach(small, big, dims=2) and stacked(small, big):
                 best = big
                 break
         if best is not None:

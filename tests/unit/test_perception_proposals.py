@@ -315,3 +315,39 @@ def test_fragments_within_reach_are_measured_exactly_not_on_a_sample():
     for width, height in ((640, 480), (1280, 960)):
         frame, _ = render_scene([body, handle], width=width, height=height)
         assert len(propose_objects(frame).proposals) == 1, (width, height)
+
+
+def _grid(x: tuple[float, float], y: tuple[float, float], z: float, step: float = 0.002) -> np.ndarray:
+    xs, ys = np.meshgrid(np.arange(x[0], x[1], step), np.arange(y[0], y[1], step))
+    return np.c_[xs.ravel(), ys.ravel(), np.full(xs.size, z)]
+
+
+def test_a_part_over_another_joins_it_across_the_gap_a_camera_above_cannot_see():
+    """Seen from above, a duck's neck is hidden under its head: the head's nearest visible points are
+    more than ``merge_distance`` from the body's, though it is over the body's footprint, within reach
+    on the table, and its heights meet the body's. A part hovering higher, or one beside, stays apart."""
+    from scipy.spatial import KDTree
+
+    from perception.proposals.merge import merge_fragments
+
+    config = ProposalConfig()
+    head_xy = ((0.0, 0.03), (-0.015, 0.015))
+    body = np.vstack([_grid((-0.04, 0.04), (-0.03, 0.03), z) for z in (0.025, 0.035)])
+    hidden = np.all((body[:, :2] > [-0.01, -0.025]) & (body[:, :2] < [0.04, 0.025]), axis=1)
+    body = body[~hidden]  # the head hides the body's top beneath it and a margin round it
+    head = np.vstack([_grid(*head_xy, z) for z in (0.047, 0.055, 0.063)])
+
+    def merged(part: np.ndarray) -> bool:
+        pts = np.vstack([body, part])
+        cols = np.full((len(pts), 3), (200, 40, 40), np.uint8)
+        labels = np.r_[np.zeros(len(body), np.int64), np.ones(len(part), np.int64)]
+        merge_fragments(pts, cols, labels, config)
+        return len(np.unique(labels)) == 1
+
+    nearest = KDTree(body).query(head, k=1)[0].min()
+    assert nearest > config.merge_distance  # measured in 3D, the head is out of reach
+    assert merged(head)
+    assert not merged(head + np.array([0.0, 0.0, 0.05]))  # hovering over the body (a link of the arm): apart
+    beside = head + np.array([0.045, 0.0, 0.0])
+    assert KDTree(body[:, :2]).query(beside[:, :2], k=1)[0].min() <= config.merge_distance
+    assert not merged(beside)  # within reach on the table but beside the footprint: two objects
