@@ -170,7 +170,8 @@ CAMERAS_PREFIX = "detect-embedded-cameras"
 CAMERA_DEFAULT = tuple((f"detect-embedded-{n}.json", f"detect-embedded-{n}-cameras-code.json",
                         f"detect-embedded-{n}-cameras-trained.json")
                        for n in ("60scenes", "operators-tune", "operators-heldout", "operators-heldout-objects"))
-"""Per default-camera file: as committed, rerun on the camera work's code, and with the model trained over cameras."""
+"""Per default-camera file: on this code with the shipped model, and on the camera work's code with the
+fixed-camera model and with the model trained over cameras."""
 
 
 def camera_pose_text(r: Json) -> str:
@@ -200,8 +201,8 @@ def cameras(res: Results) -> Blocks:
     for before, after, trained in CAMERA_DEFAULT:
         for name, d in res.present((before, after, trained)):
             r = next(r for r in d["results"] if r["detector"] == "proposals")
-            run = {before: "as committed", after: "repeats `" + before + "`",
-                   trained: "repeats it, model trained over cameras"}[name]
+            run = {before: "this code, shipped model", after: "the camera work's code, fixed-camera model",
+                   trained: "the camera work's code, model trained over cameras"}[name]
             again.append([f"`{name}`", run,
                           f"{r['scenes']} / {r['queries']}", top1(r),
                           f"{num(r['false_positive_rate'])} ({r['absent_queries']})",
@@ -617,8 +618,9 @@ TEMPLATE = """
     (`training.embedded.train --views 12 --random-views 4`, not shipped: worse on some cameras, its crops not
     white-balanced, calibrated on the default camera alone). @cameras
 
-    The default camera's own files run again on the code that measures every camera, beside the files as
-    committed: @cameras_default
+    The default camera's own files on this code, beside their runs on the code of the camera work (with the model
+    trained from the default camera alone, then with a model trained over cameras):
+    @cameras_default
 
     ## Grasping: pick K=1 and K=6
     `benchmarks.pick`: each graspable object of a seeded scene is the target in turn, through its ground-truth mask
