@@ -312,6 +312,13 @@ def test_a_goal_past_its_time_is_cancelled_and_reported(client: Client) -> None:
         config = ArmConfig(arm_controller="stalling_controller", goal_timeout_margin_s=0.3)
         arm = RosArm(client.node, config, arm_description(config))
         arm.wait_until_available(15.0)
+        # The client seeing the server is half of discovery: until the server's side sees the client too,
+        # its answer to the goal can be dropped (rmw: "failed to send response (timeout)"), and the test
+        # would measure discovery instead of the timeout it is about.
+        discovered = time.monotonic() + 15.0
+        while node.count_clients("/stalling_controller/follow_joint_trajectory/_action/send_goal") < 1:
+            assert time.monotonic() < discovered, "the stalling controller never saw the console's client"
+            time.sleep(0.05)
         started = time.monotonic()
         result = arm.follow_trajectory(_line(arm, np.array([0.2, 0, 0, 0, 0, 0, 0]), 0.5))
         took = time.monotonic() - started
