@@ -63,8 +63,10 @@ class ArmUnavailable(CellUnavailable):
 
 class RosArm:
     """:class:`core.arm.Arm` over FollowJointTrajectory, GripperCommand and ``/joint_states`` on ``node``
-    (whose executor the caller spins). ``describe`` gives what the URDF does not (see
-    :class:`core.arm.ArmDescription`); the base pose comes from ``/tf_static`` when it is published."""
+    (whose executor the caller spins, after this is built: rclpy adds an action client to its node before
+    the client is ready to be waited on, and an executor already spinning that node dies on it).
+    ``describe`` gives what the URDF does not (see :class:`core.arm.ArmDescription`); the base pose comes
+    from ``/tf_static`` when it is published."""
 
     def __init__(
         self, node: Node, config: ArmConfig, describe: ArmDescription, *, max_state_age_s: float = 2.0

@@ -129,6 +129,16 @@ def _wait(future: Any, timeout_s: float) -> Any:
     return future.result()
 
 
+def _eventually(read: Any, ok: Any, timeout_s: float = 3.0) -> Any:
+    """``read()`` until ``ok`` holds or the time is up; the last value either way (the caller asserts)."""
+    deadline = time.monotonic() + timeout_s
+    value = read()
+    while not ok(value) and time.monotonic() < deadline:
+        time.sleep(0.02)
+        value = read()
+    return value
+
+
 @pytest.fixture(scope="module")
 def client(sim: RosProcess) -> Iterator[Client]:
     c = Client()
@@ -162,14 +172,14 @@ def test_a_plain_goal_moves_the_arm_and_succeeds(client: Client) -> None:
     # positions only, first point after time 0: the controller starts from where the arm is
     status, result = client.send(client.arm, client.trajectory_goal([(0.8, (q0 + q1) / 2), (1.6, q1)]))
     assert status == SUCCEEDED and result.error_code == FollowJointTrajectory.Result.SUCCESSFUL, result.error_string
-    time.sleep(0.2)
-    assert np.allclose(client.joints(), q1, atol=0.02), (client.joints(), q1)
+    reached = _eventually(client.joints, lambda q: np.allclose(q, q1, atol=0.02))
+    assert np.allclose(reached, q1, atol=0.02), (reached, q1)
     # joint order is the goal's, not the controller's
     back = list(reversed(range(7)))
     status, result = client.send(client.arm, client.trajectory_goal([(1.2, q0[back])], [JOINTS[i] for i in back]))
     assert status == SUCCEEDED, result.error_string
-    time.sleep(0.2)
-    assert np.allclose(client.joints(), q0, atol=0.02)
+    reached = _eventually(client.joints, lambda q: np.allclose(q, q0, atol=0.02))
+    assert np.allclose(reached, q0, atol=0.02), (reached, q0)
 
 
 def test_a_goal_outside_the_joint_limits_is_refused_with_invalid_goal(client: Client) -> None:
@@ -216,13 +226,17 @@ def test_the_gripper_closes_and_opens(client: Client) -> None:
     close.command.position, close.command.max_effort = 0.0, 40.0
     status, result = client.send(client.gripper, close)
     assert status == SUCCEEDED and result.reached_goal and not result.stalled
-    assert result.position < 0.003 and client.finger() < 0.003
+    assert result.position < 0.003
+    # The result and /joint_states are separate streams: on a loaded machine the states showing the
+    # closed fingers may come a moment after the result.
+    finger = _eventually(client.finger, lambda f: f < 0.003)
+    assert finger < 0.003, f"the joint states show the fingers at {finger:.4f}"
     open_ = GripperCommand.Goal()
     open_.command.position, open_.command.max_effort = 0.04, 40.0
     status, result = client.send(client.gripper, open_)
     assert status == SUCCEEDED and result.reached_goal
-    time.sleep(0.2)
-    assert abs(client.finger() - 0.04) < 0.003
+    finger = _eventually(client.finger, lambda f: abs(f - 0.04) < 0.003)
+    assert abs(finger - 0.04) < 0.003, f"the joint states show the fingers at {finger:.4f}"
 
 
 def test_a_trajectory_into_the_table_stops_on_contact(client: Client, tmp_path: Path) -> None:
@@ -248,17 +262,54 @@ def test_a_trajectory_into_the_table_stops_on_contact(client: Client, tmp_path: 
 
 
 # ---------------------------------------------------------------------------------------------- the console's client
-@pytest.fixture(scope="module")
-def ros_arm(client: Client) -> Iterator[Any]:
-    """The console's own client (``ros.arm_client.RosArm``) on the plain client's node."""
-    from ros.arm_client import RosArm
-    from ros.arm_config import ArmConfig
-    from ros.cell import arm_description
+class ConsoleArm:
+    """The console's own client (``ros.arm_client.RosArm``) on a context, node and executor of its own,
+    built before the executor spins: rclpy's action clients must be created before their node is spun
+    on another thread (one added while a wait is being prepared has no lock yet and kills that thread)."""
 
-    config = ArmConfig(goal_timeout_margin_s=0.05)
-    arm = RosArm(client.node, config, arm_description(config))
-    arm.wait_until_available(15.0)
-    yield arm
+    def __init__(self, name: str, **config: Any) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        from ros.arm_client import RosArm
+        from ros.arm_config import ArmConfig
+        from ros.cell import arm_description
+
+        ros_env()
+        self.context = Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(name, context=self.context)
+        arm_config = ArmConfig(**config)
+        self.arm = RosArm(self.node, arm_config, arm_description(arm_config))
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+
+        try:
+            while self.context.ok():
+                self.executor.spin_once(timeout_sec=0.05)
+        except ExternalShutdownException:
+            pass
+
+    def close(self) -> None:
+        self.context.try_shutdown()
+        self.thread.join(timeout=5.0)
+
+
+@pytest.fixture(scope="module")
+def ros_arm(sim: RosProcess) -> Iterator[Any]:
+    console = ConsoleArm("console_arm_client", goal_timeout_margin_s=0.05)
+    try:
+        console.arm.wait_until_available(15.0)
+        yield console.arm
+    finally:
+        console.close()
 
 
 def _line(arm: Any, delta: np.ndarray, seconds: float) -> Any:
@@ -269,7 +320,7 @@ def _line(arm: Any, delta: np.ndarray, seconds: float) -> Any:
     return JointTrajectory(tuple(JOINTS), np.array([0.0, seconds]), np.vstack([q0, q0 + delta]), zeros, zeros)
 
 
-def test_a_goal_past_its_time_is_cancelled_and_reported(client: Client) -> None:
+def test_a_goal_past_its_time_is_cancelled_and_reported(sim: RosProcess) -> None:
     """A controller that never answers (a plain server here, which runs until it is cancelled):
     the console's client cancels the goal after its duration plus the margin, and says so."""
     import rclpy
@@ -279,10 +330,6 @@ def test_a_goal_past_its_time_is_cancelled_and_reported(client: Client) -> None:
     from rclpy.context import Context
     from rclpy.executors import MultiThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
-
-    from ros.arm_client import RosArm
-    from ros.arm_config import ArmConfig
-    from ros.cell import arm_description
 
     cancelled = threading.Event()
 
@@ -308,9 +355,9 @@ def test_a_goal_past_its_time_is_cancelled_and_reported(client: Client) -> None:
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
+    console = ConsoleArm("stalled_console_client", arm_controller="stalling_controller", goal_timeout_margin_s=0.3)
     try:
-        config = ArmConfig(arm_controller="stalling_controller", goal_timeout_margin_s=0.3)
-        arm = RosArm(client.node, config, arm_description(config))
+        arm = console.arm
         arm.wait_until_available(15.0)
         # The client seeing the server is half of discovery: until the server's side sees the client too,
         # its answer to the goal can be dropped (rmw: "failed to send response (timeout)"), and the test
@@ -323,6 +370,7 @@ def test_a_goal_past_its_time_is_cancelled_and_reported(client: Client) -> None:
         result = arm.follow_trajectory(_line(arm, np.array([0.2, 0, 0, 0, 0, 0, 0]), 0.5))
         took = time.monotonic() - started
     finally:
+        console.close()
         context.try_shutdown()
         spinner.join(timeout=5.0)
     assert result.status == "aborted" and "no result within 0.8 s" in result.reason, result
