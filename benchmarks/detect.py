@@ -180,6 +180,13 @@ class Visibility:
 
     targets: frozenset[int]  # shown enough to be asked for
     mostly_out: frozenset[int]  # shown, but most of the object is out of the image
+    specks: frozenset[int] = frozenset()  # in the image, too little of it to be asked for
+
+    @property
+    def in_image(self) -> frozenset[int]:
+        """Every object with a pixel in the image: what an operator's words about position are judged
+        against, since any of them can be the one the detector sees as leftmost or nearest."""
+        return self.targets | self.mostly_out | self.specks
 
 
 def visibility(world: SimWorld, frame: RGBDFrame) -> Visibility:
@@ -192,19 +199,24 @@ def visibility(world: SimWorld, frame: RGBDFrame) -> Visibility:
     slivers of many pixels."""
     assert frame.segmentation is not None
     k = frame.intrinsics
-    shown = set()
+    shown, specks = set(), set()
     for o in world.objects:
         sel = frame.segmentation == o.object_id
+        if not sel.any():
+            continue
         if sel.sum() < VISIBLE_MIN_PIXELS:
+            specks.add(o.object_id)
             continue
         z = frame.depth[sel].astype(np.float64)
         z = z[np.isfinite(z)]
         if float(np.sum(z * z)) / (k.fx * k.fy) >= VISIBLE_MIN_AREA_M2:
             shown.add(o.object_id)
+        else:
+            specks.add(o.object_id)
     cut = {i for i in shown if touches_image_edge(frame.segmentation == i)}
     shares = world.in_frame_shares() if cut else {}
     mostly_out = {i for i in cut if shares[i] < VISIBLE_MIN_SHARE}
-    return Visibility(frozenset(shown - mostly_out), frozenset(mostly_out))
+    return Visibility(frozenset(shown - mostly_out), frozenset(mostly_out), frozenset(specks))
 
 
 def visible_ids(world: SimWorld, frame: RGBDFrame) -> set[int]:
@@ -227,12 +239,16 @@ def ground_truth(world: SimWorld, frame: RGBDFrame, targets: frozenset[int] | No
     return out
 
 
-def _spatial_cases(gts: dict[int, GT], cam: np.ndarray, rng: np.random.Generator) -> list[QueryCase]:
+def _spatial_cases(gts: dict[int, GT], cam: np.ndarray, rng: np.random.Generator,
+                   askable: frozenset[int] | None = None) -> list[QueryCase]:
     """Spatial queries with one clear answer (margins: 2 cm in depth and gaps, 0.02 in the lateral bearing's
     tangent (2 cm at 1 m), 1.6x in volume). Positions are the
     words' own definitions (``perception.spatial.lateral_at`` / ``depth_at``: image columns, and depth on
     the table towards the image's top edge) applied to the true centres, so any camera pose is judged by
-    what its image shows."""
+    what its image shows. ``gts`` is every object in the image and ``askable`` (default: all of them) the
+    ones that may be an answer or a reference: a speck at the image's left edge makes "the leftmost object"
+    a question with no clear answer, so the case is not asked."""
+    askable = frozenset(gts) if askable is None else askable
     lat = {i: lateral_at(g.center, cam) for i, g in gts.items()}
     dist = {i: depth_at(g.center, cam) for i, g in gts.items()}
     vol = {i: g.volume for i, g in gts.items()}
@@ -242,7 +258,7 @@ def _spatial_cases(gts: dict[int, GT], cam: np.ndarray, rng: np.random.Generator
         members = sorted(i for i, g in gts.items() if g.color == color)
         if len(members) >= 2:
             groups.append((f"{color} object", members))
-    refs = [i for i, g in gts.items() if cats.count(g.category) == 1]
+    refs = [i for i, g in gts.items() if cats.count(g.category) == 1 and i in askable]
     cases: list[QueryCase] = []
 
     def clear(order: list[int], key: dict[int, float], k: int, margin: float, ratio: bool = False) -> bool:
@@ -268,10 +284,11 @@ def _spatial_cases(gts: dict[int, GT], cam: np.ndarray, rng: np.random.Generator
             ("smallest", vol, 1, SIZE_RATIO, True, ["the smallest {p}", "the tiniest {p}"]),
         ):
             order = sorted(members, key=lambda i: sign * key[i])
-            if clear(order, key, 0, margin, ratio):
+            if order[0] in askable and clear(order, key, 0, margin, ratio):
                 t = templates[int(rng.integers(len(templates)))].format(p=phrase)
                 cases.append(QueryCase(t, "spatial", order[0], rel, members))
-            if len(members) >= 3 and rel in ("leftmost", "rightmost") and clear(order, key, 1, margin):
+            if (len(members) >= 3 and rel in ("leftmost", "rightmost") and order[1] in askable
+                    and clear(order, key, 1, margin)):
                 side = "left" if rel == "leftmost" else "right"
                 cases.append(QueryCase(f"the second {phrase} from the {side}", "spatial", order[1], f"2nd {rel}", members))
         for r in refs:
@@ -286,7 +303,7 @@ def _spatial_cases(gts: dict[int, GT], cam: np.ndarray, rng: np.random.Generator
                 if not pool:
                     continue
                 order = sorted(pool, key=lambda i: gap[i])
-                if not clear(order, gap, 0, POS_MARGIN_M):
+                if order[0] not in askable or not clear(order, gap, 0, POS_MARGIN_M):
                     continue
                 words = {"left_of": "left of", "right_of": "to the right of", "next_to": "next to"}[rel]
                 cases.append(QueryCase(f"the {phrase} {words} the {ref_name}", "spatial", order[0], rel, members, r))
@@ -323,11 +340,11 @@ def build_cases(world: SimWorld, frame: RGBDFrame, rng: np.random.Generator,
                     mostly_out=mostly_out,
                 )
             )
-    # Every object shown stands in the relations (the detector sees it too); a case whose target or
-    # reference is mostly out of the image is reported apart.
-    gts = ground_truth(world, frame, seen.targets | seen.mostly_out)
+    # Every object in the image stands in the relations (the detector may see it too); a case whose target
+    # or reference is mostly out of the image is reported apart.
+    gts = ground_truth(world, frame, seen.in_image)
     cases += [replace(c, mostly_out=c.target_id in seen.mostly_out or c.reference_id in seen.mostly_out)
-              for c in _spatial_cases(gts, frame.cam_to_world, rng)]
+              for c in _spatial_cases(gts, frame.cam_to_world, rng, seen.targets | seen.mostly_out)]
     absent = sorted({(e.color, e.category) for e in CATALOG} - present)
     present_categories = {o.entry.category for o in objects}
     absent = [pair for pair in absent if pair[1] not in present_categories]

@@ -193,3 +193,23 @@ def test_a_camera_asks_only_about_the_objects_it_shows():
 def test_an_unknown_camera_is_refused():
     with pytest.raises(SystemExit, match="unknown camera"):
         bench.main(["--scenes", "1", "--camera", "fisheye", "--model", "random:tiny"])
+
+
+def test_a_speck_in_the_image_is_no_answer_but_stands_in_the_relations(monkeypatch):
+    monkeypatch.setattr(bench, "SPATIAL_PER_SCENE", 1000)  # every case, none sampled away
+    down = np.eye(4)
+    down[:3, :3] = np.diag([1.0, -1.0, -1.0])  # straight down: image columns run along world x
+    down[:3, 3] = [0.0, 0.0, 1.0]
+    gts = {i: bench.GT(i, category, color, np.array([x, 0.0, 0.02]), 1e-4 * (i + 1))
+           for i, (category, color, x) in enumerate([("mug", "red", -0.3), ("duck", "blue", -0.1),
+                                                     ("cube", "green", 0.1), ("can", "yellow", 0.3)])}
+    speck = 0
+    everything = bench._spatial_cases(gts, down, np.random.default_rng(0))
+    asked = bench._spatial_cases(gts, down, np.random.default_rng(0), frozenset(gts) - {speck})
+    assert any(c.relation == "leftmost" and c.target_id == speck for c in everything)
+    assert asked and all(speck not in (c.target_id, c.reference_id) for c in asked)
+    assert all(speck in c.group for c in asked)  # the speck is in every group it belongs to
+    # "leftmost object" has the speck for its answer: not asked; "the second from the left" still is
+    assert not any(c.relation == "leftmost" for c in asked)
+    assert any(c.relation == "2nd leftmost" and c.target_id == 1 for c in asked)
+    assert any(c.relation == "rightmost" and c.target_id == 3 for c in asked)
