@@ -597,13 +597,15 @@ TEMPLATE = """
     pixels, 0.5 cm^2 and at least half of its projection in the image (KITTI's bound on truncation); the queries
     for objects mostly out of the image are answered too and reported apart. Spatial words are the image's: left /
     right its columns, near / far its bottom / top edge on the table (`perception.spatial`), for the ground truth
-    as for the detector. **cut by the edge / in view / mostly out**: grounding of the targets the image's edge cuts
+    as for the detector. Every object with a pixel in the image stands in the relations, and one too small to be a
+    target is never an answer or a reference: a relation it would answer is not asked. **cut by the edge / in view / mostly out**: grounding of the targets the image's edge cuts
     (their boxes measure only the part in view; a near camera cuts many), of those wholly in view, and of the
     queries for objects mostly out of the image (no targets; "–" where a file predates the measure).
 
     Files: no suffix is the shipped model on this code, trained with half its views from random cameras of the
     training split and calibrated on three views of each validation scene (`perception/weights/MODEL_CARD.md`);
-    `-random-8-15` is the same on eight more held-out random cameras. `-reach-in-3d` is that model on the code
+    `-random-8-15` is the same on eight more held-out random cameras. `-targets-only-relations` are those two
+    runs on the code before objects too small to be targets stood in the relations. `-reach-in-3d` is that model on the code
     before a part over another's footprint was within reach on the table and in height (a duck seen from above
     parted at its hidden neck; `perception.proposals.merge`). `-slivers-as-targets` is it on the code before
     the half-in-view rule too, when every object of 20 pixels and 0.5 cm^2 was a target (its grounding equals
