@@ -173,12 +173,9 @@ def intrinsics_from_projection(projection: list[float], width: int, height: int)
     return CameraIntrinsics(width, height, float(fx), float(fy), float(cx), float(cy))
 
 
-def render_body_mask(client: int, config: CameraConfig, body: int, use_egl: bool = False) -> npt.NDArray[np.bool_]:
-    """Where ``body`` is seen from ``config`` (H, W bool), what it does not hide behind other bodies.
-
-    Ground truth that :func:`render`'s segmentation leaves out (it labels objects only; the robot is
-    -1), for judging an overlay of that body against the image (the arm's silhouette): a render of its
-    own, so what every frame carries stays as the module states."""
+def render_body_ids(client: int, config: CameraConfig, use_egl: bool = False) -> npt.NDArray[np.int64]:
+    """The pybullet body seen at each pixel from ``config`` (H, W; -1 where none): a segmentation-only
+    render for ground truth that :func:`render`'s frame does not carry."""
     _, _, _, _, seg = p.getCameraImage(
         config.width,
         config.height,
@@ -191,7 +188,16 @@ def render_body_mask(client: int, config: CameraConfig, body: int, use_egl: bool
         physicsClientId=client,
     )
     seg_raw = np.asarray(seg, dtype=np.int64).reshape(config.height, config.width)
-    return (seg_raw >= 0) & ((seg_raw & 0xFFFFFF) == body)
+    return np.where(seg_raw >= 0, seg_raw & 0xFFFFFF, -1)
+
+
+def render_body_mask(client: int, config: CameraConfig, body: int, use_egl: bool = False) -> npt.NDArray[np.bool_]:
+    """Where ``body`` is seen from ``config`` (H, W bool), what it does not hide behind other bodies.
+
+    Ground truth that :func:`render`'s segmentation leaves out (it labels objects only; the robot is
+    -1), for judging an overlay of that body against the image (the arm's silhouette): a render of its
+    own, so what every frame carries stays as the module states."""
+    return render_body_ids(client, config, use_egl) == body
 
 
 def widened(config: CameraConfig, factor: int) -> CameraConfig:
@@ -212,19 +218,7 @@ def in_frame_shares(
     window, over all its pixels there. Occlusion by other bodies counts as in :func:`render`; an object
     seen nowhere gets 0, one the wider render still cuts gets an upper bound."""
     wide = widened(config, 2)
-    _, _, _, _, seg = p.getCameraImage(
-        wide.width,
-        wide.height,
-        viewMatrix=wide.view_matrix(client),
-        projectionMatrix=wide.projection_matrix(client),
-        renderer=p.ER_BULLET_HARDWARE_OPENGL if use_egl else p.ER_TINY_RENDERER,
-        lightDirection=list(wide.light_direction),
-        shadow=0,
-        flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
-        physicsClientId=client,
-    )
-    seg_raw = np.asarray(seg, dtype=np.int64).reshape(wide.height, wide.width)
-    body_ids = np.where(seg_raw >= 0, seg_raw & 0xFFFFFF, -1)
+    body_ids = render_body_ids(client, wide, use_egl)
     y0, x0 = (wide.height - config.height) // 2, (wide.width - config.width) // 2
     window = body_ids[y0 : y0 + config.height, x0 : x0 + config.width]
     shares = {}
