@@ -13,8 +13,9 @@ from the camera, size by 3D box volume, "next to / left of X" against the refere
 running X as a query of its own on the same crop embeddings, "in the tray" against ``regions``). They
 choose among the candidates that plausibly are the target: the detections above threshold whose
 likelihood relative to the best match, exp(s * (similarity - best similarity)), is at least
-``relation_pool`` (for a calibrated encoder every detection above threshold, since its score already
-separates a blue cube from a red one). The relation's winner comes first; a relation no candidate
+``relation_pool`` (for a calibrated encoder every detection above threshold, its score weighing each
+one's chance of being the one asked for: :func:`perception.spatial.nth_target_probabilities`). The
+relation's winner comes first; a relation no candidate
 satisfies leaves no detection, and ``DetectionResult.relation_notes`` says why. The background softmax
 says "is this the query rather than the table?"; it does not separate a blue cube from a red one for
 "red cube" (both beat "table"): rank order and the relative likelihood do that.
@@ -537,8 +538,9 @@ class Detector:
         """
         is_calibrated = self.calibrated if calibrated is None else calibrated
         pool = relation_pool(kept, self.relation_pool, self.logit_scale, is_calibrated)
+        fits = [kept[i].score for i in pool] if is_calibrated else None
         res = resolve([kept[i].proposal for i in pool], relations, cam_to_world, reference,
-                      dict(self.regions if regions is None else regions))
+                      dict(self.regions if regions is None else regions), fits)
         if res.failed:
             return [], res.notes
         ordered = [pool[i] for i in res.order]

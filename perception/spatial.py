@@ -35,7 +35,9 @@ Resolution order: region and binary filters first (left of / right of / behind /
 the candidates on that side of X), then the superlatives rank what is left (the first superlative is
 the primary key, later ones break ties) and the relation's ``rank`` picks the n-th ("the second mug
 from the left"). With a binary relation and no superlative the candidates are ordered by closeness to
-the reference. A relation no candidate satisfies fails: the result says why and names no object.
+the reference. Given each candidate's probability of fitting the query (``fits``), the winner is the one
+most probably the n-th that fits rather than the n-th in the ranking (:func:`nth_target_probabilities`).
+A relation no candidate satisfies fails: the result says why and names no object.
 """
 
 from __future__ import annotations
@@ -159,15 +161,38 @@ class Resolution:
     failed: bool = False
 
 
+def nth_target_probabilities(fits: npt.ArrayLike, rank: int) -> npt.NDArray[np.float64]:
+    """For candidates in a relation's order (``fits``: each one's probability of being what the query names),
+    the probability that each is the ``rank``-th of them that is: its own fit times the chance that exactly
+    ``rank - 1`` of those before it are (a Poisson-binomial over the prefix)."""
+    p = np.clip(np.asarray(fits, dtype=np.float64), 0.0, 1.0)
+    before = np.zeros(rank)  # before[k]: P(exactly k of the candidates so far fit), k < rank
+    before[0] = 1.0
+    out = np.zeros(len(p))
+    for i, fit in enumerate(p):
+        out[i] = fit * before[rank - 1]
+        shifted = np.concatenate([[0.0], before[:-1]])
+        before = before * (1.0 - fit) + shifted * fit
+    return out
+
+
 def resolve(
     candidates: list[ObjectProposal],
     relations: list[Relation],
     cam_to_world: npt.NDArray[np.float64],
     reference: Callable[[str], ObjectProposal | None] | None = None,
     regions: dict[str, Region] | None = None,
+    fits: npt.ArrayLike | None = None,
 ) -> Resolution:
-    """Apply ``relations`` to ``candidates`` (already in the order to keep on ties, e.g. by score)."""
+    """Apply ``relations`` to ``candidates`` (already in the order to keep on ties, e.g. by score).
+
+    ``fits``: each candidate's calibrated probability of being what the query names (a calibrated
+    encoder's score), or None when the candidates are taken as certain. With them, the winner of a ranking
+    is the candidate most probably the one asked for (:func:`nth_target_probabilities`), not the first in
+    the ranking: a purple cup that scores 0.1 for "blue" must not be "the leftmost blue object" because it
+    stands left of a blue one that scores 0.9."""
     idx = list(range(len(candidates)))
+    fit = None if fits is None else np.asarray(fits, dtype=np.float64)
     notes: list[str] = []
     if not relations:
         return Resolution(idx)
@@ -219,9 +244,21 @@ def resolve(
         if rank > len(idx):
             notes.append(f"{sups[0].describe()}: only {len(idx)} candidate(s)")
             return Resolution([], notes, failed=True)
-        winner = idx[rank - 1]
+        winner, geometric = _winner(idx, rank, fit), idx[rank - 1]
         idx = [winner] + [i for i in idx if i != winner]
-        notes.append(f"{', '.join(r.describe() for r in sups)}: chose {rank} of {len(idx)} by 3D geometry")
+        notes.append(f"{', '.join(r.describe() for r in sups)}: chose {rank} of {len(idx)} by 3D geometry"
+                     + ("" if winner == geometric else ", weighed by how well each fits the query"))
     elif refs:
         idx.sort(key=lambda i: min(_xy_gap(candidates[i], r) for r in refs))
+        winner = _winner(idx, 1, fit)
+        idx = [winner] + [i for i in idx if i != winner]
     return Resolution(idx, notes)
+
+
+def _winner(order: list[int], rank: int, fit: npt.NDArray[np.float64] | None) -> int:
+    """The ``rank``-th of ``order``, or with ``fit`` the one most probably the ``rank``-th that fits (ties: the
+    earlier in the order)."""
+    if fit is None:
+        return order[rank - 1]
+    chance = nth_target_probabilities(fit[order], rank)
+    return order[int(np.argmax(chance))]

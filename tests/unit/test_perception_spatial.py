@@ -8,7 +8,7 @@ import pytest
 from core.detection import Relation
 from perception import Detector
 from perception.models.attributes import name_color
-from perception.spatial import lateral, resolve
+from perception.spatial import lateral, nth_target_probabilities, resolve
 from sim.synthetic import SyntheticObject as Obj
 from sim.synthetic import mask_iou, render_scene
 
@@ -148,6 +148,39 @@ def test_resolve_with_given_candidates_and_reference():
     assert res.order[0] == 1
     res = resolve(cands, [Relation("leftmost", rank=3)], frame.cam_to_world)
     assert res.order[0] == 3  # x order: -0.15 (0), 0.0 (1), 0.05 (3), 0.15 (2)
+
+
+def test_the_nth_target_weighs_each_candidate_by_its_fit():
+    # certain candidates: the n-th in the order, as without fits
+    assert nth_target_probabilities([1.0, 1.0, 1.0], 2).tolist() == [0.0, 1.0, 0.0]
+    # first: its own fit, then each later one's times the chance none before it fits
+    assert nth_target_probabilities([0.1, 0.9], 1) == pytest.approx([0.1, 0.9 * 0.9])
+    # second: exactly one of those before it fits
+    assert nth_target_probabilities([0.5, 0.5, 1.0], 2) == pytest.approx([0.0, 0.25, 0.5])
+    # they are the probabilities of disjoint events: never more than one in total
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        fits = rng.uniform(size=6)
+        for rank in (1, 2, 3):
+            assert 0.0 <= nth_target_probabilities(fits, rank).sum() <= 1.0 + 1e-12
+
+
+def test_a_ranking_chooses_the_candidate_most_probably_asked_for():
+    frame, masks = render_scene(SCENE)
+    props = Detector(ColourStub()).detect(frame, "object").proposals
+    by_gt = [max(props, key=lambda p: mask_iou(p.mask, m)) for m in masks]
+    cands = [by_gt[0], by_gt[1], by_gt[2]]  # left to right
+    leftmost = [Relation("leftmost")]
+    assert resolve(cands, leftmost, frame.cam_to_world).order[0] == 0  # geometry alone
+    # the leftmost barely fits the query: the next one, which surely does, is the likelier answer
+    res = resolve(cands, leftmost, frame.cam_to_world, fits=[0.1, 0.9, 0.9])
+    assert res.order == [1, 0, 2] and "weighed" in res.notes[-1]
+    # a fit as good as the others' keeps geometry's answer
+    assert resolve(cands, leftmost, frame.cam_to_world, fits=[0.8, 0.9, 0.9]).order[0] == 0
+    # the same for the candidate nearest a reference
+    near = [Relation("next_to", reference="blue cylinder")]
+    assert resolve(cands, near, frame.cam_to_world, lambda _: by_gt[4]).order[0] == 1
+    assert resolve(cands, near, frame.cam_to_world, lambda _: by_gt[4], fits=[0.9, 0.05, 0.9]).order[0] != 1
 
 
 def test_a_generic_noun_lets_geometry_alone_choose(scene):
