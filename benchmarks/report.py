@@ -354,7 +354,8 @@ PLAN_TIME = (("clutter-pile-random-dex-arm-100-plan-time.json", "planner with th
              ("clutter-pile-random-dex-arm-100-tray-fix.json", "later code, another day"))
 FOOTPRINT_MERGE = tuple((f"clutter-{scene}-random-dex-arm-100-footprint-merge-{when}.json", label)
                         for scene in ("pile", "packed")
-                        for when, label in (("before", "before the footprint merge"), ("after", "with it")))
+                        for when, label in (("before", "before the footprint merge"), ("after", "with it"),
+                                            ("in-height", "later code, reach on the table and in height apart")))
 BAND_FLOOR = tuple((f"clutter-{scene}-random-dex-arm-100-band-floor-{when}.json", label)
                    for scene in ("pile", "packed")
                    for when, label in (("before", "the table on the plane could join an object"), ("after", "it stays table")))
@@ -604,8 +605,13 @@ TEMPLATE = """
 
     Files: no suffix is the shipped model on this code, trained with half its views from random cameras of the
     training split and calibrated on three views of each validation scene (`perception/weights/MODEL_CARD.md`);
-    `-random-8-15` is the same on eight more held-out random cameras. `-targets-only-relations` are those two
-    runs on the code before objects too small to be targets stood in the relations. `-reach-in-3d` is that model on the code
+    `-random-8-15` is the same on eight more held-out random cameras; `-hardest-60scenes` the three cameras lowest
+    on spatial words there, over 60 scenes (the 20 that chose them among them). `-tune` is it on the tuning split's
+    cameras and seeds (5000-5019), where the spatial words' weighing of each object by its fit
+    (`perception.spatial.nth_target_probabilities`) was chosen; `-tune-unweighted-relations` and
+    `-unweighted-relations` are the tuning and held-out runs on the code before it (held-out cameras 8-15
+    were unchanged by it). `-targets-only-relations` are the two held-out runs on the code before that too,
+    when objects too small to be targets did not stand in the relations. `-reach-in-3d` is that model on the code
     before a part over another's footprint was within reach on the table and in height (a duck seen from above
     parted at its hidden neck; `perception.proposals.merge`). `-slivers-as-targets` is it on the code before
     the half-in-view rule too, when every object of 20 pixels and 0.5 cm^2 was a target (its grounding equals
@@ -694,7 +700,9 @@ TEMPLATE = """
     ### Proposals: a part over another's footprint joins it
     A same-coloured part that stands over another's footprint now joins it whatever its size (a duck's head over
     its body). Packed and piled objects of one colour lie side by side, never sharing a footprint, so clutter should
-    not change; each pair of rows was run together, the code before the change from a copy of it. @footprint_merge
+    not change; each pair of rows was run together, the code before the change from a copy of it. The third row
+    of each scene is a later run, on the code of every change since, the last of them such a part's reach
+    measured on the table and in height apart (a camera above cannot see the neck a duck's head hides). @footprint_merge
 
     ### Proposals: the table round an object's base stays table
     The margin band gives an object back the bottom of its walls only where a pixel stands above the table (by a
