@@ -35,6 +35,17 @@ def sim(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RosProcess]:
         process.stop()
 
 
+def _spin_until_shutdown(executor: Any, context: Any) -> None:
+    """An executor's loop for a spin thread, until its context shuts down."""
+    from rclpy.executors import ExternalShutdownException
+
+    try:
+        while context.ok():
+            executor.spin_once(timeout_sec=0.05)
+    except ExternalShutdownException:
+        pass
+
+
 class Client:
     """A plain rclpy node: the two action clients and a /joint_states listener, spun on a thread."""
 
@@ -58,7 +69,7 @@ class Client:
         self.node.create_subscription(JointState, "joint_states", self._on_state, 50)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread = threading.Thread(target=_spin_until_shutdown, args=(self.executor, self.context), daemon=True)
         self.thread.start()
         assert self.arm.wait_for_server(timeout_sec=30.0), "no FollowJointTrajectory server"
         assert self.gripper.wait_for_server(timeout_sec=30.0), "no GripperCommand server"
@@ -66,15 +77,6 @@ class Client:
         while not self.states and time.monotonic() < deadline:
             time.sleep(0.05)
         assert self.states, "no /joint_states"
-
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-
-        try:
-            while self.context.ok():
-                self.executor.spin_once(timeout_sec=0.05)
-        except ExternalShutdownException:
-            pass
 
     def _on_state(self, msg: Any) -> None:
         names = list(msg.name)
@@ -285,17 +287,8 @@ class ConsoleArm:
         self.arm = RosArm(self.node, arm_config, arm_description(arm_config))
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread = threading.Thread(target=_spin_until_shutdown, args=(self.executor, self.context), daemon=True)
         self.thread.start()
-
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-
-        try:
-            while self.context.ok():
-                self.executor.spin_once(timeout_sec=0.05)
-        except ExternalShutdownException:
-            pass
 
     def close(self) -> None:
         self.context.try_shutdown()
