@@ -1,5 +1,5 @@
 """``pick-console calibrate`` (also ``python -m calibration``): hand-eye calibration from the command line,
-in the sim (eye-to-hand or eye-in-hand, against the truth) or on a ROS 2 cell (eye-to-hand, through its
+in the sim (eye-to-hand or eye-in-hand, against the truth) or on a ROS 2 cell (either setup, through its
 controllers and camera topics); the JSON report and, on request, the camera-pose file
 (``core.camera_pose``) that the console and the ROS nodes read."""
 
@@ -21,7 +21,7 @@ from calibration.solve import rotation_angle_deg
 from core.camera_pose import CameraPose, save_camera_pose, utc_now_iso
 
 if TYPE_CHECKING:
-    from calibration.cell import CellCalibrationResult
+    from calibration.cell import CellCalibrationResult, CellEyeInHandResult
     from calibration.sim import SimCalibrationResult, SimRunOutcome
     from calibration.sim_eye_in_hand import EyeInHandSimResult
     from calibration.solve import HandEyeResult
@@ -39,9 +39,11 @@ tried plus REPROJECTION, a joint refinement of the camera pose and the board's p
 smallest RMS reprojection error is chosen; --camera-pose-out writes it as the file `pick-console
 --camera-pose` and `pick-console ros-camera-pose` read.
 
---arm ros --camera ros: the cell on ROS 2 (eye-to-hand), the board fixed to the arm's hand, the views
-planned from the camera pose the cell publishes now (a rough one will do), the arm driven through its
-FollowJointTrajectory controller at --speed-scale. It reports how far the answer is from that pose.
+--arm ros --camera ros: the cell on ROS 2, the arm driven through its FollowJointTrajectory controller
+at --speed-scale. Eye-to-hand: the board fixed to the arm's hand, the views planned from the camera pose
+the cell publishes now (a rough one will do). Eye-in-hand: the board lying on the table in the wrist
+camera's view from where the arm stands, the views planned around it through the mount the cell's frames
+carry now (a design drawing's will do). It reports how far the answer is from that pose or mount.
 
 --sim: a seeded sim cell whose truth is known: the fixed camera's eye and target jittered by the seed
 (eye-to-hand, the board on the hand), or a wrist camera whose mount the seed moves (eye-in-hand, the board
@@ -52,6 +54,7 @@ EPILOG = """\
 examples:
   pick-console calibrate --board-image board.png                 # print at 100%: 40 mm squares
   pick-console calibrate --arm ros --camera ros --camera-pose-out camera.json --json report.json
+  pick-console calibrate --arm ros --camera ros --setup eye-in-hand --camera-pose-out wrist.json
   python -m calibration --sim --seed 900 --poses 15 --json runs/calibration-900.json
   python -m calibration --sim --seed 3 --poses 8 --no-refine     # closed-form methods only
   python -m calibration --sim --setup eye-in-hand --seed 950 --json F --camera-pose-out wrist.json
@@ -63,7 +66,8 @@ robot base for eye-to-hand: camera_in_base; -> gripper frame for eye-in-hand: ca
 board's pose estimated and true, and timings. --camera-pose-out writes the answer as a camera-pose file
 (parent panda_link0 and its world pose for eye-to-hand; for eye-in-hand the gripper frame and its world
 pose at the end of the run). With --arm ros the JSON has no truth: change_from_before_mm / _deg, the
-camera in the base and in the world, and every method's residuals. Exit status 0 on a solved
+camera in the base and in the world (eye-in-hand: in the gripper frame, and the mount before), and every
+method's residuals. Exit status 0 on a solved
 calibration, 1 when it failed (fewer than 3 views usable, a move refused, stopped), 2 on bad arguments
 or a cell that does not answer.
 """
@@ -76,8 +80,8 @@ def build_parser(prog: str = "python -m calibration") -> argparse.ArgumentParser
                         help="calibrate a seeded sim cell's camera, whose true pose is known (see above)")
     parser.add_argument("--arm", choices=("ros",), default=None,
                         help="ros: calibrate the cell on ROS 2 (with --camera ros): the arm driven through its "
-                             "controllers (FollowJointTrajectory, /joint_states), the board on its hand seen by the "
-                             "camera topics, as `pick-console --camera ros --arm ros` drives them (eye-to-hand)")
+                             "controllers (FollowJointTrajectory, /joint_states), the board seen by the camera "
+                             "topics, as `pick-console --camera ros --arm ros` drives them (either --setup)")
     parser.add_argument("--camera", choices=("ros",), default=None, help="ros: the camera topics (with --arm ros)")
     parser.add_argument("--arm-config", type=Path, default=None, metavar="FILE",
                         help="with --arm ros: YAML naming the arm's controllers, joints and frames (docs/ros.md)")
@@ -109,7 +113,7 @@ def _matrix(m: npt.NDArray[np.float64]) -> list[list[float]]:
     return [[round(float(v), 9) for v in row] for row in m]
 
 
-def view_spread(result: SimRunOutcome | CellCalibrationResult) -> dict[str, float]:
+def view_spread(result: SimRunOutcome | CellCalibrationResult | CellEyeInHandResult) -> dict[str, float]:
     """How diverse the used views were: the largest rotation between two gripper poses, the median
     one, and the span of the gripper positions (mm); hand-eye needs rotations about several axes."""
     poses = [s.gripper_in_base for s in result.stations if s.detection is not None]
@@ -240,8 +244,6 @@ def source_problem(args: argparse.Namespace) -> str | None:
         return "say which cell to calibrate: --sim, or --arm ros --camera ros"
     if ros and (args.arm != "ros" or args.camera != "ros"):
         return "--arm ros and --camera ros go together: the board on the arm's hand is seen by the cell's camera"
-    if ros and args.setup != "eye-to-hand":
-        return "--arm ros calibrates a fixed camera (eye-to-hand); a wrist camera is calibrated in the sim only"
     if args.arm_config is not None and not ros:
         return "--arm-config needs --arm ros"
     if args.speed_scale is not None and not 0.0 < args.speed_scale <= 1.0:
@@ -262,8 +264,9 @@ def _calibrate_ros(args: argparse.Namespace) -> int:
     except RosUnavailable as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    from calibration.cell import calibrate_cell
+    from calibration.cell import CellEyeInHandResult, calibrate_cell, calibrate_cell_eye_in_hand
     from calibration.sim import SimCalibrationConfig
+    from calibration.sim_eye_in_hand import EyeInHandConfig
     from calibration.solve import CalibrationError
     from core.trajectory import HARDWARE_SPEED_SCALE
     from ros.arm_config import ArmConfigError, load_arm_config
@@ -290,14 +293,24 @@ def _calibrate_ros(args: argparse.Namespace) -> int:
     try:
         cell = RosCell(arm_config)
     except (ArmUnavailable, CameraStreamError) as exc:
-        print(f"error: {exc} (start `pick-console ros-sim --calibration-board`, or the arm's driver and camera)",
+        print(f"error: {exc} (start `pick-console ros-sim --calibration-board` (with --wrist-camera for eye-in-hand), "
+              "or the arm's driver and camera)",
               file=sys.stderr)
         return 2
-    config = SimCalibrationConfig(seed=args.seed, poses=args.poses, board=BoardSpec(), refine=not args.no_refine,
-                                  speed_scale=args.speed_scale if args.speed_scale is not None else HARDWARE_SPEED_SCALE)
+    speed_scale = args.speed_scale if args.speed_scale is not None else HARDWARE_SPEED_SCALE
+    progress = lambda line: print(f"  {line}", flush=True)  # noqa: E731
+    result: CellCalibrationResult | CellEyeInHandResult
     try:
-        result = calibrate_cell(cell.ros_arm, cell, cell.table_height, config,
-                                progress=lambda line: print(f"  {line}", flush=True), stop=stop)
+        if args.setup == "eye-in-hand":
+            result = calibrate_cell_eye_in_hand(
+                cell.ros_arm, cell, cell.table_height,
+                EyeInHandConfig(seed=args.seed, poses=args.poses, board=BoardSpec(), refine=not args.no_refine,
+                                speed_scale=speed_scale), progress=progress, stop=stop)
+        else:
+            result = calibrate_cell(
+                cell.ros_arm, cell, cell.table_height,
+                SimCalibrationConfig(seed=args.seed, poses=args.poses, board=BoardSpec(), refine=not args.no_refine,
+                                     speed_scale=speed_scale), progress=progress, stop=stop)
     except CalibrationError as error:
         print(f"calibration failed: {error}", file=sys.stderr)
         return 1
@@ -321,26 +334,46 @@ def _calibrate_ros(args: argparse.Namespace) -> int:
         "views": view_spread(result),
         "change_from_before_mm": round(change_mm, 4),
         "change_from_before_deg": round(change_deg, 5),
-        "camera_in_base": _matrix(cal.camera_in_parent),
-        "camera_in_world": _matrix(result.camera_in_world),
-        "camera_before": _matrix(result.camera_before),
-        "base_in_world": _matrix(result.base_in_world),
-        "board_in_gripper": _matrix(cal.board_in_parent),
-        "board": asdict(config.board),
-        "timing_s": {k: round(v, 3) for k, v in result.timing_s.items()},
     }
+    if isinstance(result, CellEyeInHandResult):
+        wrist = result
+        document |= {
+            "gripper_frame": wrist.gripper_frame,
+            "camera_in_gripper": _matrix(wrist.calibration.camera_in_gripper),
+            "mount_before": _matrix(wrist.mount_before),
+            "gripper_in_world": _matrix(wrist.gripper_in_world),
+            "board_in_base": _matrix(wrist.calibration.board_in_base),
+            "board_seen_at": _matrix(wrist.board_seen_at),
+        }
+        pose = CameraPose(
+            setup="eye_in_hand", parent_frame=wrist.gripper_frame, camera_frame=arm_config.camera_frame,
+            camera_in_parent=cal.camera_in_parent, parent_in_world=wrist.gripper_in_world, method=cal.method,
+            poses_used=cal.pairs, calibrated_at=utc_now_iso(), residuals=residuals_of(cal), source="ros")
+        before = "the mount the cell had"
+    else:
+        fixed = result
+        document |= {
+            "camera_in_base": _matrix(cal.camera_in_parent),
+            "camera_in_world": _matrix(fixed.camera_in_world),
+            "camera_before": _matrix(fixed.camera_before),
+            "base_in_world": _matrix(fixed.base_in_world),
+            "board_in_gripper": _matrix(cal.board_in_parent),
+        }
+        pose = CameraPose(
+            setup="eye_to_hand", parent_frame=arm_config.base_frame, camera_frame=arm_config.camera_frame,
+            camera_in_parent=cal.camera_in_parent, parent_in_world=fixed.base_in_world, method=cal.method,
+            poses_used=cal.pairs, calibrated_at=utc_now_iso(), residuals=residuals_of(cal), source="ros")
+        before = "the pose the cell had"
+    document |= {"board": asdict(BoardSpec()), "timing_s": {k: round(v, 3) for k, v in result.timing_s.items()}}
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(document, indent=2) + "\n")
     if args.camera_pose_out is not None:
-        save_camera_pose(args.camera_pose_out, CameraPose(
-            setup="eye_to_hand", parent_frame=arm_config.base_frame, camera_frame=arm_config.camera_frame,
-            camera_in_parent=cal.camera_in_parent, parent_in_world=result.base_in_world, method=cal.method,
-            poses_used=cal.pairs, calibrated_at=utc_now_iso(), residuals=residuals_of(cal), source="ros"))
+        save_camera_pose(args.camera_pose_out, pose)
     chosen = cal.chosen()
     print(f"{cal.method} from {cal.pairs} poses: reprojection "
           + ("n/a" if chosen.reprojection_rms_px is None else f"{chosen.reprojection_rms_px:.3f} px")
-          + f"; {change_mm:.1f} mm and {change_deg:.2f} deg from the pose the cell had"
+          + f"; {change_mm:.1f} mm and {change_deg:.2f} deg from {before}"
           + ("" if args.camera_pose_out is None else f"; written to {args.camera_pose_out}"))
     return 0
 

@@ -198,6 +198,42 @@ def render_wrist(world: SimWorld, config: CameraConfig, camera_in_hand: FloatArr
     return world.run_in_sim(shoot)
 
 
+def hand_in_gripper(world: SimWorld) -> FloatArray:
+    """``panda_hand`` in the gripper frame: a fixed transform of the arm's kinematics (known on any cell)."""
+    return world.run_in_sim(
+        lambda client, robot: invert(link_frame(client, robot, GRIPPER_LINK)) @ link_frame(client, robot, HAND_LINK))
+
+
+class WristCamera:
+    """A camera riding on the sim's hand, as a cell with a wrist camera streams it (``pick-console ros-sim
+    --wrist-camera``). It renders from the hand's pose times the true mount (``mount_in_hand``), and each
+    frame carries the pose the cell believes: the hand's pose times ``believed_in_hand`` (a design
+    drawing's mount, or an earlier calibration's), as a real cell's tf tree would chain the arm's joint
+    states and the mount it was told. Only a calibration finds the true mount."""
+
+    def __init__(self, world: SimWorld, config: CameraConfig, mount_in_hand: FloatArray,
+                 believed_in_hand: FloatArray) -> None:
+        self.world = world
+        self.config = config
+        self.mount_in_hand = np.asarray(mount_in_hand, dtype=np.float64).copy()
+        self.believed_in_hand = np.asarray(believed_in_hand, dtype=np.float64).copy()
+        self._captures = 0
+
+    def capture(self) -> RGBDFrame:
+        """A frame from where the hand is now (on the world's thread), carrying the believed pose."""
+        self._captures += 1
+
+        def shoot(client: int, robot: int) -> RGBDFrame:
+            hand = link_frame(client, robot, HAND_LINK)
+            placed = camera_at(self.config, hand @ self.mount_in_hand)
+            frame = render(client, placed, None, self.world.use_egl, self.world.sim_time_s,
+                           capture_index=self._captures)
+            return replace(frame, cam_to_world=hand @ self.believed_in_hand,
+                           meta={**frame.meta, "camera_pose": "wrist, believed mount"})
+
+        return self.world.run_in_sim(shoot)
+
+
 def run_eye_in_hand_calibration(config: EyeInHandConfig) -> EyeInHandSimResult:
     """Build the world, lay the board down, visit the stations, detect, solve, compare with the truth."""
     timing: dict[str, float] = {}
@@ -214,9 +250,7 @@ def run_eye_in_hand_calibration(config: EyeInHandConfig) -> EyeInHandSimResult:
             board_world = body_pose_in_sim(world, board_body)
             # The hand-to-gripper transform is the arm's kinematics (known); the mount in it is not.
             start = world.joint_positions()[:7]
-            hand_in_gripper = world.run_in_sim(
-                lambda client, robot_body: invert(link_frame(client, robot_body, GRIPPER_LINK)) @ link_frame(client, robot_body, HAND_LINK))
-            nominal_in_gripper = hand_in_gripper @ nominal_camera_in_hand()
+            nominal_in_gripper = hand_in_gripper(world) @ nominal_camera_in_hand()
             first, _ = render_wrist(world, camera, mount, 0)
             timing["setup_s"] = time.perf_counter() - started
             t0 = time.perf_counter()

@@ -73,7 +73,8 @@ def build_sim_parser() -> argparse.ArgumentParser:
         ),
     )
     parser.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
-    parser.add_argument("--objects", type=int, default=6, help="objects on the table (1-10, default 6)")
+    parser.add_argument("--objects", type=int, default=6,
+                        help="objects on the table (0-10, default 6; 0: a bare table, to calibrate on)")
     parser.add_argument("--graspable-only", action="store_true", help="only objects the gripper can hold")
     parser.add_argument("--entries", default=None, metavar="NAMES",
                         help="comma-separated catalog names to place, in order, instead of a drawn set (overrides --objects)")
@@ -91,10 +92,16 @@ def build_sim_parser() -> argparse.ArgumentParser:
     parser.add_argument("--camera-pose", type=Path, default=None, metavar="FILE",
                         help="publish this calibration's camera pose (a `pick-console calibrate --camera-pose-out` file) "
                              "on /tf_static and camera/pose, as a real cell publishes its calibration, while the sim "
-                             "renders from its own camera (default: the sim's true pose)")
+                             "renders from its own camera (default: the sim's true pose); with --wrist-camera, an "
+                             "eye-in-hand file: the mount the frames' poses are built from")
     parser.add_argument("--calibration-board", action="store_true",
-                        help="fix a ChArUco board to the hand (the one `pick-console calibrate` looks for), to "
-                             "calibrate the camera over ROS: `pick-console calibrate --arm ros`")
+                        help="a ChArUco board (the one `pick-console calibrate` looks for), to calibrate the camera "
+                             "over ROS (`pick-console calibrate --arm ros`): fixed to the hand, or with "
+                             "--wrist-camera lying on the table in the wrist camera's view")
+    parser.add_argument("--wrist-camera", action="store_true",
+                        help="stream a camera on the hand (its mount moved by the seed, as `calibrate --sim --setup "
+                             "eye-in-hand` has it) instead of the fixed one; its pose travels in camera/pose only, "
+                             "built from the mount as designed (or --camera-pose's)")
     parser.add_argument("--duration", type=_positive, default=None, help="stop after this many seconds (default: Ctrl+C)")
     _model_options(parser)
     return parser
@@ -187,8 +194,8 @@ def _ros_sim(argv: list[str]) -> int:
     args = _parse(build_sim_parser(), argv)
     if isinstance(args, int):
         return args
-    if not 1 <= args.objects <= 10:
-        print(f"error: --objects must be between 1 and 10, got {args.objects}", file=sys.stderr)
+    if not 0 <= args.objects <= 10:
+        print(f"error: --objects must be between 0 and 10, got {args.objects}", file=sys.stderr)
         return 2
     entries = tuple(n.strip() for n in args.entries.split(",") if n.strip()) if args.entries else None
     if entries is not None:
@@ -198,6 +205,19 @@ def _ros_sim(argv: list[str]) -> int:
         unknown = [n for n in entries if n not in known]
         if unknown or not 1 <= len(entries) <= 10:
             print(f"error: --entries must name 1-10 catalog objects; unknown: {unknown}", file=sys.stderr)
+            return 2
+    if args.camera_pose is not None:
+        from core.camera_pose import CameraPoseError, load_camera_pose
+
+        try:
+            pose = load_camera_pose(args.camera_pose)
+            if not args.wrist_camera:
+                pose.cam_to_world  # noqa: B018 (refuse a wrist camera's file now)
+            elif pose.setup != "eye_in_hand":
+                raise CameraPoseError(f"{args.camera_pose}: --wrist-camera needs an eye_in_hand file (the camera "
+                                      f"in the gripper frame), this one is {pose.setup}")
+        except CameraPoseError as exc:
+            print(f"error: --camera-pose: {exc}", file=sys.stderr)
             return 2
     if (code := _missing()) is not None:
         return code
@@ -210,15 +230,8 @@ def _ros_sim(argv: list[str]) -> int:
         use_egl=False if args.tiny_renderer else None, controllers=not args.no_controllers,
         arm_config=str(args.arm_config) if args.arm_config else None, realtime=not args.no_realtime,
         camera_pose=str(args.camera_pose) if args.camera_pose else None, calibration_board=args.calibration_board,
+        wrist_camera=args.wrist_camera,
     )
-    if options.camera_pose is not None:
-        from core.camera_pose import CameraPoseError, load_camera_pose
-
-        try:
-            load_camera_pose(options.camera_pose).cam_to_world  # noqa: B018 (refuse a wrist camera's file now)
-        except CameraPoseError as exc:
-            print(f"error: --camera-pose: {exc}", file=sys.stderr)
-            return 2
     if options.arm_config is not None:
         from ros.arm_config import ArmConfigError, load_arm_config
 

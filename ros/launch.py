@@ -145,7 +145,34 @@ class SimOptions:
     camera_pose: str | None = None
     """A camera-pose file whose pose the frames, ``camera/pose`` and ``/tf_static`` carry; None: the sim's truth."""
     calibration_board: bool = False
-    """Fix a ChArUco board (``calibration.board.BoardSpec``) to the hand, for ``pick-console calibrate --arm ros``."""
+    """A ChArUco board (``calibration.board.BoardSpec``) for ``pick-console calibrate --arm ros``: fixed to the
+    hand, or lying on the table in the wrist camera's view with ``wrist_camera``."""
+    wrist_camera: bool = False
+    """Stream a camera riding on the hand (``calibration.sim_eye_in_hand.WristCamera``: its mount moved by the
+    seed) instead of the fixed one; ``camera_pose`` then names an eye-in-hand file, the mount the frames'
+    poses are built from (None: the mount as designed)."""
+
+
+def _wrist_camera(world: Any, options: SimOptions) -> Any:
+    """The ``wrist_camera`` option's camera on ``world`` (a SimWorld): the seed's true mount, and the mount
+    the frames' poses are built from (``camera_pose``'s eye-in-hand file, else the mount as designed)."""
+    from dataclasses import replace
+
+    from calibration.sim_eye_in_hand import (
+        EyeInHandConfig,
+        WristCamera,
+        hand_in_gripper,
+        nominal_camera_in_hand,
+        true_camera_in_hand,
+    )
+    from calibration.solve import invert
+    from core.camera_pose import load_camera_pose
+
+    config = EyeInHandConfig(seed=options.seed)
+    believed = nominal_camera_in_hand()
+    if options.camera_pose is not None:
+        believed = invert(hand_in_gripper(world)) @ load_camera_pose(options.camera_pose).camera_in_parent
+    return WristCamera(world, replace(config.camera, noise_seed=options.seed), true_camera_in_hand(config), believed)
 
 
 def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) -> int:
@@ -166,7 +193,7 @@ def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) 
     spec = SceneSpec(seed=options.seed, num_objects=options.objects, graspable_only=options.graspable_only,
                      entries=options.entries)
     world = SimWorld(spec, use_egl=options.use_egl)
-    if options.camera_pose is not None:
+    if options.camera_pose is not None and not options.wrist_camera:
         from core.camera_pose import load_camera_pose
 
         world.report_camera_pose(load_camera_pose(options.camera_pose).cam_to_world)
@@ -176,9 +203,11 @@ def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) 
 
         from calibration.board import BoardSpec
         from calibration.sim import attach_board
+        from calibration.sim_eye_in_hand import place_board
 
         board_dir = tempfile.TemporaryDirectory(prefix="ros-sim-charuco-")
-        attach_board(world, BoardSpec(), Path(board_dir.name))
+        (place_board if options.wrist_camera else attach_board)(world, BoardSpec(), Path(board_dir.name))
+    wrist = _wrist_camera(world, options) if options.wrist_camera else None
     context = Context()
     _note_signals()
     rclpy.init(context=context)
@@ -191,6 +220,7 @@ def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) 
         publisher = SimPublisher(
             node, world, rate_hz=options.rate_hz, joint_rate_hz=options.joint_rate_hz,
             always_render=options.always_render, scene=scene,
+            capture=None if wrist is None else wrist.capture, camera_moves=wrist is not None,
         )
         controllers = None
         if options.controllers:
@@ -211,7 +241,8 @@ def run_sim(options: SimOptions, *, ready: Callable[[str], None] | None = None) 
         executor.add_node(node)
         message = (
             f"ros-sim ready: seed {options.seed}, {len(world.objects)} objects "
-            f"({', '.join(scene['names'])}), camera at {options.rate_hz:g} Hz on /camera/color/image_raw"
+            f"({', '.join(scene['names'])}), {'wrist ' if wrist is not None else ''}camera at {options.rate_hz:g} Hz "
+            "on /camera/color/image_raw"
             + (", pick action on /pick" if options.pick else "")
             + (f", controllers on /{controllers.config.trajectory_action} and /{controllers.config.gripper_action}"
                if controllers is not None else "")

@@ -14,6 +14,9 @@ A static scene renders the same image every time, so by default a frame is rende
 clock moved since the last render (the previous render is published again, with a new stamp, otherwise);
 ``always_render`` renders every frame. During a pick the sim's thread is busy with physics: frames and
 joint states then come from the executor's step reports, which run on that thread and render there.
+
+A wrist camera (``capture`` given, ``camera_moves``) moves with the hand, so its pose is not static: it
+travels in ``camera/pose`` with every frame only, and ``tf_static`` carries no camera transform.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from __future__ import annotations
 import json
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -61,7 +64,9 @@ class SimPublisher:
     """Publishes one :class:`sim.SimWorld`'s camera and arm on ``node``.
 
     rate_hz: camera frames per second. joint_rate_hz: joint states per second while the arm rests.
-    scene: what ``cell/scene`` says about the scene (seed, objects), as JSON.
+    scene: what ``cell/scene`` says about the scene (seed, objects), as JSON. capture: where frames come
+    from (default: the world's fixed camera, ``world.render``); camera_moves: the camera rides on the arm
+    (see the module).
     """
 
     def __init__(
@@ -73,6 +78,8 @@ class SimPublisher:
         joint_rate_hz: float = 50.0,
         always_render: bool = False,
         scene: Mapping[str, Any] | None = None,
+        capture: Callable[[], RGBDFrame] | None = None,
+        camera_moves: bool = False,
     ) -> None:
         if rate_hz <= 0 or joint_rate_hz <= 0:
             raise ValueError("rates must be positive")
@@ -80,6 +87,8 @@ class SimPublisher:
         self.world = world
         self.rate_hz = float(rate_hz)
         self.always_render = bool(always_render)
+        self._capture = capture if capture is not None else world.render
+        self.camera_moves = bool(camera_moves)
         self._lock = threading.Lock()
         self._picking = False
         self._cached: RGBDFrame | None = None
@@ -125,7 +134,7 @@ class SimPublisher:
             if not self.always_render and self._cached is not None and self._cached_key == key:
                 return self._cached
         started = time.monotonic()
-        frame = self.world.render()
+        frame = self._capture()
         took = time.monotonic() - started
         with self._lock:
             self._cached, self._cached_key = frame, key
@@ -140,7 +149,7 @@ class SimPublisher:
         rgb, depth, info = cv.frame_to_messages(frame, ns, CAMERA_FRAME)
         pose = PoseStamped(header=cv.make_header(ns, WORLD_FRAME), pose=cv.pose_msg(frame.cam_to_world))
         key = np.asarray(frame.cam_to_world, dtype=np.float64).tobytes()
-        if key != self._tf_published_for:
+        if key != self._tf_published_for and not self.camera_moves:
             self._tf_published_for = key
             self._camera_transform = cv.transform_stamped(frame.cam_to_world, WORLD_FRAME, CAMERA_FRAME, ns)
             self._publish_static()

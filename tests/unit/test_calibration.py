@@ -251,7 +251,6 @@ def test_cli_help_and_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
     for argv, message in ((["--seed", "3"], "--sim, or --arm ros --camera ros"),
                           (["--sim", "--arm", "ros", "--camera", "ros"], "contradict each other"),
                           (["--arm", "ros"], "go together"),
-                          (["--arm", "ros", "--camera", "ros", "--setup", "eye-in-hand"], "in the sim only"),
                           (["--sim", "--arm-config", "arm.yaml"], "--arm-config needs --arm ros"),
                           (["--sim", "--speed-scale", "0"], "--speed-scale must be in (0, 1]")):
         assert main(argv) == 2, argv
@@ -261,6 +260,25 @@ def test_cli_help_and_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
         main(["--sim", "--setup", "eye-on-table"])
     assert refused.value.code == 2
     assert "--setup" in capsys.readouterr().err
+
+
+def test_ros_sim_checks_the_wrist_cameras_file_before_starting(tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """``ros-sim --wrist-camera --camera-pose F`` builds the frames' poses from F's mount, so F must be an
+    eye-in-hand file; without --wrist-camera a wrist camera's file is refused (the sim's camera is fixed)."""
+    from core.camera_pose import CameraPose, save_camera_pose, utc_now_iso
+    from ros.cli import main as ros_main
+
+    files = {setup: save_camera_pose(tmp_path / f"{setup}.json", CameraPose(
+        setup=setup, parent_frame="panda_grasptarget" if setup == "eye_in_hand" else "panda_link0",
+        camera_in_parent=np.eye(4), parent_in_world=np.eye(4), method="drawing", poses_used=0,
+        calibrated_at=utc_now_iso())) for setup in ("eye_to_hand", "eye_in_hand")}
+    assert ros_main(["ros-sim", "--wrist-camera", "--camera-pose", str(files["eye_to_hand"])]) == 2
+    assert "--wrist-camera needs an eye_in_hand file" in capsys.readouterr().err
+    assert ros_main(["ros-sim", "--camera-pose", str(files["eye_in_hand"])]) == 2
+    assert "needs an eye_to_hand calibration" in capsys.readouterr().err
+    assert ros_main(["ros-sim", "--objects", "11"]) == 2
+    assert "between 0 and 10" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("setup", ["eye-to-hand", "eye-in-hand"])
