@@ -100,8 +100,8 @@ def build_sim_parser() -> argparse.ArgumentParser:
                              "--wrist-camera lying on the table in the wrist camera's view")
     parser.add_argument("--wrist-camera", action="store_true",
                         help="stream a camera on the hand (its mount moved by the seed, as `calibrate --sim --setup "
-                             "eye-in-hand` has it) instead of the fixed one; its pose travels in camera/pose only, "
-                             "built from the mount as designed (or --camera-pose's)")
+                             "eye-in-hand` has it) instead of the fixed one, for calibrating (with --no-pick); its pose "
+                             "travels in camera/pose only, built from the mount as designed (or --camera-pose's)")
     parser.add_argument("--duration", type=_positive, default=None, help="stop after this many seconds (default: Ctrl+C)")
     _model_options(parser)
     return parser
@@ -206,6 +206,10 @@ def _ros_sim(argv: list[str]) -> int:
         if unknown or not 1 <= len(entries) <= 10:
             print(f"error: --entries must name 1-10 catalog objects; unknown: {unknown}", file=sys.stderr)
             return 2
+    if args.wrist_camera and not args.no_pick:
+        print("error: --wrist-camera needs --no-pick: the pick action perceives through a fixed camera, and this "
+              "one rides on the hand", file=sys.stderr)
+        return 2
     if args.camera_pose is not None:
         from core.camera_pose import CameraPoseError, load_camera_pose
 

@@ -273,7 +273,9 @@ def test_ros_sim_checks_the_wrist_cameras_file_before_starting(tmp_path: Path,
         setup=setup, parent_frame="panda_grasptarget" if setup == "eye_in_hand" else "panda_link0",
         camera_in_parent=np.eye(4), parent_in_world=np.eye(4), method="drawing", poses_used=0,
         calibrated_at=utc_now_iso())) for setup in ("eye_to_hand", "eye_in_hand")}
-    assert ros_main(["ros-sim", "--wrist-camera", "--camera-pose", str(files["eye_to_hand"])]) == 2
+    assert ros_main(["ros-sim", "--wrist-camera"]) == 2
+    assert "--wrist-camera needs --no-pick" in capsys.readouterr().err
+    assert ros_main(["ros-sim", "--wrist-camera", "--no-pick", "--camera-pose", str(files["eye_to_hand"])]) == 2
     assert "--wrist-camera needs an eye_in_hand file" in capsys.readouterr().err
     assert ros_main(["ros-sim", "--camera-pose", str(files["eye_in_hand"])]) == 2
     assert "needs an eye_to_hand calibration" in capsys.readouterr().err
