@@ -356,6 +356,10 @@ FOOTPRINT_MERGE = tuple((f"clutter-{scene}-random-dex-arm-100-footprint-merge-{w
                         for scene in ("pile", "packed")
                         for when, label in (("before", "before the footprint merge"), ("after", "with it"),
                                             ("in-height", "later code, reach on the table and in height apart")))
+SLIVER = tuple((f"clutter-{scene}-random-dex-arm-100-{when}.json", label)
+               for scene in ("pile", "packed")
+               for when, label in (("footprint-merge-in-height", "a sliver joined from as near as any fragment"),
+                                   ("sliver", "a sliver joins from a little farther")))
 BAND_FLOOR = tuple((f"clutter-{scene}-random-dex-arm-100-band-floor-{when}.json", label)
                    for scene in ("pile", "packed")
                    for when, label in (("before", "the table on the plane could join an object"), ("after", "it stays table")))
@@ -423,6 +427,7 @@ def clutter(res: Results) -> Blocks:
                                                                     "perceive", "failures")),
             "band_floor": clutter_table(res, BAND_FLOOR, ("scene", "rounds", "gsr", "dr", "cleared",
                                                           "perceive", "failures")),
+            "sliver": clutter_table(res, SLIVER, ("scene", "rounds", "gsr", "dr", "cleared", "perceive", "failures")),
             "earlier": clutter_table(res, EARLIER, ("scene", "hand", "noise", "rounds", "planner", "gsr", "dr",
                                                     "plan"))}
 
@@ -607,7 +612,10 @@ TEMPLATE = """
     training split and calibrated on three views of each validation scene (`perception/weights/MODEL_CARD.md`);
     `-random-8-15` is the same on eight more held-out random cameras; `-hardest-60scenes` the three cameras lowest
     on spatial words there, over 60 scenes (the 20 that chose them among them). `-tune` is it on the tuning split's
-    cameras and seeds (5000-5019), where the spatial words' weighing of each object by its fit
+    cameras and seeds (5000-5019), and `-tune-24-47` on 24 more tuning cameras, where a sliver's reach
+    (`ProposalConfig.merge_sliver_distance`: a mug's handle seen past its body joins it) was chosen;
+    `-no-sliver` files are the runs on the code before it (the tuning cameras 24-47 from a copy of that code).
+    Before that, on `-tune`, the spatial words' weighing of each object by its fit
     (`perception.spatial.nth_target_probabilities`) was chosen; `-tune-unweighted-relations` and
     `-unweighted-relations` are the tuning and held-out runs on the code before it (held-out cameras 8-15
     were unchanged by it). `-targets-only-relations` are the two held-out runs on the code before that too,
@@ -709,6 +717,12 @@ TEMPLATE = """
     millimetre, or the table's measured noise where that is more): the table round a base, on the plane, no
     longer joins as a rim. Both rows use the model trained for any camera; each pair was run together, the code
     before the change from a copy of it. @band_floor
+
+    ### Proposals: a sliver joins its object from a little farther
+    A same-coloured cluster under a tenth of a bigger one's pixels joins it from 2.5 cm, not only from the 1.5 cm any
+    fragment may be away (`ProposalConfig.merge_sliver_distance`): a mug's handle seen past its body, its roots
+    hidden, is no object of its own. In clutter, objects of one colour touch and merged before; the first row of
+    each scene is the run on the code before (the third footprint-merge row), the second this code. @sliver
 
     ### Earlier runs
     Superseded by the tables above, on other code; kept for reference. @earlier

@@ -119,6 +119,12 @@ class ProposalConfig:
     merge_max_fraction: float = 0.35
     """Only clusters with fewer pixels than this fraction of the bigger one are merged into it, unless one
     stands over the other's footprint (``same_colour_overlap``)."""
+    merge_sliver_fraction: float = 0.1
+    merge_sliver_distance: float = 0.025
+    """A sliver, a cluster with fewer pixels than ``merge_sliver_fraction`` of a bigger one of its colour,
+    joins it from this far: a mug's handle seen past its body, whose hidden roots leave a gap wider than
+    ``merge_distance`` between what the camera sees of the two. Still closer than separate objects stand
+    in the sim's spread scenes."""
 
     # --- Workspace and fixtures (perception.proposals.fixtures) ---------------------------------------
     workspace_min: tuple[float, float, float] | None = None

@@ -1,6 +1,6 @@
 """Merging fragments: a small cluster joins a bigger one of the same colour nearby (a mug's handle
-seen apart from its body), and so does a part of any size that stands over the other's footprint (a
-duck's head over its body)."""
+seen apart from its body; a sliver from a little farther), and so does a part of any size that stands
+over the other's footprint (a duck's head over its body)."""
 
 from __future__ import annotations
 
@@ -34,7 +34,8 @@ def merge_fragments(
 
     Smallest first, each cluster joins the biggest cluster it is a fragment of: the same colour
     (chromaticities within ``split_chroma_jump``, or both too dark to have one), and either fewer pixels
-    than ``merge_max_fraction`` of it with a point within ``merge_distance`` of one of its points, or one
+    than ``merge_max_fraction`` of it with a point within ``merge_distance`` of one of its points (within
+    ``merge_sliver_distance`` for fewer than ``merge_sliver_fraction``), or one
     standing over the other's footprint (``same_colour_overlap``, :func:`footprint_overlap`) within
     ``merge_distance`` of it on the table and with heights no more than ``merge_distance`` apart: a duck's
     head over its body, which DBSCAN parts at the hidden neck, where two objects of one colour side by
@@ -46,11 +47,10 @@ def merge_fragments(
         return
     members = {int(lab): np.flatnonzero(labels_full == lab) for lab in labs}
     chroma = {lab: chromaticity(take_rows(cols, idx)) for lab, idx in members.items()}
-    def within_reach(a: int, b: int, dims: int = 3) -> bool:
+    def within_reach(a: int, b: int, dims: int = 3, d: float = config.merge_distance) -> bool:
         # Exact: only the points of each inside the other's box grown by the distance can be that near,
         # so the test runs on those (a subsample's spacing would add to the distance it measures).
         # dims 2: in the table's plane (x, y) only.
-        d = config.merge_distance
         pa, pb = take_rows(pts, members[a])[:, :dims], take_rows(pts, members[b])[:, :dims]
         pb = pb[np.all((pb >= pa.min(axis=0) - d) & (pb <= pa.max(axis=0) + d), axis=1)]
         if not len(pb):
@@ -84,6 +84,10 @@ def merge_fragments(
             if chroma_s is not None and chroma_b is not None and np.linalg.norm(chroma_s - chroma_b) >= config.split_chroma_jump:
                 continue
             if size[small] < config.merge_max_fraction * size[big] and within_reach(small, big):
+                best = big
+                break
+            if (size[small] < config.merge_sliver_fraction * size[big]
+                    and within_reach(small, big, d=config.merge_sliver_distance)):
                 best = big
                 break
             if heights_meet(small, big) and within_reach(small, big, dims=2) and stacked(small, big):

@@ -239,6 +239,25 @@ def test_a_detached_fragment_of_the_same_colour_joins_its_object():
     assert len(propose_objects(render_scene([body, far])[0]).proposals) == 2
 
 
+def test_a_sliver_joins_its_object_from_farther_than_a_fragment():
+    """A mug's handle seen past its body: its roots hidden, what the camera sees of it is 2 cm off the
+    body. A sliver that thin joins a body of its colour from there; a bigger part as far stays apart,
+    and so does a sliver 3 cm off."""
+    green = (30, 160, 40)
+    body = Obj.on_table("cylinder", (0.0, 0.0), (0.07, 0.07, 0.09), green)
+    sliver = Obj("box", (0.059, 0.0, 0.05), (0.008, 0.012, 0.04), green)  # 2 cm off the side
+    frame, gt = render_scene([body, sliver])
+    assert len(propose_objects(frame, ProposalConfig(merge_sliver_distance=0.015)).proposals) == 2
+    joined = propose_objects(frame).proposals
+    assert len(joined) == 1 and mask_iou(joined[0].mask, gt[0] | gt[1]) > 0.9
+    bigger = render_scene([body, Obj.on_table("box", (0.068, 0.0), (0.024, 0.024, 0.05), green)])[0]  # as far
+    assert len(propose_objects(bigger).proposals) == 2
+    assert len(propose_objects(bigger, ProposalConfig(merge_sliver_fraction=1.0)).proposals) == 1, "within reach"
+    farther = render_scene([body, Obj("box", (0.069, 0.0, 0.05), (0.008, 0.012, 0.04), green)])[0]  # 3 cm off
+    assert len(propose_objects(farther).proposals) == 2
+    assert len(propose_objects(farther, ProposalConfig(merge_sliver_distance=0.035)).proposals) == 1, "a sliver"
+
+
 def test_a_part_over_its_bodys_footprint_joins_it_whatever_its_size():
     """A duck's head over its body: DBSCAN parts them where the neck hides, and the head is no small
     fragment. Two same-coloured objects side by side, as close, never share a footprint and stay two."""
