@@ -1,7 +1,8 @@
 """``pick-console calibrate`` (also ``python -m calibration``): hand-eye calibration from the command line,
 in the sim (eye-to-hand or eye-in-hand, against the truth) or on a ROS 2 cell (either setup, through its
 controllers and camera topics); the JSON report and, on request, the camera-pose file
-(``core.camera_pose``) that the console and the ROS nodes read."""
+(``core.camera_pose``) that the console and the ROS nodes read. ``--intrinsics`` calibrates the lens
+from photos of the board instead (``calibration.intrinsics``)."""
 
 from __future__ import annotations
 
@@ -45,6 +46,10 @@ the cell publishes now (a rough one will do). Eye-in-hand: the board lying on th
 camera's view from where the arm stands, the views planned around it through the mount the cell's frames
 carry now (a design drawing's will do). It reports how far the answer is from that pose or mount.
 
+--intrinsics IMAGE...: the camera's own focal lengths, principal point and lens distortion, from photos
+of the board (files, or folders of them) for a camera without a factory calibration; --camera-info-out
+writes them as the camera_info YAML a ROS camera driver loads. Do it before the hand-eye calibration.
+
 --sim: a seeded sim cell whose truth is known: the fixed camera's eye and target jittered by the seed
 (eye-to-hand, the board on the hand), or a wrist camera whose mount the seed moves (eye-in-hand, the board
 on the table). The answer is compared with the truth.
@@ -58,6 +63,7 @@ examples:
   python -m calibration --sim --seed 900 --poses 15 --json runs/calibration-900.json
   python -m calibration --sim --seed 3 --poses 8 --no-refine     # closed-form methods only
   python -m calibration --sim --setup eye-in-hand --seed 950 --json F --camera-pose-out wrist.json
+  pick-console calibrate --intrinsics photos/ --camera-info-out camera.yaml --json intrinsics.json
 
 The sim's JSON holds the setup, translation_error_mm and rotation_error_deg (chosen method against the
 truth), every method's residuals and errors, the chosen method, the poses planned and used, each
@@ -106,6 +112,12 @@ def build_parser(prog: str = "python -m calibration") -> argparse.ArgumentParser
     parser.add_argument("--tiny-renderer", action="store_true", help="render with pybullet's CPU renderer, not EGL")
     parser.add_argument("--camera-pose-out", type=Path, default=None, metavar="FILE",
                         help="write the answer as a camera-pose file (core.camera_pose) here")
+    parser.add_argument("--intrinsics", type=Path, nargs="+", default=None, metavar="IMAGE",
+                        help="calibrate the camera's lens from photos of the board (image files or folders of "
+                             "them: 4 or more, the board whole and tilted different ways)")
+    parser.add_argument("--camera-info-out", type=Path, default=None, metavar="FILE",
+                        help="with --intrinsics: write ROS's camera_info YAML here (a driver's camera_info_url)")
+    parser.add_argument("--camera-name", default="camera", help="with --camera-info-out: the camera's name in it")
     return parser
 
 
@@ -238,10 +250,16 @@ def source_problem(args: argparse.Namespace) -> str | None:
     if args.board_image is not None:
         return None
     ros = args.arm == "ros" or args.camera == "ros"
+    if args.intrinsics is not None and (args.sim or ros):
+        return "--intrinsics and --sim / --arm ros contradict each other: the lens is calibrated from photos alone"
+    if args.camera_info_out is not None and args.intrinsics is None:
+        return "--camera-info-out needs --intrinsics"
+    if args.intrinsics is not None:
+        return None
     if args.sim and ros:
         return "--sim and --arm ros / --camera ros contradict each other: pass one source"
     if not args.sim and not ros:
-        return "say which cell to calibrate: --sim, or --arm ros --camera ros"
+        return "say which cell to calibrate: --sim, or --arm ros --camera ros (or a lens: --intrinsics IMAGE...)"
     if ros and (args.arm != "ros" or args.camera != "ros"):
         return "--arm ros and --camera ros go together: the board on the arm's hand is seen by the cell's camera"
     if args.arm_config is not None and not ros:
@@ -378,6 +396,48 @@ def _calibrate_ros(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibrate_intrinsics(args: argparse.Namespace) -> int:
+    """``--intrinsics IMAGE...``: calibrate the lens from photos of the board, print and write the answer."""
+    from calibration.intrinsics import calibrate_intrinsics, camera_info_yaml, image_paths, load_image
+    from calibration.solve import CalibrationError
+
+    try:
+        paths = image_paths(args.intrinsics)
+        images = [(str(path), load_image(path)) for path in paths]
+    except CalibrationError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(f"Finding the board in {len(images)} images...", flush=True)
+    try:
+        result = calibrate_intrinsics(BoardSpec(), images)
+    except CalibrationError as error:
+        print(f"calibration failed: {error}", file=sys.stderr)
+        return 1
+    for name, corners, error_px in result.views:
+        print(f"  {name}: {corners} corners" + ("" if error_px is None else f", {error_px:.2f} px"))
+    k = result.camera_matrix
+    document = {
+        "image_width": result.width, "image_height": result.height,
+        "camera_matrix": _matrix(k), "distortion_model": "plumb_bob",
+        "distortion_coefficients": [round(float(v), 9) for v in result.distortion],
+        "rms_px": round(result.rms_px, 4), "views_used": result.views_used,
+        "views": [{"image": name, "corners": corners, "rms_px": None if e is None else round(e, 4)}
+                  for name, corners, e in result.views],
+        "board": asdict(BoardSpec()),
+    }
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(document, indent=2) + "\n")
+    if args.camera_info_out is not None:
+        args.camera_info_out.parent.mkdir(parents=True, exist_ok=True)
+        args.camera_info_out.write_text(camera_info_yaml(result, args.camera_name))
+    print(f"fx {k[0, 0]:.1f} fy {k[1, 1]:.1f} cx {k[0, 2]:.1f} cy {k[1, 2]:.1f} px, distortion "
+          + " ".join(f"{v:+.4f}" for v in result.distortion)
+          + f"; reprojection {result.rms_px:.3f} px from {result.views_used} of {len(images)} images"
+          + ("" if args.camera_info_out is None else f"; written to {args.camera_info_out}"))
+    return 0
+
+
 def main(argv: Sequence[str] | None = None, prog: str = "python -m calibration") -> int:
     args = build_parser(prog).parse_args(argv)
     if not 3 <= args.poses <= 60:
@@ -395,6 +455,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m calibration")
         print(f"wrote {args.board_image}: {board.squares_x} x {board.squares_y} squares of "
               f"{board.square_m * 1000:.0f} mm; print it at 100% and check a square with a ruler")
         return 0
+    if args.intrinsics is not None:
+        return _calibrate_intrinsics(args)
     if args.arm == "ros":
         return _calibrate_ros(args)
     from calibration.solve import CalibrationError

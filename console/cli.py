@@ -3,7 +3,8 @@
     pick-console [--host H] [--port P] [--token T | --no-token] [--seed N] ...   start the console
     pick-console replay FILE.rrd [--summary [--verbose]] [--web [--bind ADDR]]   open / summarise a recording
     pick-console recover FILE.rrd [-o OUT] [--force]                            a complete copy of a cut-short file
-    pick-console calibrate --sim [--setup eye-to-hand|eye-in-hand] ...          measure the camera's pose (calibration.cli)
+    pick-console calibrate --sim | --arm ros --camera ros [--setup ...] ...     measure the camera's pose (calibration.cli)
+    pick-console calibrate --intrinsics IMAGE... [--camera-info-out F]        calibrate its lens from photos
     pick-console ros-sim | ros-detect | ros-pick | export ...                   the ROS 2 bridge (ros.cli)
 
 Every flag is checked before anything slow starts; a bad one is a one-line message and exit status
