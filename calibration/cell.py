@@ -30,6 +30,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -53,6 +54,7 @@ from core.frames import CameraIntrinsics, RGBDFrame
 from manipulation.motion import RobotModel, time_path
 
 FloatArray = npt.NDArray[np.float64]
+_Solved = TypeVar("_Solved")
 
 SETTLE_S = 0.5
 """Wall time the arm rests at a station before the frame and the joints are taken (the arm's and the
@@ -135,6 +137,20 @@ def _visit(arm: Arm, camera: Camera, robot: RobotModel, names: list[str], goals:
     return stations, pairs, intrinsics
 
 
+def _visit_and_solve(arm: Arm, camera: Camera, robot: RobotModel, names: list[str], goals: list[FloatArray],
+                     config: SimRunConfig, settle_s: float, say: Callable[[str], None], stop: threading.Event | None,
+                     timing: dict[str, float],
+                     solve: Callable[[list[PosePair], CameraIntrinsics], _Solved]) -> tuple[list[Station], _Solved]:
+    """:func:`_visit` the stations, then ``solve`` the pairs; the seconds each took go into ``timing``."""
+    t0 = time.perf_counter()
+    stations, pairs, intrinsics = _visit(arm, camera, robot, names, goals, config, settle_s, say, stop)
+    timing["move_and_capture_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    result = solve(pairs, intrinsics)
+    timing["solve_s"] = time.perf_counter() - t0
+    return stations, result
+
+
 def calibrate_cell(arm: Arm, camera: Camera, table_height: float, config: SimCalibrationConfig, *,
                    settle_s: float = SETTLE_S, progress: Callable[[str], None] | None = None,
                    stop: threading.Event | None = None) -> CellCalibrationResult:
@@ -157,11 +173,8 @@ def calibrate_cell(arm: Arm, camera: Camera, table_height: float, config: SimCal
         raise CalibrationError(f"only {len(goals)} reachable board views in front of the camera (need 3): is the "
                                "camera's rough pose right, and the board on the hand?")
     say(f"{len(goals)} board poses planned from the camera's current pose")
-    stations, pairs, intrinsics = _visit(arm, camera, robot, names, goals, config, settle_s, say, stop)
-    timing["move_and_capture_s"] = time.perf_counter() - t0 - timing["plan_s"]
-    t0 = time.perf_counter()
-    result = solve_eye_to_hand(pairs, intrinsics, refine=config.refine)
-    timing["solve_s"] = time.perf_counter() - t0
+    stations, result = _visit_and_solve(arm, camera, robot, names, goals, config, settle_s, say, stop, timing,
+                                        lambda pairs, intr: solve_eye_to_hand(pairs, intr, refine=config.refine))
     timing["total_s"] = time.perf_counter() - started
     return CellCalibrationResult(result, tuple(stations), first.cam_to_world.copy(),
                                 np.asarray(description.base_pose, dtype=np.float64).copy(), timing)
@@ -224,11 +237,8 @@ def calibrate_cell_eye_in_hand(arm: Arm, camera: Camera, table_height: float, co
         raise CalibrationError(f"only {len(goals)} reachable views of the board (need 3): is the camera's mount "
                                "roughly right, and the board flat within the arm's reach?")
     say(f"{len(goals)} views planned around the board ({seen.corner_count} corners seen from the start)")
-    stations, pairs, intrinsics = _visit(arm, camera, robot, names, goals, config, settle_s, say, stop)
-    timing["move_and_capture_s"] = time.perf_counter() - t0 - timing["plan_s"]
-    t0 = time.perf_counter()
-    result = solve_eye_in_hand(pairs, intrinsics, refine=config.refine)
-    timing["solve_s"] = time.perf_counter() - t0
+    stations, result = _visit_and_solve(arm, camera, robot, names, goals, config, settle_s, say, stop, timing,
+                                        lambda pairs, intr: solve_eye_in_hand(pairs, intr, refine=config.refine))
     timing["total_s"] = time.perf_counter() - started
     gripper_now = robot.gripper_pose(arm.joint_positions()[:len(names)])
     return CellEyeInHandResult(result, tuple(stations), mount_before, board_in_world, gripper_now,

@@ -363,11 +363,7 @@ def _calibrate_ros(args: argparse.Namespace) -> int:
             "board_in_base": _matrix(wrist.calibration.board_in_base),
             "board_seen_at": _matrix(wrist.board_seen_at),
         }
-        pose = CameraPose(
-            setup="eye_in_hand", parent_frame=wrist.gripper_frame, camera_frame=arm_config.camera_frame,
-            camera_in_parent=cal.camera_in_parent, parent_in_world=wrist.gripper_in_world, method=cal.method,
-            poses_used=cal.pairs, calibrated_at=utc_now_iso(), residuals=residuals_of(cal), source="ros")
-        before = "the mount the cell had"
+        parent_frame, parent_in_world, before = wrist.gripper_frame, wrist.gripper_in_world, "the mount the cell had"
     else:
         fixed = result
         document |= {
@@ -377,11 +373,11 @@ def _calibrate_ros(args: argparse.Namespace) -> int:
             "base_in_world": _matrix(fixed.base_in_world),
             "board_in_gripper": _matrix(cal.board_in_parent),
         }
-        pose = CameraPose(
-            setup="eye_to_hand", parent_frame=arm_config.base_frame, camera_frame=arm_config.camera_frame,
-            camera_in_parent=cal.camera_in_parent, parent_in_world=fixed.base_in_world, method=cal.method,
-            poses_used=cal.pairs, calibrated_at=utc_now_iso(), residuals=residuals_of(cal), source="ros")
-        before = "the pose the cell had"
+        parent_frame, parent_in_world, before = arm_config.base_frame, fixed.base_in_world, "the pose the cell had"
+    pose = CameraPose(
+        setup=cal.setup, parent_frame=parent_frame, camera_frame=arm_config.camera_frame,
+        camera_in_parent=cal.camera_in_parent, parent_in_world=parent_in_world, method=cal.method,
+        poses_used=cal.pairs, calibrated_at=utc_now_iso(), residuals=residuals_of(cal), source="ros")
     document |= {"board": asdict(BoardSpec()), "timing_s": {k: round(v, 3) for k, v in result.timing_s.items()}}
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
